@@ -1,0 +1,79 @@
+"""The ``bench`` command line: thin. Each sub-command lives in its own module, which provides
+``add_arguments(parser)`` and ``main(args) -> int``; every command is also a plain Python function there.
+
+User errors (:class:`bench.errors.InputError`) print one clear line and exit with status 2, no traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# sub-command name -> module implementing it (imported lazily, so `bench eval` never imports torch).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "eval": ("bench.eval", "evaluate a pose set (no refinement) and write AUC tables"),
+    "synth": ("bench.synth", "render the synthetic YCB-Video-layout benchmark"),
+    "run": ("bench.runner", "refine an initialization on a dataset (sharded, resumable)"),
+    "merge": ("bench.runner", "merge the shards of a run directory into tables"),
+    "basin": ("bench.basin", "basin-of-attraction sweep (rotation angle or pixel-overlap bins)"),
+    "report": ("bench.report", "paper-style tables (LaTeX/Markdown/CSV), BOP CSV and figures of a run"),
+    "train-descriptors": ("bench.train", "train the dense-descriptor abstraction network"),
+    "fuse": ("bench.fuse", "fuse learned descriptors onto the object meshes"),
+}
+
+
+def _load(name: str):
+    module_name, _ = COMMANDS[name]
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:  # a command whose module is not built yet
+        if exc.name == module_name:
+            return None
+        raise
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bench", description="arc6d: YCB-Video pose-refinement benchmark harness")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    wanted = None
+    if argv:
+        wanted = next((a for a in argv if not a.startswith("-")), None)
+    for name, (_, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        # Only the selected command's module is imported (keeps `bench eval` light).
+        if wanted is None or wanted == name:
+            mod = _load(name)
+            if mod is None:
+                p.set_defaults(_missing=name)
+                continue
+            adder = getattr(mod, f"add_{name.replace('-', '_')}_arguments", None) or mod.add_arguments
+            adder(p)
+            runner = getattr(mod, f"{name.replace('-', '_')}_main", None) or mod.main
+            p.set_defaults(_main=runner)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench.errors import InputError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"bench {args._missing}: not built yet in this version of arc6d", file=sys.stderr)
+        return 3
+    try:
+        return int(args._main(args) or 0)
+    except InputError as err:
+        print(f"bench {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"bench {args.command}: interrupted; finished shards are kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
