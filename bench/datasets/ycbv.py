@@ -1,0 +1,307 @@
+"""Reader for the YCB-Video dataset in its own folder layout (the real download, ``../shared/ycbv`` or an arc6d
+synthetic dataset).
+
+Layout under ``root``::
+
+    image_sets/keyframe.txt   test keyframes "00SS/FFFFFF" (one per line)
+    image_sets/classes.txt    class names; class id = 1-based line number
+    data/00SS/FFFFFF-meta.mat cls_indexes (N,1), poses (3,4,N) or (3,4) if N == 1, intrinsic_matrix, factor_depth
+    data/00SS/FFFFFF-{color,depth,label}.png   optional (absent in evaluation-only copies)
+    models/<name>/points.xyz, models/<name>/textured.obj
+    arc6d_synth.json          only in arc6d synthetic datasets; may hold "models_root" (relative to root)
+
+Frames are read lazily (one meta.mat per :meth:`YCBVideo.frame` call); model points are cached.
+Every problem with the files raises :class:`bench.errors.InputError` naming the file and the field.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.datasets.matfile import load_mat, mat_field
+from bench.errors import InputError
+from refiner.geometry import is_rotation, make_T, orthonormalize
+
+ROTATION_TOLERANCE = 1e-3
+"""Max |R Rᵀ − I| entry accepted in a meta pose; smaller errors (the real metas are ~1e-6 off) are re-orthonormalised."""
+
+SYNTH_MARKER = "arc6d_synth.json"
+
+
+@dataclass(frozen=True)
+class GTObject:
+    """One annotated object: 1-based class id and pose ``T_cam_obj`` (4, 4) float64, metres."""
+
+    class_id: int
+    T_cam_obj: np.ndarray
+
+
+def _read_png(path: Path, what: str) -> np.ndarray:
+    if not path.is_file():
+        raise InputError(path, f"{what} image not found (this dataset copy may be evaluation-only, without PNGs)")
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(path, f"{what} image is corrupt or not a PNG")
+    return img
+
+
+@dataclass
+class Frame:
+    """One keyframe: intrinsics, GT objects (meta ``cls_indexes`` order) and paths of its optional images."""
+
+    key: str
+    index: int
+    K: np.ndarray
+    factor_depth: float
+    objects: list[GTObject]
+    meta_path: Path
+    color_path: Path
+    depth_path: Path
+    label_path: Path
+
+    @property
+    def video(self) -> int:
+        """Video (scene) number, e.g. 48 for key "0048/000001"."""
+        return int(self.key.split("/")[0])
+
+    def has_images(self) -> bool:
+        """True when colour, depth and label PNGs all exist."""
+        return self.color_path.is_file() and self.depth_path.is_file() and self.label_path.is_file()
+
+    def color(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB."""
+        img = _read_png(self.color_path, "colour")
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        if img.ndim != 3 or img.shape[2] not in (3, 4) or img.dtype != np.uint8:
+            raise InputError(self.color_path, f"expected an 8-bit RGB image, got shape {img.shape} {img.dtype}")
+        return np.ascontiguousarray(img[:, :, 2::-1])  # BGR(A) -> RGB
+
+    def depth_m(self) -> np.ndarray:
+        """(H, W) float32 depth in metres (0 = no reading)."""
+        img = _read_png(self.depth_path, "depth")
+        if img.ndim != 2:
+            raise InputError(self.depth_path, f"expected a single-channel depth image, got shape {img.shape}")
+        return img.astype(np.float32) / np.float32(self.factor_depth)
+
+    def label(self) -> np.ndarray:
+        """(H, W) uint8 class ids (0 = background)."""
+        img = _read_png(self.label_path, "label")
+        if img.ndim == 3:  # some tools save labels as 3 equal channels
+            img = img[:, :, 0]
+        if img.dtype != np.uint8:
+            raise InputError(self.label_path, f"expected an 8-bit label image, got {img.dtype}")
+        return img
+
+
+def _read_lines(path: Path, what: str) -> list[str]:
+    if not path.is_file():
+        raise InputError(path, f"{what} not found")
+    lines = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines()]
+    lines = [ln for ln in lines if ln]
+    if not lines:
+        raise InputError(path, f"{what} is empty")
+    return lines
+
+
+def _parse_key(key: str, path: Path, line_no: int) -> str:
+    key = key.strip().removeprefix("data/")
+    parts = key.split("/")
+    if len(parts) != 2 or not (parts[0].isdigit() and parts[1].isdigit()):
+        raise InputError(path, f"line {line_no}: keyframe {key!r} is not of the form SSSS/FFFFFF")
+    return key
+
+
+class YCBVideo:
+    """A YCB-Video root. ``keyframes`` is a list file (default ``image_sets/keyframe.txt``).
+
+    ``Frame.index`` is the frame's position in the dataset's own ``image_sets/keyframe.txt`` (the NNNN of result
+    files), also when a subset list is given; keys absent from that list get their position in the given list.
+    """
+
+    def __init__(self, root: str | Path, keyframes: str | Path | None = None):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError(self.root, "dataset root is not a directory")
+        marker = self.root / SYNTH_MARKER
+        self.synthetic = marker.is_file()
+        self.models_root = self.root / "models"
+        if self.synthetic:
+            try:
+                info = json.loads(marker.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as exc:
+                raise InputError(marker, f"not valid JSON ({exc})") from None
+            if not isinstance(info, dict):
+                raise InputError(marker, "expected a JSON object")
+            if info.get("models_root"):
+                self.models_root = (self.root / info["models_root"]).resolve()
+        self.class_names: list[str] = _read_lines(self.root / "image_sets" / "classes.txt", "class list")
+        default_list = self.root / "image_sets" / "keyframe.txt"
+        list_path = default_list if keyframes is None else Path(keyframes)
+        self.keyframes_path = list_path
+        self.keys: list[str] = [
+            _parse_key(k, list_path, i + 1) for i, k in enumerate(_read_lines(list_path, "keyframe list"))
+        ]
+        self._position = {k: i for i, k in enumerate(self.keys)}
+        if list_path != default_list and default_list.is_file():
+            canonical = [_parse_key(k, default_list, i + 1) for i, k in enumerate(_read_lines(default_list, "keyframe list"))]
+            canonical_pos = {k: i for i, k in enumerate(canonical)}
+            self._index = {k: canonical_pos.get(k, i) for i, k in enumerate(self.keys)}
+        else:
+            self._index = dict(self._position)
+        self._points: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __iter__(self):
+        for i in range(len(self.keys)):
+            yield self.frame(i)
+
+    def __repr__(self) -> str:
+        return f"YCBVideo({str(self.root)!r}, {len(self)} keyframes{', synthetic' if self.synthetic else ''})"
+
+    # ---- classes and models -------------------------------------------------------------------------------
+    def class_name(self, class_id: int) -> str:
+        """Name of a 1-based class id."""
+        if not 1 <= int(class_id) <= len(self.class_names):
+            raise InputError(self.root / "image_sets" / "classes.txt", f"unknown class id {class_id}")
+        return self.class_names[int(class_id) - 1]
+
+    def model_dir(self, class_id: int) -> Path:
+        return self.models_root / self.class_name(class_id)
+
+    def model_points(self, class_id: int) -> np.ndarray:
+        """(P, 3) float64 model points in metres from ``points.xyz`` (cached; the array is read-only)."""
+        class_id = int(class_id)
+        pts = self._points.get(class_id)
+        if pts is None:
+            path = self.model_dir(class_id) / "points.xyz"
+            if not path.is_file():
+                raise InputError(path, "model points not found")
+            try:
+                pts = np.loadtxt(path, dtype=np.float64, ndmin=2)
+            except ValueError as exc:
+                raise InputError(path, f"not an 'x y z' text file ({exc})") from None
+            if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0 or not np.isfinite(pts[:, :3]).all():
+                raise InputError(path, f"expected P x 3 finite points, got shape {pts.shape}")
+            pts = np.ascontiguousarray(pts[:, :3])
+            pts.setflags(write=False)
+            self._points[class_id] = pts
+        return pts
+
+    def mesh_path(self, class_id: int) -> Path:
+        """``models/<name>/textured.obj`` (existence is checked by the mesh loader)."""
+        return self.model_dir(class_id) / "textured.obj"
+
+    # ---- frames -------------------------------------------------------------------------------------------
+    def meta_path(self, key: str) -> Path:
+        return self.root / "data" / f"{key}-meta.mat"
+
+    def frame(self, i_or_key: int | str) -> Frame:
+        """The frame at list position ``i`` (int) or with key ``"SSSS/FFFFFF"`` (str); reads its meta.mat."""
+        if isinstance(i_or_key, (int, np.integer)):
+            i = int(i_or_key)
+            if not -len(self.keys) <= i < len(self.keys):
+                raise IndexError(f"keyframe position {i} out of range (0..{len(self.keys) - 1})")
+            key = self.keys[i]
+        else:
+            key = str(i_or_key).removeprefix("data/")
+            if key not in self._position:
+                raise InputError(self.keyframes_path, f"keyframe {key!r} is not in the keyframe list")
+        return self._read_frame(key)
+
+    def _read_frame(self, key: str) -> Frame:
+        path = self.meta_path(key)
+        meta = load_mat(path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})")
+        class_ids = mat_field(meta, path, "cls_indexes")
+        try:
+            class_ids = np.asarray(class_ids, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(path, "not numeric", field="cls_indexes") from None
+        if not np.isfinite(class_ids).all() or (class_ids != np.round(class_ids)).any():
+            raise InputError(path, "class ids must be integers", field="cls_indexes")
+        class_ids = class_ids.astype(np.int64)
+        bad = [int(c) for c in class_ids if not 1 <= c <= len(self.class_names)]
+        if bad:
+            raise InputError(path, f"unknown class id {bad[0]} (valid: 1..{len(self.class_names)})", field="cls_indexes")
+        poses = np.asarray(mat_field(meta, path, "poses"))
+        if poses.ndim == 2:
+            poses = poses[:, :, None]
+        if poses.ndim != 3 or poses.shape[:2] != (3, 4) or poses.shape[2] != len(class_ids):
+            raise InputError(
+                path, f"expected shape (3, 4, {len(class_ids)}) for {len(class_ids)} objects, got {poses.shape}", field="poses"
+            )
+        try:
+            poses = poses.astype(np.float64)
+        except (TypeError, ValueError):
+            raise InputError(path, "not numeric", field="poses") from None
+        poses = np.moveaxis(poses, 2, 0)  # (N, 3, 4)
+        objects = []
+        for n, (c, P) in enumerate(zip(class_ids, poses)):
+            if not np.isfinite(P).all():
+                raise InputError(path, f"object {n} (class {c}): NaN or inf in the pose", field="poses")
+            if not is_rotation(P[:, :3], tol=ROTATION_TOLERANCE):
+                raise InputError(
+                    path, f"object {n} (class {c}): rotation is not orthonormal with det +1 (tolerance {ROTATION_TOLERANCE})",
+                    field="poses",
+                )
+            T = make_T(orthonormalize(P[:, :3]), P[:, 3])
+            T.setflags(write=False)
+            objects.append(GTObject(int(c), T))
+        video = int(key.split("/")[0])
+        if "intrinsic_matrix" in meta:
+            K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
+            if K.shape != (3, 3) or not np.isfinite(K).all():
+                raise InputError(path, f"expected a finite 3x3 matrix, got shape {K.shape}", field="intrinsic_matrix")
+            default_factor = None
+        else:
+            from data_manifests import camera_for_video
+
+            K, default_factor = camera_for_video(video)
+        if "factor_depth" in meta:
+            factor = np.asarray(meta["factor_depth"], dtype=np.float64).reshape(-1)
+            if factor.size != 1 or not np.isfinite(factor[0]) or factor[0] <= 0:
+                raise InputError(path, "expected one positive number", field="factor_depth")
+            factor_depth = float(factor[0])
+        else:
+            if default_factor is None:
+                from data_manifests import camera_for_video
+
+                _, default_factor = camera_for_video(video)
+            factor_depth = default_factor
+        stem = self.root / "data" / key
+        return Frame(
+            key=key,
+            index=self._index[key] if key in self._index else -1,
+            K=K,
+            factor_depth=factor_depth,
+            objects=objects,
+            meta_path=path,
+            color_path=stem.with_name(stem.name + "-color.png"),
+            depth_path=stem.with_name(stem.name + "-depth.png"),
+            label_path=stem.with_name(stem.name + "-label.png"),
+        )
+
+    def validate(self, models: bool = True) -> None:
+        """Check that every listed keyframe has its meta.mat (and, if ``models``, every class its points.xyz).
+
+        Raises :class:`InputError` naming the first missing file and how many are missing.
+        """
+        missing = [k for k in self.keys if not self.meta_path(k).is_file()]
+        if missing:
+            raise InputError(
+                self.meta_path(missing[0]),
+                f"meta file missing ({len(missing)} of {len(self.keys)} keyframes listed in {self.keyframes_path} lack one)",
+            )
+        if models:
+            for c in range(1, len(self.class_names) + 1):
+                path = self.model_dir(c) / "points.xyz"
+                if not path.is_file():
+                    raise InputError(path, "model points not found")
+
