@@ -1,0 +1,1 @@
+"""The abstraction module: learned dense descriptors (paper Sec. III)."""

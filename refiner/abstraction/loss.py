@@ -1,0 +1,128 @@
+"""Training loss of the descriptor network (paper Sec. III-B).
+
+L = L+ + L- (pixel-wise contrastive, hard-negative normalised) + sum over both frames of the segmentation
+cross-entropy and the background term lambda * mean ||f||^2 over background pixels.
+Pixels are given as integer (x, y) coordinates (OpenCV convention), shape (M, 2).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+DEFAULT_MARGIN = 0.5
+DEFAULT_BACKGROUND_WEIGHT = 0.1
+DEFAULT_NON_MATCHES_PER_MATCH = 150
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    margin: float = DEFAULT_MARGIN
+    background_weight: float = DEFAULT_BACKGROUND_WEIGHT
+    non_matches_per_match: int = DEFAULT_NON_MATCHES_PER_MATCH
+    non_match_min_distance_px: float = 3.0   # a non-match closer than this to the true match is dropped
+
+
+def gather_descriptors(desc: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """desc (D, H, W), uv (M, 2) long (x, y) -> (M, D)."""
+    return desc[:, uv[:, 1], uv[:, 0]].T
+
+
+def match_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, uv_a: torch.Tensor, uv_b: torch.Tensor) -> torch.Tensor:
+    """L+ = mean over matches of ||f_A(u_A) - f_B(u_B)||^2 (0 when there are no matches)."""
+    if uv_a.shape[0] == 0:
+        return desc_a.sum() * 0.0
+    diff = gather_descriptors(desc_a, uv_a) - gather_descriptors(desc_b, uv_b)
+    return (diff * diff).sum(dim=1).mean()
+
+
+def non_match_loss(
+    desc_a: torch.Tensor, desc_b: torch.Tensor, uv_a: torch.Tensor, uv_b: torch.Tensor, margin: float = DEFAULT_MARGIN
+) -> tuple[torch.Tensor, int]:
+    """L- = sum max(0, M - ||f_A - f_B||)^2 / H-, H- = number of hard negatives (hinge > 0).
+
+    Returns (loss, H-); the loss is 0 when no negative violates the margin.
+    """
+    if uv_a.shape[0] == 0:
+        return desc_a.sum() * 0.0, 0
+    diff = gather_descriptors(desc_a, uv_a) - gather_descriptors(desc_b, uv_b)
+    # sqrt with a floor: the gradient of ||x|| at x = 0 is undefined.
+    dist = torch.sqrt((diff * diff).sum(dim=1).clamp_min(1e-12))
+    hinge = (margin - dist).clamp_min(0.0)
+    n_hard = int((hinge > 0).sum())
+    if n_hard == 0:
+        return desc_a.sum() * 0.0, 0
+    return (hinge * hinge).sum() / n_hard, n_hard
+
+
+def background_loss(desc: torch.Tensor, background: torch.Tensor, weight: float = DEFAULT_BACKGROUND_WEIGHT) -> torch.Tensor:
+    """lambda * mean over background pixels of ||f(u)||^2. desc (D, H, W), background (H, W) bool."""
+    if not bool(background.any()):
+        return desc.sum() * 0.0
+    sq = (desc * desc).sum(dim=0)
+    return weight * sq[background].mean()
+
+
+def sample_non_matches(
+    uv_a: torch.Tensor,
+    uv_b_true: torch.Tensor,
+    mask_b: torch.Tensor,
+    per_match: int,
+    generator: torch.Generator,
+    min_distance_px: float = 3.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each match, ``per_match`` random pixels of B's object mask (H, W) bool as non-matches.
+
+    Candidates within ``min_distance_px`` of the true correspondence are dropped.
+    Returns (uv_a (N, 2), uv_b (N, 2)) long.
+    """
+    ys, xs = torch.nonzero(mask_b, as_tuple=True)
+    m = uv_a.shape[0]
+    if m == 0 or ys.numel() == 0 or per_match <= 0:
+        empty = torch.zeros((0, 2), dtype=torch.long)
+        return empty, empty.clone()
+    pick = torch.randint(0, ys.numel(), (m * per_match,), generator=generator)
+    cand_b = torch.stack([xs[pick], ys[pick]], dim=1)
+    src = torch.arange(m).repeat_interleave(per_match)
+    d = (cand_b - uv_b_true[src]).float().norm(dim=1)
+    keep = d >= min_distance_px
+    return uv_a[src[keep]], cand_b[keep]
+
+
+def descriptor_training_loss(
+    out_a: tuple[torch.Tensor, torch.Tensor],
+    out_b: tuple[torch.Tensor, torch.Tensor],
+    label_a: torch.Tensor,
+    label_b: torch.Tensor,
+    uv_a: torch.Tensor,
+    uv_b: torch.Tensor,
+    generator: torch.Generator,
+    config: LossConfig = LossConfig(),
+) -> dict[str, torch.Tensor]:
+    """Full loss of one pair. out_* = (desc (1, D, H, W), seg (1, C, H, W)) network outputs;
+    label_* (H, W) long class ids (0 = background); uv_a, uv_b (M, 2) long matched pixels.
+
+    Returns a dict with 'total' (differentiable) and float-valued terms 'match', 'non_match', 'hard_negatives',
+    'background', 'segmentation'.
+    """
+    desc_a, seg_a = out_a[0][0].float(), out_a[1].float()
+    desc_b, seg_b = out_b[0][0].float(), out_b[1].float()
+    l_pos = match_loss(desc_a, desc_b, uv_a, uv_b)
+    nm_a, nm_b = sample_non_matches(
+        uv_a, uv_b, label_b > 0, config.non_matches_per_match, generator, config.non_match_min_distance_px
+    )
+    l_neg, n_hard = non_match_loss(desc_a, desc_b, nm_a, nm_b, config.margin)
+    l_bg = background_loss(desc_a, label_a == 0, config.background_weight) + background_loss(
+        desc_b, label_b == 0, config.background_weight
+    )
+    l_seg = F.cross_entropy(seg_a, label_a[None]) + F.cross_entropy(seg_b, label_b[None])
+    total = l_pos + l_neg + l_bg + l_seg
+    return {
+        "total": total,
+        "match": l_pos.detach(),
+        "non_match": l_neg.detach(),
+        "hard_negatives": torch.tensor(float(n_hard)),
+        "background": l_bg.detach(),
+        "segmentation": l_seg.detach(),
+    }
