@@ -1,0 +1,182 @@
+"""Training of the descriptor network: one pair per item, Adam, seeded, resumable checkpoints.
+
+A *pair source* is a callable ``(index) -> TrainingPair`` that is a pure function of the index (and its own
+seed), so resuming at step k replays exactly the pairs an uninterrupted run would have seen.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from refiner.abstraction.loss import LossConfig, descriptor_training_loss
+from refiner.abstraction.network import DescriptorNet, uint8_to_input
+from refiner.abstraction.quality import match_accuracy
+
+CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
+
+
+@dataclass
+class TrainingPair:
+    rgb_a: np.ndarray      # (H, W, 3) uint8
+    label_a: np.ndarray    # (H, W) int class ids, 0 = background
+    rgb_b: np.ndarray      # (H, W, 3) uint8
+    label_b: np.ndarray    # (H, W) int
+    uv_a: np.ndarray       # (M, 2) int64 (x, y) matched pixels in A
+    uv_b: np.ndarray       # (M, 2) int64 in B
+
+
+PairSource = Callable[[int], TrainingPair]
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 1e-4
+    pairs_per_step: int = 1
+    seed: int = 0
+    channels_last: bool = True
+    loss: LossConfig = field(default_factory=LossConfig)
+
+
+def _pair_tensors(pair: TrainingPair, device: torch.device):
+    x = uint8_to_input(np.stack([pair.rgb_a, pair.rgb_b])).to(device)
+    la = torch.as_tensor(pair.label_a.astype(np.int64), device=device)
+    lb = torch.as_tensor(pair.label_b.astype(np.int64), device=device)
+    return x, la, lb, torch.as_tensor(pair.uv_a, device=device), torch.as_tensor(pair.uv_b, device=device)
+
+
+class DescriptorTrainer:
+    """Holds the network and the optimiser; ``step()`` trains on the next ``pairs_per_step`` pairs."""
+
+    def __init__(self, net: DescriptorNet, source: PairSource, config: TrainConfig = TrainConfig(), device: str = "cpu"):
+        self.device = torch.device(device)
+        self.net = net.to(self.device)
+        if config.channels_last:
+            self.net = self.net.to(memory_format=torch.channels_last)
+        self.source = source
+        self.config = config
+        self.optimizer = torch.optim.Adam(
+            self.net.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
+        )
+        self.step_count = 0
+        self.history: list[dict] = []     # one dict of float loss terms per step
+        self.cpu_seconds = 0.0            # process CPU time spent in step(), summed over resumes
+
+    def _loss_of(self, pair: TrainingPair, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        x, la, lb, uv_a, uv_b = _pair_tensors(pair, self.device)
+        if self.config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        desc, seg = self.net(x)
+        return descriptor_training_loss(
+            (desc[:1], seg[:1]), (desc[1:], seg[1:]), la, lb, uv_a, uv_b, generator, self.config.loss
+        )
+
+    def step(self) -> dict[str, float]:
+        """One optimiser step; returns the mean loss terms of its pairs."""
+        t0 = time.process_time()
+        self.net.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        k = self.config.pairs_per_step
+        sums: dict[str, float] = {}
+        for j in range(k):
+            index = self.step_count * k + j
+            gen = torch.Generator().manual_seed(self.config.seed * 1_000_003 + index)
+            terms = self._loss_of(self.source(index), gen)
+            (terms["total"] / k).backward()
+            for name, v in terms.items():
+                sums[name] = sums.get(name, 0.0) + float(v.detach()) / k
+        self.optimizer.step()
+        self.step_count += 1
+        self.history.append(sums)
+        self.cpu_seconds += time.process_time() - t0
+        return sums
+
+    @torch.no_grad()
+    def evaluate(self, pairs: list[TrainingPair], threshold_px: float = 5.0) -> dict[str, float]:
+        """Descriptor quality on held-out pairs: pooled fraction of matches found within ``threshold_px``."""
+        self.net.eval()
+        hits, total = 0.0, 0
+        for pair in pairs:
+            x, _, _, uv_a, uv_b = _pair_tensors(pair, self.device)
+            desc, _ = self.net(x)
+            frac, m = match_accuracy(desc[0].cpu(), desc[1].cpu(), uv_a.cpu(), uv_b.cpu(), threshold_px)
+            if m:
+                hits += frac * m
+                total += m
+        return {"match_within_px": threshold_px, "fraction": hits / total if total else float("nan"),
+                "matches": total, "pairs": len(pairs)}
+
+    # ---- checkpoints -------------------------------------------------------------------------------
+    def state(self, extra: dict | None = None) -> dict:
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "net_config": dict(self.net.config),
+            "model": {k: v.detach().cpu().contiguous() for k, v in self.net.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.step_count,
+            "history": self.history,
+            "cpu_seconds": self.cpu_seconds,
+            "seed": self.config.seed,
+            "extra": extra or {},
+        }
+
+    def save(self, path: str | Path, extra: dict | None = None) -> Path:
+        """Atomic save (write a temporary file, then rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(self.state(extra), tmp)
+        os.replace(tmp, path)
+        return path
+
+    def load(self, path: str | Path) -> None:
+        """Resume from a checkpoint written by :meth:`save` (same network config)."""
+        state = torch.load(Path(path), map_location=self.device, weights_only=True)
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path}: not an arc6d descriptor checkpoint")
+        if dict(state["net_config"]) != dict(self.net.config):
+            raise ValueError(f"{path}: network config {state['net_config']} differs from {self.net.config}")
+        self.net.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step_count = int(state["step"])
+        self.history = list(state["history"])
+        self.cpu_seconds = float(state["cpu_seconds"])
+
+
+def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = torch.float32) -> Path:
+    """Write an inference-only checkpoint (network config + weights, no optimiser) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in trainer_state["model"].items()}
+    out = {"format": CHECKPOINT_FORMAT, "net_config": trainer_state["net_config"], "model": model,
+           "step": trainer_state["step"], "extra": trainer_state.get("extra", {})}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(out, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_network(path: str | Path, device: str = "cpu") -> DescriptorNet:
+    """Build a :class:`DescriptorNet` from a checkpoint (training or exported) in eval mode, float32."""
+    state = torch.load(Path(path), map_location=device, weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
+    net = DescriptorNet(**state["net_config"])
+    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    return net.to(device).eval()
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
