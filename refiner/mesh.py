@@ -1,0 +1,150 @@
+"""Mesh container shared by the renderers: vertices (metres, object frame), faces, UV texture, per-vertex features.
+
+``Mesh`` has identity semantics (``eq=False``): the renderers cache GPU buffers per Mesh object, so derive a new
+mesh with :meth:`Mesh.with_features` / :meth:`Mesh.with_texture` instead of mutating arrays in place.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Mesh:
+    """A triangle mesh in the object (model) frame.
+
+    vertices: (V, 3) float32 metres; faces: (F, 3) int32 vertex indices; uv: (V, 2) float32 in [0, 1], OBJ
+    convention (v up) or None; texture: (Ht, Wt, 3) uint8 RGB or None; features: (V, D) float32 per-vertex
+    descriptors or None.
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    features: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ValueError(f"mesh {self.name!r}: vertices must be (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
+            raise ValueError(f"mesh {self.name!r}: faces must be (F, 3), got {self.faces.shape}")
+        if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
+            raise ValueError(f"mesh {self.name!r}: face index out of range [0, {len(self.vertices)})")
+        if self.uv is not None:
+            self.uv = np.ascontiguousarray(self.uv, dtype=np.float32)
+            if self.uv.shape != (len(self.vertices), 2):
+                raise ValueError(f"mesh {self.name!r}: uv must be (V, 2) = ({len(self.vertices)}, 2), got {self.uv.shape}")
+        if self.texture is not None:
+            self.texture = _as_texture(self.texture, self.name)
+        if self.features is not None:
+            self.features = np.ascontiguousarray(self.features, dtype=np.float32)
+            if self.features.ndim != 2 or self.features.shape[0] != len(self.vertices):
+                raise ValueError(
+                    f"mesh {self.name!r}: features must be (V, D) with V = {len(self.vertices)}, got {self.features.shape}"
+                )
+
+    @property
+    def feature_dim(self) -> int:
+        """D, the number of feature channels (0 without features)."""
+        return 0 if self.features is None else int(self.features.shape[1])
+
+    def with_features(self, features: np.ndarray) -> "Mesh":
+        """A new Mesh sharing geometry, with per-vertex ``features`` (V, D) float32."""
+        return replace(self, features=features)
+
+    def with_texture(self, texture) -> "Mesh":
+        """A new Mesh sharing geometry, with ``texture`` ((Ht, Wt, 3) uint8 RGB array or image path).
+
+        The mesh must have UV coordinates.
+        """
+        if self.uv is None:
+            raise ValueError(f"mesh {self.name!r} has no UV coordinates; cannot apply a texture")
+        return replace(self, texture=_as_texture(texture, self.name))
+
+
+def _as_texture(texture, name: str) -> np.ndarray:
+    if isinstance(texture, (str, Path)):
+        texture = _read_image(Path(texture))
+    tex = np.asarray(texture)
+    if tex.ndim == 3 and tex.shape[2] == 4:
+        tex = tex[..., :3]
+    if tex.ndim != 3 or tex.shape[2] != 3 or tex.dtype != np.uint8:
+        raise ValueError(f"mesh {name!r}: texture must be (H, W, 3) uint8 RGB, got {tex.shape} {tex.dtype}")
+    return np.ascontiguousarray(tex)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img.convert("RGB"))
+    except (OSError, ValueError) as err:
+        raise MeshFileError(path, f"cannot read texture image: {err}", "texture") from err
+
+
+class MeshFileError(ValueError):
+    """A mesh or texture file is missing or unreadable; ``str()`` reads ``path: field 'f': message``.
+
+    (``refiner`` never imports ``bench``, so this mirrors ``bench.errors.InputError``'s fields: path, field, message.)
+    """
+
+    def __init__(self, path, message: str, field: str | None = None):
+        self.path, self.field, self.message = str(path), field, message
+        super().__init__(": ".join([self.path] + ([f"field '{field}'"] if field else []) + [message]))
+
+
+_CACHE: dict[tuple[Path, int | None], Mesh] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def load_mesh(path, texture=None) -> Mesh:
+    """Load a triangle mesh (OBJ, PLY, ...) with trimesh, keeping vertex order and per-vertex UV.
+
+    ``texture``: None (use the OBJ's material image if present), an (H, W, 3) uint8 array or an image path.
+    Vertices are in the file's units, which for YCB-Video models are metres. Loaded meshes are cached by
+    path (and the texture object) so the renderers' GPU caches hit on repeated loads.
+    """
+    path = Path(path)
+    key = (path.resolve(), None if texture is None else id(texture))
+    with _CACHE_LOCK:
+        cached = _CACHE.get(key)
+    if cached is not None:
+        return cached
+    mesh = _load_uncached(path, texture)
+    with _CACHE_LOCK:
+        _CACHE[key] = mesh
+    return mesh
+
+
+def _load_uncached(path: Path, texture) -> Mesh:
+    import trimesh
+
+    if not path.is_file():
+        raise MeshFileError(path, "mesh file not found")
+    try:
+        tm = trimesh.load(path, force="mesh", process=False)
+    except Exception as err:  # trimesh raises many types for corrupt files
+        raise MeshFileError(path, f"cannot load mesh: {type(err).__name__}: {err}") from err
+    if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
+        raise MeshFileError(path, "file holds no triangle mesh", "faces")
+    uv = getattr(tm.visual, "uv", None)
+    if uv is not None and len(uv) != len(tm.vertices):
+        uv = None
+    tex = None
+    if texture is not None:
+        tex = _as_texture(texture, path.stem)
+    elif uv is not None:
+        material = getattr(tm.visual, "material", None)
+        image = getattr(material, "image", None) or getattr(material, "baseColorTexture", None)
+        if image is not None:
+            tex = np.asarray(image.convert("RGB"))
+    name = path.parent.name if path.stem == "textured" else path.stem
+    return Mesh(name=name, vertices=tm.vertices, faces=tm.faces, uv=uv, texture=tex)
