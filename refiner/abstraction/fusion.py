@@ -1,0 +1,138 @@
+"""Fusion of learned descriptors onto a mesh (paper Sec. III-C).
+
+Point-feature pairs collected from many rendered views (object frame) are voxel-grid downsampled (positions and
+descriptors averaged per voxel) with a voxel size chosen so that about ``num_voxels`` voxels are occupied, and
+each mesh vertex gets the inverse-distance-weighted descriptor of its ``k`` nearest voxels.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+DEFAULT_NUM_VOXELS = 5000
+DEFAULT_NEIGHBOURS = 4
+
+
+def _cell_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One int64 key per point naming its voxel."""
+    cells = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    return (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+
+
+def voxel_downsample(points: np.ndarray, features: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Average points (P, 3) metres and features (P, D) within each cubic voxel of edge ``voxel_size`` metres.
+
+    Returns (centroids (Q, 3), mean features (Q, D)) for the Q occupied voxels.
+    """
+    if voxel_size <= 0:
+        raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+    _, inverse, counts = np.unique(_cell_keys(points, voxel_size), return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    q = counts.size
+    sum_p = np.zeros((q, 3))
+    sum_f = np.zeros((q, features.shape[1]))
+    np.add.at(sum_p, inverse, points)
+    np.add.at(sum_f, inverse, features)
+    return sum_p / counts[:, None], sum_f / counts[:, None]
+
+
+def occupied_voxels(points: np.ndarray, voxel_size: float) -> int:
+    """Number of occupied voxels of edge ``voxel_size`` for points (P, 3)."""
+    return int(np.unique(_cell_keys(points, voxel_size)).size)
+
+
+def voxel_size_for_count(points: np.ndarray, num_voxels: int = DEFAULT_NUM_VOXELS, iterations: int = 12) -> float:
+    """Voxel edge (metres) giving about ``num_voxels`` occupied voxels for the surface points (P, 3).
+
+    Starts from the bounding box (its surface area split into ``num_voxels`` squares) and refines by bisection
+    in log space on the actual occupied count, so every object gets a near-constant voxel count.
+    """
+    extent = np.ptp(points, axis=0).astype(np.float64)
+    area = 2.0 * (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2])
+    guess = max(np.sqrt(area / num_voxels), 1e-6)
+    lo, hi = guess / 8.0, guess * 8.0
+    for _ in range(iterations):
+        mid = np.sqrt(lo * hi)
+        if occupied_voxels(points, mid) > num_voxels:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.sqrt(lo * hi))
+
+
+def interpolate_to_vertices(
+    voxel_points: np.ndarray, voxel_features: np.ndarray, vertices: np.ndarray, k: int = DEFAULT_NEIGHBOURS
+) -> np.ndarray:
+    """Inverse-distance-weighted features (V, D) of the ``k`` nearest voxels of each vertex (V, 3)."""
+    k = min(k, len(voxel_points))
+    dist, idx = cKDTree(voxel_points).query(vertices, k=k)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    weights = 1.0 / np.maximum(dist, 1e-9)
+    weights /= weights.sum(axis=1, keepdims=True)
+    return np.einsum("vk,vkd->vd", weights, voxel_features[idx]).astype(np.float32)
+
+
+def fuse_point_features(
+    points: np.ndarray,
+    features: np.ndarray,
+    vertices: np.ndarray,
+    num_voxels: int = DEFAULT_NUM_VOXELS,
+    k: int = DEFAULT_NEIGHBOURS,
+) -> tuple[np.ndarray, dict]:
+    """Per-vertex descriptors (V, D) float32 from point-feature pairs (P, 3) / (P, D) in the object frame.
+
+    Returns (features, info) with info = {'voxel_size_m', 'voxels', 'points'}.
+    """
+    points = np.asarray(points, np.float64)
+    features = np.asarray(features, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) != len(features) or len(points) == 0:
+        raise ValueError(f"need (P, 3) points and (P, D) features with P > 0, got {points.shape}, {features.shape}")
+    size = voxel_size_for_count(points, num_voxels)
+    vox_p, vox_f = voxel_downsample(points, features, size)
+    per_vertex = interpolate_to_vertices(vox_p, vox_f, np.asarray(vertices, np.float64), k)
+    return per_vertex, {"voxel_size_m": size, "voxels": int(len(vox_p)), "points": int(len(points))}
+
+
+def views_to_point_features(
+    depth: np.ndarray, inst: np.ndarray, desc: np.ndarray, K: np.ndarray, T_cam_obj: np.ndarray, instance: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Object-frame points and descriptors of one rendered view.
+
+    depth (H, W) metres (0 = none), inst (H, W) int, desc (D, H, W) network output, K (3, 3), T_cam_obj (4, 4)
+    of the object drawn as ``instance``. Returns ((P, 3), (P, D)).
+    """
+    ys, xs = np.nonzero((inst == instance) & (depth > 0))
+    z = depth[ys, xs].astype(np.float64)
+    p_cam = np.stack([(xs - K[0, 2]) / K[0, 0] * z, (ys - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
+    p_obj = (p_cam - t) @ R            # R^T (p - t) for row vectors
+    return p_obj, desc[:, ys, xs].T.astype(np.float64)
+
+
+def sample_view_poses(
+    rng: np.random.Generator, num_views: int, radius_m: float, distance_range: tuple[float, float] = (1.8, 3.5)
+) -> np.ndarray:
+    """(N, 4, 4) object-to-camera poses looking at the object origin from uniformly random directions.
+
+    Distances are uniform in ``distance_range`` times the object's bounding radius ``radius_m``.
+    """
+    poses = np.zeros((num_views, 4, 4))
+    for i in range(num_views):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        eye = d * radius_m * rng.uniform(*distance_range)
+        z = -eye / np.linalg.norm(eye)                       # camera looks at the origin
+        helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R_obj_cam = np.stack([x, y, z], axis=1)              # camera axes in the object frame
+        roll = rng.uniform(-np.pi, np.pi)                    # random in-plane rotation
+        c, s = np.cos(roll), np.sin(roll)
+        R_obj_cam = R_obj_cam @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        poses[i, :3, :3] = R_obj_cam.T
+        poses[i, :3, 3] = -R_obj_cam.T @ eye
+        poses[i, 3, 3] = 1.0
+    return poses

@@ -1,0 +1,74 @@
+"""Descriptor fusion: voxel downsampling, voxel-count heuristic, IDW interpolation, view back-projection."""
+from __future__ import annotations
+
+import numpy as np
+
+from refiner.abstraction.fusion import (
+    fuse_point_features,
+    interpolate_to_vertices,
+    occupied_voxels,
+    sample_view_poses,
+    views_to_point_features,
+    voxel_downsample,
+    voxel_size_for_count,
+)
+
+
+def _sphere_points(n, r, rng):
+    p = rng.normal(size=(n, 3))
+    return r * p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def field(p):
+    """A smooth known feature field on space (metres -> 3 values)."""
+    return np.stack([np.sin(8 * p[:, 0]), np.cos(6 * p[:, 1]), 4 * p[:, 2]], axis=1)
+
+
+def test_voxel_downsample_averages_within_cells():
+    pts = np.array([[0.0, 0, 0], [0.04, 0.04, 0.0], [0.15, 0, 0]])
+    feats = np.array([[1.0], [3.0], [10.0]])
+    cen, f = voxel_downsample(pts, feats, 0.1)
+    order = np.argsort(cen[:, 0])
+    assert np.allclose(cen[order], [[0.02, 0.02, 0], [0.15, 0, 0]])
+    assert np.allclose(f[order, 0], [2.0, 10.0])
+
+
+def test_voxel_count_is_near_target_for_different_sizes():
+    rng = np.random.default_rng(0)
+    for r in (0.03, 0.12):
+        pts = _sphere_points(60000, r, rng)
+        size = voxel_size_for_count(pts, 2000)
+        assert 1800 <= occupied_voxels(pts, size) <= 2200
+
+
+def test_idw_reproduces_exact_voxel_feature_and_averages_between():
+    vox = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    f = np.array([[0.0], [1.0]])
+    out = interpolate_to_vertices(vox, f, np.array([[0.0, 0, 0], [0.5, 0, 0], [0.25, 0, 0]]), k=2)
+    assert np.allclose(out[:, 0], [0.0, 0.5, 0.25], atol=1e-6)
+
+
+def test_fusion_reproduces_known_feature_field_on_a_mesh():
+    rng = np.random.default_rng(1)
+    samples = _sphere_points(80000, 0.05, rng)
+    vertices = _sphere_points(1500, 0.05, rng)
+    fused, info = fuse_point_features(samples, field(samples), vertices, num_voxels=3000)
+    assert abs(info["voxels"] - 3000) < 300
+    err = np.abs(fused - field(vertices))
+    assert err.max() < 0.05 and err.mean() < 0.01
+
+
+def test_views_backproject_to_object_frame():
+    K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
+    T = sample_view_poses(np.random.default_rng(2), 1, radius_m=0.1)[0]
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+    assert np.linalg.norm(T[:3, 3]) > 0.17  # at least 1.8 radii away
+    assert abs(T[0, 3]) < 1e-9 and abs(T[1, 3]) < 1e-9  # origin on the optical axis
+    # a fronto-parallel plane at depth z: pixels back-project onto points whose camera z is z
+    depth = np.full((24, 32), 0.5, np.float32)
+    inst = np.ones((24, 32), np.int32)
+    desc = np.arange(3 * 24 * 32, dtype=np.float32).reshape(3, 24, 32)
+    p_obj, f = views_to_point_features(depth, inst, desc, K, T)
+    p_cam = p_obj @ T[:3, :3].T + T[:3, 3]
+    assert np.allclose(p_cam[:, 2], 0.5)
+    assert p_obj.shape == (768, 3) and np.array_equal(f[:, 0], desc[0].ravel())
