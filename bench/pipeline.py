@@ -1,0 +1,186 @@
+"""The refinement pipeline of a run, built from a :class:`bench.runner.RunConfig`.
+
+dataset (``bench.datasets.YCBVideo``) + initialization (``bench.inits.load_init``) + meshes + abstraction
++ LightDR settings -> ``refine_frame(frame, estimates) -> list[ObjectResult]`` (one per GT object).
+
+Abstractions (``config.abstraction``):
+- ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated (fused) meshes
+  -> LightDR -> A_R every iteration.
+- ``oracle``: A_O rendered from the feature-annotated meshes at the GT poses (a diagnostic, never the method).
+- ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0).
+Heavy parts (meshes, GL context, network) are built on first use, so building a pipeline is cheap.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError
+
+REPO = Path(__file__).resolve().parents[1]
+REFERENCE_CHECKPOINT_DIR = REPO / "results" / "descriptors"
+DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
+
+
+@dataclass
+class ObjectResult:
+    """Refinement outcome of one GT object of a frame.
+
+    ``T_init`` / ``T_refined``: (4, 4) float64 object-to-camera, metres (None for a miss);
+    ``status``: ``ok`` | ``miss`` (no initial estimate) | ``error`` (with ``error`` text).
+    """
+
+    class_id: int
+    T_init: np.ndarray | None
+    T_refined: np.ndarray | None
+    iterations: int
+    status: str
+    error: str = ""
+
+
+def default_checkpoint() -> Path | None:
+    """The reference learned-abstraction checkpoint under ``results/descriptors/`` (None if not shipped)."""
+    if not REFERENCE_CHECKPOINT_DIR.is_dir():
+        return None
+    found = sorted(REFERENCE_CHECKPOINT_DIR.glob("*.pt"))
+    return found[0] if found else None
+
+
+class Pipeline:
+    """Refines the estimates of one frame at a time (all objects of a frame jointly)."""
+
+    def __init__(self, config):
+        from bench.datasets import YCBVideo
+        from bench.inits import load_init
+
+        self.config = config
+        self.abstraction = config.abstraction
+        self.dataset = YCBVideo(config.data_root, config.keyframes)
+        self.init = load_init(config.init, self.dataset)
+        self.checkpoint = None
+        if self.abstraction == "learned":
+            ckpt = config.extra_value("checkpoint") or default_checkpoint()
+            if ckpt is None or not Path(ckpt).is_file():
+                raise InputError(ckpt or REFERENCE_CHECKPOINT_DIR, "learned-abstraction checkpoint not found "
+                                 "(train one with `bench train-descriptors`, or pass --abstraction oracle)",
+                                 "--checkpoint")
+            self.checkpoint = Path(ckpt)
+        self._meshes: dict[int, object] = {}
+        self._renderers: dict[tuple[int, int], object] = {}
+        self._network = None
+
+    # ---- provenance -------------------------------------------------------------------------------------
+    def describe(self) -> dict:
+        """Abstraction, checkpoint hash, LightDR settings (written into run headers)."""
+        from bench.runner.config import file_sha256
+
+        d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
+             "refines": self.abstraction != "none"}
+        if self.checkpoint is not None:
+            d["checkpoint"] = str(self.checkpoint)
+            d["checkpoint_sha256"] = file_sha256(self.checkpoint)
+        return d
+
+    # ---- resources (lazy) -------------------------------------------------------------------------------
+    def mesh(self, class_id: int):
+        """The (feature-annotated where the abstraction needs features) mesh of a class, cached."""
+        if class_id not in self._meshes:
+            from refiner.mesh import load_mesh
+
+            mesh = load_mesh(self.dataset.mesh_path(class_id))
+            if self.abstraction != "none":
+                mesh = self._with_features(class_id, mesh)
+            self._meshes[class_id] = mesh
+        return self._meshes[class_id]
+
+    def _with_features(self, class_id: int, mesh):
+        if self.abstraction == "learned":
+            from refiner.abstraction import load_fused_features
+
+            return mesh.with_features(load_fused_features(self._fused_dir())[self.dataset.class_names[class_id - 1]])
+        from refiner.oracle import oracle_features
+
+        return mesh.with_features(oracle_features(mesh))
+
+    def _fused_dir(self) -> Path:
+        return self.checkpoint.parent / "fused"
+
+    def renderer(self, width: int, height: int):
+        key = (int(width), int(height))
+        if key not in self._renderers:
+            from refiner.gbuffer import GBufferRenderer
+
+            self._renderers[key] = GBufferRenderer(*key)
+        return self._renderers[key]
+
+    @staticmethod
+    def image_size(frame) -> tuple[int, int]:
+        if frame.has_images():
+            h, w = frame.color().shape[:2]
+            return w, h
+        return DEFAULT_IMAGE_SIZE
+
+    # ---- the work ---------------------------------------------------------------------------------------
+    def silhouette(self, frame, class_id: int, T_cam_obj: np.ndarray) -> np.ndarray:
+        """(H, W) bool mask of the object rendered alone at ``T_cam_obj`` with the frame's camera."""
+        w, h = self.image_size(frame)
+        gbuf = self.renderer(w, h).render([self.mesh(class_id)], np.asarray(T_cam_obj)[None], frame.K)
+        return gbuf.inst > 0
+
+    def refine_frame(self, frame, estimates: dict) -> list[ObjectResult]:
+        """Refine the estimated objects of ``frame`` jointly; misses stay misses."""
+        cids = [o.class_id for o in frame.objects]
+        present = [c for c in cids if estimates.get(c) is not None]
+        refined: dict[int, np.ndarray] = {}
+        iterations = 0
+        if present and self.abstraction != "none":
+            refined, iterations = self._refine(frame, present, estimates)
+        elif present:
+            refined = {c: np.array(estimates[c], dtype=np.float64) for c in present}
+        out = []
+        for c in cids:
+            T0 = estimates.get(c)
+            if T0 is None:
+                out.append(ObjectResult(c, None, None, 0, "miss"))
+            else:
+                out.append(ObjectResult(c, np.asarray(T0, dtype=np.float64), refined[c], iterations, "ok"))
+        return out
+
+    def _observed(self, frame, w: int, h: int):
+        import torch
+
+        if self.abstraction == "oracle":
+            from refiner.oracle import OracleAbstraction
+
+            gt = {o.class_id: o.T_cam_obj for o in frame.objects}
+            meshes = [self.mesh(c) for c in gt]
+            return OracleAbstraction(self.renderer(w, h), meshes)(np.stack(list(gt.values())), frame.K)
+        if self._network is None:
+            from refiner.abstraction import LearnedAbstraction
+
+            self._network = LearnedAbstraction(self.checkpoint, device=self.config.device)
+        if not frame.has_images():
+            raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
+        with torch.no_grad():
+            return self._network(frame.color())
+
+    def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
+        from refiner.refine import RefineConfig, refine_scene
+
+        w, h = self.image_size(frame)
+        A_obs = self._observed(frame, w, h)
+        T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
+        cfg = RefineConfig(iterations=self.config.iterations)
+        result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg)
+        poses = np.asarray(result.poses, dtype=np.float64)
+        return {c: poses[i] for i, c in enumerate(present)}, self.config.iterations
+
+
+def build_pipeline(config) -> Pipeline:
+    """The product's pipeline factory (``RunConfig.pipeline = "bench.pipeline:build_pipeline"``)."""
+    return Pipeline(config)
+
+

@@ -1,0 +1,110 @@
+"""The bench runner: sharded, resumable refinement runs (``bench run``) and their merge (``bench merge``).
+
+Python API: :func:`run` (``RunConfig`` -> shards -> merged tables), :func:`merge`, :class:`RunConfig`.
+Modules: ``config`` (what decides the numbers; hashed), ``shards`` (atomic shard files with headers),
+``worker`` (one shard: refine, score, write), ``executors`` (in-process, local processes, Ray),
+``merge`` (instances.parquet, tables, summary), ``run`` (the orchestration).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, RunConfig
+from bench.runner.merge import MergedRun, merge
+from bench.runner.run import RunFailed, RunResult, run
+from bench.runner.shards import parse_slice
+
+__all__ = ["RunConfig", "RunResult", "RunFailed", "MergedRun", "run", "merge", "add_run_arguments", "run_main",
+           "add_merge_arguments", "merge_main", "config_from_args"]
+
+INIT_HELP = ("initialization source: posecnn, posecnn-icp, heatmaps:DIR, perturbed[:rot_deg,trans_m[,seed]], "
+             "bop:FILE.csv, simple:DIR, gt")
+
+
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments shared by ``bench run`` and ``bench basin`` (dataset, method, execution)."""
+    p.add_argument("--data-root", default=None, help="YCB-Video-layout root (default: the embedded synthetic "
+                                                     "benchmark, generated on first use)")
+    p.add_argument("--keyframes", default=None, help="keyframe list file (default: image_sets/keyframe.txt)")
+    p.add_argument("--limit", type=int, default=None, metavar="K", help="use only the first K keyframes")
+    p.add_argument("--abstraction", choices=ABSTRACTIONS, default=None,
+                   help="learned (the method; default once its checkpoint exists), oracle (GT-rendered "
+                        "features, a diagnostic), none (no refinement: refined = init)")
+    p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
+                                                      "checkpoint under results/descriptors/)")
+    p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address for --executor ray (e.g. auto)")
+    p.add_argument("--shard-size", type=int, default=8, metavar="S", help="frames per shard file (default 8)")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="skip shards already finished for the same config (default); --no-resume recomputes")
+    p.add_argument("--on-error", choices=("skip", "fail"), default="skip",
+                   help="a failing frame is recorded and the run goes on (skip) or stops with status 1 (fail)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--pipeline", default=DEFAULT_PIPELINE, help=argparse.SUPPRESS)  # module:factory (tests, plugins)
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--init", required=True, help=INIT_HELP)
+    p.add_argument("--out", default=None, help="run directory (default runs/<init>-<timestamp>)")
+    p.add_argument("--shard", default=None, metavar="i/N", help="run only shards j with j %% N == i (0-based; "
+                                                                "Slurm arrays), then `bench merge RUN_DIR`")
+    add_common_arguments(p)
+
+
+def config_from_args(args, init: str | None = None) -> RunConfig:
+    """The :class:`RunConfig` of parsed ``bench run`` / ``bench basin`` arguments (data root resolved)."""
+    from bench.datasets import resolve_data_root
+
+    root = resolve_data_root(args.data_root)
+    abstraction = args.abstraction or default_abstraction()
+    extra = {}
+    if args.checkpoint is not None:
+        extra["checkpoint"] = os.path.abspath(args.checkpoint)
+    return RunConfig(
+        init=init or args.init, data_root=str(root.resolve()),
+        keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,
+        abstraction=abstraction, iterations=args.iterations, device=args.device, shard_size=args.shard_size,
+        seed=args.seed, pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
+    )
+
+
+def default_abstraction() -> str:
+    """``learned`` when the reference checkpoint is present, else ``oracle`` (said loudly in every output)."""
+    from bench.pipeline import default_checkpoint
+
+    if default_checkpoint() is not None:
+        return "learned"
+    print("bench: no learned-abstraction checkpoint found; using --abstraction oracle (a diagnostic)",
+          file=sys.stderr)
+    return "oracle"
+
+
+def execution_from_args(args) -> dict:
+    return {"workers": args.workers, "executor": args.executor, "address": args.address, "resume": args.resume,
+            "on_error": args.on_error, "progress": not args.no_progress}
+
+
+def run_main(args) -> int:
+    config = config_from_args(args)
+    part = parse_slice(args.shard) if args.shard else None
+    try:
+        run(config, args.out, part=part, **execution_from_args(args))
+    except RunFailed as exc:
+        print(f"bench run: failed: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def add_merge_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", help="run directory written by `bench run` (all slices finished)")
+
+
+def merge_main(args) -> int:
+    merge(args.run_dir)
+    return 0

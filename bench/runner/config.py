@@ -1,0 +1,134 @@
+"""The configuration of a run: what decides its numbers (hashed) versus how it is executed (not hashed).
+
+A run directory belongs to exactly one :class:`RunConfig`; its hash is written into ``config.json`` and
+into every shard header, so shards of different configurations are never mixed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.errors import InputError
+
+ABSTRACTIONS = ("learned", "oracle", "none")
+DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
+CONFIG_FILE = "config.json"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides the numbers of a run (all fields enter :func:`config_hash`).
+
+    ``data_root`` is the resolved dataset root (absolute path string); ``keyframes`` an optional keyframe
+    list file; ``limit`` caps the number of frames (first K keyframes). ``pipeline`` names the factory
+    ``module:function`` that builds the pipeline from this config (the product's is
+    ``bench.pipeline:build_pipeline``). ``extra`` holds pipeline-specific settings as sorted key/value pairs.
+    """
+
+    init: str
+    data_root: str
+    keyframes: str | None = None
+    limit: int | None = None
+    abstraction: str = "learned"
+    iterations: int = 50
+    device: str = "cpu"
+    shard_size: int = 8
+    seed: int = 0
+    pipeline: str = DEFAULT_PIPELINE
+    extra: tuple[tuple[str, object], ...] = ()
+
+    def __post_init__(self):
+        if self.abstraction not in ABSTRACTIONS:
+            raise InputError(None, f"unknown abstraction {self.abstraction!r}; choose one of {ABSTRACTIONS}",
+                             "--abstraction")
+        if self.iterations < 0:
+            raise InputError(None, "must be >= 0", "--iterations")
+        if self.shard_size < 1:
+            raise InputError(None, "must be >= 1", "--shard-size")
+        if self.limit is not None and self.limit < 1:
+            raise InputError(None, "must be >= 1", "--limit")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise InputError(None, f"unknown device {self.device!r}", "--device")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["extra"] = {k: v for k, v in self.extra}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        d = dict(d)
+        d["extra"] = tuple(sorted((d.get("extra") or {}).items()))
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise InputError(None, f"unknown config fields {sorted(unknown)}", "config")
+        return cls(**d)
+
+    def extra_value(self, name: str, default=None):
+        return dict(self.extra).get(name, default)
+
+
+def config_hash(config: RunConfig) -> str:
+    """Short SHA-256 of the canonical JSON of the config (16 hex digits)."""
+    blob = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def config_difference(old: dict, new: dict) -> list[str]:
+    """Human-readable list of fields that differ between two config dicts."""
+    keys = sorted(set(old) | set(new))
+    return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in keys if old.get(k) != new.get(k)]
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def text_sha256(lines: list[str]) -> str:
+    """Hex SHA-256 of newline-joined text (e.g. the keyframe list actually used)."""
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()
+
+
+def versions() -> dict:
+    """Versions of the code and libraries that produced a run (git commit when available)."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in ("arc6d", "numpy", "torch", "pandas", "pyarrow", "scipy"):
+        try:
+            from importlib.metadata import version
+
+            out[name] = version(name)
+        except Exception:  # not installed as a distribution
+            out[name] = None
+    out["git_commit"] = git_commit()
+    return out
+
+
+def git_commit() -> str | None:
+    """The checkout's HEAD commit (with ``+dirty`` when tracked files changed), or None outside git."""
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(repo), "diff", "--quiet", "HEAD", "--", "bench", "refiner",
+                                "metrics"], timeout=10).returncode != 0
+        return head.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def python_command() -> str:
+    return " ".join([Path(sys.executable).name, *sys.argv])

@@ -1,0 +1,160 @@
+"""Merge the shards of a run directory: ``instances.parquet``, ``init/table.csv``, ``refined/table.csv`` and a
+printed summary (init vs refined ADD / ADD-S, ``ALL`` pooled and ``MEAN`` class mean).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.errors import InputError
+from bench.runner.config import CONFIG_FILE
+from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
+from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
+
+INSTANCES_FILE = "instances.parquet"
+
+
+@dataclass
+class MergedRun:
+    """The merged outputs of a run (also written to disk)."""
+
+    run_dir: Path
+    instances: pd.DataFrame       # one row per GT object (columns: worker.COLUMNS)
+    init_table: pd.DataFrame      # metrics.auc_table of the initial poses (percent)
+    refined_table: pd.DataFrame   # metrics.auc_table of the refined poses (percent)
+    info: dict                    # config.json contents
+
+
+def read_run_info(run_dir: str | Path) -> dict:
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise InputError(path, "not a run directory (no config.json)")
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise InputError(path, f"not valid JSON ({exc})") from None
+
+
+def method_caption(info: dict) -> str:
+    """One line saying how the numbers were made: init, abstraction (oracle/none flagged), data, iterations."""
+    c = info["config"]
+    abstraction = {
+        "learned": "learned abstraction",
+        "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
+        "none": "NO refinement (--abstraction none: refined = init)",
+    }[c["abstraction"]]
+    data = "SYNTHETIC data" if info.get("synthetic") else "real data"
+    return (f"init {c['init']}; {abstraction}; {c['iterations']} iterations; {data} ({c['data_root']}); "
+            f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
+
+
+def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial: bool = False) -> pd.DataFrame:
+    """Concatenate the shard files of ``run_dir`` in frame order (all planned shards unless ``allow_partial``)."""
+    run_dir = Path(run_dir)
+    info = info or read_run_info(run_dir)
+    shards = plan_shards(info["plan"]["n_frames"], info["config"]["shard_size"])
+    frames, missing = [], []
+    for shard in shards:
+        path = shard_path(run_dir, shard.index)
+        if not path.is_file():
+            missing.append(shard.index)
+            continue
+        header = read_header(path)
+        if header.get("config_hash") != info["config_hash"]:
+            raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
+                                   f"{info['config_hash']})", "config_hash")
+        frames.append(read_rows(path))
+    if missing and not allow_partial:
+        shown = ", ".join(f"{i:04d}" for i in missing[:10]) + (" ..." if len(missing) > 10 else "")
+        raise InputError(run_dir / "shards", f"{len(missing)} of {len(shards)} shards not finished yet ({shown}); "
+                                             "run the missing slices (or resume) before merging")
+    if not frames:
+        return pd.DataFrame(columns=COLUMNS)
+    return pd.concat(frames, ignore_index=True)[COLUMNS]
+
+
+def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(init, refined) AUC tables from per-instance rows (rows without a GT object are left out)."""
+    import metrics
+
+    scored = instances[instances["class_id"] > 0]
+    init = pd.DataFrame({"class_id": scored["class_id"].astype(int), "add": scored["add_init"],
+                         "adds": scored["adds_init"]})
+    refined = pd.DataFrame({"class_id": scored["class_id"].astype(int), "add": scored["add_refined"],
+                            "adds": scored["adds_refined"]})
+    return metrics.auc_table(init, class_names), metrics.auc_table(refined, class_names)
+
+
+def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> None:
+    from bench.tables_io import write_table
+
+    caption = method_caption(info)
+    write_table(init_table, run_dir / "init" / "table.csv", caption=f"initial poses: {caption}")
+    write_table(refined_table, run_dir / "refined" / "table.csv", caption=f"refined poses: {caption}")
+
+
+def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> str:
+    """A short plain-text summary: AUC init -> refined (ALL pooled, MEAN class mean) and status counts."""
+    lines = [method_caption(info), f"{'AUC %':<12}{'init':>8}{'refined':>9}{'delta':>8}"]
+    for row in ("ALL", "MEAN"):
+        for col in ("ADD", "ADD-S"):
+            a = float(init_table.loc[init_table["object"] == row, col].iloc[0])
+            b = float(refined_table.loc[refined_table["object"] == row, col].iloc[0])
+            lines.append(f"{col + ' ' + row:<12}{a:8.2f}{b:9.2f}{b - a:+8.2f}")
+    counts = instances["status"].value_counts()
+    unread = int((instances["class_id"] == 0).sum())
+    lines.append(f"instances: {int((instances['class_id'] > 0).sum())}  ok {int(counts.get('ok', 0))}  "
+                 f"miss {int(counts.get(STATUS_MISS, 0))}  error {int(counts.get(STATUS_ERROR, 0))}"
+                 + (f"  unreadable frames {unread}" if unread else ""))
+    if counts.get(STATUS_ERROR, 0):
+        first = instances[instances["status"] == STATUS_ERROR].iloc[0]
+        lines.append(f"first error: frame {first['key']}: {first['error']}")
+    return "\n".join(lines)
+
+
+def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
+    """Merge all shards of ``run_dir`` into ``instances.parquet`` and the two ``table.csv`` files.
+
+    Raises :class:`InputError` if a shard is missing or belongs to another configuration.
+    """
+    from bench.datasets import YCBVideo
+
+    run_dir = Path(run_dir)
+    info = read_run_info(run_dir)
+    instances = load_instances(run_dir, info)
+    class_names = info.get("class_names") or YCBVideo(info["config"]["data_root"]).class_names
+    init_table, refined_table = tables(instances, class_names)
+    write_tables(run_dir, init_table, refined_table, info)
+    header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")
+              if k in info}
+    header["caption"] = method_caption(info)
+    write_shard(run_dir / INSTANCES_FILE, instances, header)
+    if not quiet:
+        print(summary_text(instances, init_table, refined_table, info))
+    return MergedRun(run_dir, instances, init_table, refined_table, info)
+
+
+def instance_key_columns() -> list[str]:
+    """Columns that are identical run to run for the same config and seed (all but the timing)."""
+    return [c for c in COLUMNS if c != "seconds"]
+
+
+def same_results(a: pd.DataFrame, b: pd.DataFrame) -> bool:
+    """True when two merged instance tables hold identical numbers (timing excluded)."""
+    cols = instance_key_columns()
+    if len(a) != len(b):
+        return False
+    for c in cols:
+        x, y = a[c].to_numpy(), b[c].to_numpy()
+        if c.startswith("T_"):
+            x, y = np.stack(x), np.stack(y)
+        if x.dtype.kind == "f" or (x.dtype == object and c.startswith("T_")):
+            if not np.array_equal(np.asarray(x, float), np.asarray(y, float), equal_nan=True):
+                return False
+        elif not (x == y).all():
+            return False
+    return True

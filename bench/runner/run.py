@@ -1,0 +1,153 @@
+"""``run(config, out, ...)``: refine an initialization on a dataset in resumable shards and merge the results."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bench.errors import InputError
+from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, config_hash, text_sha256, versions
+from bench.runner.executors import run_inprocess, run_local_pool, run_ray
+from bench.runner.merge import MergedRun, merge, read_run_info
+from bench.runner.shards import finished_shards, plan_shards, select_slice
+from bench.runner.worker import load_factory, set_pipeline
+
+EXECUTORS = ("local", "ray")
+ON_ERROR = ("skip", "fail")
+
+
+class RunFailed(RuntimeError):
+    """A frame failed under ``--on-error fail`` (finished shards are kept; resume retries the rest)."""
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    shards_run: int           # shards computed by this call
+    shards_skipped: int       # finished shards found and kept (resume)
+    shards_total: int         # shards of the whole run (all slices)
+    merged: MergedRun | None  # None while other slices are unfinished
+
+
+def default_run_dir(init: str, root: Path = Path("runs")) -> Path:
+    """``runs/<init>-<UTC timestamp>`` with the init spec made file-name safe."""
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", init).strip("_")[:40] or "run"
+    return root / f"{safe}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+
+
+def _run_info(config: RunConfig, pipeline) -> dict:
+    """The contents of ``config.json``: config, hashes of the inputs, versions, the shard plan."""
+    dataset = pipeline.dataset
+    keys = list(dataset.keys)
+    n_frames = len(keys) if config.limit is None else min(config.limit, len(keys))
+    described = pipeline.describe()
+    inputs = {"keyframes_sha256": text_sha256(keys[:n_frames]), "init": pipeline.init.describe(),
+              "pipeline": described}
+    cfg = config.to_dict()
+    run_hash = config_hash(RunConfig.from_dict({**cfg, "extra": {**cfg["extra"], "_inputs": json.dumps(
+        inputs, sort_keys=True, default=str)}}))
+    return {
+        "config": cfg, "config_hash": run_hash, "abstraction": config.abstraction,
+        "abstraction_is_method": config.abstraction == "learned", "synthetic": bool(dataset.synthetic),
+        "class_names": list(dataset.class_names), "inputs": inputs, "versions": versions(),
+        "plan": {"n_frames": n_frames, "shard_size": config.shard_size,
+                 "n_shards": len(plan_shards(n_frames, config.shard_size))},
+    }
+
+
+def _prepare_run_dir(run_dir: Path, info: dict) -> None:
+    """Write ``config.json`` for a new run, or check an existing one holds the same config and inputs."""
+    path = run_dir / CONFIG_FILE
+    if path.is_file():
+        old = read_run_info(run_dir)
+        if old.get("config_hash") != info["config_hash"]:
+            diff = config_difference(old.get("config", {}), info["config"])
+            if old.get("inputs") != info["inputs"]:
+                diff.append("input files or their contents changed")
+            raise InputError(path, "this run directory holds a different configuration ("
+                             + "; ".join(diff or ["hash differs"]) + "); use a new --out", "config")
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def run(
+    config: RunConfig,
+    out: str | Path | None = None,
+    *,
+    workers: int | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    part: tuple[int, int] | None = None,
+    resume: bool = True,
+    on_error: str = "skip",
+    progress: bool = True,
+    quiet: bool = False,
+) -> RunResult:
+    """Refine ``config.init`` on ``config``'s dataset into the run directory ``out`` (shards, then merge).
+
+    ``workers``: local processes (default all cores; 1 = in this process). ``part=(i, N)`` runs only the
+    shards ``j`` with ``j % N == i`` (Slurm arrays; merge later with :func:`bench.runner.merge`).
+    ``resume`` skips shards already finished for the same config (``False`` recomputes them). Under
+    ``on_error="fail"`` the first failing frame stops the run with :class:`RunFailed` after the running
+    shards finish; finished shards are kept.
+    """
+    if executor not in EXECUTORS:
+        raise InputError(None, f"unknown executor {executor!r}; choose one of {EXECUTORS}", "--executor")
+    if on_error not in ON_ERROR:
+        raise InputError(None, f"choose one of {ON_ERROR}", "--on-error")
+    if part is not None and out is None:
+        raise InputError(None, "--shard i/N needs an explicit --out shared by all slices", "--out")
+    run_dir = Path(out) if out is not None else default_run_dir(config.init)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise InputError(None, "must be >= 1", "--workers")
+
+    pipeline = load_factory(config.pipeline)(config)
+    info = _run_info(config, pipeline)
+    _prepare_run_dir(run_dir, info)
+    run_hash = info["config_hash"]
+    all_shards = plan_shards(info["plan"]["n_frames"], config.shard_size)
+    mine = select_slice(all_shards, part)
+    done = finished_shards(run_dir, run_hash) if resume else set()
+    jobs = [s for s in mine if s.index not in done]
+    header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
+    common = {"run_dir": str(run_dir), "config_dict": config.to_dict(), "run_hash": run_hash, "header": header,
+              "on_error": on_error}
+
+    n_frames = sum(len(s.positions) for s in jobs)
+    if not quiet:
+        print(f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; "
+              f"{'ABSTRACTION ' + config.abstraction.upper() + ' (diagnostic)' if config.abstraction != 'learned' else 'learned abstraction'}"
+              f"{'; SYNTHETIC data' if info['synthetic'] else ''}")
+    bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
+    try:
+        if not jobs:
+            failure = None
+        elif executor == "ray":
+            _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
+        elif workers == 1 or len(jobs) == 1:
+            set_pipeline(run_hash, pipeline)
+            _, failure = run_inprocess(jobs, common, bar.update)
+        else:
+            del pipeline  # the parent's copy is not needed; each worker builds its own
+            _, failure = run_local_pool(jobs, common, bar.update, min(workers, len(jobs)))
+    finally:
+        bar.close()
+    if failure:
+        raise RunFailed(f"{failure} (finished shards kept in {run_dir / 'shards'}; fix and rerun to resume)")
+    finished = finished_shards(run_dir, run_hash)
+    merged = None
+    if len(finished) == len(all_shards):
+        merged = merge(run_dir, quiet=quiet)
+    elif not quiet:
+        print(f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
+              f"`bench merge {run_dir}`")
+    return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged)

@@ -1,0 +1,108 @@
+"""Shard files of a run: ``RUN_DIR/shards/NNNN.parquet``, each written atomically with a JSON header.
+
+A shard is a contiguous block of frame positions. Its file exists only once the whole block is done
+(temp file + ``os.replace``), so a killed run never leaves a half shard that looks finished.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bench.errors import InputError
+
+HEADER_KEY = b"arc6d"
+
+
+@dataclass(frozen=True)
+class Shard:
+    """Shard ``index`` covers frame positions ``start <= i < stop`` of the run's frame list."""
+
+    index: int
+    start: int
+    stop: int
+
+    @property
+    def positions(self) -> range:
+        return range(self.start, self.stop)
+
+
+def plan_shards(n_frames: int, shard_size: int) -> list[Shard]:
+    """Split ``n_frames`` frame positions into consecutive shards of ``shard_size`` (last one shorter)."""
+    return [Shard(i, s, min(s + shard_size, n_frames)) for i, s in enumerate(range(0, n_frames, shard_size))]
+
+
+def parse_slice(text: str) -> tuple[int, int]:
+    """``"i/N"`` (0 <= i < N) -> ``(i, N)``; shard ``j`` belongs to slice ``j % N``."""
+    try:
+        i_s, n_s = text.split("/")
+        i, n = int(i_s), int(n_s)
+    except ValueError:
+        raise InputError(None, f"expected i/N (e.g. 0/4), got {text!r}", "--shard") from None
+    if n < 1 or not 0 <= i < n:
+        raise InputError(None, f"need 0 <= i < N, got {text!r}", "--shard")
+    return i, n
+
+
+def select_slice(shards: list[Shard], part: tuple[int, int] | None) -> list[Shard]:
+    if part is None:
+        return list(shards)
+    i, n = part
+    return [s for s in shards if s.index % n == i]
+
+
+def shard_path(run_dir: Path, index: int) -> Path:
+    return Path(run_dir) / "shards" / f"{index:04d}.parquet"
+
+
+def write_shard(path: Path, rows: pd.DataFrame, header: dict) -> None:
+    """Write ``rows`` to ``path`` atomically with ``header`` (JSON) in the Parquet schema metadata."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pandas(rows, preserve_index=False)
+    meta = dict(table.schema.metadata or {})
+    meta[HEADER_KEY] = json.dumps(header, sort_keys=True).encode()
+    table = table.replace_schema_metadata(meta)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    pq.write_table(table, tmp)
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_header(path: Path) -> dict:
+    """The JSON header of a shard (or merged) Parquet file."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(path, f"unreadable Parquet file ({exc})") from None
+    if HEADER_KEY not in meta:
+        raise InputError(path, "no arc6d header in the Parquet metadata", "arc6d")
+    return json.loads(meta[HEADER_KEY])
+
+
+def read_rows(path: Path) -> pd.DataFrame:
+    try:
+        return pq.read_table(path).to_pandas()
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(path, f"unreadable Parquet file ({exc})") from None
+
+
+def finished_shards(run_dir: Path, config_hash: str) -> set[int]:
+    """Indices of shard files present in ``run_dir`` whose header matches ``config_hash``.
+
+    A shard of another configuration is an error (never mixed, never silently overwritten).
+    """
+    done = set()
+    for path in sorted((Path(run_dir) / "shards").glob("[0-9][0-9][0-9][0-9].parquet")):
+        header = read_header(path)
+        if header.get("config_hash") != config_hash:
+            raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
+                                   f"{config_hash}); use a new --out", "config_hash")
+        done.add(int(path.stem))
+    return done

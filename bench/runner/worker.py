@@ -1,0 +1,200 @@
+"""What one worker does: build the pipeline once per process, refine the frames of a shard, score them,
+and write the shard file. Used in-process, by local worker processes and by Ray tasks alike.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import random
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.runner.config import RunConfig
+from bench.runner.shards import Shard, shard_path, write_shard
+
+STATUS_OK, STATUS_MISS, STATUS_ERROR = "ok", "miss", "error"
+NAN_POSE = [float("nan")] * 16
+
+# One pipeline (dataset, meshes, network, GL context) per process, keyed by the run hash.
+_PIPELINES: dict[str, object] = {}
+
+
+class FrameFailed(RuntimeError):
+    """A frame failed under ``--on-error fail``; its shard was not written."""
+
+
+@dataclass
+class ShardOutcome:
+    index: int
+    frames: int
+    errors: int
+    path: str
+
+
+def load_factory(spec: str):
+    """``"module:function"`` -> the pipeline factory ``function(config: RunConfig) -> pipeline``."""
+    module_name, _, func = spec.partition(":")
+    return getattr(importlib.import_module(module_name), func or "build_pipeline")
+
+
+def get_pipeline(config: RunConfig, run_hash: str):
+    """The process's pipeline for this run (built on first use; each process owns its own GL context)."""
+    if run_hash not in _PIPELINES:
+        _PIPELINES.clear()
+        _PIPELINES[run_hash] = load_factory(config.pipeline)(config)
+    return _PIPELINES[run_hash]
+
+
+def set_pipeline(run_hash: str, pipeline) -> None:
+    """Register an already built pipeline (the in-process executor reuses the parent's)."""
+    _PIPELINES.clear()
+    _PIPELINES[run_hash] = pipeline
+
+
+def init_worker_process() -> None:
+    """Initializer of local worker processes: one torch thread each (workers are the parallelism)."""
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def seed_frame(seed: int, frame_index: int) -> None:
+    """Seed every RNG from (run seed, frame index): results do not depend on sharding or workers."""
+    s = (int(seed) * 1_000_003 + int(frame_index)) % (2**32)
+    random.seed(s)
+    np.random.seed(s)
+    try:
+        import torch
+
+        torch.manual_seed(s)
+    except ImportError:
+        pass
+
+
+def _flat(T) -> list[float]:
+    return NAN_POSE if T is None else [float(v) for v in np.asarray(T, dtype=np.float64).reshape(16)]
+
+
+def _errors(pts, T_est, T_gt) -> tuple[float, float]:
+    """(ADD, ADD-S) in metres; inf for a missing or non-finite estimate."""
+    import metrics
+
+    if T_est is None or not np.isfinite(T_est).all():
+        return float("inf"), float("inf")
+    R, t = T_est[:3, :3], T_est[:3, 3]
+    Rg, tg = T_gt[:3, :3], T_gt[:3, 3]
+    return float(metrics.add(pts, R, t, Rg, tg)), float(metrics.adds(pts, R, t, Rg, tg))
+
+
+def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> list[dict]:
+    """Refine and score one frame (``position`` in the run's frame list) -> one row per GT object.
+
+    Every RNG is seeded from (``config.seed``, ``frame.index``), so a frame's numbers do not depend on the
+    shard, worker or subset it ran in. A frame whose meta file cannot be read gives one row with
+    ``class_id`` 0 (no GT known; left out of the tables, counted in the summary).
+
+    A failing frame (bad file, exception, NaN pose) gives rows with status ``error`` and the reason; under
+    ``on_error == "fail"`` it raises :class:`FrameFailed` instead.
+    """
+    from refiner.geometry import rotation_angle_rad
+
+    import metrics
+
+    dataset = pipeline.dataset
+    key = dataset.keys[position]
+    frame, estimates, results, error = None, {}, None, ""
+    t0 = time.perf_counter()
+    try:
+        frame = dataset.frame(position)
+        seed_frame(config.seed, frame.index)
+        estimates = pipeline.init.estimates(frame)
+        results = {r.class_id: r for r in pipeline.refine_frame(frame, estimates)}
+    except Exception as exc:  # recorded, the run goes on (or stops under --on-error fail)
+        error = f"{type(exc).__name__}: {exc}"
+        if on_error == "fail":
+            raise FrameFailed(f"frame {key}: {error}") from exc
+    seconds = time.perf_counter() - t0
+    if frame is None:
+        return [_row(key, position, 0, "", None, None, None, seconds, 0, STATUS_ERROR, error)]
+    rows = []
+    for obj in frame.objects:
+        cid = int(obj.class_id)
+        T_gt = np.asarray(obj.T_cam_obj, dtype=np.float64)
+        T_init = estimates.get(cid) if estimates else None
+        res = results.get(cid) if results else None
+        status, err, T_ref, iters = STATUS_ERROR, error, None, 0
+        if res is not None:
+            status, err, T_ref, iters = res.status, res.error, res.T_refined, res.iterations
+        elif results is not None:
+            status, err = STATUS_ERROR, "pipeline returned no result for this object"
+        if status == STATUS_OK and (T_ref is None or not np.isfinite(T_ref).all()):
+            status, err = STATUS_ERROR, "non-finite refined pose"
+        if T_init is None and status != STATUS_ERROR:
+            status = STATUS_MISS
+        try:
+            row = _row(key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters,
+                       status, err)
+            pts = dataset.model_points(cid)
+            row["add_init"], row["adds_init"] = _errors(pts, T_init, T_gt)
+            row["add_refined"], row["adds_refined"] = _errors(pts, T_ref if status == STATUS_OK else None, T_gt)
+            if T_init is not None and np.isfinite(T_init).all():
+                row["rot_init_deg"] = float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3])))
+                row["trans_init_m"] = float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3]))
+                row["overlap_init_pct"] = float(metrics.mask_overlap_pct(
+                    pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)))
+        except Exception as exc:
+            if on_error == "fail":
+                raise FrameFailed(f"frame {key} class {cid}: {type(exc).__name__}: {exc}") from exc
+            row["status"], row["error"] = STATUS_ERROR, f"scoring: {type(exc).__name__}: {exc}"
+            row["add_refined"] = row["adds_refined"] = float("inf")
+        if row["status"] == STATUS_ERROR and on_error == "fail":
+            raise FrameFailed(f"frame {key} class {cid}: {row['error']}")
+        rows.append(row)
+    return rows
+
+
+def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, error) -> dict:
+    inf, nan = float("inf"), float("nan")
+    return {
+        "key": key, "index": int(position), "class_id": int(cid), "object": name,
+        "T_gt": _flat(T_gt), "T_init": _flat(T_init), "T_refined": _flat(T_ref),
+        "add_init": inf, "adds_init": inf, "add_refined": inf, "adds_refined": inf,
+        "rot_init_deg": nan, "trans_init_m": nan, "overlap_init_pct": nan,
+        "iterations": int(iters), "seconds": float(seconds), "status": status, "error": error or "",
+    }
+
+
+COLUMNS = list(_row("", 0, 0, "", None, None, None, 0.0, 0, STATUS_OK, "").keys())
+
+
+def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, header: dict, on_error: str,
+              progress=None) -> ShardOutcome:
+    """Refine the frames of ``shard`` and write ``RUN_DIR/shards/NNNN.parquet`` atomically.
+
+    ``progress`` is an optional queue (or callable) told once per finished frame.
+    """
+    config = RunConfig.from_dict(config_dict)
+    pipeline = get_pipeline(config, run_hash)
+    rows: list[dict] = []
+    for position in shard.positions:
+        rows.extend(frame_rows(pipeline, position, config, on_error))
+        if progress is not None:
+            (progress if callable(progress) else progress.put)(1)
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    path = shard_path(Path(run_dir), shard.index)
+    write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop})
+    return ShardOutcome(shard.index, len(shard.positions), int((df["status"] == STATUS_ERROR).sum()), str(path))
+
+
+def format_exception(exc: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(exc), exc)).strip()

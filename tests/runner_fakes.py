@@ -1,0 +1,76 @@
+"""A fake pipeline for the runner tests (importable by spawned workers and Ray tasks: tests/ is on sys.path).
+
+It reads the real shared YCB-Video ground truth, makes an initial pose by a seeded perturbation and
+"refines" by moving the translation a fixed fraction towards GT (not LightDR; it only exercises the runner).
+Silhouettes are the model points projected into a small image.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from bench.pipeline import ObjectResult
+from refiner.geometry import perturb_pose
+
+
+class FakeInit:
+    name = "fake-perturbed"
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def estimates(self, frame):
+        rng = np.random.default_rng([self.seed, frame.index])
+        out = {}
+        for obj in frame.objects:
+            out[obj.class_id] = None if obj.class_id == 19 else perturb_pose(obj.T_cam_obj, rng, np.radians(5), 0.02)
+        return out
+
+    def describe(self):
+        return {"name": self.name, "seed": self.seed}
+
+
+class FakePipeline:
+    def __init__(self, config):
+        from bench.datasets import YCBVideo
+
+        self.config = config
+        self.dataset = YCBVideo(config.data_root, config.keyframes)
+        self.init = FakeInit(config.seed)
+        self.nan_key = config.extra_value("nan_key")
+        self.sleep_s = float(config.extra_value("sleep_s", 0.0))
+
+    def describe(self):
+        return {"abstraction": self.config.abstraction, "fake": True}
+
+    def refine_frame(self, frame, estimates):
+        import time
+
+        if self.sleep_s:
+            time.sleep(self.sleep_s)
+        out = []
+        noise = np.random.uniform(0.4, 0.6)  # seeded by the runner per frame
+        for obj in frame.objects:
+            T0 = estimates.get(obj.class_id)
+            if T0 is None:
+                out.append(ObjectResult(obj.class_id, None, None, 0, "miss"))
+                continue
+            T = np.array(T0, dtype=np.float64)
+            T[:3, 3] += noise * (obj.T_cam_obj[:3, 3] - T[:3, 3])
+            if frame.key == self.nan_key:
+                T[0, 3] = np.nan
+            out.append(ObjectResult(obj.class_id, T0, T, self.config.iterations, "ok"))
+        return out
+
+    def silhouette(self, frame, class_id, T):
+        pts = self.dataset.model_points(class_id)
+        X = pts @ T[:3, :3].T + T[:3, 3]
+        uv = X @ frame.K.T
+        uv = (uv[:, :2] / uv[:, 2:3] / 8).astype(int)
+        mask = np.zeros((60, 80), bool)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < 80) & (uv[:, 1] >= 0) & (uv[:, 1] < 60)
+        mask[uv[ok, 1], uv[ok, 0]] = True
+        return mask
+
+
+def build(config):
+    return FakePipeline(config)

@@ -1,0 +1,137 @@
+"""bench.runner: shards, resume, slices + merge, failure policy, local process pool, outputs.
+
+A fake pipeline (tests/runner_fakes.py) on the real shared YCB-Video ground truth exercises the runner
+alone; the real pipeline is covered by tests/test_pipeline.py and tests/test_ci_regression.py.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from bench.errors import InputError
+from bench.runner import RunConfig, RunFailed, merge, run
+from bench.runner.merge import same_results
+from bench.runner.shards import parse_slice, plan_shards, read_header, select_slice, shard_path
+
+torch.set_num_threads(1)
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+YCBV = SHARED / "ycbv"
+
+
+def keyframe_list(tmp_path: Path, n: int, extra: list[str] = ()) -> Path:
+    keys = (YCBV / "image_sets" / "keyframe.txt").read_text().split()[:n] + list(extra)
+    path = tmp_path / "keys.txt"
+    path.write_text("\n".join(keys) + "\n")
+    return path
+
+
+def fake_config(keyframes: Path, **kw) -> RunConfig:
+    extra = tuple(sorted(kw.pop("extra", {}).items()))
+    return RunConfig(init="fake", data_root=str(YCBV), keyframes=str(keyframes), abstraction="none",
+                     iterations=kw.pop("iterations", 3), shard_size=kw.pop("shard_size", 2),
+                     pipeline="runner_fakes:build", extra=extra, **kw)
+
+
+def quiet_run(config, out, **kw):
+    return run(config, out, workers=kw.pop("workers", 1), progress=False, quiet=True, **kw)
+
+
+def test_plan_and_slices():
+    shards = plan_shards(7, 3)
+    assert [(s.start, s.stop) for s in shards] == [(0, 3), (3, 6), (6, 7)]
+    assert [s.index for s in select_slice(plan_shards(10, 1), (1, 3))] == [1, 4, 7]
+    assert parse_slice("2/4") == (2, 4)
+    for bad in ("4/4", "x/2", "1"):
+        with pytest.raises(InputError, match="--shard"):
+            parse_slice(bad)
+
+
+def test_run_writes_shards_tables_and_instances(tmp_path):
+    cfg = fake_config(keyframe_list(tmp_path, 5))
+    res = quiet_run(cfg, tmp_path / "run")
+    run_dir = res.run_dir
+    assert (res.shards_run, res.shards_total) == (3, 3)
+    assert sorted(p.name for p in (run_dir / "shards").iterdir()) == ["0000.parquet", "0001.parquet", "0002.parquet"]
+    header = read_header(shard_path(run_dir, 1))
+    assert (header["start"], header["stop"], header["abstraction"]) == (2, 4, "none")
+    inst = pd.read_parquet(run_dir / "instances.parquet")
+    assert inst["key"].nunique() == 5 and inst["index"].tolist() == sorted(inst["index"].tolist())
+    ok, miss = inst[inst["status"] == "ok"], inst[inst["status"] == "miss"]
+    assert len(ok) > 5 and (miss["class_id"] == 19).all()          # the fake init misses class 19
+    assert np.isinf(miss["add_refined"]).all() and np.isnan(np.stack(miss["T_init"])).all()
+    assert (ok["add_refined"] < ok["add_init"]).all()                # fake refinement halves the offset
+    assert ok["overlap_init_pct"].between(0, 100).all() and ok["rot_init_deg"].between(0, 5.01).all()
+    T_gt = np.stack(ok["T_gt"]).reshape(-1, 4, 4)
+    assert np.allclose(T_gt[:, 3], [0, 0, 0, 1])
+    for part in ("init", "refined"):
+        table = pd.read_csv(run_dir / part / "table.csv", comment="#")
+        assert list(table.columns) == ["object", "ADD", "ADD-S", "ADD(-S)", "<2cm"]
+        assert table["object"].iloc[-2:].tolist() == ["ALL", "MEAN"]
+    init_all = pd.read_csv(run_dir / "init" / "table.csv", comment="#").set_index("object").loc["ALL", "ADD"]
+    ref_all = pd.read_csv(run_dir / "refined" / "table.csv", comment="#").set_index("object").loc["ALL", "ADD"]
+    assert ref_all > init_all
+    info = json.loads((run_dir / "config.json").read_text())
+    assert info["abstraction"] == "none" and info["abstraction_is_method"] is False
+    assert info["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
+    assert "NO refinement" in read_header(run_dir / "instances.parquet")["caption"]
+
+
+def test_resume_skips_finished_and_changed_config_refuses(tmp_path):
+    keys = keyframe_list(tmp_path, 4)
+    cfg = fake_config(keys)
+    out = tmp_path / "run"
+    first = quiet_run(cfg, out)
+    shard_path(out, 1).unlink()                          # as if the run died before shard 1 was written
+    again = quiet_run(cfg, out)
+    assert (again.shards_run, again.shards_skipped) == (1, 1)
+    assert same_results(first.merged.instances, again.merged.instances)
+    assert quiet_run(cfg, out, resume=False).shards_run == 2
+    with pytest.raises(InputError, match="iterations: 3 -> 7"):
+        quiet_run(fake_config(keys, iterations=7), out)
+
+
+def test_slices_then_merge_equal_one_run(tmp_path):
+    cfg = fake_config(keyframe_list(tmp_path, 5), shard_size=1)
+    whole = quiet_run(cfg, tmp_path / "whole").merged
+    out = tmp_path / "sliced"
+    part = quiet_run(cfg, out, part=(0, 2))
+    assert part.merged is None and part.shards_run == 3
+    with pytest.raises(InputError, match="2 of 5 shards not finished"):
+        merge(out, quiet=True)
+    assert quiet_run(cfg, out, part=(1, 2)).merged is not None       # the last slice merges
+    assert same_results(whole.instances, merge(out, quiet=True).instances)
+    with pytest.raises(InputError, match="--out"):
+        run(cfg, None, part=(0, 2), progress=False, quiet=True)
+
+
+def test_failing_frames_recorded_or_stop(tmp_path):
+    keys_path = keyframe_list(tmp_path, 4, extra=["0099/000001"])   # last key has no meta file
+    nan_key = keys_path.read_text().split()[2]          # frame of shard 1
+    cfg = fake_config(keys_path, extra={"nan_key": nan_key})
+    inst = quiet_run(cfg, tmp_path / "skip").merged.instances
+    bad = inst[inst["status"] == "error"]
+    assert set(bad["key"]) == {nan_key, "0099/000001"}
+    assert bad.loc[bad["key"] == nan_key, "error"].str.contains("non-finite").all()
+    assert bad.loc[bad["key"] == "0099/000001", "error"].str.contains("meta").all()
+    assert np.isinf(bad["add_refined"]).all()
+    assert (inst.loc[inst["status"] == "ok", "key"].nunique()) == 3
+
+    out = tmp_path / "fail"
+    with pytest.raises(RunFailed, match=nan_key):
+        quiet_run(fake_config(keys_path, extra={"nan_key": nan_key}), out, on_error="fail")
+    assert shard_path(out, 0).is_file()                       # finished work is kept
+    assert not shard_path(out, 1).exists()                    # the failing shard is not marked finished
+
+
+def test_local_process_pool_matches_inprocess(tmp_path):
+    cfg = fake_config(keyframe_list(tmp_path, 4), shard_size=1)
+    serial = quiet_run(cfg, tmp_path / "serial").merged.instances
+    pooled = quiet_run(cfg, tmp_path / "pool", workers=2).merged.instances
+    assert same_results(serial, pooled)
+    assert not same_results(serial, quiet_run(fake_config(keyframe_list(tmp_path, 4), shard_size=1, seed=1),
+                                              tmp_path / "seed1").merged.instances)
