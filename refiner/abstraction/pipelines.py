@@ -1,0 +1,141 @@
+"""The two abstraction pipelines of the paper (Sec. V).
+
+- Abstraction-render (default): :class:`LearnedAbstraction` maps the observed RGB image to A_O once per frame;
+  feature-annotated meshes (see :mod:`refiner.abstraction.fusion`) give A_R through LightDR.
+- Render-abstraction (the paper's first variant): :class:`RenderAbstraction` is an ``abstract_render`` callable
+  for :func:`refiner.refine.refine_scene`: the G-buffer of *colour-annotated* meshes (per-vertex RGB in
+  ``Mesh.features``, see :func:`color_meshes`) is the rendered RGB image I_R, the network maps it to A_R, and
+  ``backward`` propagates dL/dA_R through the network to dL/dI_R by autograd.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from refiner.abstraction.network import normalize_rgb, uint8_to_input
+from refiner.abstraction.training import load_network
+
+FUSED_SUFFIX = ".npz"
+
+
+class LearnedAbstraction:
+    """Observed image -> A_O with a trained :class:`DescriptorNet` checkpoint.
+
+    ``__call__(rgb (H, W, 3) uint8) -> A_obs (D, H, W) float32 torch`` on ``device``; pixels the segmentation
+    head labels background are set to 0 when ``mask_background`` (the network is trained towards 0 there).
+    """
+
+    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", mask_background: bool = True,
+                 channels_last: bool = True):
+        self.device = torch.device(device)
+        self.net = load_network(checkpoint_path, device)
+        self.channels_last = channels_last
+        if channels_last:
+            self.net = self.net.to(memory_format=torch.channels_last)
+        self.mask_background = mask_background
+        self.checkpoint_path = Path(checkpoint_path)
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.net.descriptor_dim
+
+    @torch.no_grad()
+    def predict(self, rgb: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """rgb (H, W, 3) uint8 -> (A_obs (D, H, W) float32, label (H, W) long class ids, 0 = background)."""
+        x = uint8_to_input(rgb).to(self.device)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        desc, seg = self.net(x)
+        desc = desc[0].float().contiguous()
+        label = seg[0].argmax(dim=0)
+        if self.mask_background:
+            desc = desc * (label > 0)
+        return desc, label
+
+    def __call__(self, rgb: np.ndarray) -> torch.Tensor:
+        return self.predict(rgb)[0]
+
+
+class RenderAbstraction:
+    """``abstract_render`` for :func:`refiner.refine.refine_scene` (render-abstraction pipeline).
+
+    ``__call__(gbuf)`` with ``gbuf.feat`` (H, W, 3) float RGB in [0, 1] (colour-annotated meshes) ->
+    ``(image (3, H, W), A_R (D, H, W), backward)``; background pixels get ``background_rgb``;
+    ``backward(dL_dA_R (D, H, W)) -> dL_dimage (3, H, W)`` by autograd through the network (eval mode).
+    """
+
+    def __init__(self, abstraction: LearnedAbstraction, background_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+        self.net = abstraction.net
+        self.device = abstraction.device
+        self.background = torch.tensor(background_rgb, dtype=torch.float32, device=self.device).view(3, 1, 1)
+
+    def __call__(self, gbuf):
+        if gbuf.feat is None or gbuf.feat.shape[-1] != 3:
+            raise ValueError("RenderAbstraction needs colour-annotated meshes (per-vertex RGB features, D = 3)")
+        feat = torch.as_tensor(gbuf.feat, dtype=torch.float32, device=self.device).permute(2, 0, 1)
+        fg = torch.as_tensor(gbuf.inst > 0, device=self.device)[None]
+        image = torch.where(fg, feat.clamp(0.0, 1.0), self.background).contiguous()
+        leaf = image.detach().clone().requires_grad_(True)
+        with torch.enable_grad():
+            desc, _ = self.net(normalize_rgb(leaf[None]))
+        A_R = desc[0]
+
+        def backward(dL_dA_R: torch.Tensor) -> torch.Tensor:
+            (grad,) = torch.autograd.grad(A_R, leaf, grad_outputs=dL_dA_R.to(A_R.dtype), retain_graph=True)
+            return grad
+
+        return image, A_R.detach(), backward
+
+
+def color_meshes(meshes) -> list:
+    """Meshes with per-vertex RGB in [0, 1] as ``features`` (V, 3): texture sampled at the vertex UV
+    (nearest texel, OBJ v-up convention), or mid grey for untextured meshes."""
+    out = []
+    for mesh in meshes:
+        if mesh.texture is not None and mesh.uv is not None:
+            th, tw = mesh.texture.shape[:2]
+            u = np.clip(np.rint(mesh.uv[:, 0] * (tw - 1)), 0, tw - 1).astype(np.int64)
+            v = np.clip(np.rint((1.0 - mesh.uv[:, 1]) * (th - 1)), 0, th - 1).astype(np.int64)
+            rgb = mesh.texture[v, u].astype(np.float32) / 255.0
+        else:
+            rgb = np.full((len(mesh.vertices), 3), 0.5, np.float32)
+        out.append(mesh.with_features(rgb))
+    return out
+
+
+def load_fused_features(directory: str | Path) -> dict[str, np.ndarray]:
+    """{class_name: per-vertex descriptors (V, D) float32} from the ``<class_name>.npz`` files of
+    :func:`save_fused` in ``directory``."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory}: no such fused-feature folder")
+    out = {}
+    for path in sorted(directory.glob("*" + FUSED_SUFFIX)):
+        with np.load(path, allow_pickle=False) as data:
+            if "features" not in data or "vertex_count" not in data:
+                raise ValueError(f"{path}: missing 'features' or 'vertex_count'")
+            feats = data["features"].astype(np.float32)
+            if feats.ndim != 2 or feats.shape[0] != int(data["vertex_count"]):
+                raise ValueError(f"{path}: field 'features' has shape {feats.shape}, vertex_count {int(data['vertex_count'])}")
+            out[path.stem] = feats
+    return out
+
+
+def save_fused(directory: str | Path, class_name: str, features: np.ndarray, checkpoint_sha256: str,
+               info: dict | None = None) -> Path:
+    """Write ``<directory>/<class_name>.npz`` with per-vertex ``features`` (V, D) float32,
+    ``vertex_count``, ``checkpoint_sha256`` and fusion info (voxel size, counts)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{class_name}{FUSED_SUFFIX}"
+    info = info or {}
+    np.savez_compressed(
+        path,
+        features=np.asarray(features, np.float32),
+        vertex_count=np.int64(len(features)),
+        checkpoint_sha256=np.str_(checkpoint_sha256),
+        **{k: np.asarray(v) for k, v in info.items()},
+    )
+    return path
