@@ -5,6 +5,7 @@
 class sets), ``tables`` (per-class AUC tables), ``basin`` (convergence-basin tables).
 """
 from metrics.auc import fraction_below, vocap_auc
+from metrics.basin import basin_table, mask_overlap_pct
 from metrics.pose_error import add, adds, model_tree, rotation_error_deg, translation_error
 from metrics.symmetry import BOP_SYMMETRIC, POSECNN_SYMMETRIC, symmetric_set
 from metrics.tables import auc_table, auc_table_delta
@@ -14,4 +15,5 @@ __all__ = [
     "vocap_auc", "fraction_below",
     "POSECNN_SYMMETRIC", "BOP_SYMMETRIC", "symmetric_set",
     "auc_table", "auc_table_delta",
+    "basin_table", "mask_overlap_pct",
 ]

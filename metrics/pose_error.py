@@ -28,8 +28,8 @@ def add(pts: np.ndarray, R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray,
     ok = _finite_estimates(R_est, t_est)
     for sl in _chunks(len(dR), len(pts)):
         m = ok[sl]
-        diff = np.einsum("nij,pj->npi", dR[sl][m], pts) + dt[sl][m][:, None, :]
-        out[np.flatnonzero(m) + sl.start] = np.linalg.norm(diff, axis=-1).mean(axis=-1)
+        diff = pts @ dR[sl][m].transpose(0, 2, 1) + dt[sl][m][:, None, :]
+        out[np.flatnonzero(m) + sl.start] = np.sqrt(np.einsum("npi,npi->np", diff, diff)).mean(axis=-1)
     return out.reshape(batch)
 
 
@@ -62,7 +62,7 @@ def adds(
         idx = np.flatnonzero(ok[sl]) + sl.start
         if len(idx) == 0:
             continue
-        query = np.einsum("nij,pj->npi", R_rel[idx], pts) + t_rel[idx][:, None, :]
+        query = pts @ R_rel[idx].transpose(0, 2, 1) + t_rel[idx][:, None, :]
         dist, _ = tree.query(query.reshape(-1, 3), k=1, workers=1)
         out[idx] = dist.reshape(len(idx), len(pts)).mean(axis=-1)
     return out.reshape(batch)
