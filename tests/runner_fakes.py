@@ -6,6 +6,8 @@ Silhouettes are the model points projected into a small image.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from bench.pipeline import ObjectResult
@@ -37,7 +39,8 @@ class FakePipeline:
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = FakeInit(config.seed)
         self.nan_key = config.extra_value("nan_key")
-        self.sleep_s = float(config.extra_value("sleep_s", 0.0))
+        # seconds per frame, to give the kill test time (an environment knob: not part of the results)
+        self.sleep_s = float(os.environ.get("ARC6D_FAKE_SLEEP_S", "0"))
 
     def describe(self):
         return {"abstraction": self.config.abstraction, "fake": True}
