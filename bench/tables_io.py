@@ -1,0 +1,161 @@
+"""Write result tables as CSV (full precision), Markdown and LaTeX (booktabs), each file atomically.
+
+A table is a DataFrame whose first column holds row labels (``object`` for AUC tables, ``bin`` for basin
+tables) and whose other columns are numbers: floats are printed with one decimal in Markdown/LaTeX,
+integer columns as integers, NaN as ``--``. A rule separates the class rows from the ``ALL``/``MEAN`` rows.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+SUMMARY_ROWS = ("ALL", "MEAN")
+DELTA_VALUE_COLUMNS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
+DELTA_COLUMNS_SIGNED = ("delta ADD", "delta ADD-S")
+GAIN_COLOUR = "green!50!black"
+LOSS_COLOUR = "red"
+_LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                   "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+                   "<": r"$<$", ">": r"$>$"}
+
+
+def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
+                label: str | None = None) -> dict[str, Path]:
+    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` under ``out_dir`` (created); returns paths by suffix."""
+    _check_table(table)
+    cells = [[_fmt_cell(table[c].iloc[i], table[c]) for c in table.columns[1:]] for i in range(len(table))]
+    names = [str(v) for v in table.iloc[:, 0]]
+    md = _markdown([str(c) for c in table.columns], names, cells)
+    header = " & ".join(_latex_escape(str(c)) for c in table.columns) + r" \\"
+    tex = _latex(names, cells, "l" + "r" * (len(table.columns) - 1), [header], caption, label)
+    return _write_all(table, Path(out_dir), stem, md, tex)
+
+
+def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_delta", caption: str | None = None,
+                      label: str | None = None) -> dict[str, Path]:
+    """Write the paper's Table-I layout (from ``metrics.auc_table_delta``) as CSV, Markdown and LaTeX.
+
+    Deltas are signed (``+1.2``); in LaTeX gains are ``\\textcolor{green!50!black}{+1.2}`` and losses
+    ``\\textcolor{red}{-1.2}`` (the document needs ``booktabs`` and ``xcolor``).
+    """
+    _check_table(delta_table)
+    missing = [c for c in DELTA_VALUE_COLUMNS if c not in delta_table.columns]
+    if missing:
+        raise ValueError(f"delta table lacks column(s) {missing}")
+    names = [str(v) for v in delta_table.iloc[:, 0]]
+    md_cells, tex_cells = [], []
+    for i in range(len(delta_table)):
+        md_row, tex_row = [], []
+        for c in DELTA_VALUE_COLUMNS:
+            v = float(delta_table[c].iloc[i])
+            if c in DELTA_COLUMNS_SIGNED:
+                text = _fmt_signed(v)
+                md_row.append(text)
+                tex_row.append(_coloured(v, text))
+            else:
+                md_row.append(_fmt_float(v))
+                tex_row.append(_fmt_float(v))
+        md_cells.append(md_row)
+        tex_cells.append(tex_row)
+    md_header = ["object", "init ADD", "init ADD-S", "refined ADD", "Δ ADD", "refined ADD-S", "Δ ADD-S"]
+    md = _markdown(md_header, names, md_cells)
+    headers = [
+        r" & \multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined} \\",
+        r"\cmidrule(lr){2-3} \cmidrule(lr){4-7}",
+        r"Object & ADD & ADD-S & ADD & $\Delta$ & ADD-S & $\Delta$ \\",
+    ]
+    tex = _latex(names, tex_cells, "lrrrrrr", headers, caption, label)
+    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str) -> dict[str, Path]:
+    if not stem or "/" in stem or os.sep in stem:
+        raise ValueError(f"stem must be a plain file name, got {stem!r}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {s: out_dir / f"{stem}.{s}" for s in ("csv", "md", "tex")}
+    atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
+    atomic_write_text(paths["md"], md)
+    atomic_write_text(paths["tex"], tex)
+    return paths
+
+
+def _check_table(table: pd.DataFrame) -> None:
+    if not isinstance(table, pd.DataFrame) or table.shape[1] < 2:
+        raise ValueError("table must be a DataFrame with a label column and at least one value column")
+
+
+def _markdown(header: list[str], names: list[str], cells: list[list[str]]) -> str:
+    def line(items):
+        return "| " + " | ".join(items) + " |"
+
+    out = [line(header), "|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|"]
+    out += [line([n.replace("|", r"\|"), *row]) for n, row in zip(names, cells)]
+    return "\n".join(out) + "\n"
+
+
+def _latex(names, cells, colspec, header_lines, caption, label) -> str:
+    body = [r"\begin{tabular}{" + colspec + "}", r"\toprule", *header_lines, r"\midrule"]
+    for i, (name, row) in enumerate(zip(names, cells)):
+        if name in SUMMARY_ROWS and i > 0 and names[i - 1] not in SUMMARY_ROWS:
+            body.append(r"\midrule")
+        body.append(" & ".join([_latex_escape(name), *row]) + r" \\")
+    body += [r"\bottomrule", r"\end{tabular}"]
+    if caption is None and label is None:
+        return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(body) + "\n"
+    wrapped = [r"\begin{table}", r"\centering"]
+    if caption is not None:
+        wrapped.append(r"\caption{" + _latex_escape(caption) + "}")
+    if label is not None:
+        wrapped.append(r"\label{" + label + "}")
+    return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(wrapped + body + [r"\end{table}"]) + "\n"
+
+
+def _latex_escape(text: str) -> str:
+    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in text)
+
+
+def _fmt_cell(value, column: pd.Series) -> str:
+    if pd.api.types.is_integer_dtype(column):
+        return str(int(value))
+    if pd.api.types.is_numeric_dtype(column):
+        return _fmt_float(float(value))
+    return str(value)
+
+
+def _fmt_float(v: float) -> str:
+    if not math.isfinite(v):
+        return "--"
+    text = f"{v:.1f}"
+    return "0.0" if text == "-0.0" else text
+
+
+def _fmt_signed(v: float) -> str:
+    if not math.isfinite(v):
+        return "--"
+    text = f"{v:+.1f}"
+    return "0.0" if text in ("+0.0", "-0.0") else text
+
+
+def _coloured(v: float, text: str) -> str:
+    if text in ("0.0", "--"):
+        return text
+    colour = GAIN_COLOUR if v > 0 else LOSS_COLOUR
+    return r"\textcolor{" + colour + "}{" + text + "}"

@@ -1,0 +1,85 @@
+"""Table writers: CSV read back at full precision, Markdown pipe table, booktabs LaTeX, coloured deltas."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.tables_io import write_delta_table, write_table
+from metrics import auc_table, auc_table_delta, basin_table
+
+NAMES = ["002_master_chef_can", "024_bowl"]
+
+
+@pytest.fixture
+def table() -> pd.DataFrame:
+    inst = pd.DataFrame({"class_id": [1, 2, 2], "add": [0.0123, np.inf, 0.07], "adds": [0.01, 0.03, 0.0456]})
+    return auc_table(inst, NAMES, symmetric={2})
+
+
+def test_csv_reads_back_exactly(tmp_path, table):
+    paths = write_table(table, tmp_path / "out")
+    assert sorted(p.name for p in paths.values()) == ["table.csv", "table.md", "table.tex"]
+    back = pd.read_csv(paths["csv"])
+    assert list(back.columns) == ["object", "ADD", "ADD-S", "ADD(-S)", "<2cm"]
+    pd.testing.assert_frame_equal(back, table, check_exact=True)
+    assert not list((tmp_path / "out").glob("*.tmp"))
+
+
+def test_markdown_is_a_pipe_table_rounded_to_one_decimal(tmp_path, table):
+    md = write_table(table, tmp_path, stem="t")["md"].read_text().splitlines()
+    assert md[0] == "| object | ADD | ADD-S | ADD(-S) | <2cm |"
+    assert md[1] == "|:---|---:|---:|---:|---:|"
+    assert len(md) == 2 + len(table)
+    expected = f"| 024_bowl | {table.loc[1, 'ADD']:.1f} | {table.loc[1, 'ADD-S']:.1f} |"
+    assert md[3].startswith(expected)
+    assert md[-1].startswith("| MEAN |")
+
+
+def test_latex_uses_booktabs_escapes_and_rules_before_all(tmp_path, table):
+    tex = write_table(table, tmp_path, caption="PoseCNN+ICP on 2949 keyframes", label="tab:icp")["tex"].read_text()
+    lines = tex.splitlines()
+    for rule in (r"\toprule", r"\bottomrule", r"\begin{tabular}{lrrrr}", r"\caption{PoseCNN+ICP on 2949 keyframes}",
+                 r"\label{tab:icp}"):
+        assert rule in lines
+    assert r"object & ADD & ADD-S & ADD(-S) & $<$2cm \\" in lines
+    assert r"002\_master\_chef\_can" in tex and "002_master" not in tex
+    i_all = next(i for i, l in enumerate(lines) if l.startswith("ALL &"))
+    assert lines[i_all - 1] == r"\midrule"
+    assert lines[i_all + 1].startswith("MEAN &")                 # no rule between ALL and MEAN
+    assert lines.count(r"\midrule") == 2
+
+
+def test_integer_and_nan_cells(tmp_path):
+    t = basin_table([1.0, 2.0], [0.05, 0.01], [0.05, 0.01], [0, 5, 10])
+    paths = write_table(t, tmp_path, stem="basin")
+    md = paths["md"].read_text().splitlines()
+    assert md[2] == "| (0-5] | 2 | 95.0 | 95.0 |"   # [.01, .05]: (.01*.5 + .04*1 + .05*1) / .1 = 0.95
+    assert md[3] == "| (5-10] | 0 | -- | -- |"
+    assert pd.read_csv(paths["csv"])["count"].tolist() == [2, 0]
+
+
+def test_delta_table_colours_signed_deltas(tmp_path, table):
+    refined = table.copy()
+    refined.loc[0, "ADD"] += 1.5
+    refined.loc[1, "ADD-S"] -= 2.0
+    d = auc_table_delta(table, refined)
+    paths = write_delta_table(d, tmp_path)
+    tex = paths["tex"].read_text()
+    assert r"\textcolor{green!50!black}{+1.5}" in tex
+    assert r"\textcolor{red}{-2.0}" in tex
+    assert r"\multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined}" in tex
+    assert r"\toprule" in tex and r"\bottomrule" in tex
+    md = paths["md"].read_text()
+    assert "| -2.0 |" in md and "| 0.0 |" in md
+    back = pd.read_csv(paths["csv"])
+    assert back.loc[0, "delta ADD"] == pytest.approx(1.5)
+
+
+def test_bad_input(tmp_path, table):
+    with pytest.raises(ValueError, match="label column"):
+        write_table(table[["object"]], tmp_path)
+    with pytest.raises(ValueError, match="delta table lacks"):
+        write_delta_table(table, tmp_path)
+    with pytest.raises(ValueError, match="stem"):
+        write_table(table, tmp_path, stem="a/b")
