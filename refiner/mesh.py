@@ -141,10 +141,26 @@ def _load_uncached(path: Path, texture) -> Mesh:
     tex = None
     if texture is not None:
         tex = _as_texture(texture, path.stem)
-    elif uv is not None:
+    elif uv is not None and _declares_texture(path):
         material = getattr(tm.visual, "material", None)
         image = getattr(material, "image", None) or getattr(material, "baseColorTexture", None)
         if image is not None:
             tex = np.asarray(image.convert("RGB"))
     name = path.parent.name if path.stem == "textured" else path.stem
     return Mesh(name=name, vertices=tm.vertices, faces=tm.faces, uv=uv, texture=tex)
+
+
+def _declares_texture(path: Path) -> bool:
+    """Whether the file names a texture image. For OBJ: a ``map_Kd`` in one of its ``mtllib`` files.
+
+    (trimesh invents a 2x2 placeholder image for OBJ files that have UVs but no material; that is not a texture.)
+    """
+    if path.suffix.lower() != ".obj":
+        return True
+    with open(path, "r", errors="replace") as f:
+        libs = [line.split(None, 1)[1].strip() for line in f if line.startswith("mtllib") and " " in line]
+    for lib in libs:
+        mtl = path.parent / lib
+        if mtl.is_file() and any(line.strip().startswith("map_Kd") for line in mtl.read_text(errors="replace").splitlines()):
+            return True
+    return False
