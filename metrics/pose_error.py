@@ -12,6 +12,9 @@ from scipy.spatial import cKDTree
 CHUNK_POINTS = 1 << 20
 """Points transformed at once (instances x model points); bounds temporary memory to a few tens of MB."""
 
+ORTHOGONALITY_TOLERANCE = 1e-9
+"""``max |R^T R - I|`` above which an estimated rotation is not treated as an isometry by :func:`adds`."""
+
 
 def model_tree(pts: np.ndarray) -> cKDTree:
     """KD-tree on model points ``(P, 3)`` (object frame); build once per model and pass as ``tree=`` to :func:`adds`."""
@@ -47,14 +50,19 @@ def adds(
     estimate, ``R_est^T (R_gt p + t_gt - t_est)``, and looked up in one KD-tree on the model points (rigid
     motions preserve distances, so this equals the toolbox's tree on the estimate-posed points). Pass
     ``tree=model_tree(pts)`` to reuse the tree across calls; it must be built on the same ``pts``.
+    An ``R_est`` that is not orthogonal (``ORTHOGONALITY_TOLERANCE``) is scored the toolbox's way instead.
     """
     pts = _check_points(pts)
     if tree is None:
         tree = cKDTree(pts)
-    elif tree.n != len(pts):
-        raise ValueError(f"tree has {tree.n} points but pts has {len(pts)}: build it with model_tree(pts)")
+    elif tree.n != len(pts) or not np.array_equal(tree.data, pts):
+        raise ValueError("tree was not built on these pts: build it with model_tree(pts)")
     R_est, t_est, R_gt, t_gt, batch = _broadcast_poses(R_est, t_est, R_gt, t_gt)
     ok = _finite_estimates(R_est, t_est)
+    gram = np.einsum("nji,njk->nik", np.where(ok[:, None, None], R_est, 0.0), R_est)
+    isometry = np.abs(gram - np.eye(3)).max(axis=(-2, -1)) <= ORTHOGONALITY_TOLERANCE
+    not_isometry = ok & ~isometry
+    ok &= isometry
     R_rel = np.einsum("nji,njk->nik", R_est, R_gt)              # R_est^T R_gt
     t_rel = np.einsum("nji,nj->ni", R_est, t_gt - t_est)        # R_est^T (t_gt - t_est)
     out = np.full(len(R_rel), np.inf)
@@ -65,6 +73,8 @@ def adds(
         query = pts @ R_rel[idx].transpose(0, 2, 1) + t_rel[idx][:, None, :]
         dist, _ = tree.query(query.reshape(-1, 3), k=1, workers=1)
         out[idx] = dist.reshape(len(idx), len(pts)).mean(axis=-1)
+    for n in np.flatnonzero(not_isometry):
+        out[n] = adds_naive(pts, R_est[n], t_est[n], R_gt[n], t_gt[n])
     return out.reshape(batch)
 
 

@@ -135,3 +135,14 @@ def test_bad_shapes_are_rejected(cloud):
         add(cloud, np.eye(4), np.zeros(3), np.eye(3), np.zeros(3))
     with pytest.raises(ValueError, match="tree"):
         adds(cloud, np.eye(3), np.zeros(3), np.eye(3), np.zeros(3), tree=model_tree(cloud[:10]))
+    with pytest.raises(ValueError, match="tree"):
+        adds(cloud, np.eye(3), np.zeros(3), np.eye(3), np.zeros(3), tree=model_tree(cloud + 0.001))
+
+
+def test_non_orthogonal_estimate_is_scored_like_the_toolbox(cloud):
+    rng = np.random.default_rng(7)
+    R_est, t_est = random_poses(rng, 3)
+    R_gt, t_gt = random_poses(rng, 3)
+    R_est[1] *= 1.1                                            # scaled: not an isometry
+    np.testing.assert_allclose(adds(cloud, R_est, t_est, R_gt, t_gt), adds_naive(cloud, R_est, t_est, R_gt, t_gt),
+                               rtol=0, atol=1e-12)
