@@ -12,7 +12,6 @@ Heavy parts (meshes, GL context, network) are built on first use, so building a 
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,31 +149,32 @@ class Pipeline:
         return out
 
     def _observed(self, frame, w: int, h: int):
-        import torch
-
+        """(A_obs (D, H, W) torch, observed object mask (H, W) bool torch) of the frame."""
         if self.abstraction == "oracle":
             from refiner.oracle import OracleAbstraction
 
-            gt = {o.class_id: o.T_cam_obj for o in frame.objects}
-            meshes = [self.mesh(c) for c in gt]
-            return OracleAbstraction(self.renderer(w, h), meshes)(np.stack(list(gt.values())), frame.K)
+            meshes = [self.mesh(o.class_id) for o in frame.objects]   # every GT object is in the image
+            T_gt = np.stack([o.T_cam_obj for o in frame.objects])
+            return OracleAbstraction(self.renderer(w, h), meshes, self.config.device).observe(
+                T_gt, frame.K, return_mask=True)
         if self._network is None:
             from refiner.abstraction import LearnedAbstraction
 
             self._network = LearnedAbstraction(self.checkpoint, device=self.config.device)
         if not frame.has_images():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
-        with torch.no_grad():
-            return self._network(frame.color())
+        A_obs, label = self._network.predict(frame.color())
+        return A_obs, label > 0
 
     def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
         from refiner.refine import RefineConfig, refine_scene
 
         w, h = self.image_size(frame)
-        A_obs = self._observed(frame, w, h)
+        A_obs, obs_mask = self._observed(frame, w, h)
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         cfg = RefineConfig(iterations=self.config.iterations)
-        result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg)
+        result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
+                              obs_mask=obs_mask)
         poses = np.asarray(result.poses, dtype=np.float64)
         return {c: poses[i] for i, c in enumerate(present)}, self.config.iterations
 

@@ -90,11 +90,15 @@ def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFram
 
 
 def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> None:
-    from bench.tables_io import write_table
+    """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``method.txt`` beside each,
+    saying how the numbers were made (the CSV itself stays exactly the eval table)."""
+    from bench.tables_io import atomic_write_text, write_table
 
     caption = method_caption(info)
-    write_table(init_table, run_dir / "init" / "table.csv", caption=f"initial poses: {caption}")
-    write_table(refined_table, run_dir / "refined" / "table.csv", caption=f"refined poses: {caption}")
+    for part, table in (("init", init_table), ("refined", refined_table)):
+        text = f"{part} poses: {caption}"
+        write_table(table, run_dir / part, "table", caption=text)
+        atomic_write_text(run_dir / part / "method.txt", text + "\n")
 
 
 def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> str:

@@ -1,0 +1,59 @@
+"""bench.pipeline on the real shared YCB-Video ground truth (no images needed: none / oracle abstractions)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bench.errors import InputError
+from bench.pipeline import build_pipeline
+from bench.runner import RunConfig
+
+torch.set_num_threads(1)
+YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+pytestmark = pytest.mark.gl
+
+
+def config(abstraction: str, tmp_path, **kw) -> RunConfig:
+    keys = tmp_path / "keys.txt"
+    keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
+    return RunConfig(init="perturbed:8,0.015,3", data_root=str(YCBV), keyframes=str(keys),
+                     abstraction=abstraction, **kw)
+
+
+def test_none_is_no_refinement(tmp_path):
+    p = build_pipeline(config("none", tmp_path))
+    frame = p.dataset.frame(0)
+    est = p.init.estimates(frame)
+    est[frame.objects[0].class_id] = None                       # one miss
+    res = p.refine_frame(frame, est)
+    assert [r.class_id for r in res] == [o.class_id for o in frame.objects]
+    assert res[0].status == "miss" and res[0].T_refined is None
+    for r in res[1:]:
+        assert r.status == "ok" and r.iterations == 0 and np.array_equal(r.T_refined, est[r.class_id])
+    assert p.describe()["refines"] is False
+
+
+def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
+    p = build_pipeline(config("oracle", tmp_path, iterations=15))
+    frame = p.dataset.frame(0)
+    est = p.init.estimates(frame)
+    res = {r.class_id: r for r in p.refine_frame(frame, est)}
+    err0 = [np.linalg.norm(est[o.class_id][:3, 3] - o.T_cam_obj[:3, 3]) for o in frame.objects]
+    err1 = [np.linalg.norm(res[o.class_id].T_refined[:3, 3] - o.T_cam_obj[:3, 3]) for o in frame.objects]
+    assert np.mean(err1) < np.mean(err0)            # wiring check; LightDR's own tests judge convergence
+    assert all(r.iterations == 15 and r.status == "ok" for r in res.values())
+    obj = frame.objects[1]
+    mask = p.silhouette(frame, obj.class_id, obj.T_cam_obj)
+    assert mask.shape == (480, 640) and mask.dtype == bool and 100 < mask.sum() < mask.size // 2
+    far = obj.T_cam_obj.copy()
+    far[0, 3] += 5.0                                               # moved out of view
+    assert not p.silhouette(frame, obj.class_id, far).any()
+
+
+def test_learned_needs_a_checkpoint(tmp_path):
+    cfg = config("learned", tmp_path, extra=(("checkpoint", str(tmp_path / "missing.pt")),))
+    with pytest.raises(InputError, match="checkpoint"):
+        build_pipeline(cfg)
