@@ -17,6 +17,7 @@ from bench.runner.run import RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
 
 __all__ = ["RunConfig", "RunResult", "RunFailed", "MergedRun", "run", "merge", "add_run_arguments", "run_main",
+           "add_common_arguments", "execution_from_args",
            "add_merge_arguments", "merge_main", "config_from_args"]
 
 INIT_HELP = ("initialization source: posecnn, posecnn-icp, heatmaps:DIR, perturbed[:rot_deg,trans_m[,seed]], "
