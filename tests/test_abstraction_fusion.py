@@ -60,9 +60,9 @@ def test_fusion_reproduces_known_feature_field_on_a_mesh():
 
 def test_views_backproject_to_object_frame():
     K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
-    T = sample_view_poses(np.random.default_rng(2), 1, radius_m=0.1)[0]
+    T = sample_view_poses(np.random.default_rng(2), 1, distance_range_m=(0.4, 0.5))[0]
     assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
-    assert np.linalg.norm(T[:3, 3]) > 0.17  # at least 1.8 radii away
+    assert 0.4 <= np.linalg.norm(T[:3, 3]) <= 0.5
     assert abs(T[0, 3]) < 1e-9 and abs(T[1, 3]) < 1e-9  # origin on the optical axis
     # a fronto-parallel plane at depth z: pixels back-project onto points whose camera z is z
     depth = np.full((24, 32), 0.5, np.float32)
@@ -72,3 +72,34 @@ def test_views_backproject_to_object_frame():
     p_cam = p_obj @ T[:3, :3].T + T[:3, 3]
     assert np.allclose(p_cam[:, 2], 0.5)
     assert p_obj.shape == (768, 3) and np.array_equal(f[:, 0], desc[0].ravel())
+
+
+def test_fuse_object_recovers_a_field_seen_through_stub_views():
+    """End to end with a stub renderer (a sphere ray-cast) and a 'network' that reads the true field."""
+    from types import SimpleNamespace
+
+    from refiner.abstraction.fusion import fuse_object
+
+    r = 0.05
+    K = np.array([[300.0, 0, 39.5], [0, 300.0, 29.5], [0, 0, 1]])
+    vs, us = np.mgrid[0:60, 0:80]
+    rays = np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones((60, 80))], -1)
+    state = {}
+
+    def render(meshes, T, K_, w, h, background=None):
+        R, t = T[0, :3, :3], T[0, :3, 3]
+        b = rays @ t
+        disc = b * b - (rays * rays).sum(-1) * (t @ t - r * r)
+        hit = disc > 0
+        s = np.where(hit, (b - np.sqrt(np.maximum(disc, 0))) / (rays * rays).sum(-1), 0.0)
+        p_obj = (rays * s[..., None] - t) @ R
+        state["desc"] = np.where(hit[None], field(p_obj.reshape(-1, 3)).T.reshape(3, 60, 80), 0.0)
+        return SimpleNamespace(color=np.zeros((h, w, 3), np.uint8), depth=s.astype(np.float32), inst=hit.astype(np.int32))
+
+    rng = np.random.default_rng(3)
+    vertices = _sphere_points(500, r, rng)
+    mesh = SimpleNamespace(name="sphere", vertices=vertices)
+    fused, info = fuse_object(lambda rgb: state["desc"], mesh, K, 80, 60, rng, num_views=20, num_voxels=800,
+                              distance_range_m=(0.3, 0.4), render=render)
+    assert info["views"] == 20 and fused.shape == (500, 3)
+    assert np.abs(fused - field(vertices)).mean() < 0.03

@@ -32,6 +32,10 @@ def test_learned_abstraction_shapes_and_background_mask(checkpoint):
     assert (A[:, label == 0] == 0).all()
     raw = LearnedAbstraction(checkpoint, mask_background=False)(rgb)
     assert torch.allclose(A[:, label > 0], raw[:, label > 0], atol=1e-5)
+    half = LearnedAbstraction(checkpoint, network_width_px=16)  # run at half size, outputs at full size
+    A_half, label_half = half.predict(rgb)
+    assert A_half.shape == (3, 24, 32) and label_half.shape == (24, 32)
+    assert not torch.allclose(A_half, A)
 
 
 def test_render_abstraction_backward_matches_finite_differences(checkpoint):

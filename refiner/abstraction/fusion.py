@@ -112,27 +112,63 @@ def views_to_point_features(
 
 
 def sample_view_poses(
-    rng: np.random.Generator, num_views: int, radius_m: float, distance_range: tuple[float, float] = (1.8, 3.5)
+    rng: np.random.Generator, num_views: int, distance_range_m: tuple[float, float] = (0.45, 0.9)
 ) -> np.ndarray:
-    """(N, 4, 4) object-to-camera poses looking at the object origin from uniformly random directions.
-
-    Distances are uniform in ``distance_range`` times the object's bounding radius ``radius_m``.
-    """
+    """(N, 4, 4) object-to-camera poses looking at the object origin from uniformly random directions, at
+    distances uniform in ``distance_range_m`` metres, with a random roll about the optical axis."""
     poses = np.zeros((num_views, 4, 4))
     for i in range(num_views):
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
-        eye = d * radius_m * rng.uniform(*distance_range)
-        z = -eye / np.linalg.norm(eye)                       # camera looks at the origin
+        eye = d * rng.uniform(*distance_range_m)
+        z = -d                                               # camera looks at the origin
         helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         x = np.cross(helper, z)
         x /= np.linalg.norm(x)
         y = np.cross(z, x)
         R_obj_cam = np.stack([x, y, z], axis=1)              # camera axes in the object frame
-        roll = rng.uniform(-np.pi, np.pi)                    # random in-plane rotation
+        roll = rng.uniform(-np.pi, np.pi)
         c, s = np.cos(roll), np.sin(roll)
         R_obj_cam = R_obj_cam @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
         poses[i, :3, :3] = R_obj_cam.T
         poses[i, :3, 3] = -R_obj_cam.T @ eye
         poses[i, 3, 3] = 1.0
     return poses
+
+
+def fuse_object(
+    describe,
+    mesh,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+    num_views: int = 50,
+    num_voxels: int = DEFAULT_NUM_VOXELS,
+    distance_range_m: tuple[float, float] = (0.45, 0.9),
+    render=None,
+    background=None,
+) -> tuple[np.ndarray, dict]:
+    """Fused per-vertex descriptors (V, D) of one mesh.
+
+    describe: ``rgb (H, W, 3) uint8 -> (D, H, W)`` descriptors (e.g. ``LearnedAbstraction(..., mask_background=
+    False)``); render: ``render_rgb``-like (default :func:`refiner.render.render_rgb`); background:
+    ``rng -> (H, W, 3) uint8`` or None (black). Views whose object pixels are empty are skipped.
+    """
+    if render is None:
+        from refiner.render import render_rgb as render
+    poses = sample_view_poses(rng, num_views, distance_range_m)
+    pts, feats = [], []
+    for T in poses:
+        bg = background(rng) if background is not None else None
+        out = render([mesh], T[None], K, width, height, background=bg)
+        desc = np.asarray(describe(out.color), dtype=np.float32)
+        p, f = views_to_point_features(out.depth, out.inst, desc, K, T)
+        if len(p):
+            pts.append(p)
+            feats.append(f)
+    if not pts:
+        raise ValueError(f"mesh {getattr(mesh, 'name', '?')!r}: no view saw the object")
+    fused, info = fuse_point_features(np.concatenate(pts), np.concatenate(feats), mesh.vertices, num_voxels)
+    info["views"] = len(pts)
+    return fused, info

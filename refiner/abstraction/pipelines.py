@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from refiner.abstraction.network import normalize_rgb, uint8_to_input
 from refiner.abstraction.training import load_network
@@ -25,12 +26,16 @@ class LearnedAbstraction:
 
     ``__call__(rgb (H, W, 3) uint8) -> A_obs (D, H, W) float32 torch`` on ``device``; pixels the segmentation
     head labels background are set to 0 when ``mask_background`` (the network is trained towards 0 there).
+    ``network_width_px``: the image is resized to this width (aspect kept) before the network and the outputs
+    are resized back (default: the checkpoint's training resolution, so objects appear at the trained scale).
     """
 
     def __init__(self, checkpoint_path: str | Path, device: str = "cpu", mask_background: bool = True,
-                 channels_last: bool = True):
+                 channels_last: bool = True, network_width_px: int | None = None):
         self.device = torch.device(device)
         self.net = load_network(checkpoint_path, device)
+        trained = getattr(self.net, "checkpoint_extra", {}).get("resolution")
+        self.network_width_px = network_width_px or (int(trained[0]) if trained else None)
         self.channels_last = channels_last
         if channels_last:
             self.net = self.net.to(memory_format=torch.channels_last)
@@ -44,10 +49,18 @@ class LearnedAbstraction:
     @torch.no_grad()
     def predict(self, rgb: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (H, W, 3) uint8 -> (A_obs (D, H, W) float32, label (H, W) long class ids, 0 = background)."""
+        h, w = rgb.shape[:2]
         x = uint8_to_input(rgb).to(self.device)
+        resize = self.network_width_px is not None and self.network_width_px != w
+        if resize:
+            size = (max(32, round(h * self.network_width_px / w)), self.network_width_px)
+            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         desc, seg = self.net(x)
+        if resize:
+            desc = F.interpolate(desc, size=(h, w), mode="bilinear", align_corners=False)
+            seg = F.interpolate(seg, size=(h, w), mode="bilinear", align_corners=False)
         desc = desc[0].float().contiguous()
         label = seg[0].argmax(dim=0)
         if self.mask_background:

@@ -171,6 +171,7 @@ def load_network(path: str | Path, device: str = "cpu") -> DescriptorNet:
         raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
     net = DescriptorNet(**state["net_config"])
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    net.checkpoint_extra = dict(state.get("extra", {}))   # e.g. the training resolution [W, H]
     return net.to(device).eval()
 
 
