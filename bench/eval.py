@@ -1,0 +1,183 @@
+"""``bench eval``: score an initialization (no refinement) on a YCB-Video root and write AUC tables.
+
+Python use::
+
+    ds = YCBVideo("../shared/ycbv")
+    inst = evaluate(ds, load_init("simple:DIR", ds))     # one row per GT object instance
+    table = metrics.auc_table(inst, ds.class_names)
+
+Per-instance columns: ``key, index, class_id, object, found, add, adds, rot_err_deg, trans_err_m`` (metres;
+a miss is ``found = False`` and ``inf`` in the four errors) and the init pose ``init_qw, init_qx, init_qy,
+init_qz, init_tx, init_ty, init_tz`` (NaN for a miss).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.errors import InputError
+
+POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
+INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds", "rot_err_deg", "trans_err_m", *POSE_COLUMNS]
+
+
+def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None):
+    """Read GT and estimates. Returns ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
+    ``key, index, class_id, object, found`` (one row per GT object, meta order); ``T_est`` is NaN for misses."""
+    selection = range(len(dataset)) if keyframes is None else keyframes
+    keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
+    nan_T = np.full((4, 4), np.nan)
+    for item in selection:
+        frame = dataset.frame(item)
+        est = init.estimates(frame)
+        for obj in frame.objects:
+            keys.append(frame.key)
+            indices.append(frame.index)
+            class_ids.append(obj.class_id)
+            T_gt.append(obj.T_cam_obj)
+            T = est.get(obj.class_id)
+            T_est.append(nan_T if T is None else T)
+    class_ids_arr = np.asarray(class_ids, dtype=np.int64)
+    T_est_arr = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
+    table = pd.DataFrame({
+        "key": pd.Series(keys, dtype=object),
+        "index": np.asarray(indices, dtype=np.int64),
+        "class_id": class_ids_arr,
+        "object": [dataset.class_names[c - 1] for c in class_ids_arr],
+        "found": np.isfinite(T_est_arr).all(axis=(1, 2)),
+    })
+    return table, np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4), T_est_arr
+
+
+def score_poses(dataset, class_ids: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, trees: dict | None = None) -> dict[str, np.ndarray]:
+    """Errors of estimates ``T_est`` (M, 4, 4) (NaN = miss) against ``T_gt`` (M, 4, 4) for classes (M,):
+    ``{"add", "adds", "rot_err_deg", "trans_err_m"}`` arrays (M,), metres / degrees, ``inf`` for misses.
+    ``trees`` caches one ``metrics.model_tree`` per class id across calls (a dict filled in place)."""
+    import metrics
+
+    trees = {} if trees is None else trees
+    class_ids = np.asarray(class_ids, dtype=np.int64)
+    out = {k: np.full(len(class_ids), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
+    for c in np.unique(class_ids):
+        sel = np.flatnonzero(class_ids == c)
+        pts = dataset.model_points(int(c))
+        tree = trees.get(int(c))
+        if tree is None:
+            tree = trees[int(c)] = metrics.model_tree(pts)
+        Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
+        Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
+        out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
+        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=tree)
+        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
+        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
+        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
+    return out
+
+
+def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None) -> pd.DataFrame:
+    """Per-instance errors of ``init`` on ``dataset`` (all keyframes, or the given positions/keys); see the
+    module docstring for the columns."""
+    table, T_gt, T_est = collect_instances(dataset, init, keyframes)
+    return _with_scores(dataset, table, T_gt, T_est)
+
+
+def _with_scores(dataset, table: pd.DataFrame, T_gt: np.ndarray, T_est: np.ndarray) -> pd.DataFrame:
+    from refiner.geometry import rot_to_quat
+
+    for name, values in score_poses(dataset, table["class_id"].to_numpy(), T_est, T_gt).items():
+        table[name] = values
+    poses = np.full((len(table), 7), np.nan)
+    found = table["found"].to_numpy()
+    if found.any():
+        poses[found, :4] = rot_to_quat(T_est[found, :3, :3])
+        poses[found, 4:] = T_est[found, :3, 3]
+    for j, name in enumerate(POSE_COLUMNS):
+        table[name] = poses[:, j]
+    return table[INSTANCE_COLUMNS]
+
+
+# ---- command line -------------------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data-root", default=None, help="YCB-Video root (default: the embedded synthetic dataset)")
+    parser.add_argument("--init", required=True, help="initialization spec, e.g. posecnn-icp, simple:DIR, bop:FILE.csv, "
+                        "heatmaps:DIR, perturbed:45,0.05,0, gt")
+    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--keyframes", default=None, help="keyframe list file (default image_sets/keyframe.txt)")
+    parser.add_argument("--symmetric", default="posecnn", choices=["posecnn", "bop"],
+                        help="symmetric-object set for the ADD(-S) column (default posecnn)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``bench eval``: write table.{csv,md,tex}, instances.parquet, config.json under ``--out``; print the table."""
+    import metrics
+    from bench.datasets import YCBVideo, resolve_data_root
+    from bench.inits import load_init
+
+    root = resolve_data_root(args.data_root)
+    dataset = YCBVideo(root, keyframes=args.keyframes)
+    init = load_init(args.init, dataset)
+    t0 = time.perf_counter()
+    instances = evaluate(dataset, init)
+    seconds = time.perf_counter() - t0
+    table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from bench.tables_io import write_table
+
+    write_table(table, out, "table")
+    instances.to_parquet(out / "instances.parquet", index=False)
+    config = run_config(dataset, init, args, seconds=seconds, instances=instances)
+    (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
+    with pd.option_context("display.max_rows", 100, "display.width", 120):
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
+    return 0
+
+
+def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame) -> dict:
+    """What ``config.json`` records: manifest, data root, keyframe list hash, init provenance, versions."""
+    import scipy
+
+    from data_manifests import DEFAULT_MANIFEST, file_sha256, load_manifest, manifest_path
+
+    manifest = load_manifest()
+    keyframes_sha = file_sha256(dataset.keyframes_path)
+    return {
+        "command": "bench eval",
+        "argv": sys.argv,
+        "manifest": {"name": DEFAULT_MANIFEST, "sha256": file_sha256(manifest_path()),
+                     "keyframes_sha256": manifest["keyframes_sha256"]},
+        "data_root": str(Path(dataset.root).resolve()),
+        "synthetic": dataset.synthetic,
+        "keyframes_file": str(Path(dataset.keyframes_path).resolve()),
+        "keyframes_sha256": keyframes_sha,
+        "keyframes_match_manifest": keyframes_sha == manifest["keyframes_sha256"],
+        "num_keyframes": len(dataset),
+        "num_instances": int(len(instances)),
+        "num_misses": int((~instances["found"]).sum()),
+        "symmetric": {"name": args.symmetric},
+        "init": init.describe(),
+        "auc": {"max_threshold_m": 0.1, "ALL": "pooled curve over all instances", "MEAN": "mean of per-class AUCs"},
+        "seconds": round(seconds, 3),
+        "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+                     "pandas": pd.__version__, "arc6d": _arc6d_version()},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def _arc6d_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("arc6d")
+    except Exception:  # not installed (running from a checkout)
+        return "unknown"
