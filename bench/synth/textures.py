@@ -121,7 +121,7 @@ def table_texture(rng: np.random.Generator, size: int = 1024) -> np.ndarray:
     c0, c1 = _random_colour(rng, sat=(0.1, 0.7), val=(0.3, 0.9)), _random_colour(rng, sat=(0.1, 0.7), val=(0.2, 0.8))
     if kind == 0:  # wood: noise stretched along one axis, then ring bands
         n = cv2.resize(fractal_noise(rng, size // 16, size, base_cells=8), (size, size), interpolation=cv2.INTER_CUBIC)
-        t = 0.5 + 0.5 * np.sin(2 * np.pi * (rng.uniform(8, 30) * n + rng.uniform(0, 1)))
+        t = 0.5 + 0.5 * np.sin(2 * np.pi * (rng.uniform(2, 6) * n + rng.uniform(0, 1)))
     elif kind == 1:  # laminate with speckles
         t = 0.7 * fractal_noise(rng, size, size, base_cells=6) + 0.3 * (rng.random((size, size)) > 0.97)
     else:  # cloth weave

@@ -1,0 +1,83 @@
+"""``bench synth``: render the synthetic YCB-Video benchmark (real dataset layout, PoseCNN-like inits).
+
+Python API: :func:`generate` (one dataset), :func:`ensure_default_dataset` (the embedded default ``synth-mini``,
+generated on first use into the cache). CLI: ``bench synth --out DIR --scenes N --frames-per-scene M --seed S``.
+"""
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+from pathlib import Path
+
+from bench.errors import InputError
+
+from .dataset import GENERATOR_VERSION, default_models_root, generate
+
+__all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "add_arguments", "main", "generate", "ensure_default_dataset"]
+
+DEFAULT_DATASET = {"scenes": 3, "frames_per_scene": 8, "seed": 0, "split": "test", "width": 640, "height": 480}
+"""The embedded default ``synth-mini``: 3 scenes x 8 frames at 640x480, seed 0, test split."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``bench synth``."""
+    parser.add_argument("--out", required=True, type=Path, help="output dataset root (created)")
+    parser.add_argument("--scenes", type=int, default=3, help="number of object arrangements (default 3)")
+    parser.add_argument("--frames-per-scene", type=int, default=8, help="camera poses per scene (default 8)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed; same seed = byte-identical files")
+    parser.add_argument("--split", choices=["test", "train"], default="test",
+                        help="scene ids from 0048 (test, default) or 0001 (train)")
+    parser.add_argument("--width", type=int, default=640, help="image width px (default 640)")
+    parser.add_argument("--height", type=int, default=480, help="image height px (default 480)")
+    parser.add_argument("--models-root", type=Path, default=None,
+                        help="YCB-Video models folder (default $ARC6D_MODELS or ../shared/ycbv/models)")
+    parser.add_argument("--preview", action="store_true", help="also write DIR/preview.png (contact sheet)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``bench synth`` from parsed arguments; prints the dataset root."""
+    out = generate(args.out, scenes=args.scenes, frames_per_scene=args.frames_per_scene, seed=args.seed,
+                   split=args.split, width=args.width, height=args.height, models_root=args.models_root,
+                   preview=args.preview)
+    print(f"synthetic dataset written to {out}")
+    if args.preview:
+        print(f"preview: {out / 'preview.png'}")
+    return 0
+
+
+def default_cache_dir() -> Path:
+    """``$ARC6D_CACHE`` or ``~/.cache/arc6d``."""
+    return Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
+
+
+def _is_current(root: Path) -> bool:
+    try:
+        info = json.loads((root / "arc6d_synth.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and info.get("generator_version") == GENERATOR_VERSION
+
+
+def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
+    """Root of the default ``synth-mini`` dataset in ``cache_dir`` (default :func:`default_cache_dir`),
+    generating it first when its manifest is missing or from another generator version.
+
+    Models come from ``$ARC6D_MODELS`` or ``<repo>/../shared/ycbv/models``; InputError if none are found.
+    Concurrent callers are serialised by a lock file, so only one process renders.
+    """
+    cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    root = cache / f"synth-mini-v{GENERATOR_VERSION}"
+    if _is_current(root):
+        return root
+    models_root = default_models_root()
+    if not models_root.is_dir():
+        raise InputError(models_root, "no YCB-Video models found to render the default synthetic dataset "
+                         "(set ARC6D_MODELS to a models folder or pass --data-root)", "ARC6D_MODELS")
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / f".synth-mini-v{GENERATOR_VERSION}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not _is_current(root):
+            generate(root, models_root=models_root, progress=False, preview=True, **DEFAULT_DATASET)
+    return root

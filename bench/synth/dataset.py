@@ -1,0 +1,293 @@
+"""The synthetic YCB-Video benchmark generator: scenes -> rendered frames -> files in the real dataset layout.
+
+Output under ``out``::
+
+    data/SSSS/FFFFFF-color.png   RGB, camera noise applied      -depth.png  uint16, metres x 10000, 0 = none
+    data/SSSS/FFFFFF-label.png   uint8 class id (0 = background/table)
+    data/SSSS/FFFFFF-meta.mat    cls_indexes (N,1) uint8, poses (3,4,N), intrinsic_matrix, factor_depth, center
+    image_sets/keyframe.txt, image_sets/classes.txt
+    models/<name>/texture_map.png  generated textures of the untextured models (geometry stays in models_root)
+    results_PoseCNN_RSS2018/NNNNNN.mat  PoseCNN-like inits (rois, poses, poses_icp), see bench.synth.inits
+    arc6d_synth.json             written last: synthetic flag, models_root, version, seed, parameters, sha256s
+
+Every random draw comes from a generator seeded by ``(seed, scene id[, frame id], stream)``, so the same seed
+gives byte-identical files and any frame can be reproduced alone.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError
+from refiner.geometry import rot_to_quat
+
+from . import inits, layout, noise, textures, writer
+
+GENERATOR_VERSION = 1
+YCBV_CLASSES = (
+    "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
+    "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can", "011_banana",
+    "019_pitcher_base", "021_bleach_cleanser", "024_bowl", "025_mug", "035_power_drill", "036_wood_block",
+    "037_scissors", "040_large_marker", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick",
+)
+YCBV_K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])
+"""Intrinsics of the first YCB-Video camera (pixels, for 640x480)."""
+FACTOR_DEPTH = 10000.0
+SPLIT_FIRST_SCENE = {"train": 1, "test": 48}
+TABLE_HALF_SIZE_M = (0.8, 0.6)
+OBJECTS_PER_SCENE = (3, 6)
+STREAM_SCENE, STREAM_FRAME, STREAM_NOISE, STREAM_INIT = 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class SynthParams:
+    """What a dataset is generated from (recorded in ``arc6d_synth.json``)."""
+
+    scenes: int
+    frames_per_scene: int
+    seed: int
+    split: str = "test"
+    width: int = 640
+    height: int = 480
+
+    def check(self) -> None:
+        """Raise InputError (naming the CLI option) on an impossible parameter."""
+        for name in ("scenes", "frames_per_scene", "width", "height"):
+            if getattr(self, name) < 1:
+                raise InputError(None, f"must be >= 1, got {getattr(self, name)}", f"--{name.replace('_', '-')}")
+        if self.split not in SPLIT_FIRST_SCENE:
+            raise InputError(None, f"must be one of {sorted(SPLIT_FIRST_SCENE)}, got {self.split!r}", "--split")
+        if self.frames_per_scene > 999999 or SPLIT_FIRST_SCENE[self.split] + self.scenes - 1 > 9999:
+            raise InputError(None, "too many scenes/frames for the SSSS/FFFFFF layout", "--scenes")
+
+
+def default_models_root() -> Path:
+    """``$ARC6D_MODELS`` if set, else ``<repo>/../shared/ycbv/models`` beside the checkout."""
+    env = os.environ.get("ARC6D_MODELS")
+    if env:
+        return Path(env).expanduser()
+    return Path(__file__).resolve().parents[2].parent / "shared" / "ycbv" / "models"
+
+
+def check_models_root(models_root: Path) -> Path:
+    """Absolute ``models_root`` after checking every class has ``textured.obj``; InputError otherwise."""
+    models_root = Path(models_root).expanduser().resolve()
+    if not models_root.is_dir():
+        raise InputError(models_root, "YCB-Video models folder not found (set ARC6D_MODELS or pass models_root)")
+    for name in YCBV_CLASSES:
+        if not (models_root / name / "textured.obj").is_file():
+            raise InputError(models_root / name / "textured.obj", "model mesh missing", "models_root")
+    return models_root
+
+
+def _rng(seed: int, *keys: int) -> np.random.Generator:
+    return np.random.default_rng([seed, *keys])
+
+
+_MESHES: dict[tuple[Path, str], object] = {}
+"""Process-wide cache of render meshes per (models_root, class name): loading + texturing costs ~0.1-2 s each."""
+
+
+class _Models:
+    """Render meshes (with the texture used for rendering) and stable poses per 1-based class id; generated
+    textures are written to ``out/models/<name>/texture_map.png`` as they are first used."""
+
+    def __init__(self, models_root: Path, out: Path, hashes: dict[str, str]):
+        self.models_root, self.out, self.hashes = models_root, out, hashes
+
+    def mesh(self, class_id: int):
+        from refiner.mesh import load_mesh
+
+        name = YCBV_CLASSES[class_id - 1]
+        obj = self.models_root / name / "textured.obj"
+        real_texture = (self.models_root / name / "texture_map.png").is_file()
+        rel = f"models/{name}/texture_map.png"
+        if not real_texture and rel not in self.hashes:
+            self.hashes[rel] = writer.write_png(self.out / rel, textures.object_texture(name))
+        key = (self.models_root, name)
+        if key not in _MESHES:
+            _MESHES[key] = load_mesh(obj) if real_texture else load_mesh(obj).with_texture(textures.object_texture(name))
+        return _MESHES[key]
+
+    def stable(self, class_id: int) -> layout.StablePoses:
+        return layout.cached_stable_poses(YCBV_CLASSES[class_id - 1], self.mesh(class_id).vertices.astype(np.float64))
+
+
+def table_mesh(texture: np.ndarray):
+    """A textured quad (the table top, z = 0 in the table frame) of half size ``TABLE_HALF_SIZE_M``."""
+    from refiner.mesh import Mesh
+
+    hx, hy = TABLE_HALF_SIZE_M
+    v = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]], np.float32)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    return Mesh("table", v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), uv=uv, texture=texture)
+
+
+def _light_spec(sample: noise.LightSample):
+    """Translate a :class:`noise.LightSample` into the renderer's LightSpec."""
+    from refiner.render import LightSpec
+
+    return LightSpec(
+        directional_intensity=sample.intensity,
+        directional_direction=tuple(float(x) for x in sample.direction_cam),
+        directional_color=tuple(float(x) for x in sample.colour),
+        point_intensity=sample.point_intensity,
+        point_position_m=tuple(float(x) for x in sample.point_position_cam),
+        point_color=tuple(float(x) for x in sample.colour),
+    )
+
+
+def _visible_camera(rng, n_frames, target, T_table_obj, K, width, height, tries=20):
+    """A camera path along which every object origin projects inside the image with a 20 px border."""
+    origins = np.concatenate([T_table_obj[:, :3, 3], np.ones((len(T_table_obj), 1))], axis=1)
+    for _ in range(tries):
+        path = layout.sample_camera_path(rng, n_frames, target)
+        cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
+        uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+        if (uv[..., 0] > 20).all() and (uv[..., 0] < width - 20).all() and (uv[..., 1] > 20).all() and (uv[..., 1] < height - 20).all():
+            return path
+    return path
+
+
+def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light: noise.LightSample, background):
+    """Render objects + table; returns ``(colour (H,W,3) uint8, depth_m (H,W) float32, label_inst (H,W) int32)``,
+    ``label_inst`` i+1 = object i, 0 = table/background."""
+    from refiner.render import render_rgb
+
+    poses = np.concatenate([T_cam_obj, T_cam_table[None]], axis=0)
+    out = render_rgb(list(meshes) + [table], poses, K, width, height, light=_light_spec(light), background=background,
+                     ambient=(light.ambient,) * 3)
+    inst = np.where(out.inst == len(meshes) + 1, 0, out.inst).astype(np.int32)
+    return out.color, out.depth, inst
+
+
+def _bbox(mask: np.ndarray, fallback_uv: np.ndarray) -> list[float]:
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        u, v = fallback_uv
+        return [u - 10, v - 10, u + 10, v + 10]
+    return [float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())]
+
+
+def _project(K: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (N, 2) of camera-frame points (N, 3)."""
+    p = t @ K.T
+    return p[:, :2] / p[:, 2:3]
+
+
+def generate(
+    out: str | Path,
+    *,
+    scenes: int,
+    frames_per_scene: int,
+    seed: int,
+    split: str = "test",
+    width: int = 640,
+    height: int = 480,
+    models_root: str | Path | None = None,
+    preview: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Render a synthetic YCB-Video-layout dataset into ``out`` (see the module docstring); returns ``out``.
+
+    ``scenes`` arrangements of 3-6 objects, ``frames_per_scene`` camera poses each, ``width`` x ``height`` px
+    (the YCB-Video intrinsics are scaled for sizes other than 640x480). ``preview`` also writes
+    ``out/preview.png``. The manifest ``arc6d_synth.json`` is removed first and written last.
+    """
+    params = SynthParams(scenes, frames_per_scene, seed, split, width, height)
+    params.check()
+    models_root = check_models_root(default_models_root() if models_root is None else Path(models_root))
+    out = Path(out).expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "arc6d_synth.json").unlink(missing_ok=True)
+    K = YCBV_K.copy()
+    K[0] *= width / 640.0
+    K[1] *= height / 480.0
+    hashes: dict[str, str] = {}
+    models = _Models(models_root, out, hashes)
+    keys: list[str] = []
+    sheet_frames = []
+    first = SPLIT_FIRST_SCENE[split]
+    from tqdm import tqdm
+
+    bar = tqdm(total=scenes * frames_per_scene, desc="bench synth", unit="frame", disable=not progress)
+    for s in range(scenes):
+        scene_id = first + s
+        rng = _rng(seed, scene_id, STREAM_SCENE)
+        n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
+        candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
+        lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj)
+        table = table_mesh(textures.table_texture(rng))
+        background = textures.background_image(rng, width, height)
+        target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
+        cams = _visible_camera(rng, frames_per_scene, target, lay.T_table_obj, K, width, height)
+        meshes = [models.mesh(int(c)) for c in lay.class_ids]
+        names = [YCBV_CLASSES[int(c) - 1] for c in lay.class_ids]
+        for f in range(frames_per_scene):
+            frame_id = f + 1
+            key = f"{scene_id:04d}/{frame_id:06d}"
+            frng = _rng(seed, scene_id, frame_id, STREAM_FRAME)
+            T_cam_obj = cams[f] @ lay.T_table_obj
+            light = noise.sample_light(frng, cams[f])
+            colour, depth, inst = render_frame(meshes, table, T_cam_obj, cams[f], K, width, height, light, background)
+            colour = noise.camera_noise(colour, _rng(seed, scene_id, frame_id, STREAM_NOISE))
+            label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
+            depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
+            base = f"data/{key}"
+            hashes[f"{base}-color.png"] = writer.write_png(out / f"{base}-color.png", colour)
+            hashes[f"{base}-depth.png"] = writer.write_png(out / f"{base}-depth.png", depth_u16)
+            hashes[f"{base}-label.png"] = writer.write_png(out / f"{base}-label.png", label)
+            centers = _project(K, T_cam_obj[:, :3, 3])
+            hashes[f"{base}-meta.mat"] = writer.write_mat(out / f"{base}-meta.mat", {
+                "cls_indexes": lay.class_ids.astype(np.uint8).reshape(-1, 1),
+                "poses": np.ascontiguousarray(np.moveaxis(T_cam_obj[:, :3, :], 0, 2)),
+                "intrinsic_matrix": K,
+                "factor_depth": np.array([[FACTOR_DEPTH]]),
+                "center": centers,
+            })
+            detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, scene_id, frame_id, STREAM_INIT))
+            rows = np.nonzero(detected)[0]
+            rois = np.array([[0, lay.class_ids[i], *_bbox(inst == i + 1, centers[i])] for i in rows], np.float64).reshape(-1, 6)
+            rel = f"results_PoseCNN_RSS2018/{len(keys):06d}.mat"
+            hashes[rel] = writer.write_mat(out / rel, {
+                "rois": rois,
+                "poses": _pose7(T_rgb[rows]),
+                "poses_icp": _pose7(T_icp[rows]),
+            })
+            keys.append(key)
+            if preview and len(sheet_frames) < 4 and (f == 0 or f == frames_per_scene // 2):
+                sheet_frames.append((colour, label, depth_u16.astype(np.float32) / FACTOR_DEPTH))
+            bar.update(1)
+    bar.close()
+    hashes["image_sets/keyframe.txt"] = writer.write_text(out / "image_sets/keyframe.txt", keys)
+    hashes["image_sets/classes.txt"] = writer.write_text(out / "image_sets/classes.txt", list(YCBV_CLASSES))
+    if preview:
+        from .preview import contact_sheet
+
+        hashes["preview.png"] = writer.write_png(out / "preview.png", contact_sheet(sheet_frames))
+    writer.write_json(out / "arc6d_synth.json", {
+        "synthetic": True,
+        "generator": "arc6d bench synth",
+        "generator_version": GENERATOR_VERSION,
+        "models_root": str(models_root),
+        "seed": seed,
+        "parameters": {
+            "scenes": scenes, "frames_per_scene": frames_per_scene, "split": split, "width": width, "height": height,
+            "first_scene_id": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
+            "camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0],
+            "intrinsic_matrix": K.tolist(), "factor_depth": FACTOR_DEPTH,
+        },
+        "init_error_model": {"poses": inits.POSECNN_RGB.describe(), "poses_icp": inits.POSECNN_ICP.describe()},
+        "sha256": dict(sorted(hashes.items())),
+    })
+    return out
+
+
+def _pose7(T: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) poses -> (N, 7) qw qx qy qz tx ty tz (metres)."""
+    if len(T) == 0:
+        return np.zeros((0, 7))
+    return np.concatenate([rot_to_quat(T[:, :3, :3]), T[:, :3, 3]], axis=1)
