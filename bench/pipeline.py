@@ -148,7 +148,7 @@ class Pipeline:
                 out.append(ObjectResult(c, np.asarray(T0, dtype=np.float64), refined[c], iterations, "ok"))
         return out
 
-    def _observed(self, frame, w: int, h: int):
+    def observe(self, frame, w: int, h: int):
         """(A_obs (D, H, W) torch, observed object mask (H, W) bool torch) of the frame."""
         if self.abstraction == "oracle":
             from refiner.oracle import OracleAbstraction
@@ -166,11 +166,18 @@ class Pipeline:
         A_obs, label = self._network.predict(frame.color())
         return A_obs, label > 0
 
+    def render_abstract(self, frame, class_ids: list[int], T_cam_obj: np.ndarray) -> np.ndarray | None:
+        """(H, W, D) float32 abstract image A_R of the objects at ``T_cam_obj`` (N, 4, 4); None for ``none``."""
+        if self.abstraction == "none" or not class_ids:
+            return None
+        w, h = self.image_size(frame)
+        return self.renderer(w, h).render([self.mesh(c) for c in class_ids], np.asarray(T_cam_obj), frame.K).feat
+
     def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
         from refiner.refine import RefineConfig, refine_scene
 
         w, h = self.image_size(frame)
-        A_obs, obs_mask = self._observed(frame, w, h)
+        A_obs, obs_mask = self.observe(frame, w, h)
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         cfg = RefineConfig(iterations=self.config.iterations)
         result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
