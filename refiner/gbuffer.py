@@ -4,7 +4,8 @@ One draw per mesh into one framebuffer with several RGBA32F colour attachments a
 
 - attachment 0: (x_obj, y_obj, z_obj, z_cam) — object-frame surface point and TRUE camera-frame z (metres);
 - attachments 1..: (instance id, f_0, f_1, ...) packed 4 channels each — D features need ceil((1 + D) / 4)
-  attachments (D = 3: one; D = 16: five; at most ``MAX_FEATURE_DIM`` = 16).
+  attachments (D = 0: one R32F; D = 3: one RGBA32F; D = 16: five; at most ``MAX_FEATURE_DIM`` = 16). The last
+  packed attachment has only the components it needs (1, 2 or 4).
 
 Everything is cleared to 0, so background pixels read inst 0, depth 0, xyz 0, features 0. Varyings are
 perspective-correct interpolated floats: features are never quantised.
@@ -71,12 +72,21 @@ def _feature_groups(D: int) -> int:
     return math.ceil(D / 4)
 
 
-def _shader_sources(D: int) -> tuple[str, str, int]:
-    """GLSL for D feature channels; returns (vertex source, fragment source, number of packed targets)."""
+def packed_target_components(D: int) -> list[int]:
+    """Components of each packed (instance id + D features) attachment: 4 each, the last 1, 2 or 4."""
+    full, rest = divmod(1 + D, 4)
+    return [4] * full + ([{1: 1, 2: 2, 3: 4}[rest]] if rest else [])
+
+
+def _shader_sources(D: int) -> tuple[str, str]:
+    """GLSL (vertex source, fragment source) writing xyz/z and the packed instance id + D feature channels."""
     groups = _feature_groups(D)
     channels = ["u_inst"] + [f"v_feat{k // 4}.{'xyzw'[k % 4]}" for k in range(D)]
-    n_targets = math.ceil(len(channels) / 4)
-    channels += ["0.0"] * (4 * n_targets - len(channels))
+    comps = packed_target_components(D)
+    n_targets = len(comps)
+    channels += ["0.0"] * (sum(comps) - len(channels))
+    gl_type = {1: "float", 2: "vec2", 4: "vec4"}
+    starts = np.cumsum([0] + comps)
     vs = ["#version 330", "uniform mat4 u_mvp;", "uniform vec4 u_zrow;", "in vec3 in_pos;",
           "out vec3 v_xyz;", "out float v_z;"]
     vs += [f"in vec4 in_feat{g};\nout vec4 v_feat{g};" for g in range(groups)]
@@ -87,11 +97,11 @@ def _shader_sources(D: int) -> tuple[str, str, int]:
     fs = ["#version 330", "uniform float u_inst;", "in vec3 v_xyz;", "in float v_z;"]
     fs += [f"in vec4 v_feat{g};" for g in range(groups)]
     fs += ["layout(location = 0) out vec4 o_xyz_z;"]
-    fs += [f"layout(location = {t + 1}) out vec4 o_pack{t};" for t in range(n_targets)]
+    fs += [f"layout(location = {t + 1}) out {gl_type[c]} o_pack{t};" for t, c in enumerate(comps)]
     fs += ["void main() {", "  o_xyz_z = vec4(v_xyz, v_z);"]
-    fs += [f"  o_pack{t} = vec4({', '.join(channels[4 * t:4 * t + 4])});" for t in range(n_targets)]
+    fs += [f"  o_pack{t} = {gl_type[c]}({', '.join(channels[starts[t]:starts[t + 1]])});" for t, c in enumerate(comps)]
     fs += ["}"]
-    return "\n".join(vs), "\n".join(fs), n_targets
+    return "\n".join(vs), "\n".join(fs)
 
 
 class _GPUMeshCache:
@@ -106,7 +116,7 @@ class _GPUMeshCache:
     def program(self, D: int):
         prog = self._programs.get(D)
         if prog is None:
-            vs, fs, _ = _shader_sources(D)
+            vs, fs = _shader_sources(D)
             prog = self._programs[D] = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
         return prog
 
@@ -167,13 +177,13 @@ class GBufferRenderer:
         self._cache = _mesh_cache()
         self._fbos: dict[int, tuple[object, list]] = {}
 
-    def _framebuffer(self, n_targets: int):
-        entry = self._fbos.get(n_targets)
+    def _framebuffer(self, D: int):
+        entry = self._fbos.get(D)
         if entry is None:
             size = (self.width, self.height)
-            colors = [self._ctx.renderbuffer(size, 4, dtype="f4") for _ in range(1 + n_targets)]
+            colors = [self._ctx.renderbuffer(size, c, dtype="f4") for c in [4] + packed_target_components(D)]
             depth = self._ctx.depth_renderbuffer(size)
-            entry = self._fbos[n_targets] = (self._ctx.framebuffer(colors, depth), colors)
+            entry = self._fbos[D] = (self._ctx.framebuffer(colors, depth), colors)
         return entry[0]
 
     def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray) -> GBuffer:
@@ -187,12 +197,12 @@ class GBufferRenderer:
         D = dims.pop() if dims else 0
         if D > MAX_FEATURE_DIM:
             raise ValueError(f"feature dimension {D} exceeds MAX_FEATURE_DIM = {MAX_FEATURE_DIM}")
-        n_targets = math.ceil((1 + D) / 4)
+        comps = [4] + packed_target_components(D)
         P = opencv_projection(K, self.width, self.height)
         H, W = self.height, self.width
         with self._ctx as ctx:
             self._cache.release_dead()
-            fbo = self._framebuffer(n_targets)
+            fbo = self._framebuffer(D)
             fbo.use()
             ctx.disable(ctx.CULL_FACE | ctx.BLEND)
             ctx.enable(ctx.DEPTH_TEST)
@@ -204,10 +214,10 @@ class GBufferRenderer:
                 prog["u_zrow"].write(T_i[2].astype(np.float32).tobytes())
                 prog["u_inst"].value = float(i + 1)
                 vao.render()
-            reads = [np.frombuffer(fbo.read(components=4, attachment=a, dtype="f4"), np.float32).reshape(H, W, 4)
-                     for a in range(1 + n_targets)]
+            reads = [np.frombuffer(fbo.read(components=c, attachment=a, dtype="f4"), np.float32).reshape(H, W, c)
+                     for a, c in enumerate(comps)]
         xyz_z = reads[0]
-        packed = reads[1] if n_targets == 1 else np.concatenate(reads[1:], axis=2)
+        packed = reads[1] if len(reads) == 2 else np.concatenate(reads[1:], axis=2)
         inst = np.rint(packed[..., 0]).astype(np.int32)
         feat = np.ascontiguousarray(packed[..., 1 : 1 + D]) if D else None
         return GBuffer(inst=inst, depth=np.ascontiguousarray(xyz_z[..., 3]),

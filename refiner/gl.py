@@ -13,6 +13,7 @@ therefore run inside ``with moderngl_context():`` (moderngl makes its context cu
 from __future__ import annotations
 
 import os
+import warnings
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -56,6 +57,8 @@ def ensure_pyrender_numpy_compat() -> None:
     """
     if not hasattr(np, "infty"):
         np.infty = np.inf
+    # PyOpenGL 3.1.0 reads pixels with ndarray.tostring(), deprecated (still present) in numpy 2: silence it.
+    warnings.filterwarnings("ignore", message=r".*tostring\(\) is deprecated", category=DeprecationWarning)
 
 
 @lru_cache(maxsize=None)

@@ -52,6 +52,20 @@ DEFAULT_AMBIENT = (0.3, 0.3, 0.3)
 """Scene ambient light RGB in [0, 1]."""
 DEFAULT_UNTEXTURED_RGB = (170, 170, 170)
 """Flat base colour (uint8 RGB) of meshes without a texture."""
+MAX_TEXTURE_PX = 2048
+"""Textures larger than this (either side) are area-downsampled once before upload. At 640x480 objects cover a
+few hundred pixels, so mipmapping samples far coarser levels anyway; YCB's 4096^2 maps upload 4x slower."""
+
+
+def gpu_texture(texture: np.ndarray, max_px: int = MAX_TEXTURE_PX) -> np.ndarray:
+    """(Ht, Wt, 3) uint8 texture, area-downsampled so neither side exceeds ``max_px`` (aspect kept)."""
+    th, tw = texture.shape[:2]
+    scale = max_px / max(th, tw)
+    if scale >= 1.0:
+        return texture
+    import cv2
+
+    return cv2.resize(texture, (max(1, round(tw * scale)), max(1, round(th * scale))), interpolation=cv2.INTER_AREA)
 
 
 @dataclass
@@ -120,7 +134,7 @@ class _PyrenderScene:
         pyrender = self.pyrender
         if mesh.texture is not None and mesh.uv is not None:
             material = pyrender.MetallicRoughnessMaterial(
-                baseColorTexture=pyrender.Texture(source=mesh.texture, source_channels="RGB"),
+                baseColorTexture=pyrender.Texture(source=gpu_texture(mesh.texture), source_channels="RGB"),
                 metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
             uv = mesh.uv
         else:

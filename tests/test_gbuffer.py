@@ -198,6 +198,18 @@ def test_sixteen_feature_channels_and_mixed_meshes(renderer, meshes):
         renderer.render([meshes[0].with_features(np.zeros((len(meshes[0].vertices), 17)))], T[:1], K)
 
 
+@pytest.mark.parametrize("D", [1, 2, 4, 5, 7, 8, 13])
+def test_every_feature_dim_round_trips(renderer, meshes, D):
+    """Packed attachments of 1, 2 and 4 components: channel c carries feature c exactly."""
+    v = meshes[0].vertices
+    feats = np.stack([v[:, c % 3] * (1 + c) for c in range(D)], axis=1)
+    g = renderer.render([meshes[0].with_features(feats)], scene_poses()[:1], K)
+    mask = g.inst == 1
+    assert g.feat.shape == (H, W, D) and mask.sum() > 1000
+    for c in range(D):
+        np.testing.assert_allclose(g.feat[..., c][mask], g.xyz_obj[..., c % 3][mask] * (1 + c), rtol=1e-5, atol=1e-6)
+
+
 def test_bad_inputs(renderer, meshes):
     with pytest.raises(ValueError, match="poses"):
         renderer.render(meshes, scene_poses()[:2], K)
