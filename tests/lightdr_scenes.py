@@ -1,0 +1,68 @@
+"""Hand-built G-buffers for the LightDR / refinement tests: exact ray casting of spheres and rectangles.
+
+Not a renderer of the project (that is ``refiner.gbuffer``): a numpy reference with analytic geometry so
+the gradient maths can be checked without OpenGL.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from refiner.gbuffer import GBuffer
+
+
+@dataclass(frozen=True)
+class Shape:
+    """``kind`` 'sphere' (``size`` = radius, centred at the object origin) or 'rect' (``size`` = (hx, hy)
+    half extents in the object plane z = 0); ``features(X_obj (..., 3)) -> (..., D)``."""
+
+    kind: str
+    size: float | tuple[float, float]
+    features: Callable[[np.ndarray], np.ndarray]
+
+
+def raycast(shapes: list[Shape], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int) -> GBuffer:
+    """Exact G-buffer of ``shapes`` at poses ``T_cam_obj`` (N, 4, 4): one ray through each pixel centre."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)  # ray, z = 1
+    best = np.full((height, width), np.inf)
+    inst = np.zeros((height, width), np.int32)
+    xyz = np.zeros((height, width, 3))
+    feat = None
+    for i, shape in enumerate(shapes):
+        R, t = T_cam_obj[i][:3, :3], T_cam_obj[i][:3, 3]
+        if shape.kind == "sphere":
+            dc, dd = d @ t, (d * d).sum(-1)
+            disc = dc**2 - dd * (t @ t - shape.size**2)
+            hit = disc >= 0
+            s = np.where(hit, (dc - np.sqrt(np.maximum(disc, 0.0))) / dd, np.inf)
+        else:
+            n = R[:, 2]
+            s = (n @ t) / (d @ n)
+            X = (s[..., None] * d - t) @ R
+            hit = (np.abs(X[..., 0]) < shape.size[0]) & (np.abs(X[..., 1]) < shape.size[1]) & (s > 0)
+            s = np.where(hit, s, np.inf)
+        X = (np.where(hit, s, 0.0)[..., None] * d - t) @ R
+        closer = hit & (s < best)
+        best[closer] = s[closer]
+        inst[closer] = i + 1
+        xyz[closer] = X[closer]
+        f = shape.features(X)
+        if feat is None:
+            feat = np.zeros((height, width, f.shape[-1]))
+        feat[closer] = f[closer]
+    depth = np.where(inst > 0, best, 0.0)
+    return GBuffer(inst=inst, depth=depth.astype(np.float32), xyz_obj=xyz.astype(np.float32),
+                   feat=feat.astype(np.float32))
+
+
+class RaycastRenderer:
+    """``render(meshes, T, K)`` interface of ``GBufferRenderer`` over :func:`raycast` (``meshes`` = shapes)."""
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = width, height
+
+    def render(self, meshes, T_cam_obj, K) -> GBuffer:
+        return raycast(meshes, np.asarray(T_cam_obj), np.asarray(K), self.width, self.height)
