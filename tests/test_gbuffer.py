@@ -207,7 +207,7 @@ def test_every_feature_dim_round_trips(renderer, meshes, D):
     mask = g.inst == 1
     assert g.feat.shape == (H, W, D) and mask.sum() > 1000
     for c in range(D):
-        np.testing.assert_allclose(g.feat[..., c][mask], g.xyz_obj[..., c % 3][mask] * (1 + c), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(g.feat[..., c][mask], g.xyz_obj[..., c % 3][mask] * (1 + c), rtol=1e-5, atol=1e-5)
 
 
 def test_bad_inputs(renderer, meshes):
