@@ -3,7 +3,9 @@
 Usage: ``python benchmarks/bm_metrics.py [--instances 15000] [--seed 0]``. Instances are spread evenly over
 the 21 YCB-Video models (``../shared/ycbv/models/*/points.xyz``); GT poses are random, estimates are GT
 perturbed by a rotation of up to 15 deg and a translation of up to 2 cm per axis (typical of an initial
-estimate). Prints both wall times (same process, one core), the ratio and the largest ADD-S difference.
+estimate). Prints wall and CPU times of both methods (same process, one core), their ratio and the
+largest ADD-S difference. Both methods run the same number of nearest-neighbour queries (one per model
+point per instance), which dominates; the cached tree saves the per-instance tree build.
 """
 from __future__ import annotations
 
@@ -54,24 +56,25 @@ def main() -> None:
     n_points = sum(len(pts) * int(k) for pts, k in zip(models.values(), per_model))
     print(f"{args.instances} instances over {len(models)} models, {n_points / 1e6:.1f} M model points in total")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fast = []
     for pts, poses in work:
         tree = model_tree(pts)                      # built once per model (included in the time)
         fast.append((add(pts, *poses), adds(pts, *poses, tree=tree)))
-    t_fast = time.perf_counter() - t0
+    t_fast, c_fast = time.perf_counter() - t0, time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     naive = []
     for pts, poses in work:
         naive.append((add(pts, *poses), adds_naive(pts, *poses)))
-    t_naive = time.perf_counter() - t0
+    t_naive, c_naive = time.perf_counter() - t0, time.process_time() - c0
 
     diff = max(np.abs(f[1] - n[1]).max() for f, n in zip(fast, naive))
     all_adds = np.concatenate([f[1] for f in fast])
-    print(f"cached model tree  : {t_fast:7.2f} s  ({1e6 * t_fast / args.instances:6.0f} us / instance)")
-    print(f"tree per instance  : {t_naive:7.2f} s  ({1e6 * t_naive / args.instances:6.0f} us / instance)")
-    print(f"ratio naive / fast : {t_naive / t_fast:7.2f}x")
+    print("                     wall s   CPU s   CPU us/instance   (CPU time is steadier on a shared machine)")
+    print(f"cached model tree  : {t_fast:7.2f} {c_fast:7.2f} {1e6 * c_fast / args.instances:10.0f}")
+    print(f"tree per instance  : {t_naive:7.2f} {c_naive:7.2f} {1e6 * c_naive / args.instances:10.0f}")
+    print(f"ratio naive / fast : wall {t_naive / t_fast:.2f}x, CPU {c_naive / c_fast:.2f}x")
     print(f"max |ADD-S fast - naive| = {diff:.2e} m; median ADD-S {np.median(all_adds) * 1000:.1f} mm")
 
 
