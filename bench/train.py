@@ -83,6 +83,8 @@ def _synth_description(root: Path) -> dict | None:
 
 def train_descriptors(args: argparse.Namespace) -> dict:
     """The command as a function (same arguments as the CLI); returns the training record."""
+    if args.steps < 1:
+        raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
     import torch
     from tqdm import tqdm
 
@@ -93,8 +95,6 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     from refiner.abstraction.resnet import load_backbone_weights
     from refiner.abstraction.training import DescriptorTrainer, TrainConfig, export_weights, file_sha256
 
-    if args.steps < 1:
-        raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError(None, "CUDA is not available in this torch build", "--device")
     torch.set_num_threads(max(1, args.threads))

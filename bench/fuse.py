@@ -1,0 +1,147 @@
+"""``bench fuse``: fuse learned descriptors onto the object meshes (paper Sec. III-C, Fig. 3).
+
+For each class: N random views (default 50) rendered with random light and background at the network's
+training resolution, descriptors back-projected to the object frame, voxel-grid downsampled to ~5000 voxels,
+4-NN inverse-distance interpolation per mesh vertex. Writes ``OUT/<class_name>.npz`` (``features`` (V, D),
+``vertex_count``, ``checkpoint_sha256``, voxel info), ``OUT/fusion.json`` and ``OUT/fused_meshes.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, type=Path, help="descriptor network checkpoint (.pt)")
+    parser.add_argument("--data-root", type=Path, default=None,
+                        help="YCB-Video-layout dataset whose models (and generated textures) are fused "
+                             "(default: the embedded synthetic benchmark)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default CHECKPOINT_DIR/fused)")
+    parser.add_argument("--classes", default=None, help="comma-separated class names or ids (default all)")
+    parser.add_argument("--views", type=int, default=50, help="rendered views per object (default 50)")
+    parser.add_argument("--voxels", type=int, default=5000, help="target occupied voxels (default 5000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the view poses, light and backgrounds")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--no-figure", action="store_true", help="skip OUT/fused_meshes.png")
+
+
+def _class_ids(spec: str | None, class_names: list[str]) -> list[int]:
+    if not spec:
+        return list(range(1, len(class_names) + 1))
+    ids = []
+    for item in (s.strip() for s in spec.split(",") if s.strip()):
+        if item.isdigit() and 1 <= int(item) <= len(class_names):
+            ids.append(int(item))
+        elif item in class_names:
+            ids.append(class_names.index(item) + 1)
+        else:
+            raise InputError(None, f"unknown class {item!r}", "--classes")
+    return ids
+
+
+def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: int = 160) -> Path:
+    """Fig. 3-style picture: per object, its RGB render (top) and its fused descriptors as RGB (bottom).
+
+    Descriptors are mapped to colours with one shared per-channel 1st-99th percentile range."""
+    import cv2
+
+    from refiner.abstraction.fusion import sample_view_poses
+    from refiner.gbuffer import GBufferRenderer
+    from refiner.render import LightSpec, render_rgb
+
+    allf = np.concatenate(features)
+    lo, hi = np.percentile(allf[:, :3], 1, axis=0), np.percentile(allf[:, :3], 99, axis=0)
+    gb = GBufferRenderer(size_px, size_px)
+    tiles = []
+    for mesh, feat in zip(meshes, features):
+        radius = float(np.linalg.norm(mesh.vertices, axis=1).max())
+        dist = radius * 3.2
+        T = sample_view_poses(np.random.default_rng(1), 1, (dist, dist))[0]
+        f = 1.4 * size_px
+        K = np.array([[f, 0, (size_px - 1) / 2], [0, f, (size_px - 1) / 2], [0, 0, 1]])
+        rgb = render_rgb([mesh], T[None], K, size_px, size_px, light=LightSpec(), background=np.full((size_px, size_px, 3), 255, np.uint8)).color
+        colours = np.clip((feat[:, :3] - lo) / np.maximum(hi - lo, 1e-6), 0, 1).astype(np.float32)
+        g = gb.render([mesh.with_features(colours)], T[None], K)
+        fimg = np.where(g.inst[..., None] > 0, (np.clip(g.feat, 0, 1) * 255).astype(np.uint8), 255).astype(np.uint8)
+        tile = np.concatenate([rgb, fimg], axis=0)
+        cv2.putText(tile, mesh.name[:16], (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    cols = min(7, len(tiles))
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    rows = [np.concatenate(tiles[i:i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    sheet = np.concatenate(rows, axis=0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return path
+
+
+def fuse(args: argparse.Namespace) -> dict:
+    """The command as a function; returns the fusion record written to ``OUT/fusion.json``."""
+    if not Path(args.checkpoint).is_file():
+        raise InputError(args.checkpoint, "checkpoint not found", "--checkpoint")
+    if args.views < 1 or args.voxels < 10:
+        raise InputError(None, "need --views >= 1 and --voxels >= 10", "--views")
+    import torch
+
+    from bench.datasets import YCBVideo, resolve_data_root
+    from refiner.abstraction import LearnedAbstraction, save_fused
+    from refiner.abstraction.fusion import fuse_object
+    from refiner.abstraction.pairs import dataset_meshes, random_background, scale_intrinsics
+    from refiner.abstraction.training import file_sha256
+
+    torch.set_num_threads(max(1, args.threads))
+    dataset = YCBVideo(resolve_data_root(args.data_root))
+    try:
+        abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
+    except ValueError as err:
+        raise InputError(args.checkpoint, str(err), "--checkpoint") from None
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / "fused"
+    sha = file_sha256(args.checkpoint)
+    width = abstraction.network_width_px or 320
+    frame = dataset.frame(0)
+    K_full = np.asarray(frame.K, np.float64)
+    full_w = 2 * (K_full[0, 2] + 0.5)            # principal point at the image centre
+    scale = width / full_w
+    height = int(round(2 * (K_full[1, 2] + 0.5) * scale))
+    K = scale_intrinsics(K_full, scale, scale)
+    mesh_for = dataset_meshes(dataset)
+
+    def describe(rgb):
+        return abstraction(rgb).cpu().numpy()
+
+    record = {"checkpoint": str(args.checkpoint), "checkpoint_sha256": sha, "data_root": str(dataset.root),
+              "views": args.views, "voxels_target": args.voxels, "seed": args.seed, "resolution": [width, height],
+              "objects": {}}
+    meshes, feats = [], []
+    t0 = time.time()
+    for cid in _class_ids(args.classes, dataset.class_names):
+        name = dataset.class_names[cid - 1]
+        mesh = mesh_for(cid)
+        rng = np.random.default_rng([args.seed, cid])
+        fused, info = fuse_object(describe, mesh, K, width, height, rng, num_views=args.views,
+                                  num_voxels=args.voxels, background=lambda r: random_background(r, width, height))
+        save_fused(out, name, fused, sha, info)
+        record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
+        meshes.append(mesh)
+        feats.append(fused)
+        print(f"{name}: {info['views']} views, {info['points']} points -> {info['voxels']} voxels "
+              f"({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices")
+    record["seconds"] = round(time.time() - t0, 1)
+    if not args.no_figure:
+        record["figure"] = str(fused_figure(meshes, feats, out / "fused_meshes.png"))
+    (out / "fusion.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(f"wrote {len(meshes)} fused meshes to {out}")
+    return record
+
+
+def main(args: argparse.Namespace) -> int:
+    fuse(args)
+    return 0

@@ -1,0 +1,37 @@
+"""`bench train-descriptors` / `bench fuse` argument handling: bad input is an InputError, not a traceback."""
+from __future__ import annotations
+
+import pytest
+
+from bench.cli import main as bench_main
+from bench.errors import InputError
+from bench.fuse import _class_ids
+from bench.train import _split_frames, parse_resolution
+
+
+def test_parse_resolution():
+    assert parse_resolution("320x240") == (320, 240)
+    for bad in ("320", "axb", "16x16"):
+        with pytest.raises(InputError, match="--resolution"):
+            parse_resolution(bad)
+
+
+def test_held_out_split_is_every_tenth_frame():
+    train, held = _split_frames(25)
+    assert held == [9, 19] and len(train) == 23 and not set(train) & set(held)
+    assert _split_frames(3) == ([0, 1, 2], [2])  # tiny sets still get one held-out frame
+
+
+def test_class_selection_by_name_or_id():
+    names = ["002_master_chef_can", "003_cracker_box", "011_banana"]
+    assert _class_ids(None, names) == [1, 2, 3]
+    assert _class_ids("011_banana, 1", names) == [3, 1]
+    with pytest.raises(InputError, match="--classes"):
+        _class_ids("999", names)
+
+
+def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
+    assert bench_main(["fuse", "--checkpoint", str(tmp_path / "none.pt")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
+                       "--steps", "0"]) == 2
