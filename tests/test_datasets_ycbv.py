@@ -226,3 +226,23 @@ def test_shared_ycbv_reads_like_the_readme(ycbv_root):
         R = o.T_cam_obj[:3, :3]
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert 0.3 < o.T_cam_obj[2, 3] < 2.0  # objects lie in front of the camera
+
+
+def test_real_frame_with_images(tmp_path, shared_dir, ycbv_root):
+    """One of the two public real YCB-Video frames (sequence unknown), linked into a one-frame layout."""
+    src = shared_dir / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
+    root = tmp_path / "real"
+    (root / "image_sets").mkdir(parents=True)
+    (root / "image_sets" / "classes.txt").write_text((ycbv_root / "image_sets" / "classes.txt").read_text())
+    (root / "image_sets" / "keyframe.txt").write_text("0000/000001\n")
+    (root / "data" / "0000").mkdir(parents=True)
+    for suffix in ("color.png", "depth.png", "label.png", "meta.mat"):
+        (root / "data" / "0000" / f"000001-{suffix}").symlink_to(src / f"000001-{suffix}")
+    f = YCBVideo(root).frame(0)
+    assert f.has_images()
+    rgb, depth, label = f.color(), f.depth_m(), f.label()
+    assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8
+    assert depth.shape == (480, 640) and 0.2 < np.median(depth[depth > 0]) < 3.0
+    ids = {o.class_id for o in f.objects}
+    assert set(np.unique(label)) - {0} <= ids and len(ids) == 3
+    np.testing.assert_allclose(f.K[0, 0], 1066.778)
