@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,13 @@ def _rng(seed: int, *keys: int) -> np.random.Generator:
     return np.random.default_rng([seed, *keys])
 
 
+@lru_cache(maxsize=None)
+def _object_texture(name: str) -> np.ndarray:
+    tex = textures.object_texture(name)
+    tex.flags.writeable = False
+    return tex
+
+
 _MESHES: dict[tuple[Path, str], object] = {}
 """Process-wide cache of render meshes per (models_root, class name): loading + texturing costs ~0.1-2 s each."""
 
@@ -106,10 +114,10 @@ class _Models:
         real_texture = (self.models_root / name / "texture_map.png").is_file()
         rel = f"models/{name}/texture_map.png"
         if not real_texture and rel not in self.hashes:
-            self.hashes[rel] = writer.write_png(self.out / rel, textures.object_texture(name))
+            self.hashes[rel] = writer.write_png(self.out / rel, _object_texture(name))
         key = (self.models_root, name)
         if key not in _MESHES:
-            _MESHES[key] = load_mesh(obj) if real_texture else load_mesh(obj).with_texture(textures.object_texture(name))
+            _MESHES[key] = load_mesh(obj) if real_texture else load_mesh(obj).with_texture(_object_texture(name))
         return _MESHES[key]
 
     def stable(self, class_id: int) -> layout.StablePoses:

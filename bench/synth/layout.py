@@ -22,13 +22,22 @@ STABLE_POSE_GRID_M = 0.004
 """Vertices are snapped to this grid before the (costly) stable-pose search; the result is then placed exactly."""
 
 
+UPRIGHT_TOLERANCE_DEG = 15.0
+"""A resting pose is "upright" when the model's +z axis (YCB-Video models: the object's natural up) is within
+this angle of the table normal."""
+P_UPRIGHT = 0.5
+"""Probability that an object with an upright resting pose is placed upright (people stand bottles up)."""
+
+
 @dataclass(frozen=True)
 class StablePoses:
-    """Resting poses of one model on the plane z = 0: ``transforms`` (S, 4, 4) table<-model, ``probs`` (S,)."""
+    """Resting poses of one model on the plane z = 0: ``transforms`` (S, 4, 4) table<-model, ``probs`` (S,);
+    ``upright`` indexes the most probable upright pose in ``transforms`` (-1 if the model has none)."""
 
     transforms: np.ndarray
     probs: np.ndarray
     hull_vertices: np.ndarray  # (H, 3) float64 convex-hull vertices, model frame, metres
+    upright: int = -1
 
 
 def stable_poses(vertices: np.ndarray, max_poses: int = 8) -> StablePoses:
@@ -42,10 +51,15 @@ def stable_poses(vertices: np.ndarray, max_poses: int = 8) -> StablePoses:
     hull = trimesh.Trimesh(vertices=vertices).convex_hull
     coarse = np.unique(np.round(vertices / STABLE_POSE_GRID_M), axis=0) * STABLE_POSE_GRID_M
     transforms, probs = trimesh.poses.compute_stable_poses(trimesh.Trimesh(vertices=coarse).convex_hull, n_samples=1)
-    order = np.argsort(-probs)[:max_poses]
+    order = np.argsort(-probs)
     transforms, probs = transforms[order], probs[order]
-    keep = probs >= 0.02 * probs[0]
-    probs = probs[keep] ** 2  # favour the natural resting poses (upright bottles, boxes on a large face)
+    upright_all = np.flatnonzero(transforms[:, 2, 2] > np.cos(np.deg2rad(UPRIGHT_TOLERANCE_DEG)))
+    keep = np.zeros(len(probs), bool)
+    keep[:max_poses] = probs[:max_poses] >= 0.02 * probs[0]
+    if len(upright_all):
+        keep[upright_all[0]] = True
+    upright = int(np.cumsum(keep)[upright_all[0]] - 1) if len(upright_all) else -1
+    probs = np.maximum(probs[keep], 1e-3) ** 2  # favour the likely resting poses (boxes on a large face)
     transforms, probs = transforms[keep], probs / probs.sum()
     hv = np.asarray(hull.vertices, np.float64)
     fixed = []
@@ -54,7 +68,7 @@ def stable_poses(vertices: np.ndarray, max_poses: int = 8) -> StablePoses:
         T = T.copy()
         T[2, 3] -= z.min()
         fixed.append(T)
-    return StablePoses(np.stack(fixed), probs, hv)
+    return StablePoses(np.stack(fixed), probs, hv, upright)
 
 
 @lru_cache(maxsize=64)
@@ -101,7 +115,8 @@ def sample_layout(
 ) -> Layout:
     """Place up to ``n_objects`` distinct classes from ``stable`` (class_id -> poses) on the table.
 
-    Each object takes a stable pose (drawn by probability), a uniform yaw and a uniform position in a disc of
+    Each object takes a stable pose (its upright one with probability ``P_UPRIGHT`` if it has one, else drawn
+    by probability), a uniform yaw and a uniform position in a disc of
     ``radius_m``; a placement whose footprint (plus margin) overlaps an earlier one is re-drawn, so objects
     never interpenetrate. Classes that find no free spot in ``max_tries`` are dropped (at least one remains).
     """
@@ -113,7 +128,10 @@ def sample_layout(
     for cid in chosen:
         sp = stable[int(cid)]
         for _ in range(max_tries):
-            T_rest = sp.transforms[rng.choice(len(sp.probs), p=sp.probs)]
+            k = rng.choice(len(sp.probs), p=sp.probs)
+            if sp.upright >= 0 and rng.random() < P_UPRIGHT:
+                k = sp.upright
+            T_rest = sp.transforms[k]
             r, phi = radius_m * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
             T = yaw_T(rng.uniform(0, 2 * np.pi), r * np.cos(phi), r * np.sin(phi)) @ T_rest
             xy = (sp.hull_vertices @ T[:3, :3].T + T[:3, 3])[:, :2]
