@@ -10,7 +10,8 @@ import pytest
 
 from refiner import gl
 
-pytestmark = pytest.mark.gl
+# PyOpenGL 3.1.0 calls ndarray.tostring() (deprecated in numpy 2); refiner.gl silences it outside pytest.
+pytestmark = [pytest.mark.gl, pytest.mark.filterwarnings("ignore:.*tostring.*:DeprecationWarning")]
 
 
 def test_shim_restores_np_infty_and_pyrender_imports(monkeypatch):

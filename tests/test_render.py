@@ -11,7 +11,8 @@ from refiner.gbuffer import GBufferRenderer
 from refiner.mesh import load_mesh
 from refiner.render import LightSpec, _scene, render_rgb
 
-pytestmark = pytest.mark.gl
+# PyOpenGL 3.1.0 calls ndarray.tostring() (deprecated in numpy 2); refiner.gl silences it outside pytest.
+pytestmark = [pytest.mark.gl, pytest.mark.filterwarnings("ignore:.*tostring.*:DeprecationWarning")]
 
 W, H = 640, 480
 K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])
@@ -174,3 +175,10 @@ def test_bad_inputs(can):
     skewed[0, 1] = 3.0
     with pytest.raises(ValueError, match="skew"):
         render_rgb([can], T, skewed, W, H)
+
+
+def test_empty_scene_is_background():
+    bg = np.full((48, 64, 3), 77, np.uint8)
+    small_K = np.array([[500.0, 0.0, 32.0], [0.0, 500.0, 24.0], [0.0, 0.0, 1.0]])
+    r = render_rgb([], np.zeros((0, 4, 4)), small_K, 64, 48, background=bg)
+    assert np.array_equal(r.color, bg) and not r.inst.any() and not r.depth.any()
