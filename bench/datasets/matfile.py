@@ -6,15 +6,16 @@ from pathlib import Path
 from bench.errors import InputError
 
 
-def load_mat(path: str | Path, what: str = ".mat file") -> dict:
-    """``scipy.io.loadmat(path)``; :class:`InputError` naming ``path`` if it is missing or unreadable."""
+def load_mat(path: str | Path, what: str = ".mat file", variables: list[str] | None = None) -> dict:
+    """``scipy.io.loadmat(path)`` (only ``variables`` if given: skips e.g. the 480x640x3 ``vertmap`` of real
+    metas); :class:`InputError` naming ``path`` if it is missing or unreadable."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, f"{what} not found")
     import scipy.io
 
     try:
-        return scipy.io.loadmat(str(path))
+        return scipy.io.loadmat(str(path), variable_names=variables)
     except Exception as exc:  # scipy raises several types (ValueError, MatReadError, TypeError...) on bad files
         raise InputError(path, f"corrupt or unreadable .mat file ({type(exc).__name__}: {exc})") from None
 

@@ -29,6 +29,7 @@ ROTATION_TOLERANCE = 1e-3
 """Max |R Rᵀ − I| entry accepted in a meta pose; smaller errors (the real metas are ~1e-6 off) are re-orthonormalised."""
 
 SYNTH_MARKER = "arc6d_synth.json"
+META_FIELDS = ["cls_indexes", "poses", "intrinsic_matrix", "factor_depth"]
 
 
 @dataclass(frozen=True)
@@ -218,7 +219,7 @@ class YCBVideo:
 
     def _read_frame(self, key: str) -> Frame:
         path = self.meta_path(key)
-        meta = load_mat(path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})")
+        meta = load_mat(path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})", variables=META_FIELDS)
         class_ids = mat_field(meta, path, "cls_indexes")
         try:
             class_ids = np.asarray(class_ids, dtype=np.float64).reshape(-1)
@@ -242,18 +243,20 @@ class YCBVideo:
         except (TypeError, ValueError):
             raise InputError(path, "not numeric", field="poses") from None
         poses = np.moveaxis(poses, 2, 0)  # (N, 3, 4)
-        objects = []
-        for n, (c, P) in enumerate(zip(class_ids, poses)):
-            if not np.isfinite(P).all():
-                raise InputError(path, f"object {n} (class {c}): NaN or inf in the pose", field="poses")
-            if not is_rotation(P[:, :3], tol=ROTATION_TOLERANCE):
-                raise InputError(
-                    path, f"object {n} (class {c}): rotation is not orthonormal with det +1 (tolerance {ROTATION_TOLERANCE})",
-                    field="poses",
-                )
-            T = make_T(orthonormalize(P[:, :3]), P[:, 3])
-            T.setflags(write=False)
-            objects.append(GTObject(int(c), T))
+        finite = np.isfinite(poses).all(axis=(1, 2))
+        if not finite.all():
+            n = int(np.flatnonzero(~finite)[0])
+            raise InputError(path, f"object {n} (class {class_ids[n]}): NaN or inf in the pose", field="poses")
+        rotation_ok = is_rotation(poses[:, :, :3], tol=ROTATION_TOLERANCE)
+        if not rotation_ok.all():
+            n = int(np.flatnonzero(~rotation_ok)[0])
+            raise InputError(
+                path, f"object {n} (class {class_ids[n]}): rotation is not orthonormal with det +1 "
+                f"(tolerance {ROTATION_TOLERANCE})", field="poses",
+            )
+        T_all = make_T(orthonormalize(poses[:, :, :3]), poses[:, :, 3]) if len(poses) else np.zeros((0, 4, 4))
+        T_all.setflags(write=False)
+        objects = [GTObject(int(c), T_all[n]) for n, c in enumerate(class_ids)]
         video = int(key.split("/")[0])
         if "intrinsic_matrix" in meta:
             K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)

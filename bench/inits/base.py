@@ -61,19 +61,20 @@ def quat_rows_to_T(rows: np.ndarray, path: str | Path, field: str) -> list[np.nd
         rows = rows.astype(np.float64)
     except (TypeError, ValueError):
         raise InputError(path, "not numeric", field=field) from None
-    out: list[np.ndarray | None] = []
-    for i, row in enumerate(rows):
-        if not np.isfinite(row).all():
-            raise InputError(path, f"row {i}: NaN or inf in the pose", field=field)
-        q = row[:4]
-        if not q.any():
-            out.append(None)
-            continue
-        norm = float(np.linalg.norm(q))
-        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-            raise InputError(path, f"row {i}: quaternion norm {norm:.4g} is not 1 (tolerance {QUAT_NORM_TOLERANCE})", field=field)
-        out.append(make_T(quat_to_rot(q / norm), row[4:]))
-    return out
+    finite = np.isfinite(rows).all(axis=1)
+    if not finite.all():
+        raise InputError(path, f"row {int(np.flatnonzero(~finite)[0])}: NaN or inf in the pose", field=field)
+    q = rows[:, :4]
+    present = q.any(axis=1)  # all-zero quaternion = failure
+    norms = np.linalg.norm(q, axis=1)
+    bad = present & (np.abs(norms - 1.0) > QUAT_NORM_TOLERANCE)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(path, f"row {i}: quaternion norm {norms[i]:.4g} is not 1 (tolerance {QUAT_NORM_TOLERANCE})", field=field)
+    T = np.full((len(rows), 4, 4), np.nan)
+    if present.any():
+        T[present] = make_T(quat_to_rot(q[present] / norms[present, None]), rows[present, 4:])
+    return [T[i] if present[i] else None for i in range(len(rows))]
 
 
 def class_id_column(values, path: str | Path, field: str, num_classes: int) -> np.ndarray:

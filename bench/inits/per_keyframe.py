@@ -85,7 +85,7 @@ class PoseCNNResults(PerKeyframeSource):
         self.field = field
 
     def read(self, path: Path):
-        mat = load_mat(path, "PoseCNN result file")
+        mat = load_mat(path, "PoseCNN result file", variables=["rois", self.field])
         rois = np.asarray(mat_field(mat, path, "rois"))
         poses = np.asarray(mat_field(mat, path, self.field))
         if rois.size == 0:
@@ -110,7 +110,7 @@ class SimpleMatResults(PerKeyframeSource):
     digits = 4
 
     def read(self, path: Path):
-        mat = load_mat(path, "result file")
+        mat = load_mat(path, "result file", variables=["class_ids", "poses"])
         class_ids = class_id_column(mat_field(mat, path, "class_ids"), path, "class_ids", self.num_classes)
         T = quat_rows_to_T(mat_field(mat, path, "poses"), path, "poses")
         if len(T) != len(class_ids):
