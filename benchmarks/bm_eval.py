@@ -44,15 +44,15 @@ def main() -> None:
     init = load_init(f"simple:{POSECNN_ICP}", ds)
     keyframes = range(0, len(ds), args.every)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     table, T_gt, T_est = collect_instances(ds, init, keyframes)
     for c in range(1, len(ds.class_names) + 1):
         ds.model_points(c)
-    t_load = time.perf_counter() - t0
+    t_load, c_load = time.perf_counter() - t0, time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     scores = score_poses(ds, table["class_id"].to_numpy(), T_est, T_gt)
-    t_metric = time.perf_counter() - t0
+    t_metric, c_metric = time.perf_counter() - t0, time.process_time() - c0
 
     t0 = time.perf_counter()
     table["add"], table["adds"] = scores["add"], scores["adds"]
@@ -62,32 +62,34 @@ def main() -> None:
     n_inst = len(table)
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; {len(keyframes)} keyframes, "
           f"{n_inst} instances, {len(ds.model_points(2))} points per model")
-    print(f"load (meta.mat + result .mat + points)  {t_load:7.2f} s")
-    print(f"metrics (ADD, ADD-S one tree per class)  {t_metric:7.2f} s")
-    print(f"AUC table                                {t_table:7.2f} s")
-    print(f"total                                    {t_load + t_metric + t_table:7.2f} s   (target < 5 s)")
+    print("                                          wall s    CPU s (this process; wall > CPU = waiting for a core)")
+    print(f"load (meta.mat + result .mat + points)  {t_load:7.2f}  {c_load:7.2f}")
+    print(f"metrics (ADD, ADD-S one tree per class)  {t_metric:7.2f}  {c_metric:7.2f}")
+    print(f"AUC table                                {t_table:7.2f}")
+    print(f"total                                    {t_load + t_metric + t_table:7.2f}  {c_load + c_metric:7.2f}   (target < 5 s)")
     print(f"ALL ADD / ADD-S AUC: {auc.loc['ALL', 'ADD']:.2f} / {auc.loc['ALL', 'ADD-S']:.2f}")
 
     if not args.skip_naive:
         cls = table["class_id"].to_numpy()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         naive = np.full(n_inst, np.inf)
         for c in np.unique(cls):
             sel = np.flatnonzero(cls == c)
             naive[sel] = adds_naive(ds.model_points(int(c)), T_est[sel, :3, :3], T_est[sel, :3, 3],
                                     T_gt[sel, :3, :3], T_gt[sel, :3, 3])
-        t_naive = time.perf_counter() - t0
+        t_naive, c_naive = time.perf_counter() - t0, time.process_time() - c0
         finite = np.isfinite(naive)
         max_diff = np.abs(naive[finite] - scores["adds"][finite]).max() if finite.any() else 0.0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for c in np.unique(cls):
             sel = np.flatnonzero(cls == c)
             metrics.adds(ds.model_points(int(c)), T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3],
                          tree=metrics.model_tree(ds.model_points(int(c))))
-        t_adds = time.perf_counter() - t0
-        print(f"ADD-S only, one tree per class           {t_adds:7.2f} s")
-        print(f"ADD-S only, naive tree per instance      {t_naive:7.2f} s   ratio naive / per-class {t_naive / t_adds:.2f}x"
-              f"   (max |difference| {max_diff:.1e} m)")
+        t_adds, c_adds = time.perf_counter() - t0, time.process_time() - c0
+        print(f"ADD-S only, one tree per class           {t_adds:7.2f}  {c_adds:7.2f}")
+        print(f"ADD-S only, naive tree per instance      {t_naive:7.2f}  {c_naive:7.2f}")
+        print(f"ratio naive / one tree per class: wall {t_naive / t_adds:.2f}x, CPU {c_naive / c_adds:.2f}x"
+              f"   (max |ADD-S difference| {max_diff:.1e} m)")
 
 
 if __name__ == "__main__":
