@@ -89,6 +89,20 @@ def test_labels_and_depth_agree_with_the_posed_models(dataset):
             assert np.mean(dist < 0.01) > 0.95, (o.class_id, np.mean(dist < 0.01))
 
 
+def test_labels_match_a_gbuffer_render_of_the_meta_poses(dataset):
+    from refiner.gbuffer import GBufferRenderer
+    from refiner.mesh import load_mesh
+
+    ds = YCBVideo(dataset)
+    fr = ds.frame(1)
+    meshes = [load_mesh(ds.mesh_path(o.class_id)) for o in fr.objects]
+    gb = GBufferRenderer(W, H).render(meshes, np.stack([o.T_cam_obj for o in fr.objects]), fr.K)
+    expected = np.concatenate([[0], [o.class_id for o in fr.objects]]).astype(np.uint8)[gb.inst]
+    label = fr.label()
+    assert (label > 0).sum() > 500
+    assert np.mean(label == expected) > 0.999  # the table never occludes objects resting on it
+
+
 def test_init_files_follow_the_toolbox_format(dataset):
     ds = YCBVideo(dataset)
     for i in range(len(ds)):
@@ -159,3 +173,15 @@ def test_ensure_default_dataset_generates_once_and_on_version_change(tmp_path, m
     manifest.write_text(json.dumps(info))
     synth.ensure_default_dataset(tmp_path)
     assert json.loads(manifest.read_text())["generator_version"] == synth.GENERATOR_VERSION
+
+
+def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypatch):
+    from bench.cli import main
+
+    monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
+    out = tmp_path / "cli"
+    assert main(["synth", "--out", str(out), "--scenes", "1", "--frames-per-scene", "1", "--width", "64",
+                 "--height", "48", "--seed", "2", "--split", "train", "--preview"]) == 0
+    assert (out / "preview.png").is_file() and (out / "data/0001/000001-color.png").is_file()
+    assert main(["synth", "--out", str(out), "--scenes", "0"]) == 2
+    assert "--scenes" in capsys.readouterr().err
