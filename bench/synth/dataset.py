@@ -27,7 +27,7 @@ from refiner.geometry import rot_to_quat
 
 from . import inits, layout, noise, textures, writer
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 YCBV_CLASSES = (
     "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
     "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can", "011_banana",
