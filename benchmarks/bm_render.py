@@ -1,6 +1,7 @@
 """Rendering passes at 640x480 with five real YCB-Video meshes (16k faces each), timed in one run.
 
-Passes: pyrender lit colour + depth (the colour pass of ``render_rgb``), pyrender SEG (instance colours), the
+Passes: pyrender lit colour + depth (the colour pass of ``render_rgb``; with pyrender's 4x MSAA and without),
+pyrender SEG (instance colours), the
 moderngl float G-buffer (inst + depth + xyz, and with D = 3 / 16 features) and the whole ``render_rgb``.
 Prints the median wall time per pass over ``--reps`` rounds (passes interleaved within each round, after
 warm-up), each pass's ratio to the G-buffer, and the machine load (timings on a shared machine drift). Run: ``python benchmarks/bm_render.py [--reps 20]``.
@@ -70,6 +71,11 @@ def main(argv=None) -> int:
     def pyrender_lit():
         scene.render(meshes, T, K, light, ambient, flat)
 
+    scene_no_msaa = _scene((W, H), antialias=False)
+
+    def pyrender_lit_no_msaa():
+        scene_no_msaa.render(meshes, T, K, light, ambient, flat)
+
     scene.render(meshes, T, K, light, ambient, flat)  # place the nodes once
     seg_map = {scene._meshes[id(m)][2]: np.array([i + 1, 0, 0], np.uint8) for i, m in enumerate(meshes)}
 
@@ -85,6 +91,7 @@ def main(argv=None) -> int:
     gl_renderer = moderngl_context().info.get("GL_RENDERER", "?")
     passes = {
         "pyrender lit colour+depth": pyrender_lit,
+        "pyrender lit colour+depth, MSAA off": pyrender_lit_no_msaa,
         "pyrender SEG": pyrender_seg,
         "pyrender depth only": pyrender_depth,
         "G-buffer inst+depth+xyz (D=0)": lambda: gbuf.render(meshes, T, K),

@@ -96,11 +96,49 @@ def moderngl_context():
         raise _unavailable("creating a moderngl EGL context", err) from err
 
 
+PYRENDER_MSAA_SAMPLES = 4
+"""pyrender 0.1.45 always renders colour with 4x MSAA."""
+
+
+def offscreen_renderer(width: int, height: int, msaa_samples: int = PYRENDER_MSAA_SAMPLES):
+    """A cached ``pyrender.OffscreenRenderer`` for ``width`` x ``height`` images with ``msaa_samples`` (4 or 0).
+
+    ``msaa_samples=0`` turns pyrender's fixed 4x multisampling off (aliased edges; ~3.5x faster on llvmpipe).
+    """
+    return _offscreen_renderer(int(width), int(height), int(msaa_samples))
+
+
 @lru_cache(maxsize=None)
-def offscreen_renderer(width: int, height: int):
-    """A cached ``pyrender.OffscreenRenderer`` for images of ``width`` x ``height`` pixels."""
+def _offscreen_renderer(width: int, height: int, msaa_samples: int):
     pyrender = import_pyrender()
     try:
-        return pyrender.OffscreenRenderer(int(width), int(height))
+        renderer = pyrender.OffscreenRenderer(width, height)
     except Exception as err:
         raise _unavailable(f"creating a pyrender OffscreenRenderer({width}, {height})", err) from err
+    if msaa_samples != PYRENDER_MSAA_SAMPLES:
+        _set_pyrender_msaa_samples(renderer, msaa_samples)
+    return renderer
+
+
+def _set_pyrender_msaa_samples(offscreen, samples: int) -> None:
+    """Make ``offscreen`` allocate its multisample buffers with ``samples`` instead of pyrender's fixed 4.
+
+    pyrender 0.1.45 (pinned) hard-codes the count in ``Renderer._configure_main_framebuffer``, which runs
+    lazily on the first render; wrap that method on this renderer only, swapping the GL allocation call that
+    method looks up in ``pyrender.renderer`` for the duration of the call.
+    """
+    import pyrender.renderer as pyrender_renderer
+
+    inner = offscreen._renderer
+    configure = inner._configure_main_framebuffer
+
+    def configure_with_samples():
+        allocate = pyrender_renderer.glRenderbufferStorageMultisample
+        pyrender_renderer.glRenderbufferStorageMultisample = (
+            lambda target, _samples, fmt, w, h: allocate(target, samples, fmt, w, h))
+        try:
+            configure()
+        finally:
+            pyrender_renderer.glRenderbufferStorageMultisample = allocate
+
+    inner._configure_main_framebuffer = configure_with_samples

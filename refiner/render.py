@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gbuffer import FAR_M, NEAR_M, GBufferRenderer
-from .gl import import_pyrender, offscreen_renderer
+from .gl import PYRENDER_MSAA_SAMPLES, import_pyrender, offscreen_renderer
 from .mesh import Mesh
 
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -111,11 +111,11 @@ def _direction_pose(direction_cv) -> np.ndarray:
 class _PyrenderScene:
     """One persistent pyrender scene (camera, lights, cached mesh nodes) for one image size."""
 
-    def __init__(self, width: int, height: int):
+    def __init__(self, width: int, height: int, antialias: bool = True):
         pyrender = import_pyrender()
         self.pyrender = pyrender
         self.width, self.height = width, height
-        self.renderer = offscreen_renderer(width, height)
+        self.renderer = offscreen_renderer(width, height, PYRENDER_MSAA_SAMPLES if antialias else 0)
         self.scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.asarray(DEFAULT_AMBIENT))
         self.camera = pyrender.IntrinsicsCamera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, znear=NEAR_M, zfar=FAR_M)
         self.scene.add(self.camera, pose=np.eye(4))
@@ -187,26 +187,28 @@ class _PyrenderScene:
         return rgba, depth
 
 
-_SCENES: dict[tuple[int, int], _PyrenderScene] = {}
+_SCENES: dict[tuple[int, int, bool], _PyrenderScene] = {}
 _GBUFFERS: dict[tuple[int, int], GBufferRenderer] = {}
 
 
-def _scene(size: tuple[int, int]) -> _PyrenderScene:
-    """The persistent pyrender scene for images of ``size`` = (width, height)."""
-    scene = _SCENES.get(size)
+def _scene(size: tuple[int, int], antialias: bool = True) -> _PyrenderScene:
+    """The persistent pyrender scene for images of ``size`` = (width, height), with or without 4x MSAA."""
+    key = (size[0], size[1], bool(antialias))
+    scene = _SCENES.get(key)
     if scene is None:
-        scene = _SCENES[size] = _PyrenderScene(*size)
+        scene = _SCENES[key] = _PyrenderScene(size[0], size[1], antialias)
     return scene
 
 
 def render_rgb(meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int, *,
                light: LightSpec = LightSpec(), background: np.ndarray | None = None,
-               ambient=DEFAULT_AMBIENT, untextured_rgb=DEFAULT_UNTEXTURED_RGB) -> RGBRender:
+               ambient=DEFAULT_AMBIENT, untextured_rgb=DEFAULT_UNTEXTURED_RGB, antialias: bool = True) -> RGBRender:
     """Render ``meshes`` at ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3).
 
     background: optional (height, width, 3) uint8 RGB image composited behind the objects (antialiased edges
     blend with it); otherwise the background is black. ambient: RGB in [0, 1]. untextured_rgb: uint8 RGB base
     colour of meshes without a texture (shown as is under ``ambient=(1, 1, 1)`` and no other light).
+    antialias: pyrender's 4x MSAA on colour (True) or off (False: hard edges, ~3.5x faster on llvmpipe).
     Returns colour from pyrender, depth and inst from the G-buffer pass (see the module docstring).
     """
     T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
@@ -221,7 +223,7 @@ def render_rgb(meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray, width: 
         if background.shape != (size[1], size[0], 3) or background.dtype != np.uint8:
             raise ValueError(f"background must be ({size[1]}, {size[0]}, 3) uint8, got {background.shape} "
                              f"{background.dtype}")
-    rgba, _ = _scene(size).render(meshes, T, K, light, ambient, untextured_rgb)
+    rgba, _ = _scene(size, antialias).render(meshes, T, K, light, ambient, untextured_rgb)
     if background is None:
         color = np.ascontiguousarray(rgba[..., :3])
     else:  # MSAA resolve gives premultiplied colour: out = rgb + (1 - alpha) * background

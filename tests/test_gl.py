@@ -54,7 +54,8 @@ def test_moderngl_context_is_shared_and_renders_float32():
 
 def test_offscreen_renderer_is_cached_per_size():
     a = gl.offscreen_renderer(64, 48)
-    assert gl.offscreen_renderer(64, 48) is a
+    assert gl.offscreen_renderer(64, 48) is a and gl.offscreen_renderer(64.0, 48, 4) is a
+    assert gl.offscreen_renderer(64, 48, msaa_samples=0) is not a
     b = gl.offscreen_renderer(48, 64)
     assert b is not a and (b.viewport_width, b.viewport_height) == (48, 64)
 

@@ -182,3 +182,12 @@ def test_empty_scene_is_background():
     small_K = np.array([[500.0, 0.0, 32.0], [0.0, 500.0, 24.0], [0.0, 0.0, 1.0]])
     r = render_rgb([], np.zeros((0, 4, 4)), small_K, 64, 48, background=bg)
     assert np.array_equal(r.color, bg) and not r.inst.any() and not r.depth.any()
+
+
+def test_antialias_off_gives_hard_edges_matching_instances(mug, can):
+    T = np.stack([pose((0.0, 1.0, 0.2), 0.8, (0.12, -0.03, 0.7)), pose((1.0, 0.0, 0.0), 1.2, (-0.1, 0.06, 0.9))])
+    soft, _ = alpha_coverage([mug, can], T)
+    hard, inst = alpha_coverage([mug, can], T, antialias=False)
+    fractional = lambda a: np.mean((a > 0.02) & (a < 0.98))  # noqa: E731
+    assert fractional(soft) > 1e-3 and fractional(hard) == 0.0
+    assert np.mean((hard > 0.5) == (inst > 0)) > 0.999
