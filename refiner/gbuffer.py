@@ -83,7 +83,6 @@ def _shader_sources(D: int) -> tuple[str, str]:
     groups = _feature_groups(D)
     channels = ["u_inst"] + [f"v_feat{k // 4}.{'xyzw'[k % 4]}" for k in range(D)]
     comps = packed_target_components(D)
-    n_targets = len(comps)
     channels += ["0.0"] * (sum(comps) - len(channels))
     gl_type = {1: "float", 2: "vec2", 4: "vec4"}
     starts = np.cumsum([0] + comps)

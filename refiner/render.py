@@ -126,7 +126,7 @@ class _PyrenderScene:
         self._meshes: dict[int, tuple[weakref.ref, object, object]] = {}  # id(Mesh) -> (ref, pyrender mesh, node)
         self._extra_nodes: list = []
 
-    def _pyrender_mesh(self, mesh: Mesh, untextured_rgb) -> tuple[object, object]:
+    def _pyrender_mesh(self, mesh: Mesh) -> tuple[object, object]:
         key = id(mesh)
         entry = self._meshes.get(key)
         if entry is not None and entry[0]() is mesh:
@@ -137,12 +137,8 @@ class _PyrenderScene:
                 baseColorTexture=pyrender.Texture(source=gpu_texture(mesh.texture), source_channels="RGB"),
                 metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
             uv = mesh.uv
-        else:
-            # pyrender treats the base colour factor as linear and gamma-encodes (1/2.2) its output:
-            # linearise so that the mesh shows ``untextured_rgb`` under unit ambient light.
-            rgba = np.r_[(np.asarray(untextured_rgb, dtype=np.float64) / 255.0) ** 2.2, 1.0]
-            material = pyrender.MetallicRoughnessMaterial(
-                baseColorFactor=rgba, metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
+        else:  # base colour set per call in render()
+            material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
             uv = None
         prim = pyrender.Primitive(positions=mesh.vertices, normals=smooth_vertex_normals(mesh.vertices, mesh.faces),
                                   texcoord_0=uv, indices=mesh.faces, material=material)
@@ -163,10 +159,15 @@ class _PyrenderScene:
         self._extra_nodes = []
         for _, pm, _ in self._meshes.values():
             pm.is_visible = False
+        # pyrender treats the base colour factor as linear and gamma-encodes (1/2.2) its output:
+        # linearise so that untextured meshes show ``untextured_rgb`` under unit ambient light.
+        flat_rgba = np.r_[(np.asarray(untextured_rgb, dtype=np.float64) / 255.0) ** 2.2, 1.0]
         placed = set()
         for mesh, T_i in zip(meshes, T):
-            pm, node = self._pyrender_mesh(mesh, untextured_rgb)
+            pm, node = self._pyrender_mesh(mesh)
             pm.is_visible = True
+            if mesh.texture is None:
+                pm.primitives[0].material.baseColorFactor = flat_rgba
             pose = OPENCV_TO_OPENGL @ T_i
             if id(mesh) in placed:  # the same Mesh drawn twice: a temporary extra node
                 self._extra_nodes.append(self.scene.add(pm, pose=pose))

@@ -79,10 +79,11 @@ def test_textured_banana_shows_its_texture(banana):
 def test_untextured_mesh_renders_its_flat_colour(mug):
     assert mug.texture is None
     T = pose((0.0, 1.0, 0.0), 0.4, (0.0, 0.0, 0.6))[None]
-    r = render_rgb([mug], T, K, W, H, light=NO_LIGHTS, ambient=(1.0, 1.0, 1.0), untextured_rgb=(200, 60, 30))
-    rgb = r.color[interior(r.inst, 1)].astype(int)
-    assert len(rgb) > 2000
-    assert np.abs(np.median(rgb, axis=0) - [200, 60, 30]).max() <= 2
+    for flat in ((200, 60, 30), (40, 90, 250)):  # the colour may change between calls for the same mesh
+        r = render_rgb([mug], T, K, W, H, light=NO_LIGHTS, ambient=(1.0, 1.0, 1.0), untextured_rgb=flat)
+        rgb = r.color[interior(r.inst, 1)].astype(int)
+        assert len(rgb) > 2000
+        assert np.abs(np.median(rgb, axis=0) - flat).max() <= 2
 
 
 def test_background_is_composited_behind_objects(banana, can):
