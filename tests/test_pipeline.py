@@ -57,3 +57,12 @@ def test_learned_needs_a_checkpoint(tmp_path):
     cfg = config("learned", tmp_path, extra=(("checkpoint", str(tmp_path / "missing.pt")),))
     with pytest.raises(InputError, match="checkpoint"):
         build_pipeline(cfg)
+
+
+def test_oracle_refinement_is_deterministic(tmp_path):
+    poses = []
+    for _ in range(2):
+        p = build_pipeline(config("oracle", tmp_path, iterations=5))
+        frame = p.dataset.frame(0)
+        poses.append(np.stack([r.T_refined for r in p.refine_frame(frame, p.init.estimates(frame))]))
+    assert np.array_equal(poses[0], poses[1])

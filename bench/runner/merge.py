@@ -48,7 +48,8 @@ def method_caption(info: dict) -> str:
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]
     data = "SYNTHETIC data" if info.get("synthetic") else "real data"
-    return (f"init {c['init']}; {abstraction}; {c['iterations']} iterations; {data} ({c['data_root']}); "
+    iterations = "" if c["abstraction"] == "none" else f"{c['iterations']} iterations; "
+    return (f"init {c['init']}; {abstraction}; {iterations}{data} ({c['data_root']}); "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
 

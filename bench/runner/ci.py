@@ -1,0 +1,100 @@
+"""The CI regression run and its baseline ``results/ci_baseline.json``.
+
+The run: ``bench run --init posecnn --limit 12`` on the embedded synthetic benchmark with the DEFAULT method
+(the learned abstraction once its reference checkpoint exists, else the oracle, said in the baseline),
+50 iterations, seed 0. The regression test re-runs it and requires every refined AUC (ADD / ADD-S, ALL and
+MEAN) within ``tolerance_auc`` points of the baseline, and refined above init (MEAN ADD and ADD-S).
+
+Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+BASELINE = REPO / "results" / "ci_baseline.json"
+CI_RUN = {"init": "posecnn", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0}
+TOLERANCE_AUC = 2.0
+"""Allowed |refined AUC - baseline| in percentage points (GL rasterisation and float summation order differ
+slightly between machines and drivers; same machine + seed gives identical numbers)."""
+SCORES = [("ADD", "ALL"), ("ADD-S", "ALL"), ("ADD", "MEAN"), ("ADD-S", "MEAN")]
+
+
+def ci_config(abstraction: str | None = None):
+    """The :class:`RunConfig` of the CI run (default data root, default abstraction)."""
+    from bench.datasets import resolve_data_root
+    from bench.runner import RunConfig, default_abstraction
+
+    return RunConfig(data_root=str(resolve_data_root(None).resolve()),
+                     abstraction=abstraction or default_abstraction(), **CI_RUN)
+
+
+def scores(merged) -> dict:
+    """``{"init": {"ADD ALL": ..}, "refined": {..}}`` AUC percent from a :class:`MergedRun`."""
+    out = {}
+    for part, table in (("init", merged.init_table), ("refined", merged.refined_table)):
+        t = table.set_index("object")
+        out[part] = {f"{col} {row}": round(float(t.loc[row, col]), 4) for col, row in SCORES}
+    return out
+
+
+def ci_run(out_dir: str | Path, workers: int = 2, abstraction: str | None = None):
+    """Run the CI configuration into ``out_dir``; returns ``(config, MergedRun, seconds)``."""
+    from bench.runner import run
+
+    config = ci_config(abstraction)
+    t0 = time.perf_counter()
+    res = run(config, out_dir, workers=workers, progress=False, quiet=True)
+    return config, res.merged, time.perf_counter() - t0
+
+
+def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
+    """Re-run the CI configuration and write the baseline JSON (with how it was produced)."""
+    from bench.runner.config import git_commit, versions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config, merged, seconds = ci_run(Path(tmp) / "run", workers)
+    baseline = {
+        "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
+                "it and requires each refined score within tolerance_auc of these and refined > init (MEAN)",
+        "command": f"python -m bench.runner.ci --out {Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path} --workers {workers}",
+        "equivalent_bench_run": f"bench run --init {CI_RUN['init']} --limit {CI_RUN['limit']} --iterations "
+                                f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
+                                f"--abstraction {config.abstraction}",
+        "abstraction": config.abstraction,
+        "abstraction_is_method": config.abstraction == "learned",
+        "dataset": "embedded synthetic default (bench.synth.ensure_default_dataset), first 12 keyframes",
+        "config": {k: v for k, v in config.to_dict().items() if k != "data_root"},
+        "tolerance_auc": TOLERANCE_AUC,
+        "scores": scores(merged),
+        "instances": int(len(merged.instances)),
+        "produced": {"commit": git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                     "machine": f"{socket.gethostname()} ({platform.machine()}, {os.cpu_count()} cores)",
+                     "seconds": round(seconds, 1), "workers": workers, "versions": versions()},
+    }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(baseline, indent=2, sort_keys=False) + "\n")
+    return baseline
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.runner.ci", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(BASELINE))
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    b = regenerate(args.out, args.workers)
+    print(json.dumps(b["scores"], indent=2))
+    print(f"wrote {args.out} ({b['abstraction']} abstraction, {b['produced']['seconds']} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,31 @@
+"""CI regression: the DEFAULT method on 12 frames of the embedded synthetic benchmark stays within the stated
+tolerance of results/ci_baseline.json and above the initialization (regenerate: python -m bench.runner.ci)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from bench.runner.ci import BASELINE, ci_run, scores
+
+torch.set_num_threads(1)
+pytestmark = [pytest.mark.slow, pytest.mark.gl]
+
+
+def test_ci_regression(tmp_path):
+    baseline = json.loads(BASELINE.read_text())
+    config, merged, _ = ci_run(tmp_path / "run", workers=2)
+    assert config.abstraction == baseline["abstraction"], (
+        f"the default method is now {config.abstraction!r} but the baseline was made with "
+        f"{baseline['abstraction']!r}: regenerate it with `{baseline['command']}`")
+    got = scores(merged)
+    tol = baseline["tolerance_auc"]
+    for name, want in baseline["scores"]["init"].items():      # same data and init files
+        assert got["init"][name] == pytest.approx(want, abs=1e-3), name
+    for name, want in baseline["scores"]["refined"].items():
+        assert abs(got["refined"][name] - want) <= tol, f"refined {name}: {got['refined'][name]:.2f} vs baseline {want:.2f} ± {tol}"
+    for name in ("ADD MEAN", "ADD-S MEAN"):
+        assert got["refined"][name] > got["init"][name], name
+    assert (merged.instances["status"] != "error").all()
