@@ -107,9 +107,11 @@ def main(argv=None) -> int:
     base = results["G-buffer inst+depth+xyz (D=0)"]
     for name, ms in results.items():
         print(f"  {name:<52s} {ms:8.1f} ms   x{ms / base:5.2f} of G-buffer")
-    seg, gb = results["pyrender SEG"], base
-    print(f"instance pass choice: G-buffer {gb:.1f} ms vs pyrender SEG {seg:.1f} ms "
-          f"-> {'G-buffer' if gb <= seg else 'pyrender SEG'} is faster (ratio SEG/G-buffer = {seg / gb:.2f})")
+    seg, gb, full = results["pyrender SEG"], base, results["render_rgb (pyrender colour + G-buffer inst/depth)"]
+    print(f"inst/depth source for render_rgb: G-buffer {gb:.1f} ms (inst + pixel-centre depth, the refiner's own "
+          f"maps) vs pyrender SEG {seg:.1f} ms (inst only; depth would stay pyrender's MSAA-sample depth): "
+          f"SEG/G-buffer = {seg / gb:.2f}, difference = {100 * (gb - seg) / full:+.1f}% of render_rgb")
+    print("float G-buffer (xyz, features): moderngl only; pyrender has no float targets (8-bit colour, 1/255 steps)")
     return 0
 
 

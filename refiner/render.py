@@ -10,7 +10,9 @@ Colour is rendered by pyrender (4x MSAA, lit, textured, sRGB). ``depth`` and ``i
 G-buffer pass (:class:`refiner.gbuffer.GBufferRenderer`: true camera z at pixel centres, no antialiasing) so the
 label and depth images describe exactly the same pixels, and they are the maps the refiner sees. pyrender's
 own depth is sampled from one MSAA sample (off the pixel centre: ~0.1 mm off on slanted surfaces, centimetres
-at depth edges); ``benchmarks/bm_render.py`` measured the G-buffer pass against a second pyrender SEG pass.
+at depth edges). ``benchmarks/bm_render.py`` measured the choice: a pyrender SEG pass (instance ids only) takes
+~0.8x the G-buffer pass, a difference of ~2% of ``render_rgb``, whose cost is dominated by pyrender's colour
+pass with its fixed 4x MSAA (``antialias=False`` drops it: ~3.5x faster on llvmpipe).
 
 pyrender meshes are built once per :class:`~refiner.mesh.Mesh` object and kept in one persistent scene per
 image size (meshes not drawn in a call are hidden, not removed, so their textures stay on the GPU).
