@@ -49,13 +49,16 @@ def scene(key: str = "0048/000001"):
 
 
 def time_refine(renderer, meshes, T0, K, A_obs, iterations: int, repeats: int) -> dict[str, float]:
-    """Median over ``repeats`` of the per-iteration ms (total, render, gradient, update)."""
+    """Median over ``repeats`` of the per-iteration ms: wall (total, render, gradient, update) and the
+    process CPU time (``cpu``; robust to other processes on a shared machine, sums all threads)."""
     refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=2))  # warm-up
     runs = []
     for _ in range(repeats):
+        cpu0 = time.process_time()
         res = refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=iterations))
         per = {k: 1000 * v / iterations for k, v in res.timings.items()}
         per["total"] = 1000 * res.seconds / iterations
+        per["cpu"] = 1000 * (time.process_time() - cpu0) / iterations  # all threads of this process, GL included
         runs.append(per)
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
@@ -93,6 +96,7 @@ def main() -> None:
     args = ap.parse_args()
     meshes, T_gt, T0, K = scene()
     renderer = GBufferRenderer(640, 480)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (wall figures inflate under load)")
     print(f"640x480, {len(meshes)} YCB objects, {args.iterations} iterations x {args.repeats} repeats (median)")
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     for dev in devices:
@@ -103,6 +107,7 @@ def main() -> None:
             parts = time_gradient_parts(renderer, meshes, T0, K, A_obs)
             print(f"[{dev}, torch threads {threads}] ms/iteration: total {it['total']:.1f}  "
                   f"render {it['render']:.1f}  gradient {it['gradient']:.1f}  update {it['update']:.1f}  "
+                  f"(process CPU {it['cpu']:.1f}) "
                   f"-> {it['total'] / TARGET_MS:.2f} x the {TARGET_MS:.0f} ms target")
             print(f"    backward parts: occlusion+dilation {parts['occlusion+dilation']:.1f} ms, "
                   f"chain rule + sum {parts['chain rule']:.1f} ms over {parts['pixels']} pixels "

@@ -248,21 +248,24 @@ def pose_gradient_from_pixels(
     gu = -(dL_at_pix * gx).sum(1) * keep
     gv = -(dL_at_pix * gy).sum(1) * keep
 
+    # Channel-first (k, P) rows below: every op is a contiguous 1-D op over the pixels.
     obj = pixels.obj
-    Rg = T[:, :3, :3].reshape(N, 9).index_select(0, obj)   # (P, 9) row-major R_o
-    tg = T[:, :3, 3].index_select(0, obj)
-    X0, X1, X2 = pixels.xyz.unbind(1)
-    RX = torch.stack([Rg[:, 3 * i] * X0 + Rg[:, 3 * i + 1] * X1 + Rg[:, 3 * i + 2] * X2 for i in range(3)], 1)
-    Xc = RX + tg
-    inv_z = 1.0 / Xc[:, 2].clamp(min=1e-6)
+    Rg = T[:, :3, :3].reshape(N, 9).T.contiguous().index_select(1, obj)   # (9, P) row-major R_o
+    tg = T[:, :3, 3].T.contiguous().index_select(1, obj)                  # (3, P)
+    X = pixels.xyz.T.contiguous()                                         # (3, P) object coordinates
+    RX = [Rg[3 * i] * X[0] + Rg[3 * i + 1] * X[1] + Rg[3 * i + 2] * X[2] for i in range(3)]  # R_o X
+    xc, yc, zc = RX[0] + tg[0], RX[1] + tg[1], RX[2] + tg[2]
+    inv_z = 1.0 / zc.clamp(min=1e-6)
     # dL/dX_cam = J_proj^T (gu, gv) with the pinhole Jacobian at the true depth z.
     a = fx * gu * inv_z
     b = fy * gv * inv_z
-    g_cam = torch.stack([a, b, -(a * Xc[:, 0] + b * Xc[:, 1]) * inv_z], 1)
+    c = -(a * xc + b * yc) * inv_z
     # dX_cam/dδ = R_o [I | -[X]x]: translation part R_o^T g, rotation part X x (R_o^T g) = R_o^T ((R_o X) x g).
-    acc = torch.zeros((N, 6), dtype=g_cam.dtype, device=device)
-    acc.index_add_(0, obj, torch.cat([g_cam, torch.linalg.cross(RX, g_cam, dim=1)], dim=1))
+    rows = torch.stack([a, b, c, RX[1] * c - RX[2] * b, RX[2] * a - RX[0] * c, RX[0] * b - RX[1] * a])
+    acc = torch.zeros((6, N), dtype=rows.dtype, device=device)
+    acc.index_add_(1, obj, rows)
     Rt = T[:, :3, :3].transpose(1, 2)
+    acc = acc.T
     return torch.cat([(Rt @ acc[:, :3, None])[..., 0], (Rt @ acc[:, 3:, None])[..., 0]], 1)
 
 
