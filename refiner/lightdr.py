@@ -59,10 +59,6 @@ class DilatedPixels:
     height: int
     width: int
 
-    def union(self) -> torch.Tensor:
-        """Flat indices (U,) of the union of all dilated masks (sorted, unique)."""
-        return torch.unique(self.pix)
-
 
 def _as_tensor(x, device=None, dtype=None) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
