@@ -135,3 +135,19 @@ def test_local_process_pool_matches_inprocess(tmp_path):
     assert same_results(serial, pooled)
     assert not same_results(serial, quiet_run(fake_config(keyframe_list(tmp_path, 4), shard_size=1, seed=1),
                                               tmp_path / "seed1").merged.instances)
+
+
+def test_cli_exit_status_and_summary(tmp_path, capsys):
+    from bench.cli import main
+
+    keys = keyframe_list(tmp_path, 2, extra=["0099/000001"])
+    argv = ["run", "--init", "fake", "--data-root", str(YCBV), "--keyframes", str(keys), "--abstraction", "none",
+            "--shard-size", "2", "--workers", "1", "--no-progress", "--pipeline", "runner_fakes:build"]
+    assert main(argv + ["--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "ADD-S MEAN" in out and "error 1" in out and "unreadable frames 1" in out
+    assert main(argv + ["--out", str(tmp_path / "b"), "--on-error", "fail"]) == 1
+    assert "0099/000001" in capsys.readouterr().err
+    assert main(argv + ["--out", str(tmp_path / "a"), "--iterations", "9"]) == 2      # changed config refused
+    assert "different configuration" in capsys.readouterr().err
+    assert main(["merge", str(tmp_path / "b")]) == 2                                # shard 1 never finished

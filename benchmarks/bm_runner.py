@@ -1,0 +1,56 @@
+"""Runner throughput: frames per minute with 1 and 2 local workers in one run, and the speedup ratio.
+
+The same run (default synthetic benchmark, ``posecnn`` init, default abstraction unless ``--abstraction``)
+is executed into fresh run directories with ``--workers 1`` (in-process) and ``--workers 2`` (spawned
+processes, one torch thread and one GL context each). Wall time includes everything a user waits for:
+pipeline start-up in the workers, refinement, scoring, shard writes and the merge.
+
+    python benchmarks/bm_runner.py [--frames 8] [--iterations 20] [--abstraction oracle] [--shard-size 1]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def main(argv=None) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    from bench.datasets import resolve_data_root
+    from bench.runner import RunConfig, default_abstraction, run
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=8)
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--abstraction", default=None, choices=("learned", "oracle", "none"))
+    p.add_argument("--shard-size", type=int, default=1)
+    p.add_argument("--init", default="posecnn")
+    args = p.parse_args(argv)
+
+    config = RunConfig(init=args.init, data_root=str(resolve_data_root(None).resolve()), limit=args.frames,
+                       abstraction=args.abstraction or default_abstraction(), iterations=args.iterations,
+                       shard_size=args.shard_size)
+    print(f"bm_runner: {args.frames} frames, {args.iterations} iterations, abstraction {config.abstraction}, "
+          f"init {config.init}, shard size {args.shard_size}, {os.cpu_count()} cores")
+    rates = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            res = run(config, Path(tmp) / f"w{workers}", workers=workers, progress=False, quiet=True)
+            seconds = time.perf_counter() - t0
+            n = res.merged.instances["key"].nunique()
+            rates[workers] = 60.0 * n / seconds
+            print(f"  workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers]:6.2f} frames/min")
+    print(f"  speedup 2 vs 1 workers: {rates[2] / rates[1]:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
