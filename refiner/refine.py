@@ -97,6 +97,12 @@ def refine_scene(
     abstract_render: optional render-abstraction variant (see :data:`AbstractRender`), default A_R =
     ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only).
     """
+    if not isinstance(A_obs, torch.Tensor) or A_obs.ndim != 3:
+        raise ValueError(f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} "
+                         f"{tuple(getattr(A_obs, 'shape', ()))}")
+    T_init = np.asarray(T_init, dtype=np.float64)
+    if T_init.shape != (len(meshes), 4, 4) or not np.isfinite(T_init).all():
+        raise ValueError(f"T_init must be finite (N, 4, 4) with N = {len(meshes)} meshes, got {T_init.shape}")
     device = A_obs.device
     D, H, W = A_obs.shape
     A_obs_flat = A_obs.permute(1, 2, 0).reshape(H * W, D).contiguous()  # channels last

@@ -98,7 +98,7 @@ def test_abstract_render_hook_chains_backward():
     assert np.allclose(res.poses, expected, atol=1e-6)
 
 
-def test_meshes_without_features_are_rejected():
+def test_bad_inputs_are_rejected():
     renderer, shapes, T_gt, T0, A_obs = _spheres()
 
     class NoFeat:
@@ -109,6 +109,12 @@ def test_meshes_without_features_are_rejected():
 
     with pytest.raises(ValueError, match="features"):
         refine_scene(NoFeat(), shapes, T0, K, A_obs, RefineConfig(iterations=1))
+    with pytest.raises(ValueError, match="N = 2"):
+        refine_scene(renderer, shapes, T0[:1], K, A_obs)
+    with pytest.raises(ValueError, match="finite"):
+        refine_scene(renderer, shapes, np.full_like(T0, np.nan), K, A_obs)
+    with pytest.raises(ValueError, match="A_obs"):
+        refine_scene(renderer, shapes, T0, K, A_obs.numpy())
 
 
 # ---------------------------------------------------------------- oracle convergence, real meshes
