@@ -21,6 +21,7 @@ from bench.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 REFERENCE_CHECKPOINT_DIR = REPO / "results" / "descriptors"
+CHECKPOINT_NAME = "descriptor_net.pt"
 DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
 
 
@@ -41,10 +42,11 @@ class ObjectResult:
 
 
 def default_checkpoint() -> Path | None:
-    """The reference learned-abstraction checkpoint under ``results/descriptors/`` (None if not shipped)."""
+    """The reference learned-abstraction checkpoint: ``results/descriptors/**/descriptor_net.pt`` (the
+    ``bench train-descriptors`` export; its fused features in ``fused/`` beside it), None if not shipped."""
     if not REFERENCE_CHECKPOINT_DIR.is_dir():
         return None
-    found = sorted(REFERENCE_CHECKPOINT_DIR.glob("*.pt"))
+    found = sorted(REFERENCE_CHECKPOINT_DIR.rglob(CHECKPOINT_NAME))
     return found[0] if found else None
 
 
