@@ -71,6 +71,17 @@ def test_loss_decreases_and_best_iteration_is_tracked():
     assert (err < 0.5 * err0).all()
 
 
+def test_invisible_object_keeps_its_pose():
+    """An object with no pixels (out of view) has a zero gradient: AdaGrad leaves it exactly in place."""
+    renderer, shapes, T_gt, T0, A_obs = _spheres()
+    T0 = T0.copy()
+    T0[1, :3, 3] = [5.0, 0.0, 0.7]  # far outside the 160×120 image
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=3))
+    assert np.isfinite(res.poses).all()
+    assert np.allclose(res.poses[1], T0[1], atol=1e-12)
+    assert not np.allclose(res.poses[0], T0[0])
+
+
 def test_abstract_render_hook_chains_backward():
     """A_R = M · image (a fixed linear 'network', 3 -> 2 channels): the update must use Mᵀ dL/dA_R."""
     renderer, shapes, T_gt, T0, _ = _spheres()
