@@ -7,6 +7,7 @@ has the batch shape ``(...)``. An estimate whose rotation or translation is not 
 from __future__ import annotations
 
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 CHUNK_POINTS = 1 << 20
@@ -16,9 +17,31 @@ ORTHOGONALITY_TOLERANCE = 1e-9
 """``max |R^T R - I|`` above which an estimated rotation is not treated as an isometry by :func:`adds`."""
 
 
-def model_tree(pts: np.ndarray) -> cKDTree:
-    """KD-tree on model points ``(P, 3)`` (object frame); build once per model and pass as ``tree=`` to :func:`adds`."""
-    return cKDTree(_check_points(pts))
+class ModelTree:
+    """Nearest-neighbour index on one model's points ``(P, 3)`` (object frame, metres), built once per model.
+
+    Queries go through pykdtree (exact, OpenMP-parallel; ``OMP_NUM_THREADS`` sets its threads), issued in the
+    tree's leaf order so that consecutive queries touch the same leaves (about 20 % faster, same result).
+    """
+
+    def __init__(self, pts: np.ndarray):
+        self.data = _check_points(pts)
+        self.n = len(self.data)
+        self._tree = KDTree(self.data)
+        # A spatially coherent order of the model points (leaf order of a scipy KD-tree); the ADD-S mean over
+        # points does not depend on it.
+        self.query_order = cKDTree(self.data).indices
+        self.restore_order = np.argsort(self.query_order)
+
+    def nearest_distance(self, query: np.ndarray) -> np.ndarray:
+        """Distance (metres) from each query point ``(Q, 3)`` to its nearest model point, shape ``(Q,)``."""
+        dist, _ = self._tree.query(np.ascontiguousarray(query, dtype=np.float64), k=1)
+        return dist
+
+
+def model_tree(pts: np.ndarray) -> ModelTree:
+    """Nearest-neighbour index on model points ``(P, 3)``; build once per model and pass as ``tree=`` to :func:`adds`."""
+    return ModelTree(pts)
 
 
 def add(pts: np.ndarray, R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
@@ -42,7 +65,7 @@ def adds(
     t_est: np.ndarray,
     R_gt: np.ndarray,
     t_gt: np.ndarray,
-    tree: cKDTree | None = None,
+    tree: ModelTree | None = None,
 ) -> np.ndarray:
     """ADD-S: mean over GT-posed points of the distance to the nearest estimate-posed point, metres, ``(...)``.
 
@@ -54,7 +77,7 @@ def adds(
     """
     pts = _check_points(pts)
     if tree is None:
-        tree = cKDTree(pts)
+        tree = ModelTree(pts)
     elif tree.n != len(pts) or not np.array_equal(tree.data, pts):
         raise ValueError("tree was not built on these pts: build it with model_tree(pts)")
     R_est, t_est, R_gt, t_gt, batch = _broadcast_poses(R_est, t_est, R_gt, t_gt)
@@ -70,9 +93,11 @@ def adds(
         idx = np.flatnonzero(ok[sl]) + sl.start
         if len(idx) == 0:
             continue
-        query = pts @ R_rel[idx].transpose(0, 2, 1) + t_rel[idx][:, None, :]
-        dist, _ = tree.query(query.reshape(-1, 3), k=1, workers=1)
-        out[idx] = dist.reshape(len(idx), len(pts)).mean(axis=-1)
+        ordered = pts[tree.query_order]
+        query = ordered @ R_rel[idx].transpose(0, 2, 1) + t_rel[idx][:, None, :]
+        dist = tree.nearest_distance(query.reshape(-1, 3)).reshape(len(idx), len(pts))
+        # Back to the file's point order before averaging, so the sum is rounded exactly like the toolbox's.
+        out[idx] = dist[:, tree.restore_order].mean(axis=-1)
     for n in np.flatnonzero(not_isometry):
         out[n] = adds_naive(pts, R_est[n], t_est[n], R_gt[n], t_gt[n])
     return out.reshape(batch)
