@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bench.runner.ci import BASELINE, ci_run, scores
+from bench.runner.ci import BASELINE, ci_config, ci_run, scores
 
 torch.set_num_threads(1)
 pytestmark = [pytest.mark.slow, pytest.mark.gl]
@@ -16,10 +16,14 @@ pytestmark = [pytest.mark.slow, pytest.mark.gl]
 
 def test_ci_regression(tmp_path):
     baseline = json.loads(BASELINE.read_text())
-    config, merged, _ = ci_run(tmp_path / "run", workers=2)
+    regenerate = f"regenerate the baseline with `{baseline['command']}`"
+    config = ci_config()
     assert config.abstraction == baseline["abstraction"], (
-        f"the default method is now {config.abstraction!r} but the baseline was made with "
-        f"{baseline['abstraction']!r}: regenerate it with `{baseline['command']}`")
+        f"the default method is now {config.abstraction!r}, the baseline used {baseline['abstraction']!r}: {regenerate}")
+    assert Path(config.data_root).name == baseline["dataset_name"], (
+        f"the default dataset is now {Path(config.data_root).name}, the baseline used {baseline['dataset_name']}: "
+        f"{regenerate}")
+    _, merged, _ = ci_run(tmp_path / "run", workers=2)
     got = scores(merged)
     tol = baseline["tolerance_auc"]
     for name, want in baseline["scores"]["init"].items():      # same data and init files

@@ -1,8 +1,10 @@
 """The CI regression run and its baseline ``results/ci_baseline.json``.
 
-The run: ``bench run --init posecnn --limit 12`` on the embedded synthetic benchmark with the DEFAULT method
-(the learned abstraction once its reference checkpoint exists, else the oracle, said in the baseline),
-50 iterations, seed 0. The regression test re-runs it and requires every refined AUC (ADD / ADD-S, ALL and
+The run: ``bench run --init perturbed:15,0.02,0 --limit 12`` on the embedded synthetic benchmark with the
+DEFAULT method (the learned abstraction once its reference checkpoint exists, else the oracle, said in the
+baseline), 50 iterations, seed 0. The init is GT perturbed by up to 15° / 2 cm (inside the paper's basin of
+attraction), so "refined above init" is a property the method must keep; the PoseCNN-like synthetic init
+(median 29° rotation error, gross outliers) is a benchmark result, not a CI invariant. The regression test re-runs it and requires every refined AUC (ADD / ADD-S, ALL and
 MEAN) within ``tolerance_auc`` points of the baseline, and refined above init (MEAN ADD and ADD-S).
 
 Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
@@ -21,7 +23,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
-CI_RUN = {"init": "posecnn", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0}
+CI_RUN = {"init": "perturbed:15,0.02,0", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0}
 TOLERANCE_AUC = 2.0
 """Allowed |refined AUC - baseline| in percentage points (GL rasterisation and float summation order differ
 slightly between machines and drivers; same machine + seed gives identical numbers)."""
@@ -72,6 +74,8 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         "abstraction": config.abstraction,
         "abstraction_is_method": config.abstraction == "learned",
         "dataset": "embedded synthetic default (bench.synth.ensure_default_dataset), first 12 keyframes",
+        "dataset_name": Path(config.data_root).name,
+        "keyframes_sha256": merged.info["inputs"]["keyframes_sha256"],
         "config": {k: v for k, v in config.to_dict().items() if k != "data_root"},
         "tolerance_auc": TOLERANCE_AUC,
         "scores": scores(merged),
