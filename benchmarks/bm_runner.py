@@ -38,7 +38,8 @@ def main(argv=None) -> int:
                        abstraction=args.abstraction or default_abstraction(), iterations=args.iterations,
                        shard_size=args.shard_size)
     print(f"bm_runner: {args.frames} frames, {args.iterations} iterations, abstraction {config.abstraction}, "
-          f"init {config.init}, shard size {args.shard_size}, {os.cpu_count()} cores")
+          f"init {config.init}, shard size {args.shard_size}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f} (other processes share these cores)")
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
@@ -48,7 +49,8 @@ def main(argv=None) -> int:
             n = res.merged.instances["key"].nunique()
             rates[workers] = 60.0 * n / seconds
             print(f"  workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers]:6.2f} frames/min")
-    print(f"  speedup 2 vs 1 workers: {rates[2] / rates[1]:.2f}x")
+    print(f"  speedup 2 vs 1 workers: {rates[2] / rates[1]:.2f}x (load average now {os.getloadavg()[0]:.1f}; "
+          "each spawned worker pays torch import + pipeline/GL start-up once)")
     return 0
 
 

@@ -57,9 +57,11 @@ def set_pipeline(run_hash: str, pipeline) -> None:
 
 
 def init_worker_process() -> None:
-    """Initializer of local worker processes: one torch thread each (workers are the parallelism)."""
+    """Initializer of worker processes: one torch thread and one software-rasteriser thread each (the workers
+    are the parallelism; Mesa llvmpipe would otherwise start one render thread per core in every worker)."""
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     try:
         import torch
 
