@@ -9,9 +9,14 @@ objects' dilated masks (plus ``obs_mask``, the pixels the observed abstraction l
 given). Pixels outside the dilated masks cannot move with any pose, so ``obs_mask`` changes the reported
 loss (and the best-iteration choice), not the gradient.
 
-AdaGrad as in the authors' code with the paper's exponential decay: per pose parameter
-``cache += g²; step = lr·decay^t · g / (√cache + eps); T ← apply_delta(T, −step)``; the state persists
-across iterations, δ is re-zeroed after each update (each step linearises around the current pose).
+Normalisation does not matter for the optimiser: AdaGrad's step is invariant to scaling the loss (up to
+``eps``), so the loss stays the plain sum the paper describes.
+
+AdaGrad as in the authors' code with the paper's exponential decay: per optimiser parameter θ (see
+:class:`RefineConfig`: camera-frame translation and radius-scaled rotation by default, δ = B θ)
+``g = Bᵀ dL/dδ; cache += g²; step = lr·decay^t · g / (√cache + eps); T ← apply_delta(T, −B·step)``; the
+state persists across iterations, δ is re-zeroed after each update (each step linearises around the
+current pose).
 """
 from __future__ import annotations
 
@@ -21,8 +26,12 @@ from typing import Callable
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
+
+TRANSLATION_FRAMES = ("ray", "camera", "object")
+ROTATION_UNITS = ("radius", "radian")
 
 AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]]
 """``(gbuf) -> (image (C,H,W), A_R (D,H,W), backward)``, ``backward(dL_dA_R (D,H,W)) -> dL_dimage (C,H,W)``."""
@@ -30,10 +39,36 @@ AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Optimiser settings; defaults are the paper's (AdaGrad, lr 1e-2, decay 0.99 per iteration, 50 its).
+    """Optimiser settings. lr 1e-2, decay 0.99 per iteration, 50 iterations are the paper's.
 
     ``record_history`` keeps every iteration's poses in :attr:`RefineResult.pose_history`;
     ``occlusion_test`` can switch LightDR's occlusion edge handling off (diagnostics only).
+
+    Where AdaGrad keeps its per-parameter state (the gradient itself is always LightDR's object-frame
+    dL/dδ, mapped by :func:`optimiser_basis`):
+
+    - ``translation_frame``: ``"ray"`` (default) — translation parameters along two lateral axes and the
+      viewing ray through the object origin (:func:`ray_frame`, re-derived every iteration), so the weak
+      depth direction has its own accumulator instead of sharing three with lateral motion; ``"camera"`` —
+      camera x, y, z (z is the ray only for an object on the optical axis); ``"object"`` — the object-frame
+      (a, b, c) of the linearised pose (the authors' code).
+    - ``rotation_unit``: ``"radius"`` (default) — rotation parameters are object-axis rotations expressed
+      as the arc length in metres at the object's radius (:func:`object_radius`), so AdaGrad's step bound
+      ``lr`` means 1 cm of surface motion for rotation as for translation (about 5.7° per step for a 10 cm
+      object instead of 0.57°, whose 50-step budget of about 6° cannot undo a 10° error); ``"radian"`` —
+      plain radians (the authors' code).
+    - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
+      among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
+      by s²). Default ``()`` = full resolution only.
+
+    Measured decision (oracle, 320×240, 3–5 YCB objects, 6 seeded scenes, 23 objects, 10° / 2 cm each,
+    50 iterations), share of objects under 1° and 2 mm, median rotation / translation error:
+    object/radian (authors') 0 %, 4.4° / 7.0 mm; camera/radian 0 %, 4.9° / 7.1 mm; ray/radian 0 %,
+    5.0° / 9.2 mm; object/radius 0 %, 2.6° / 10.4 mm; camera/radius 30 %, 1.6° / 3.2 mm; ray/radius
+    30 %, 1.1° / 2.2 mm (100 iterations: 57 %, 0.4° / 1.0 mm). The failures are objects left 1.5–3 cm
+    too far along the ray with 2–4° of rotation error. lr 5e-3 / 2e-2 with ray/radius: 35 % / 0 %.
+    Coarse-to-fine (4, 2, 1) / (2, 1) on camera/radius: 13 % / 22 % (vs 30 %; about twice as fast per
+    run), hence off.
     """
 
     iterations: int = 50
@@ -42,6 +77,18 @@ class RefineConfig:
     eps: float = 1e-8
     record_history: bool = False
     occlusion_test: bool = True
+    translation_frame: str = "ray"
+    rotation_unit: str = "radius"
+    coarse_to_fine: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        if self.translation_frame not in TRANSLATION_FRAMES:
+            raise ValueError(f"RefineConfig.translation_frame must be one of {TRANSLATION_FRAMES}, "
+                             f"got {self.translation_frame!r}")
+        if self.rotation_unit not in ROTATION_UNITS:
+            raise ValueError(f"RefineConfig.rotation_unit must be one of {ROTATION_UNITS}, got {self.rotation_unit!r}")
+        if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
+            raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
 
 
 @dataclass
@@ -78,6 +125,87 @@ def _default_abstract_render(gbuf, device):
     return feat, feat, None
 
 
+def optimiser_basis(T_cam_obj: np.ndarray, config: RefineConfig, radius_m: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) matrix B with δ = B · θ: AdaGrad's parameters θ -> LightDR's object-frame δ (a, b, c, α, β, γ).
+
+    Camera-frame translation (metres): t ← t0 + θ_t, i.e. δ_t = R0ᵀ θ_t (object frame: δ_t = θ_t).
+    Rotation about the object origin, object axes; unit ``radius``: θ_r = r · δ_r, the arc length in metres
+    at the object's radius ``radius_m`` (N,) (unit ``radian``: θ_r = δ_r). dL/dθ = Bᵀ dL/dδ.
+    """
+    T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
+    N = len(T)
+    B = np.zeros((N, 6, 6))
+    if config.translation_frame == "object":
+        B[:, :3, :3] = np.eye(3)
+    else:
+        Q = ray_frame(T[:, :3, 3]) if config.translation_frame == "ray" else np.eye(3)
+        B[:, :3, :3] = np.transpose(T[:, :3, :3], (0, 2, 1)) @ Q
+    rot_scale = 1.0 / np.asarray(radius_m, dtype=np.float64) if config.rotation_unit == "radius" else np.ones(N)
+    B[:, 3:, 3:] = rot_scale[:, None, None] * np.eye(3)
+    return B
+
+
+def ray_frame(t_cam: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations whose columns are camera-frame axes (lateral x', lateral y', viewing ray through
+    the object origin ``t_cam`` (N, 3)); x' is camera x made perpendicular to the ray."""
+    t = np.asarray(t_cam, dtype=np.float64).reshape(-1, 3)
+    ez = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    ex = np.array([1.0, 0.0, 0.0]) - ez[:, :1] * ez
+    ex /= np.maximum(np.linalg.norm(ex, axis=1, keepdims=True), 1e-12)
+    ey = np.cross(ez, ex)
+    return np.stack([ex, ey, ez], axis=2)
+
+
+def object_radius(mesh) -> float:
+    """Largest distance of the mesh's vertices from its origin (metres); objects without ``vertices`` (test
+    shapes) give their ``radius`` attribute."""
+    if getattr(mesh, "vertices", None) is not None:
+        return float(np.linalg.norm(np.asarray(mesh.vertices, dtype=np.float64), axis=1).max())
+    if hasattr(mesh, "radius"):
+        return float(mesh.radius)
+    raise ValueError(f"cannot tell the radius of {type(mesh).__name__} (no vertices, no radius)")
+
+
+@dataclass
+class _Level:
+    """One resolution of a coarse-to-fine schedule: renderer, intrinsics and observation at 1/``scale``."""
+
+    scale: int
+    renderer: object
+    K: np.ndarray
+    height: int
+    width: int
+    A_obs_flat: torch.Tensor   # (H*W, D) channels last
+    obs_flat: torch.Tensor | None
+    union_mark: torch.Tensor
+
+
+def scale_intrinsics(K, scale: int) -> np.ndarray:
+    """Intrinsics (3, 3) of an image downsampled by an integer ``scale`` (s×s pixel blocks averaged):
+    focal lengths / s, principal point (c + 0.5) / s − 0.5 (OpenCV pixel-centre convention)."""
+    Ks = np.array(K, dtype=np.float64)
+    Ks[:2, :2] /= scale
+    Ks[:2, 2] = (Ks[:2, 2] + 0.5) / scale - 0.5
+    return Ks
+
+
+def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
+    D, H, W = A_obs.shape
+    if scale == 1:
+        r, K_l, A, m = renderer, np.asarray(K, dtype=np.float64), A_obs, obs_mask
+    else:
+        if H % scale or W % scale:
+            raise ValueError(f"coarse_to_fine scale {scale} does not divide the image size {W} x {H}")
+        r = type(renderer)(W // scale, H // scale)
+        K_l = scale_intrinsics(K, scale)
+        A = F.avg_pool2d(A_obs[None].float(), scale)[0]
+        m = None if obs_mask is None else F.max_pool2d(obs_mask.to(A_obs.device).float()[None, None], scale)[0, 0] > 0
+    h, w = A.shape[1:]
+    obs_flat = None if m is None else m.to(A_obs.device).reshape(-1).bool()
+    return _Level(scale, r, K_l, h, w, A.permute(1, 2, 0).reshape(h * w, D).contiguous(), obs_flat,
+                  torch.zeros(h * w, dtype=torch.bool, device=A_obs.device))
+
+
 def refine_scene(
     renderer,
     meshes,
@@ -104,25 +232,25 @@ def refine_scene(
     if T_init.shape != (len(meshes), 4, 4) or not np.isfinite(T_init).all():
         raise ValueError(f"T_init must be finite (N, 4, 4) with N = {len(meshes)} meshes, got {T_init.shape}")
     device = A_obs.device
-    D, H, W = A_obs.shape
-    A_obs_flat = A_obs.permute(1, 2, 0).reshape(H * W, D).contiguous()  # channels last
-    obs_flat = None
-    if obs_mask is not None:
-        obs_flat = torch.as_tensor(np.asarray(obs_mask) if not isinstance(obs_mask, torch.Tensor) else obs_mask,
-                                   device=device).reshape(-1).bool()
+    D = A_obs.shape[0]
+    if obs_mask is not None and not isinstance(obs_mask, torch.Tensor):
+        obs_mask = torch.as_tensor(np.asarray(obs_mask))
+    levels = [_level(s, renderer, K, A_obs, obs_mask) for s in (config.coarse_to_fine or (1,))]
     T = np.array(T_init, dtype=np.float64).reshape(-1, 4, 4)
     N = len(T)
     cache = np.zeros((N, 6))
+    radius = np.array([object_radius(m) for m in meshes]) if config.rotation_unit == "radius" else np.ones(N)
     losses: list[float] = []
     history = [T.copy()] if config.record_history else None
     best_loss, best_it, best_T = np.inf, 0, T.copy()
     timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
-    union_mark = torch.zeros(H * W, dtype=torch.bool, device=device)
     t_start = time.perf_counter()
 
     for it in range(config.iterations):
+        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
+        H, W, K_l, A_obs_flat, obs_flat, union_mark = lv.height, lv.width, lv.K, lv.A_obs_flat, lv.obs_flat, lv.union_mark
         t0 = time.perf_counter()
-        gbuf = renderer.render(meshes, T, K)
+        gbuf = lv.renderer.render(meshes, T, K_l)
         if abstract_render is None:
             image, A_R, backward = _default_abstract_render(gbuf, device)
         else:
@@ -138,25 +266,28 @@ def refine_scene(
         union = torch.nonzero(union_mark).squeeze(1)
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
-        loss = float((diff * diff).sum())
+        w2 = float(lv.scale**2)  # a pixel of level s stands for s² full-resolution pixels
+        loss = w2 * float((diff * diff).sum())
         if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
-            dl = 2.0 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
+            dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
         else:
             dL_dA = torch.zeros_like(A_R_flat)
-            dL_dA[union] = 2.0 * diff
+            dL_dA[union] = 2.0 * w2 * diff
             dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
-        grad = pose_gradient_from_pixels(pixels, image, dl, T, K, num_objects=N)
+        grad = pose_gradient_from_pixels(pixels, image, dl, T, K_l, num_objects=N)
         g = grad.detach().double().cpu().numpy()
         t2 = time.perf_counter()
 
         losses.append(loss)
         if loss < best_loss:
             best_loss, best_it, best_T = loss, it, T.copy()
-        cache += g * g
+        basis = optimiser_basis(T, config, radius)  # (N, 6, 6): optimiser parameters -> object-frame δ
+        g_opt = np.einsum("nij,ni->nj", basis, g)  # dL/dθ = Bᵀ dL/dδ
+        cache += g_opt * g_opt
         lr_t = config.lr * config.lr_decay**it
-        step = lr_t * g / (np.sqrt(cache) + config.eps)
-        T = apply_delta(T, -step)
+        step = lr_t * g_opt / (np.sqrt(cache) + config.eps)
+        T = apply_delta(T, -np.einsum("nij,nj->ni", basis, step))
         if history is not None:
             history.append(T.copy())
         t3 = time.perf_counter()

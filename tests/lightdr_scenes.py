@@ -22,6 +22,11 @@ class Shape:
     size: float | tuple[float, float]
     features: Callable[[np.ndarray], np.ndarray]
 
+    @property
+    def radius(self) -> float:
+        """Largest distance of the shape's surface from its origin, metres (``refine.object_radius``)."""
+        return float(self.size) if self.kind == "sphere" else float(np.hypot(*self.size))
+
 
 def raycast(shapes: list[Shape], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int) -> GBuffer:
     """Exact G-buffer of ``shapes`` at poses ``T_cam_obj`` (N, 4, 4): one ray through each pixel centre."""

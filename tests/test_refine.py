@@ -9,11 +9,14 @@ import torch
 from lightdr_scenes import RaycastRenderer, Shape
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
-from refiner.refine import RefineConfig, refine_scene
+from refiner.refine import (RefineConfig, object_radius, optimiser_basis, ray_frame, refine_scene,
+                            scale_intrinsics)
 
 torch.set_num_threads(1)
 
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
+AUTHORS = dict(translation_frame="object", rotation_unit="radian")
+"""The authors' parametrisation: AdaGrad state on LightDR's object-frame δ directly."""
 
 
 def _spheres():
@@ -38,8 +41,9 @@ def _masked_loss(g, A_obs_hwc):
 
 
 def test_adagrad_recursion_matches_reference():
+    """Authors' parametrisation: AdaGrad directly on the object-frame δ."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    cfg = RefineConfig(iterations=4, lr=1e-2, lr_decay=0.99, record_history=True)
+    cfg = RefineConfig(iterations=4, lr=1e-2, lr_decay=0.99, record_history=True, **AUTHORS)
     res = refine_scene(renderer, shapes, T0, K, A_obs, cfg)
     A_hwc = A_obs.permute(1, 2, 0).numpy().astype(np.float64)
     T, cache = T0.copy(), np.zeros((2, 6))
@@ -57,6 +61,100 @@ def test_adagrad_recursion_matches_reference():
     # First AdaGrad step is lr in every parameter (|g| / sqrt(g²) = 1).
     first = res.pose_history[1]
     assert np.allclose(np.abs(np.linalg.solve(T0, first)[:, :3, 3]), 1e-2, rtol=1e-3)
+
+
+def test_default_recursion_on_ray_frame_and_radius_units():
+    """Default: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ, g_θ = Bᵀ g_δ)."""
+    renderer, shapes, _, T0, A_obs = _spheres()
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=3, record_history=True))
+    radius = np.array([0.04, 0.05])
+    T, cache = T0.copy(), np.zeros((2, 6))
+    for t in range(3):
+        g = renderer.render(shapes, T, K)
+        img = torch.from_numpy(g.feat).permute(2, 0, 1)
+        grad = pose_gradient(g, img, 2.0 * (img - A_obs), T, K).double().numpy()
+        Q = ray_frame(T[:, :3, 3])
+        g_t = np.einsum("nji,nj->ni", Q, np.einsum("nij,nj->ni", T[:, :3, :3], grad[:, :3]))  # Qᵀ R g
+        g_r = grad[:, 3:] / radius[:, None]
+        theta_g = np.concatenate([g_t, g_r], 1)
+        cache += theta_g**2
+        step = 1e-2 * 0.99**t * theta_g / (np.sqrt(cache) + 1e-8)
+        delta = np.concatenate([np.einsum("nji,nj->ni", T[:, :3, :3], np.einsum("nij,nj->ni", Q, step[:, :3])),
+                                step[:, 3:] / radius[:, None]], 1)
+        T_next = apply_delta(T, -delta)
+        if t == 0:  # first step: exactly lr along each ray-frame axis, lr / r radians about each object axis
+            moved = np.einsum("nji,nj->ni", Q, T_next[:, :3, 3] - T[:, :3, 3])
+            assert np.allclose(np.abs(moved), 1e-2, rtol=1e-6)
+            angle = rotation_angle_rad(T_next[:, :3, :3], T[:, :3, :3])
+            # |ω| = √3·lr/r of the linearised step; SVD-orthonormalising I + [ω]× gives the angle atan|ω|
+            assert np.allclose(angle, np.arctan(np.sqrt(3) * 1e-2 / radius), rtol=1e-4)
+        T = T_next
+        assert np.allclose(res.pose_history[t + 1], T, atol=1e-6), t
+
+
+def test_optimiser_basis_and_ray_frame():
+    rng = np.random.default_rng(3)
+    T = np.stack([make_T(random_rotation(rng), [0.1, -0.05, 0.8]), make_T(random_rotation(rng), [0, 0, 0.5])])
+    Q = ray_frame(T[:, :3, 3])
+    assert np.allclose(Q @ np.transpose(Q, (0, 2, 1)), np.eye(3), atol=1e-12) and np.allclose(np.linalg.det(Q), 1)
+    assert np.allclose(Q[:, :, 2], T[:, :3, 3] / np.linalg.norm(T[:, :3, 3], axis=1, keepdims=True))
+    assert np.allclose(Q[1], np.eye(3))  # on the optical axis the ray frame is the camera frame
+    radius = np.array([0.1, 0.05])
+    theta = np.array([[0.0, 0.0, 0.003, 0, 0, 0], [0.001, 0, 0, 0, 0, 0.002]])
+    for frame in ("ray", "camera", "object"):
+        B = optimiser_basis(T, RefineConfig(translation_frame=frame), radius)
+        T1 = apply_delta(T, np.einsum("nij,nj->ni", B, theta))
+        moved = T1[:, :3, 3] - T[:, :3, 3]
+        expected = {"ray": np.einsum("nij,nj->ni", Q, theta[:, :3]), "camera": theta[:, :3],
+                    "object": np.einsum("nij,nj->ni", T[:, :3, :3], theta[:, :3])}[frame]
+        assert np.allclose(moved, expected, atol=1e-12), frame
+        # rotation in radius units: arc length 2 mm at r = 5 cm is 0.04 rad, about the object origin
+        assert rotation_angle_rad(T1[1, :3, :3], T[1, :3, :3]) == pytest.approx(0.04, rel=1e-3)
+    B = optimiser_basis(T, RefineConfig(rotation_unit="radian"), radius)
+    assert np.allclose(B[:, 3:, 3:], np.eye(3))
+
+
+def test_object_radius_and_config_validation():
+    from refiner.mesh import Mesh
+
+    cube = Mesh("c", np.array([[-0.1, 0, 0], [0, 0.2, 0], [0, 0, 0.05]], np.float32), np.zeros((1, 3), np.int32),
+                None, None, None)
+    assert object_radius(cube) == pytest.approx(0.2)
+    assert object_radius(Shape("rect", (0.03, 0.04), lambda X: X)) == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="radius"):
+        object_radius(object())
+    with pytest.raises(ValueError, match="translation_frame"):
+        RefineConfig(translation_frame="world")
+    with pytest.raises(ValueError, match="rotation_unit"):
+        RefineConfig(rotation_unit="degree")
+    with pytest.raises(ValueError, match="coarse_to_fine"):
+        RefineConfig(coarse_to_fine=(0,))
+
+
+def test_scale_intrinsics_keeps_pixel_centres():
+    """A point projecting to the centre of full-res pixel block (s·u + (s−1)/2) lands on low-res pixel u."""
+    Ks = scale_intrinsics(K, 4)
+    X = np.array([0.013, -0.02, 0.6])
+    full = (K @ X)[:2] / X[2]
+    low = (Ks @ X)[:2] / X[2]
+    assert np.allclose(4 * low + 1.5, full)
+
+
+def test_coarse_to_fine_runs_each_level():
+    """(2, 1) over 4 iterations: 2 renders at 80×60 with scaled intrinsics, then 2 at 160×120."""
+    renderer, shapes, T_gt, T0, A_obs = _spheres()
+    sizes = []
+
+    class Recording(RaycastRenderer):
+        def render(self, meshes, T, K_):
+            sizes.append((self.width, self.height, float(K_[0, 0])))
+            return super().render(meshes, T, K_)
+
+    res = refine_scene(Recording(160, 120), shapes, T0, K, A_obs, RefineConfig(iterations=4, coarse_to_fine=(2, 1)))
+    assert sizes == [(80, 60, 250.0)] * 2 + [(160, 120, 500.0)] * 2
+    assert np.isfinite(res.loss).all() and res.loss[-1] < res.loss[0]
+    with pytest.raises(ValueError, match="divide"):
+        refine_scene(Recording(160, 120), shapes, T0, K, A_obs, RefineConfig(iterations=1, coarse_to_fine=(7, 1)))
 
 
 def test_loss_decreases_and_best_iteration_is_tracked():
@@ -94,7 +192,7 @@ def test_abstract_render_hook_chains_backward():
         return image, torch.einsum("dc,chw->dhw", M, image), lambda dA: torch.einsum("dc,dhw->chw", M, dA)
 
     A_obs = torch.einsum("dc,chw->dhw", M, torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1))
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, record_history=True),
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, record_history=True, **AUTHORS),
                        abstract_render=abstract)
     assert len(calls) == 1
     g = renderer.render(shapes, T0, K)
@@ -179,35 +277,32 @@ def _lateral_depth(T, T_gt):
 
 
 @pytest.mark.gl
-def test_paper_defaults_from_10deg_2cm(ycb_scene):
-    """Paper settings (AdaGrad lr 1e-2, decay ×0.99, 50 iterations) from exactly 10° / 2 cm per object.
+def test_default_config_converges_from_10deg_2cm(ycb_scene):
+    """DEFAULT config (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation) from
+    exactly 10° / 2 cm per object: every object under 1° and 2 mm (measured 0.28 / 0.42 / 0.03° and
+    1.4 / 0.6 / 0.1 mm). The authors' parametrisation (object-frame δ, radians) on the same start stays at
+    several degrees (measured 3–6°) — AdaGrad's 0.57°-per-step bound cannot undo 10° in 50 steps.
 
-    Measured (seeded, 320×240): rotation 10° -> about 3.2 / 6.4 / 3.4°, image-plane error < 2 mm, but depth
-    error still 6–13 mm: depth along the viewing ray is the weak direction and AdaGrad's first step moves
-    every object-frame parameter by lr = 1 cm. The < 1° / 2 mm target is NOT reached with these settings
-    (see test_small_lr_converges_near_basin and the report)."""
+    Not general: over 6 seeded 3–5-object scenes (23 objects) the default meets 1° / 2 mm for 30 % of the
+    objects (median 1.1° / 2.2 mm); the others end 1.5–3 cm too far along the viewing ray (see RefineConfig)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
     res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(), obs_mask=mask)
-    rot, _ = _errors(res.poses, T_gt)
-    lateral, depth = _lateral_depth(res.poses, T_gt)
-    assert res.loss[-1] < 0.2 * res.loss[0]
-    assert (rot < 8.0).all() and rot.mean() < 5.0, rot
-    assert (lateral < 0.003).all(), lateral
-    assert (depth < 0.02).all(), depth
+    rot, trans = _errors(res.poses, T_gt)
+    assert (rot < 1.0).all() and (trans < 0.002).all(), (rot, trans)
+    authors = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(**AUTHORS), obs_mask=mask)
+    rot_a, _ = _errors(authors.poses, T_gt)
+    assert (rot_a > 2.0).all(), rot_a
+    assert res.loss[-1] < authors.loss[-1]
 
 
 @pytest.mark.gl
-@pytest.mark.slow
-def test_small_lr_converges_near_basin(ycb_scene):
-    """From 3° / 5 mm with lr 3e-3, no decay, 150 iterations (NOT the paper's defaults; stated config):
-    every object under 1° and under 2.5 mm (measured about 0.4 / 0.3 / 0.1° and 2.3 / 0.5 / 0.1 mm — the
-    occluded mustard bottle's depth is the last to converge)."""
+def test_obs_mask_changes_loss_not_poses(ycb_scene):
+    """Observed-object pixels outside every dilated mask cannot move with a pose: same poses, larger loss."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
-    T0 = _perturb(T_gt, np.random.default_rng(7), 3.0, 0.005)
-    res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(iterations=150, lr=3e-3, lr_decay=1.0),
-                       obs_mask=mask)
-    rot, trans = _errors(res.poses, T_gt)
-    assert (rot < 1.0).all() and (trans < 0.0025).all(), (rot, trans)
-    lateral, _ = _lateral_depth(res.poses, T_gt)
-    assert (lateral < 0.001).all(), lateral
+    T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
+    cfg = RefineConfig(iterations=5)
+    with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, cfg, obs_mask=mask)
+    without = refine_scene(renderer, meshes, T0, Kc, A_obs, cfg)
+    assert np.allclose(with_mask.poses, without.poses, atol=1e-9)
+    assert with_mask.loss[0] > without.loss[0]
