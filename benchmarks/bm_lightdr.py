@@ -6,6 +6,9 @@ loss + occlusion test + dilation + pose gradient + AdaGrad update (``refine_scen
 render / gradient / update. Torch threads are set explicitly (1 and 2); on CUDA (when available) the
 maths runs on the GPU (render stays OpenGL), synchronised before every timestamp, warm-up excluded.
 
+Also the coarse-to-fine schedules (2, 1) and (4, 2, 1) (``RefineConfig.coarse_to_fine``; off by default
+because they converge less often) against full resolution in the same run, 1 thread.
+
     python benchmarks/bm_lightdr.py [--iterations 20] [--repeats 3]
 """
 from __future__ import annotations
@@ -48,14 +51,18 @@ def scene(key: str = "0048/000001"):
     return meshes, T_gt, T0, frame.K
 
 
-def time_refine(renderer, meshes, T0, K, A_obs, iterations: int, repeats: int) -> dict[str, float]:
+def time_refine(renderer, meshes, T0, K, A_obs, iterations: int, repeats: int,
+                coarse_to_fine: tuple[int, ...] = ()) -> dict[str, float]:
     """Median over ``repeats`` of the per-iteration ms: wall (total, render, gradient, update) and the
-    process CPU time (``cpu``; robust to other processes on a shared machine, sums all threads)."""
-    refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=2))  # warm-up
+    process CPU time (``cpu``; robust to other processes on a shared machine, sums all threads).
+    Default ``RefineConfig`` apart from ``iterations`` and ``coarse_to_fine``."""
+    cfg = RefineConfig(iterations=iterations, coarse_to_fine=coarse_to_fine)
+    refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=len(coarse_to_fine) or 2,
+                                                              coarse_to_fine=coarse_to_fine))  # warm-up
     runs = []
     for _ in range(repeats):
         cpu0 = time.process_time()
-        res = refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=iterations))
+        res = refine_scene(renderer, meshes, T0, K, A_obs, cfg)
         per = {k: 1000 * v / iterations for k, v in res.timings.items()}
         per["total"] = 1000 * res.seconds / iterations
         per["cpu"] = 1000 * (time.process_time() - cpu0) / iterations  # all threads of this process, GL included
@@ -114,6 +121,14 @@ def main() -> None:
                   f"({parts['ring']} ring)")
             if dev == "cuda":
                 break  # thread count does not matter for the GPU maths
+    torch.set_num_threads(1)
+    A_obs = OracleAbstraction(renderer, meshes, "cpu").observe(T_gt, K)
+    full = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats)
+    for c2f in ((2, 1), (4, 2, 1)):
+        it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, c2f)
+        print(f"[cpu, torch threads 1, coarse_to_fine={c2f}] ms/iteration (mean over the schedule): total "
+              f"{it['total']:.1f}  render {it['render']:.1f}  gradient {it['gradient']:.1f}  "
+              f"-> {full['total'] / it['total']:.2f} x faster than full resolution ({full['total']:.1f} ms, same run)")
 
 
 if __name__ == "__main__":
