@@ -108,9 +108,12 @@ def fuse(args: argparse.Namespace) -> dict:
     width = abstraction.network_width_px or 320
     frame = dataset.frame(0)
     K_full = np.asarray(frame.K, np.float64)
-    full_w = 2 * (K_full[0, 2] + 0.5)            # principal point at the image centre
+    if frame.has_images():
+        full_h, full_w = frame.color().shape[:2]
+    else:                                         # assume the principal point at the image centre
+        full_w, full_h = 2 * (K_full[0, 2] + 0.5), 2 * (K_full[1, 2] + 0.5)
     scale = width / full_w
-    height = int(round(2 * (K_full[1, 2] + 0.5) * scale))
+    height = int(round(full_h * scale))
     K = scale_intrinsics(K_full, scale, scale)
     mesh_for = dataset_meshes(dataset)
 
