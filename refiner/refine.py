@@ -4,10 +4,12 @@ Every iteration renders all objects of the frame at their current poses (one G-b
 rendered abstract image ``A_R`` with the observed one ``A_O`` and moves every pose along LightDR's
 screen-space gradient (:mod:`refiner.lightdr`) with AdaGrad.
 
-Loss (no normalisation): ``L = Σ_{p ∈ M} Σ_d (A_R[d, p] − A_O[d, p])²`` over the union ``M`` of the
-objects' dilated masks (plus ``obs_mask``, the pixels the observed abstraction labels as object, when
-given). Pixels outside the dilated masks cannot move with any pose, so ``obs_mask`` changes the reported
-loss (and the best-iteration choice), not the gradient.
+Loss (no normalisation): the paper's ``L = Σ_{p ∈ M} Σ_d (A_R[d, p] − A_O[d, p])²`` over the union
+``M`` of the objects' dilated masks (plus ``obs_mask``, the pixels the observed abstraction labels as
+object, when given), by default summed with coarser box-pyramid levels of the same masked residual
+(``RefineConfig.loss_pyramid``). With the plain loss (``loss_pyramid=1``) pixels outside the dilated
+masks cannot move with any pose, so ``obs_mask`` changes only the reported loss; with the pyramid their
+residual reaches the pose gradient through the coarse levels.
 
 Normalisation does not matter for the optimiser: AdaGrad's step is invariant to scaling the loss (up to
 ``eps``), so the loss stays the plain sum the paper describes.
@@ -57,6 +59,12 @@ class RefineConfig:
       ``lr`` means 1 cm of surface motion for rotation as for translation (about 5.7° per step for a 10 cm
       object instead of 0.57°, whose 50-step budget of about 6° cannot undo a 10° error); ``"radian"`` —
       plain radians (the authors' code).
+    - ``loss_pyramid`` (default 5; 1 = the paper's plain loss): the masked residual r = A_R − A_O is also
+      compared on 2×, 4×, ... box-downsampled copies, ``L = Σ_l 4^l ‖avgpool_{2^l}(r)‖²`` over levels
+      l < loss_pyramid (the authors' later test loss also sums a 3-level pyramid). LightDR only sees the
+      1-px ring outside each silhouette; the coarse levels carry the residual of observed-object pixels
+      further out (``obs_mask``) into the ring and edge pixels, so a rendering that is a few pixels too
+      small still gets pulled outward. With it ``obs_mask`` changes the gradient, not only the loss.
     - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
       among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
       by s²). Default ``()`` = full resolution only.
@@ -68,7 +76,10 @@ class RefineConfig:
     30 %, 1.1° / 2.2 mm (100 iterations: 57 %, 0.4° / 1.0 mm). The failures are objects left 1.5–3 cm
     too far along the ray with 2–4° of rotation error. lr 5e-3 / 2e-2 with ray/radius: 35 % / 0 %.
     Coarse-to-fine (4, 2, 1) / (2, 1) on camera/radius: 13 % / 22 % (vs 30 %; about twice as fast per
-    run), hence off.
+    run), hence off. Loss pyramid on ray/radius: 1 level 30 % (1.1° / 2.2 mm), 2: 39 %, 3: 61 %,
+    4: 65 % (0.35° / 1.2 mm), 5: 70 % (0.39° / 0.73 mm), 6: 70 %; 5 levels without obs_mask 61 %; with
+    the authors' parametrisation 0 %; with coarse-to-fine (2, 1) 57 %. Hence 5 levels. Still failing:
+    4 of 23 objects, left 1.5–2.6 cm too far along the ray with 1.4–2.6° of rotation error.
     """
 
     iterations: int = 50
@@ -80,6 +91,7 @@ class RefineConfig:
     translation_frame: str = "ray"
     rotation_unit: str = "radius"
     coarse_to_fine: tuple[int, ...] = ()
+    loss_pyramid: int = 5
 
     def __post_init__(self):
         if self.translation_frame not in TRANSLATION_FRAMES:
@@ -87,6 +99,8 @@ class RefineConfig:
                              f"got {self.translation_frame!r}")
         if self.rotation_unit not in ROTATION_UNITS:
             raise ValueError(f"RefineConfig.rotation_unit must be one of {ROTATION_UNITS}, got {self.rotation_unit!r}")
+        if int(self.loss_pyramid) != self.loss_pyramid or self.loss_pyramid < 1:
+            raise ValueError(f"RefineConfig.loss_pyramid must be an integer >= 1, got {self.loss_pyramid!r}")
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
 
@@ -206,6 +220,29 @@ def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
                   torch.zeros(h * w, dtype=torch.bool, device=A_obs.device))
 
 
+def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
+    """``diff`` (U, D) residual A_R − A_O at flat pixel indices ``union`` (U,), ``union_mark`` (H*W,) bool
+    the same pixels as a mask; the masked residual r (zero elsewhere) compared on a box pyramid:
+    ``L = Σ_l 4^l Σ (avgpool_{2^l} r)²`` (l = 0 is the plain loss). Returns (L, dL/dA_R (H*W, D), zero
+    outside the compared pixels). Coarser levels carry the residual of observed-object pixels beyond the
+    1-px ring into the ring and edge pixels, where LightDR can turn it into a pose gradient."""
+    D = diff.shape[1]
+    r = torch.zeros((H * W, D), dtype=diff.dtype, device=diff.device)
+    r[union] = diff
+    r_img = r.T.reshape(D, H, W)
+    loss = (r * r).sum()
+    dLdr = 2.0 * r_img
+    for level in range(1, levels):
+        s = 2**level
+        padded = F.pad(r_img, (0, -W % s, 0, -H % s))  # zero residual beyond the border
+        pooled = F.avg_pool2d(padded[None], s)[0]
+        loss = loss + s * s * (pooled * pooled).sum()
+        up = pooled.repeat_interleave(s, 1).repeat_interleave(s, 2)[:, :H, :W]
+        dLdr = dLdr + 2.0 * up  # s² · 2 · Pᵀ pooled (Pᵀ = nearest upsampling / s²)
+    dL_dA = dLdr.reshape(D, H * W).T * union_mark[:, None]
+    return loss, dL_dA
+
+
 def refine_scene(
     renderer,
     meshes,
@@ -267,12 +304,19 @@ def refine_scene(
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
         w2 = float(lv.scale**2)  # a pixel of level s stands for s² full-resolution pixels
-        loss = w2 * float((diff * diff).sum())
-        if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
-            dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
+        if config.loss_pyramid <= 1:
+            loss = w2 * float((diff * diff).sum())
+            if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
+                dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
+            else:
+                dL_dA = torch.zeros_like(A_R_flat)
+                dL_dA[union] = 2.0 * w2 * diff
         else:
-            dL_dA = torch.zeros_like(A_R_flat)
-            dL_dA[union] = 2.0 * w2 * diff
+            loss_t, dL_dA = pyramid_loss(diff, union, union_mark, H, W, config.loss_pyramid)
+            loss, dL_dA = w2 * float(loss_t), w2 * dL_dA
+            if backward is None:
+                dl = dL_dA.index_select(0, pixels.pix)
+        if backward is not None:
             dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
         grad = pose_gradient_from_pixels(pixels, image, dl, T, K_l, num_objects=N)

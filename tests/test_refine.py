@@ -9,14 +9,14 @@ import torch
 from lightdr_scenes import RaycastRenderer, Shape
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
-from refiner.refine import (RefineConfig, object_radius, optimiser_basis, ray_frame, refine_scene,
+from refiner.refine import (RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene,
                             scale_intrinsics)
 
 torch.set_num_threads(1)
 
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
-AUTHORS = dict(translation_frame="object", rotation_unit="radian")
-"""The authors' parametrisation: AdaGrad state on LightDR's object-frame δ directly."""
+AUTHORS = dict(translation_frame="object", rotation_unit="radian", loss_pyramid=1)
+"""The authors' parametrisation and the paper's plain loss: AdaGrad state on LightDR's object-frame δ."""
 
 
 def _spheres():
@@ -63,10 +63,11 @@ def test_adagrad_recursion_matches_reference():
     assert np.allclose(np.abs(np.linalg.solve(T0, first)[:, :3, 3]), 1e-2, rtol=1e-3)
 
 
-def test_default_recursion_on_ray_frame_and_radius_units():
-    """Default: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ, g_θ = Bᵀ g_δ)."""
+def test_recursion_on_ray_frame_and_radius_units():
+    """Default parametrisation: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ,
+    g_θ = Bᵀ g_δ); plain loss so that the gradient is the reference's."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=3, record_history=True))
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=3, record_history=True, loss_pyramid=1))
     radius = np.array([0.04, 0.05])
     T, cache = T0.copy(), np.zeros((2, 6))
     for t in range(3):
@@ -129,6 +130,31 @@ def test_object_radius_and_config_validation():
         RefineConfig(rotation_unit="degree")
     with pytest.raises(ValueError, match="coarse_to_fine"):
         RefineConfig(coarse_to_fine=(0,))
+    with pytest.raises(ValueError, match="loss_pyramid"):
+        RefineConfig(loss_pyramid=0)
+
+
+@pytest.mark.parametrize("levels", [1, 3])
+def test_pyramid_loss_value_and_gradient(levels):
+    """Value = Σ_l 4^l ‖avgpool_{2^l}(r)‖² (7×10 image: the last blocks are zero-padded); gradient = autograd's,
+    zero outside the compared pixels."""
+    H, W, D = 7, 10, 2
+    rng = np.random.default_rng(0)
+    mark = torch.from_numpy(rng.random(H * W) < 0.6)
+    union = torch.nonzero(mark).squeeze(1)
+    diff = torch.tensor(rng.normal(size=(len(union), D)), requires_grad=True)
+    loss, dL_dA = pyramid_loss(diff.detach(), union, mark, H, W, levels)
+    r = torch.zeros(H * W, D, dtype=diff.dtype).index_put((union,), diff).T.reshape(D, H, W)
+    ref = (r**2).sum()
+    for lv in range(1, levels):
+        s = 2**lv
+        ref = ref + s * s * (torch.nn.functional.avg_pool2d(
+            torch.nn.functional.pad(r, (0, -W % s, 0, -H % s))[None], s)[0] ** 2).sum()
+    ref.backward()
+    assert float(loss) == pytest.approx(float(ref), rel=1e-12)
+    assert torch.allclose(dL_dA[union], diff.grad) and not dL_dA[~mark].any()
+    if levels > 1:
+        assert float(loss) > float((diff**2).sum())
 
 
 def test_scale_intrinsics_keeps_pixel_centres():
@@ -152,7 +178,11 @@ def test_coarse_to_fine_runs_each_level():
 
     res = refine_scene(Recording(160, 120), shapes, T0, K, A_obs, RefineConfig(iterations=4, coarse_to_fine=(2, 1)))
     assert sizes == [(80, 60, 250.0)] * 2 + [(160, 120, 500.0)] * 2
-    assert np.isfinite(res.loss).all() and res.loss[-1] < res.loss[0]
+    assert np.isfinite(res.loss).all()
+    # the s² pixel weight keeps the levels' losses comparable: same start pose, half vs full resolution
+    half = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, coarse_to_fine=(2,)))
+    full = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1))
+    assert half.loss[0] == pytest.approx(full.loss[0], rel=0.3)
     with pytest.raises(ValueError, match="divide"):
         refine_scene(Recording(160, 120), shapes, T0, K, A_obs, RefineConfig(iterations=1, coarse_to_fine=(7, 1)))
 
@@ -278,13 +308,13 @@ def _lateral_depth(T, T_gt):
 
 @pytest.mark.gl
 def test_default_config_converges_from_10deg_2cm(ycb_scene):
-    """DEFAULT config (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation) from
-    exactly 10° / 2 cm per object: every object under 1° and 2 mm (measured 0.28 / 0.42 / 0.03° and
-    1.4 / 0.6 / 0.1 mm). The authors' parametrisation (object-frame δ, radians) on the same start stays at
-    several degrees (measured 3–6°) — AdaGrad's 0.57°-per-step bound cannot undo 10° in 50 steps.
+    """DEFAULT config (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation,
+    5-level loss pyramid) from exactly 10° / 2 cm per object: every object under 1° and 2 mm (measured
+    0.24 / 0.01 / 0.06° and 1.4 / 0.2 / 0.05 mm). The authors' parametrisation with the plain loss on the
+    same start stays at several degrees (measured 3–6°): AdaGrad's 0.57°-per-step bound cannot undo 10°.
 
-    Not general: over 6 seeded 3–5-object scenes (23 objects) the default meets 1° / 2 mm for 30 % of the
-    objects (median 1.1° / 2.2 mm); the others end 1.5–3 cm too far along the viewing ray (see RefineConfig)."""
+    Not general: over 6 seeded 3–5-object scenes (23 objects) the default meets 1° / 2 mm for 70 % of the
+    objects (median 0.39° / 0.73 mm); the others end 1.5–2.6 cm too far along the viewing ray (RefineConfig)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
     res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(), obs_mask=mask)
@@ -297,12 +327,17 @@ def test_default_config_converges_from_10deg_2cm(ycb_scene):
 
 
 @pytest.mark.gl
-def test_obs_mask_changes_loss_not_poses(ycb_scene):
-    """Observed-object pixels outside every dilated mask cannot move with a pose: same poses, larger loss."""
+def test_obs_mask_reaches_the_gradient_only_through_the_pyramid(ycb_scene):
+    """Plain loss: observed-object pixels outside every dilated mask cannot move with a pose (same poses,
+    larger loss). Loss pyramid: their residual reaches the ring through the coarse levels (poses differ)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    cfg = RefineConfig(iterations=5)
-    with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, cfg, obs_mask=mask)
-    without = refine_scene(renderer, meshes, T0, Kc, A_obs, cfg)
+    plain = RefineConfig(iterations=3, loss_pyramid=1)
+    with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, plain, obs_mask=mask)
+    without = refine_scene(renderer, meshes, T0, Kc, A_obs, plain)
     assert np.allclose(with_mask.poses, without.poses, atol=1e-9)
     assert with_mask.loss[0] > without.loss[0]
+    pyr = RefineConfig(iterations=3)
+    with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr, obs_mask=mask)
+    without = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr)
+    assert not np.allclose(with_mask.poses, without.poses, atol=1e-6)
