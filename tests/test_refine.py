@@ -151,10 +151,10 @@ def test_pyramid_loss_value_and_gradient(levels):
         ref = ref + s * s * (torch.nn.functional.avg_pool2d(
             torch.nn.functional.pad(r, (0, -W % s, 0, -H % s))[None], s)[0] ** 2).sum()
     ref.backward()
-    assert float(loss) == pytest.approx(float(ref), rel=1e-12)
+    assert float(loss) == pytest.approx(float(ref.detach()), rel=1e-12)
     assert torch.allclose(dL_dA[union], diff.grad) and not dL_dA[~mark].any()
     if levels > 1:
-        assert float(loss) > float((diff**2).sum())
+        assert float(loss) > float((diff.detach() ** 2).sum())
 
 
 def test_scale_intrinsics_keeps_pixel_centres():
