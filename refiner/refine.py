@@ -221,26 +221,40 @@ def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
 
 
 def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
-    """``diff`` (U, D) residual A_R − A_O at flat pixel indices ``union`` (U,), ``union_mark`` (H*W,) bool
-    the same pixels as a mask; the masked residual r (zero elsewhere) compared on a box pyramid:
-    ``L = Σ_l 4^l Σ (avgpool_{2^l} r)²`` (l = 0 is the plain loss). Returns (L, dL/dA_R (H*W, D), zero
-    outside the compared pixels). Coarser levels carry the residual of observed-object pixels beyond the
-    1-px ring into the ring and edge pixels, where LightDR can turn it into a pose gradient."""
+    """``diff`` (U, D) residual A_R − A_O at flat pixel indices ``union`` (U,) of an H×W image, ``union_mark``
+    (H*W,) bool the same pixels as a mask; the masked residual r (zero elsewhere, also beyond the border)
+    compared on a box pyramid: ``L = Σ_l 4^l Σ (avgpool_{2^l} r)²`` over l < ``levels`` (l = 0: the plain
+    loss). Returns ``(L, at)`` with ``at(pix (P,)) -> (P, D)`` dL/dA_R at flat pixels (zero outside ``union``).
+
+    Coarser levels carry the residual of observed-object pixels beyond the 1-px ring into the ring and edge
+    pixels, where LightDR can turn it into a pose gradient. Computed on the union's bounding box aligned to
+    the coarsest block (exactly the full-image result: r is zero outside it), successive 2× pooling.
+    """
     D = diff.shape[1]
-    r = torch.zeros((H * W, D), dtype=diff.dtype, device=diff.device)
-    r[union] = diff
-    r_img = r.T.reshape(D, H, W)
+    S = 2 ** (levels - 1)
+    y, x = union // W, union % W
+    y0 = int(y.min()) // S * S if len(union) else 0
+    x0 = int(x.min()) // S * S if len(union) else 0
+    h = -(-(int(y.max()) + 1 - y0) // S) * S if len(union) else S
+    w = -(-(int(x.max()) + 1 - x0) // S) * S if len(union) else S
+    r = torch.zeros((D, h, w), dtype=diff.dtype, device=diff.device)
+    r[:, y - y0, x - x0] = diff.T
     loss = (r * r).sum()
-    dLdr = 2.0 * r_img
+    pooled = [r]
     for level in range(1, levels):
-        s = 2**level
-        padded = F.pad(r_img, (0, -W % s, 0, -H % s))  # zero residual beyond the border
-        pooled = F.avg_pool2d(padded[None], s)[0]
-        loss = loss + s * s * (pooled * pooled).sum()
-        up = pooled.repeat_interleave(s, 1).repeat_interleave(s, 2)[:, :H, :W]
-        dLdr = dLdr + 2.0 * up  # s² · 2 · Pᵀ pooled (Pᵀ = nearest upsampling / s²)
-    dL_dA = dLdr.reshape(D, H * W).T * union_mark[:, None]
-    return loss, dL_dA
+        pooled.append(F.avg_pool2d(pooled[-1][None], 2)[0])
+        loss = loss + 4**level * (pooled[-1] * pooled[-1]).sum()
+    acc = 2.0 * pooled[-1]
+    for level in range(levels - 2, -1, -1):  # dL/dr = Σ_l 4^l · 2 · P_lᵀ p_l = Σ_l 2 · up_{2^l}(p_l)
+        acc = acc.repeat_interleave(2, 1).repeat_interleave(2, 2) + 2.0 * pooled[level]
+
+    def at(pix: torch.Tensor) -> torch.Tensor:
+        py, px = pix // W - y0, pix % W - x0
+        inside = (py >= 0) & (py < h) & (px >= 0) & (px < w) & union_mark[pix]
+        out = acc[:, py.clamp(0, h - 1), px.clamp(0, w - 1)].T
+        return out * inside[:, None].to(out.dtype)
+
+    return loss, at
 
 
 def refine_scene(
@@ -312,10 +326,13 @@ def refine_scene(
                 dL_dA = torch.zeros_like(A_R_flat)
                 dL_dA[union] = 2.0 * w2 * diff
         else:
-            loss_t, dL_dA = pyramid_loss(diff, union, union_mark, H, W, config.loss_pyramid)
-            loss, dL_dA = w2 * float(loss_t), w2 * dL_dA
+            loss_t, at = pyramid_loss(diff, union, union_mark, H, W, config.loss_pyramid)
+            loss = w2 * float(loss_t)
             if backward is None:
-                dl = dL_dA.index_select(0, pixels.pix)
+                dl = w2 * at(pixels.pix)
+            else:
+                dL_dA = torch.zeros_like(A_R_flat)
+                dL_dA[union] = w2 * at(union)
         if backward is not None:
             dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)

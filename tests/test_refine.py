@@ -143,7 +143,8 @@ def test_pyramid_loss_value_and_gradient(levels):
     mark = torch.from_numpy(rng.random(H * W) < 0.6)
     union = torch.nonzero(mark).squeeze(1)
     diff = torch.tensor(rng.normal(size=(len(union), D)), requires_grad=True)
-    loss, dL_dA = pyramid_loss(diff.detach(), union, mark, H, W, levels)
+    loss, at = pyramid_loss(diff.detach(), union, mark, H, W, levels)
+    dL_dA = at(torch.arange(H * W))
     r = torch.zeros(H * W, D, dtype=diff.dtype).index_put((union,), diff).T.reshape(D, H, W)
     ref = (r**2).sum()
     for lv in range(1, levels):
