@@ -79,7 +79,7 @@ class RefineConfig:
     run), hence off. Loss pyramid on ray/radius: 1 level 30 % (1.1° / 2.2 mm), 2: 39 %, 3: 61 %,
     4: 65 % (0.35° / 1.2 mm), 5: 70 % (0.39° / 0.73 mm), 6: 70 %; 5 levels without obs_mask 61 %; with
     the authors' parametrisation 0 %; with coarse-to-fine (2, 1) 57 %. Hence 5 levels. Still failing:
-    4 of 23 objects, left 1.5–2.6 cm too far along the ray with 1.4–2.6° of rotation error.
+    7 of 23 objects — three left 1.6–2.6 cm too far along the ray, the others at 1.2–2.6° or 3–6 mm.
     """
 
     iterations: int = 50

@@ -315,7 +315,7 @@ def test_default_config_converges_from_10deg_2cm(ycb_scene):
     same start stays at several degrees (measured 3–6°): AdaGrad's 0.57°-per-step bound cannot undo 10°.
 
     Not general: over 6 seeded 3–5-object scenes (23 objects) the default meets 1° / 2 mm for 70 % of the
-    objects (median 0.39° / 0.73 mm); the others end 1.5–2.6 cm too far along the viewing ray (RefineConfig)."""
+    objects (median 0.39° / 0.73 mm); three of the rest end 1.6–2.6 cm too far along the ray (RefineConfig)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
     res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(), obs_mask=mask)
