@@ -104,6 +104,22 @@ class RefineConfig:
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
 
+    @classmethod
+    def preset(cls, name: str = "arc6d", **overrides) -> "RefineConfig":
+        """A named configuration: ``"arc6d"`` (the defaults above) or ``"paper"`` (the paper's setting as
+        published: AdaGrad on the object-frame δ in metres/radians and the plain one-level loss), with
+        ``overrides`` applied on top (e.g. ``iterations``)."""
+        if name not in REFINE_PRESETS:
+            raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
+        return cls(**{**REFINE_PRESETS[name], **overrides})
+
+
+REFINE_PRESETS: dict[str, dict] = {
+    "arc6d": {},
+    "paper": {"translation_frame": "object", "rotation_unit": "radian", "loss_pyramid": 1},
+}
+"""Named :class:`RefineConfig` settings; both keep lr 1e-2, decay 0.99 and 50 iterations."""
+
 
 @dataclass
 class RefineResult:

@@ -342,3 +342,14 @@ def test_obs_mask_reaches_the_gradient_only_through_the_pyramid(ycb_scene):
     with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr, obs_mask=mask)
     without = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr)
     assert not np.allclose(with_mask.poses, without.poses, atol=1e-6)
+
+
+def test_refine_presets():
+    from refiner.refine import RefineConfig
+
+    paper = RefineConfig.preset("paper", iterations=7)
+    assert (paper.translation_frame, paper.rotation_unit, paper.loss_pyramid, paper.iterations) == ("object", "radian", 1, 7)
+    assert (paper.lr, paper.lr_decay) == (1e-2, 0.99)
+    assert RefineConfig.preset("arc6d") == RefineConfig()
+    with pytest.raises(ValueError, match="unknown refinement preset"):
+        RefineConfig.preset("nope")
