@@ -43,23 +43,30 @@ AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[
 class RefineConfig:
     """Optimiser settings. lr 1e-2, decay 0.99 per iteration, 50 iterations are the paper's.
 
+    The defaults are the paper's setting (preset ``"paper"``): AdaGrad directly on the object-frame δ in
+    metres / radians and the plain one-level loss. Preset ``"arc6d"`` (:meth:`preset`) moves AdaGrad's state
+    to ray-frame translation and radius-unit rotation and adds a 5-level loss pyramid: a much larger basin
+    with accurate descriptors (the oracle, measurements below), but with the shipped synthetic-trained
+    descriptors it drifts from near-correct poses (CI subset, GT perturbed by ≤ 15° / 2 cm, learned: ADD
+    MEAN 82.6 → 81.0 with arc6d vs → 89.8 with paper), hence not the default.
+
     ``record_history`` keeps every iteration's poses in :attr:`RefineResult.pose_history`;
     ``occlusion_test`` can switch LightDR's occlusion edge handling off (diagnostics only).
 
     Where AdaGrad keeps its per-parameter state (the gradient itself is always LightDR's object-frame
     dL/dδ, mapped by :func:`optimiser_basis`):
 
-    - ``translation_frame``: ``"ray"`` (default) — translation parameters along two lateral axes and the
+    - ``translation_frame``: ``"ray"`` (arc6d) — translation parameters along two lateral axes and the
       viewing ray through the object origin (:func:`ray_frame`, re-derived every iteration), so the weak
       depth direction has its own accumulator instead of sharing three with lateral motion; ``"camera"`` —
       camera x, y, z (z is the ray only for an object on the optical axis); ``"object"`` — the object-frame
-      (a, b, c) of the linearised pose (the authors' code).
-    - ``rotation_unit``: ``"radius"`` (default) — rotation parameters are object-axis rotations expressed
+      (a, b, c) of the linearised pose (the authors' code; default).
+    - ``rotation_unit``: ``"radius"`` (arc6d) — rotation parameters are object-axis rotations expressed
       as the arc length in metres at the object's radius (:func:`object_radius`), so AdaGrad's step bound
       ``lr`` means 1 cm of surface motion for rotation as for translation (about 5.7° per step for a 10 cm
       object instead of 0.57°, whose 50-step budget of about 6° cannot undo a 10° error); ``"radian"`` —
-      plain radians (the authors' code).
-    - ``loss_pyramid`` (default 5; 1 = the paper's plain loss): the masked residual r = A_R − A_O is also
+      plain radians (the authors' code; default).
+    - ``loss_pyramid`` (arc6d 5; default 1 = the paper's plain loss): the masked residual r = A_R − A_O is also
       compared on 2×, 4×, ... box-downsampled copies, ``L = Σ_l 4^l ‖avgpool_{2^l}(r)‖²`` over levels
       l < loss_pyramid (the authors' later test loss also sums a 3-level pyramid). LightDR only sees the
       1-px ring outside each silhouette; the coarse levels carry the residual of observed-object pixels
@@ -88,10 +95,10 @@ class RefineConfig:
     eps: float = 1e-8
     record_history: bool = False
     occlusion_test: bool = True
-    translation_frame: str = "ray"
-    rotation_unit: str = "radius"
+    translation_frame: str = "object"
+    rotation_unit: str = "radian"
     coarse_to_fine: tuple[int, ...] = ()
-    loss_pyramid: int = 5
+    loss_pyramid: int = 1
 
     def __post_init__(self):
         if self.translation_frame not in TRANSLATION_FRAMES:
@@ -105,18 +112,18 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
 
     @classmethod
-    def preset(cls, name: str = "arc6d", **overrides) -> "RefineConfig":
-        """A named configuration: ``"arc6d"`` (the defaults above) or ``"paper"`` (the paper's setting as
-        published: AdaGrad on the object-frame δ in metres/radians and the plain one-level loss), with
-        ``overrides`` applied on top (e.g. ``iterations``)."""
+    def preset(cls, name: str = "paper", **overrides) -> "RefineConfig":
+        """A named configuration: ``"paper"`` (the defaults: AdaGrad on the object-frame δ in metres/radians,
+        plain one-level loss) or ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
+        pyramid), with ``overrides`` applied on top (e.g. ``iterations``)."""
         if name not in REFINE_PRESETS:
             raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
         return cls(**{**REFINE_PRESETS[name], **overrides})
 
 
 REFINE_PRESETS: dict[str, dict] = {
-    "arc6d": {},
-    "paper": {"translation_frame": "object", "rotation_unit": "radian", "loss_pyramid": 1},
+    "paper": {},
+    "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
 }
 """Named :class:`RefineConfig` settings; both keep lr 1e-2, decay 0.99 and 50 iterations."""
 

@@ -67,7 +67,7 @@ def test_recursion_on_ray_frame_and_radius_units():
     """Default parametrisation: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ,
     g_θ = Bᵀ g_δ); plain loss so that the gradient is the reference's."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=3, record_history=True, loss_pyramid=1))
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("arc6d", iterations=3, record_history=True, loss_pyramid=1))
     radius = np.array([0.04, 0.05])
     T, cache = T0.copy(), np.zeros((2, 6))
     for t in range(3):
@@ -103,7 +103,7 @@ def test_optimiser_basis_and_ray_frame():
     radius = np.array([0.1, 0.05])
     theta = np.array([[0.0, 0.0, 0.003, 0, 0, 0], [0.001, 0, 0, 0, 0, 0.002]])
     for frame in ("ray", "camera", "object"):
-        B = optimiser_basis(T, RefineConfig(translation_frame=frame), radius)
+        B = optimiser_basis(T, RefineConfig(translation_frame=frame, rotation_unit="radius"), radius)
         T1 = apply_delta(T, np.einsum("nij,nj->ni", B, theta))
         moved = T1[:, :3, 3] - T[:, :3, 3]
         expected = {"ray": np.einsum("nij,nj->ni", Q, theta[:, :3]), "camera": theta[:, :3],
@@ -308,8 +308,8 @@ def _lateral_depth(T, T_gt):
 
 
 @pytest.mark.gl
-def test_default_config_converges_from_10deg_2cm(ycb_scene):
-    """DEFAULT config (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation,
+def test_arc6d_preset_converges_from_10deg_2cm(ycb_scene):
+    """arc6d preset (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation,
     5-level loss pyramid) from exactly 10° / 2 cm per object: every object under 1° and 2 mm (measured
     0.24 / 0.01 / 0.06° and 1.4 / 0.2 / 0.05 mm). The authors' parametrisation with the plain loss on the
     same start stays at several degrees (measured 3–6°): AdaGrad's 0.57°-per-step bound cannot undo 10°.
@@ -318,7 +318,7 @@ def test_default_config_converges_from_10deg_2cm(ycb_scene):
     objects (median 0.39° / 0.73 mm); three of the rest end 1.6–2.6 cm too far along the ray (RefineConfig)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(), obs_mask=mask)
+    res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d"), obs_mask=mask)
     rot, trans = _errors(res.poses, T_gt)
     assert (rot < 1.0).all() and (trans < 0.002).all(), (rot, trans)
     authors = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(**AUTHORS), obs_mask=mask)
@@ -338,7 +338,7 @@ def test_obs_mask_reaches_the_gradient_only_through_the_pyramid(ycb_scene):
     without = refine_scene(renderer, meshes, T0, Kc, A_obs, plain)
     assert np.allclose(with_mask.poses, without.poses, atol=1e-9)
     assert with_mask.loss[0] > without.loss[0]
-    pyr = RefineConfig(iterations=3)
+    pyr = RefineConfig.preset("arc6d", iterations=3)
     with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr, obs_mask=mask)
     without = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr)
     assert not np.allclose(with_mask.poses, without.poses, atol=1e-6)
@@ -350,6 +350,8 @@ def test_refine_presets():
     paper = RefineConfig.preset("paper", iterations=7)
     assert (paper.translation_frame, paper.rotation_unit, paper.loss_pyramid, paper.iterations) == ("object", "radian", 1, 7)
     assert (paper.lr, paper.lr_decay) == (1e-2, 0.99)
-    assert RefineConfig.preset("arc6d") == RefineConfig()
+    assert RefineConfig.preset("paper") == RefineConfig()
+    arc6d = RefineConfig.preset("arc6d")
+    assert (arc6d.translation_frame, arc6d.rotation_unit, arc6d.loss_pyramid) == ("ray", "radius", 5)
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")

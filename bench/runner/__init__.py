@@ -36,9 +36,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
     p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")
-    p.add_argument("--refine-preset", choices=("arc6d", "paper"), default="arc6d",
-                   help="optimiser setting: arc6d (default: AdaGrad on ray-frame translation and radius-unit "
-                        "rotation, 5-level pyramid loss) or paper (AdaGrad on the object-frame pose, plain loss)")
+    p.add_argument("--refine-preset", choices=("paper", "arc6d"), default="paper",
+                   help="optimiser setting: paper (default: AdaGrad lr 1e-2 on the object-frame pose, plain loss) "
+                        "or arc6d (AdaGrad on ray-frame translation and radius-unit rotation, 5-level pyramid "
+                        "loss: a larger basin with accurate descriptors, e.g. the oracle)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
@@ -70,7 +71,7 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
-    if getattr(args, "refine_preset", "arc6d") != "arc6d":   # the default leaves the config hash unchanged
+    if getattr(args, "refine_preset", "paper") != "paper":   # the default leaves the config hash unchanged
         extra["refine_preset"] = args.refine_preset
     return RunConfig(
         init=init or args.init, data_root=str(root.resolve()),
