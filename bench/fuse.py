@@ -95,7 +95,7 @@ def fuse(args: argparse.Namespace) -> dict:
     from refiner.abstraction import LearnedAbstraction, save_fused
     from refiner.abstraction.fusion import fuse_object
     from refiner.abstraction.pairs import dataset_meshes, random_background, scale_intrinsics
-    from refiner.abstraction.training import file_sha256
+    from data_manifests import file_sha256
 
     torch.set_num_threads(max(1, args.threads))
     dataset = YCBVideo(resolve_data_root(args.data_root))

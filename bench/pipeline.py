@@ -76,7 +76,7 @@ class Pipeline:
     # ---- provenance -------------------------------------------------------------------------------------
     def describe(self) -> dict:
         """Abstraction, checkpoint hash, LightDR settings (written into run headers)."""
-        from bench.runner.config import file_sha256
+        from data_manifests import file_sha256
 
         d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
              "refines": self.abstraction != "none",

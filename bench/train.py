@@ -93,7 +93,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     from refiner.abstraction.network import DescriptorNet
     from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
     from refiner.abstraction.resnet import load_backbone_weights
-    from refiner.abstraction.training import DescriptorTrainer, TrainConfig, export_weights, file_sha256
+    from refiner.abstraction.training import DescriptorTrainer, TrainConfig, export_weights
+    from data_manifests import file_sha256
 
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError(None, "CUDA is not available in this torch build", "--device")

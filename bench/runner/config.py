@@ -87,15 +87,6 @@ def config_difference(old: dict, new: dict) -> list[str]:
     return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in keys if old.get(k) != new.get(k)]
 
 
-def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
-
-
 def text_sha256(lines: list[str]) -> str:
     """Hex SHA-256 of newline-joined text (e.g. the keyframe list actually used)."""
     return hashlib.sha256("\n".join(lines).encode()).hexdigest()

@@ -5,7 +5,6 @@ seed), so resuming at step k replays exactly the pairs an uninterrupted run woul
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -175,9 +174,3 @@ def load_network(path: str | Path, device: str = "cpu") -> DescriptorNet:
     return net.to(device).eval()
 
 
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
