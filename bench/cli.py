@@ -1,7 +1,8 @@
 """The ``bench`` command line: thin. Each sub-command lives in its own module, which provides
 ``add_arguments(parser)`` and ``main(args) -> int``; every command is also a plain Python function there.
 
-User errors (:class:`bench.errors.InputError`) print one clear line and exit with status 2, no traceback.
+User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileError`) print one clear line and
+exit with status 2, no traceback.
 """
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from bench.errors import InputError
+    from refiner.mesh import MeshFileError   # the library's own file error (refiner never imports bench)
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
@@ -67,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     try:
         return int(args._main(args) or 0)
-    except InputError as err:
+    except (InputError, MeshFileError) as err:
         print(f"bench {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
