@@ -80,7 +80,7 @@ class Pipeline:
 
         d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
              "refines": self.abstraction != "none",
-             "refine_preset": self.config.extra_value("refine_preset", "paper")}
+             "refine_preset": self.config.refine_preset}
         if self.checkpoint is not None:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)
@@ -182,7 +182,7 @@ class Pipeline:
         w, h = self.image_size(frame)
         A_obs, obs_mask = self.observe(frame, w, h)
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
-        cfg = RefineConfig.preset(self.config.extra_value("refine_preset", "paper"),
+        cfg = RefineConfig.preset(self.config.refine_preset,
                                   iterations=self.config.iterations)
         result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
                               obs_mask=obs_mask)

@@ -151,3 +151,15 @@ def test_cli_exit_status_and_summary(tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path / "a"), "--iterations", "9"]) == 2      # changed config refused
     assert "different configuration" in capsys.readouterr().err
     assert main(["merge", str(tmp_path / "b")]) == 2                                # shard 1 never finished
+
+
+def test_refine_preset_is_part_of_the_config_hash():
+    from bench.runner.config import REFINE_PRESETS, RunConfig, config_hash
+    from refiner.refine import REFINE_PRESETS as LIBRARY_PRESETS
+
+    assert set(REFINE_PRESETS) == set(LIBRARY_PRESETS)
+    paper = RunConfig(init="gt", data_root="/d")
+    arc6d = RunConfig(init="gt", data_root="/d", refine_preset="arc6d")
+    assert paper.refine_preset == "paper" and config_hash(paper) != config_hash(arc6d)
+    with pytest.raises(InputError, match="--refine-preset"):
+        RunConfig(init="gt", data_root="/d", refine_preset="fast")

@@ -71,13 +71,11 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
-    if getattr(args, "refine_preset", "paper") != "paper":   # the default leaves the config hash unchanged
-        extra["refine_preset"] = args.refine_preset
     return RunConfig(
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,
         abstraction=abstraction, iterations=args.iterations, device=args.device, shard_size=args.shard_size,
-        seed=args.seed, pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
+        seed=args.seed, refine_preset=args.refine_preset, pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
     )
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from bench.errors import InputError
 
 ABSTRACTIONS = ("learned", "oracle", "none")
+REFINE_PRESETS = ("paper", "arc6d")   # refiner.refine.REFINE_PRESETS (not imported here: that pulls torch)
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
 CONFIG_FILE = "config.json"
 
@@ -40,6 +41,7 @@ class RunConfig:
     device: str = "cpu"
     shard_size: int = 8
     seed: int = 0
+    refine_preset: str = "paper"
     pipeline: str = DEFAULT_PIPELINE
     extra: tuple[tuple[str, object], ...] = ()
 
@@ -53,6 +55,9 @@ class RunConfig:
             raise InputError(None, "must be >= 1", "--shard-size")
         if self.limit is not None and self.limit < 1:
             raise InputError(None, "must be >= 1", "--limit")
+        if self.refine_preset not in REFINE_PRESETS:
+            raise InputError(None, f"unknown preset {self.refine_preset!r}; choose one of {REFINE_PRESETS}",
+                             "--refine-preset")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise InputError(None, f"unknown device {self.device!r}", "--device")
 
