@@ -26,12 +26,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=1, help="use every N-th keyframe (default 1 = all 2949)")
     parser.add_argument("--skip-naive", action="store_true", help="do not time the naive per-instance KD-tree ADD-S")
     args = parser.parse_args()
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+    # No torch here: the evaluation does not use it, and torch.set_num_threads() would also cap the OpenMP
+    # threads of pykdtree's ADD-S queries (same libgomp). Threads: OMP_NUM_THREADS (default: all cores).
 
     import metrics
     from metrics.pose_error import adds_naive
