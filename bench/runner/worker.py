@@ -87,15 +87,23 @@ def _flat(T) -> list[float]:
     return NAN_POSE if T is None else [float(v) for v in np.asarray(T, dtype=np.float64).reshape(16)]
 
 
-def _errors(pts, T_est, T_gt) -> tuple[float, float]:
+_MODEL_TREES: dict[tuple[str, int], object] = {}
+"""One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
+
+
+def _errors(dataset, class_id: int, T_est, T_gt) -> tuple[float, float]:
     """(ADD, ADD-S) in metres; inf for a missing or non-finite estimate."""
     import metrics
 
     if T_est is None or not np.isfinite(T_est).all():
         return float("inf"), float("inf")
+    pts = dataset.model_points(class_id)
+    key = (str(dataset.root), int(class_id))
+    if key not in _MODEL_TREES:
+        _MODEL_TREES[key] = metrics.model_tree(pts)
     R, t = T_est[:3, :3], T_est[:3, 3]
     Rg, tg = T_gt[:3, :3], T_gt[:3, 3]
-    return float(metrics.add(pts, R, t, Rg, tg)), float(metrics.adds(pts, R, t, Rg, tg))
+    return float(metrics.add(pts, R, t, Rg, tg)), float(metrics.adds(pts, R, t, Rg, tg, tree=_MODEL_TREES[key]))
 
 
 def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> list[dict]:
@@ -146,9 +154,8 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         try:
             row = _row(key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters,
                        status, err)
-            pts = dataset.model_points(cid)
-            row["add_init"], row["adds_init"] = _errors(pts, T_init, T_gt)
-            row["add_refined"], row["adds_refined"] = _errors(pts, T_ref if status == STATUS_OK else None, T_gt)
+            row["add_init"], row["adds_init"] = _errors(dataset, cid, T_init, T_gt)
+            row["add_refined"], row["adds_refined"] = _errors(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
             if T_init is not None and np.isfinite(T_init).all():
                 row["rot_init_deg"] = float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3])))
                 row["trans_init_m"] = float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3]))
