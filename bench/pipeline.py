@@ -125,6 +125,13 @@ class Pipeline:
             return w, h
         return DEFAULT_IMAGE_SIZE
 
+    def check_inputs(self) -> None:
+        """Fail before any work when the dataset cannot feed this abstraction (e.g. no colour images)."""
+        if self.abstraction == "learned" and len(self.dataset) and not self.dataset.frame(0).has_images():
+            raise InputError(self.dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
+                             "and this dataset has none (evaluation-only data): use `bench eval` to score the "
+                             "initialization, or --abstraction oracle|none")
+
     # ---- the work ---------------------------------------------------------------------------------------
     def silhouette(self, frame, class_id: int, T_cam_obj: np.ndarray) -> np.ndarray:
         """(H, W) bool mask of the object rendered alone at ``T_cam_obj`` with the frame's camera."""

@@ -66,3 +66,16 @@ def test_oracle_refinement_is_deterministic(tmp_path):
         frame = p.dataset.frame(0)
         poses.append(np.stack([r.T_refined for r in p.refine_frame(frame, p.init.estimates(frame))]))
     assert np.array_equal(poses[0], poses[1])
+
+
+def test_learned_run_on_data_without_images_fails_up_front(ycbv_root, tmp_path, capsys):
+    """The public YCB-Video keyframes have GT but no images: `bench run` with the learned abstraction stops
+    with one clear line (exit 2) before writing any shard, instead of recording every frame as an error."""
+    from bench.cli import main
+
+    rc = main(["run", "--data-root", str(ycbv_root), "--init", "gt", "--limit", "1", "--abstraction", "learned",
+               "--out", str(tmp_path / "run"), "--workers", "1", "--no-progress"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "-color.png" in err and "bench eval" in err
+    assert not (tmp_path / "run" / "shards").exists() or not any((tmp_path / "run" / "shards").iterdir())

@@ -111,6 +111,8 @@ def run(
         raise InputError(None, "must be >= 1", "--workers")
 
     pipeline = load_factory(config.pipeline)(config)
+    if hasattr(pipeline, "check_inputs"):
+        pipeline.check_inputs()
     info = _run_info(config, pipeline)
     _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
