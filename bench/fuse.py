@@ -94,7 +94,8 @@ def fuse(args: argparse.Namespace) -> dict:
     from bench.datasets import YCBVideo, resolve_data_root
     from refiner.abstraction import LearnedAbstraction, save_fused
     from refiner.abstraction.fusion import fuse_object
-    from refiner.abstraction.pairs import dataset_meshes, random_background, scale_intrinsics
+    from refiner.abstraction.pairs import dataset_meshes, random_background
+    from refiner.geometry import scale_intrinsics
     from data_manifests import file_sha256
 
     torch.set_num_threads(max(1, args.threads))

@@ -147,3 +147,15 @@ def perturb_pose(
     out[:3, :3] = axis_angle_to_rot(axis, angle) @ out[:3, :3]
     out[:3, 3] = out[:3, 3] + dt
     return out
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float | None = None) -> np.ndarray:
+    """Intrinsics (3, 3) of an image resized by factors (sx, sy) (``sy`` defaults to ``sx``), OpenCV pixel
+    centres: ``u' = sx (u + 0.5) - 0.5``, so focal lengths scale by (sx, sy) and the principal point too."""
+    sy = sx if sy is None else sy
+    K2 = np.array(K, dtype=np.float64)
+    K2[0] *= sx
+    K2[1] *= sy
+    K2[0, 2] = sx * (K[0][2] + 0.5) - 0.5
+    K2[1, 2] = sy * (K[1][2] + 0.5) - 0.5
+    return K2

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from refiner.geometry import scale_intrinsics
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
 
 TRANSLATION_FRAMES = ("ray", "camera", "object")
@@ -217,15 +218,6 @@ class _Level:
     union_mark: torch.Tensor
 
 
-def scale_intrinsics(K, scale: int) -> np.ndarray:
-    """Intrinsics (3, 3) of an image downsampled by an integer ``scale`` (s×s pixel blocks averaged):
-    focal lengths / s, principal point (c + 0.5) / s − 0.5 (OpenCV pixel-centre convention)."""
-    Ks = np.array(K, dtype=np.float64)
-    Ks[:2, :2] /= scale
-    Ks[:2, 2] = (Ks[:2, 2] + 0.5) / scale - 0.5
-    return Ks
-
-
 def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
     D, H, W = A_obs.shape
     if scale == 1:
@@ -234,7 +226,7 @@ def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
         if H % scale or W % scale:
             raise ValueError(f"coarse_to_fine scale {scale} does not divide the image size {W} x {H}")
         r = type(renderer)(W // scale, H // scale)
-        K_l = scale_intrinsics(K, scale)
+        K_l = scale_intrinsics(K, 1.0 / scale)   # s×s pixel blocks averaged
         A = F.avg_pool2d(A_obs[None].float(), scale)[0]
         m = None if obs_mask is None else F.max_pool2d(obs_mask.to(A_obs.device).float()[None, None], scale)[0, 0] > 0
     h, w = A.shape[1:]

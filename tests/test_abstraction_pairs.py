@@ -6,7 +6,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from refiner.abstraction.pairs import PairConfig, PairSampler, random_background, scale_intrinsics
+from refiner.abstraction.pairs import PairConfig, PairSampler, random_background
+from refiner.geometry import scale_intrinsics
 from refiner.geometry import make_T, rotation_angle_rad
 
 W, H = 64, 48

@@ -47,3 +47,15 @@ def test_rotation_angle_and_perturb():
         assert g.rotation_angle_rad(P[:3, :3], T[:3, :3]) <= np.deg2rad(45) + 1e-9
         assert np.abs(P[:3, 3] - T[:3, 3]).max() <= 0.05
     assert not g.is_rotation(np.full((3, 3), np.nan))
+
+
+def test_scale_intrinsics_keeps_pixel_centres():
+    """Downsampling by s: a point projecting to the centre of full-res pixel block (s·u + (s−1)/2) lands on
+    low-res pixel u (the coarse-to-fine refinement levels rely on it)."""
+    K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]])
+    Ks = g.scale_intrinsics(K, 1 / 4)
+    X = np.array([0.013, -0.02, 0.6])
+    full = (K @ X)[:2] / X[2]
+    low = (Ks @ X)[:2] / X[2]
+    assert np.allclose(4 * low + 1.5, full)
+    np.testing.assert_allclose(g.scale_intrinsics(K, 0.5, 0.25)[1, 1], K[1, 1] / 4)

@@ -9,8 +9,7 @@ import torch
 from lightdr_scenes import RaycastRenderer, Shape
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
-from refiner.refine import (RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene,
-                            scale_intrinsics)
+from refiner.refine import RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene
 
 torch.set_num_threads(1)
 
@@ -156,15 +155,6 @@ def test_pyramid_loss_value_and_gradient(levels):
     assert torch.allclose(dL_dA[union], diff.grad) and not dL_dA[~mark].any()
     if levels > 1:
         assert float(loss) > float((diff.detach() ** 2).sum())
-
-
-def test_scale_intrinsics_keeps_pixel_centres():
-    """A point projecting to the centre of full-res pixel block (s·u + (s−1)/2) lands on low-res pixel u."""
-    Ks = scale_intrinsics(K, 4)
-    X = np.array([0.013, -0.02, 0.6])
-    full = (K @ X)[:2] / X[2]
-    low = (Ks @ X)[:2] / X[2]
-    assert np.allclose(4 * low + 1.5, full)
 
 
 def test_coarse_to_fine_runs_each_level():

@@ -18,7 +18,7 @@ import numpy as np
 
 from refiner.abstraction.correspondence import backproject, find_correspondences, labels_to_instances
 from refiner.abstraction.training import TrainingPair
-from refiner.geometry import random_rotation
+from refiner.geometry import random_rotation, scale_intrinsics
 
 
 @dataclass(frozen=True)
@@ -30,16 +30,6 @@ class PairConfig:
     border_frac: float = 0.1            # object origins land at least this fraction away from the image edge
     num_matches: int = 1000             # pixels sampled in A's masks (matches are those visible in B)
     depth_tolerance_m: float = 0.01
-
-
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K of an image resized by (sx, sy) (OpenCV pixel centres: u' = sx (u + 0.5) - 0.5)."""
-    K2 = np.array(K, dtype=np.float64).copy()
-    K2[0] *= sx
-    K2[1] *= sy
-    K2[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-    K2[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
-    return K2
 
 
 def random_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
