@@ -16,6 +16,7 @@ from bench.runner.executors import run_inprocess, run_local_pool, run_ray
 from bench.runner.merge import MergedRun, merge, read_run_info
 from bench.runner.shards import finished_shards, plan_shards, select_slice
 from bench.runner.worker import load_factory, set_pipeline
+from bench.tables_io import atomic_write_text
 
 EXECUTORS = ("local", "ray")
 ON_ERROR = ("skip", "fail")
@@ -73,9 +74,7 @@ def _prepare_run_dir(run_dir: Path, info: dict) -> None:
                              + "; ".join(diff or ["hash differs"]) + "); use a new --out", "config")
         return
     run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def run(
