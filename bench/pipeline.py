@@ -121,8 +121,7 @@ class Pipeline:
     @staticmethod
     def image_size(frame) -> tuple[int, int]:
         if frame.has_images():
-            h, w = frame.color().shape[:2]
-            return w, h
+            return frame.color_size()
         return DEFAULT_IMAGE_SIZE
 
     def check_inputs(self) -> None:

@@ -131,12 +131,15 @@ def test_images_read_and_corrupt(tiny):
     assert f.has_images()
     rgb = f.color()
     assert rgb.shape == (4, 5, 3) and rgb[0, 0, 2] == 200 and rgb[0, 0, 0] == 0
+    assert f.color_size() == (5, 4)  # (width, height), from the PNG header
     np.testing.assert_allclose(f.depth_m(), 0.5)
     assert f.depth_m().dtype == np.float32
     assert (f.label() == 3).all()
     f.color_path.write_bytes(b"not a png")
     with pytest.raises(InputError, match="corrupt"):
         f.color()
+    with pytest.raises(InputError, match="corrupt"):
+        f.color_size()
 
 
 def _write_raw(tiny: Path, **fields) -> Path:

@@ -74,6 +74,19 @@ class Frame:
         """True when colour, depth and label PNGs all exist."""
         return self.color_path.is_file() and self.depth_path.is_file() and self.label_path.is_file()
 
+    def color_size(self) -> tuple[int, int]:
+        """(width, height) in pixels of the colour image, read from its header (no decoding)."""
+        if not self.color_path.is_file():
+            raise InputError(self.color_path, "colour image not found (this dataset copy may be evaluation-only, "
+                             "without PNGs)")
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(self.color_path) as im:
+                return im.size
+        except (UnidentifiedImageError, OSError) as exc:
+            raise InputError(self.color_path, f"colour image is corrupt or not a PNG ({exc})") from None
+
     def color(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""
         img = _read_png(self.color_path, "colour")
