@@ -159,3 +159,15 @@ def scale_intrinsics(K: np.ndarray, sx: float, sy: float | None = None) -> np.nd
     K2[0, 2] = sx * (K[0][2] + 0.5) - 0.5
     K2[1, 2] = sy * (K[1][2] + 0.5) - 0.5
     return K2
+
+
+def basis_with_z(z: np.ndarray, preferred_axis: int) -> np.ndarray:
+    """Rotation (3, 3) whose third column is the unit vector along ``z`` (3,): x = helper × z normalised,
+    y = z × x, with helper the unit axis ``preferred_axis`` (0, 1, 2) unless ``z`` is within ~26° of it
+    (|z[axis]| ≥ 0.9), then the x axis (the y axis when the preferred one is x)."""
+    z = np.asarray(z, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    helper = np.eye(3)[preferred_axis] if abs(z[preferred_axis]) < 0.9 else np.eye(3)[1 if preferred_axis == 0 else 0]
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gbuffer import FAR_M, NEAR_M, GBufferRenderer
+from .geometry import basis_with_z
 from .gl import PYRENDER_MSAA_SAMPLES, import_pyrender, offscreen_renderer
 from .mesh import Mesh
 
@@ -101,12 +102,8 @@ def _direction_pose(direction_cv) -> np.ndarray:
     """World pose (GL frame) of a pyrender directional light travelling along ``direction_cv`` (OpenCV frame)."""
     d = OPENCV_TO_OPENGL[:3, :3] @ np.asarray(direction_cv, dtype=np.float64)
     d /= np.linalg.norm(d)
-    z = -d  # pyrender lights shine along their local -z
-    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
     pose = np.eye(4)
-    pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    pose[:3, :3] = basis_with_z(-d, preferred_axis=1)  # pyrender lights shine along their local -z
     return pose
 
 

@@ -24,7 +24,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from refiner.geometry import axis_angle_to_rot, random_rotation
+from refiner.geometry import axis_angle_to_rot, basis_with_z, random_rotation
 from .textures import name_seed
 
 
@@ -76,11 +76,7 @@ def _unit_normal_of(class_name: str) -> float:
 
 def _ray_frame(t: np.ndarray) -> np.ndarray:
     """Orthonormal basis (3, 3) whose third column is the unit viewing ray towards ``t`` (3,)."""
-    z = t / np.linalg.norm(t)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
+    return basis_with_z(t, preferred_axis=0)
 
 
 def perturb(T_gt: np.ndarray, class_name: str, model: InitErrorModel, rng: np.random.Generator,

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from refiner.geometry import basis_with_z
+
 DEFAULT_NUM_VOXELS = 5000
 DEFAULT_NEIGHBOURS = 4
 
@@ -121,12 +123,7 @@ def sample_view_poses(
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
         eye = d * rng.uniform(*distance_range_m)
-        z = -d                                               # camera looks at the origin
-        helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        x = np.cross(helper, z)
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        R_obj_cam = np.stack([x, y, z], axis=1)              # camera axes in the object frame
+        R_obj_cam = basis_with_z(-d, preferred_axis=2)       # camera axes in the object frame, looking at 0
         roll = rng.uniform(-np.pi, np.pi)
         c, s = np.cos(roll), np.sin(roll)
         R_obj_cam = R_obj_cam @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
