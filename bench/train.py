@@ -47,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--descriptor-dim", type=int, default=3, help="descriptor channels D (default 3)")
     parser.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     parser.add_argument("--num-matches", type=int, default=1000, help="pixels sampled in A's masks per pair")
+    parser.add_argument("--antialias-prob", type=float, default=1.0,
+                        help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 is ~3.5x faster on CPU)")
     parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
     parser.add_argument("--margin", type=float, default=0.5, help="contrastive margin M (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs, initial weights and sampling")
@@ -108,7 +110,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         raise InputError(first.color_path, "training needs colour, depth and label images", "color")
     train_idx, held_idx = _split_frames(len(dataset))
     width, height = args.resolution
-    pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches)
+    pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
+                          antialias_prob=args.antialias_prob)
     mesh_for = dataset_meshes(dataset)
     source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
     held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
@@ -168,7 +171,7 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         "resolution": [width, height],
         "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": args.lr,
         "weight_decay": args.weight_decay, "margin": args.margin, "non_matches_per_match": args.non_matches,
-        "num_matches": args.num_matches, "threads": args.threads,
+        "num_matches": args.num_matches, "antialias_prob": args.antialias_prob, "threads": args.threads,
         "environment": {k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ}, "device": args.device,
         "cpu_seconds": round(trainer.cpu_seconds, 1), "wall_seconds_this_run": round(time.time() - wall0, 1),
         "final_loss_mean_last_50": {k: sum(h[k] for h in recent) / len(recent) for k in recent[-1]},

@@ -38,9 +38,10 @@ class StubRenderer:
     def __init__(self):
         self.calls = []
 
-    def __call__(self, meshes, T, K_, width, height, *, light, ambient, background):
+    def __call__(self, meshes, T, K_, width, height, *, light, ambient, background, antialias):
         assert background.shape == (height, width, 3) and background.dtype == np.uint8
         self.calls.append(np.array(T))
+        self.antialias = getattr(self, "antialias", []) + [antialias]
         depth, inst, xyz = _ray_cast_planes(T, K_, width, height)
         self.last_xyz = xyz
         color = np.where(inst[..., None] > 0, ((xyz + 0.1) * 1000).astype(np.uint8), background)
@@ -113,3 +114,21 @@ def test_resized_frames_scale_intrinsics_consistently():
     assert np.allclose(p * K2[0, 0] + K2[:2, 2], [-0.25, -0.25])
     bg = random_background(np.random.default_rng(0), 40, 30)
     assert bg.shape == (30, 40, 3) and bg.dtype == np.uint8 and bg.std() > 1
+
+
+def test_antialias_probability_is_seeded_per_pair(setup):
+    sampler, stub, _, _, cfg = setup
+    import dataclasses
+    sampler.config = dataclasses.replace(cfg, antialias_prob=0.5)
+    for i in range(40):
+        sampler(i)
+    first = list(stub.antialias)
+    assert 8 < sum(first) < 32                       # both settings occur
+    stub.antialias = []
+    for i in range(40):
+        sampler(i)
+    assert stub.antialias == first                   # a pure function of the index
+    sampler.config = dataclasses.replace(cfg, antialias_prob=0.0)
+    stub.antialias = []
+    sampler(0)
+    assert stub.antialias == [False]

@@ -73,6 +73,19 @@ def test_resume_gives_identical_next_loss(tmp_path):
     assert resumed.step()["total"] == pytest.approx(expected, rel=1e-6, abs=1e-7)
 
 
+def test_resume_uses_this_runs_learning_rate(tmp_path):
+    """A resumed run with another --lr must train with it (Adam's saved state would otherwise restore the old lr)."""
+    tr = _trainer()
+    tr.step()
+    ckpt = tr.save(tmp_path / "ckpt.pt")
+    torch.manual_seed(0)
+    net = DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=4)
+    resumed = DescriptorTrainer(net, toy_pair, TrainConfig(lr=3e-5, seed=0, loss=LossConfig(non_matches_per_match=20)))
+    resumed.load(ckpt)
+    assert [g["lr"] for g in resumed.optimizer.param_groups] == [3e-5]
+    assert resumed.optimizer.state_dict()["state"]      # Adam's moments came back with the checkpoint
+
+
 def test_export_and_load_network(tmp_path):
     tr = _trainer()
     tr.step()

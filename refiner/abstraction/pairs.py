@@ -30,6 +30,7 @@ class PairConfig:
     border_frac: float = 0.1            # object origins land at least this fraction away from the image edge
     num_matches: int = 1000             # pixels sampled in A's masks (matches are those visible in B)
     depth_tolerance_m: float = 0.01
+    antialias_prob: float = 1.0         # B is rendered with 4x MSAA with this probability (off: ~3.5x faster)
 
 
 def random_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
@@ -120,8 +121,10 @@ class PairSampler:
         T_b[:, :3, 3] = random_translations(rng, n, K, c)
         meshes = [self.mesh_for(cid) for cid in class_ids]
         light, ambient = random_light(rng)
-        out = self.render(meshes, T_b, K, c.width, c.height, light=light, ambient=ambient,
-                          background=random_background(rng, c.width, c.height))
+        background = random_background(rng, c.width, c.height)
+        antialias = bool(rng.uniform() < c.antialias_prob)
+        out = self.render(meshes, T_b, K, c.width, c.height, light=light, ambient=ambient, background=background,
+                          antialias=antialias)
         inst_a = labels_to_instances(label_a, class_ids)
         corr = find_correspondences(inst_a, T_a, K, out.inst, T_b, K, rng, c.num_matches, depth_a=depth_a,
                                     depth_b=out.depth, depth_tolerance=c.depth_tolerance_m)

@@ -145,6 +145,8 @@ class DescriptorTrainer:
             raise ValueError(f"{path}: network config {state['net_config']} differs from {self.net.config}")
         self.net.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:   # this run's lr / weight decay, not the checkpoint's
+            group["lr"], group["weight_decay"] = self.config.lr, self.config.weight_decay
         self.step_count = int(state["step"])
         self.history = list(state["history"])
         self.cpu_seconds = float(state["cpu_seconds"])
