@@ -166,14 +166,20 @@ class Pipeline:
             T_gt = np.stack([o.T_cam_obj for o in frame.objects])
             return OracleAbstraction(self.renderer(w, h), meshes, self.config.device).observe(
                 T_gt, frame.K, return_mask=True)
+        A_obs, label = self.predict(frame)
+        return A_obs, label > 0
+
+    def predict(self, frame):
+        """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long)."""
+        if self.abstraction != "learned":
+            raise ValueError(f"predict() needs the learned abstraction, not {self.abstraction!r}")
         if self._network is None:
             from refiner.abstraction import LearnedAbstraction
 
             self._network = LearnedAbstraction(self.checkpoint, device=self.config.device)
         if not frame.has_images():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
-        A_obs, label = self._network.predict(frame.color())
-        return A_obs, label > 0
+        return self._network.predict(frame.color())
 
     def render_abstract(self, frame, class_ids: list[int], T_cam_obj: np.ndarray) -> np.ndarray | None:
         """(H, W, D) float32 abstract image A_R of the objects at ``T_cam_obj`` (N, 4, 4); None for ``none``."""

@@ -160,7 +160,7 @@ def save_overlay(path: Path, image: np.ndarray, title: str) -> None:
 
 
 def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction: str = "learned",
-                 checkpoint: str | None = None) -> list[dict]:
+                 checkpoint: str | None = None, refine_preset: str = "paper") -> list[dict]:
     """Refine ``init`` on every keyframe of ``root``; write the pictures into ``out``; return per-object rows."""
     import torch
 
@@ -169,7 +169,8 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
     from metrics import POSECNN_SYMMETRIC
 
     extra = (("checkpoint", str(checkpoint)),) if checkpoint else ()
-    config = RunConfig(init=init, data_root=str(root), abstraction=abstraction, iterations=iterations, extra=extra)
+    config = RunConfig(init=init, data_root=str(root), abstraction=abstraction, iterations=iterations, extra=extra,
+                       refine_preset=refine_preset)
     pipe = build_pipeline(config)
     rows = []
     for i in range(len(pipe.dataset)):
@@ -204,7 +205,7 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
         cids = [r.class_id for r in ok]
         with torch.no_grad():
             A_obs, _ = pipe.observe(frame, rgb.shape[1], rgb.shape[0])
-            seg = pipe._network.predict(rgb)[1].numpy() if pipe._network is not None else np.zeros(rgb.shape[:2])
+            seg = pipe.predict(frame)[1].numpy() if abstraction == "learned" else np.zeros(rgb.shape[:2])
         A_init = pipe.render_abstract(frame, cids, np.stack([r.T_init for r in ok]))
         A_ref = pipe.render_abstract(frame, cids, np.stack([r.T_refined for r in ok]))
         save_abstract_sheet(out / f"frame_{name}_abstract.png", rgb, A_obs.permute(1, 2, 0).numpy(), A_init, A_ref,
@@ -247,6 +248,7 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=50)
     p.add_argument("--abstraction", default="learned", choices=("learned", "oracle"))
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference one)")
+    p.add_argument("--refine-preset", choices=("paper", "arc6d"), default="paper", help="refinement preset")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -257,9 +259,11 @@ def main(argv=None) -> int:
     t0, c0 = time.time(), time.process_time()
     with tempfile.TemporaryDirectory(prefix="arc6d_real_") as tmp:
         root = build_real_layout(Path(tmp) / "ycbv_real")
-        rows = check_frames(root, args.out, args.init, args.iterations, args.abstraction, args.checkpoint)
+        rows = check_frames(root, args.out, args.init, args.iterations, args.abstraction, args.checkpoint,
+                            args.refine_preset)
     write_tables(rows, args.out)
     info = {"init": args.init, "iterations": args.iterations, "abstraction": args.abstraction,
+            "refine_preset": args.refine_preset,
             "checkpoint": args.checkpoint or "reference (results/descriptors/descriptor_net.pt)",
             "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
             "git_commit": _git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
