@@ -25,6 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output folder (default CHECKPOINT_DIR/fused)")
     parser.add_argument("--classes", default=None, help="comma-separated class names or ids (default all)")
     parser.add_argument("--views", type=int, default=50, help="rendered views per object (default 50)")
+    parser.add_argument("--frame-views", type=int, default=0, metavar="N",
+                        help="also fuse the descriptors of the first N annotated frames of --data-root (their "
+                             "images, depth and GT poses) with the rendered views (default 0: rendered views only, "
+                             "as in the paper)")
     parser.add_argument("--voxels", type=int, default=5000, help="target occupied voxels (default 5000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the view poses, light and backgrounds")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
@@ -83,12 +87,29 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
     return path
 
 
+def _frame_points(abstraction, dataset, num_frames: int, class_ids: set[int]) -> dict:
+    """{class_id: ((P, 3), (P, D))} object-frame point-feature pairs from the first ``num_frames`` frames."""
+    from refiner.abstraction.fusion import frame_point_features
+
+    per_class: dict[int, list] = {}
+    for i in range(min(num_frames, len(dataset))):
+        frame = dataset.frame(i)
+        if not frame.has_images():
+            raise InputError(frame.color_path, "--frame-views needs the frames' colour, depth and label images",
+                             "--frame-views")
+        desc = abstraction(frame.color()).cpu().numpy()
+        objects = [o for o in frame.objects if o.class_id in class_ids]
+        for cid, pf in frame_point_features(desc, frame.depth_m(), frame.label(), frame.K, objects).items():
+            per_class.setdefault(cid, []).append(pf)
+    return {c: (np.concatenate([p for p, _ in v]), np.concatenate([f for _, f in v])) for c, v in per_class.items()}
+
+
 def fuse(args: argparse.Namespace) -> dict:
     """The command as a function; returns the fusion record written to ``OUT/fusion.json``."""
     if not Path(args.checkpoint).is_file():
         raise InputError(args.checkpoint, "checkpoint not found", "--checkpoint")
-    if args.views < 1 or args.voxels < 10:
-        raise InputError(None, "need --views >= 1 and --voxels >= 10", "--views")
+    if args.views < 0 or args.voxels < 10 or args.frame_views < 0 or args.views + args.frame_views < 1:
+        raise InputError(None, "need --views >= 0, --frame-views >= 0 (not both 0) and --voxels >= 10", "--views")
     import torch
 
     from bench.datasets import YCBVideo, resolve_data_root
@@ -121,22 +142,25 @@ def fuse(args: argparse.Namespace) -> dict:
     def describe(rgb):
         return abstraction(rgb).cpu().numpy()
 
+    class_ids = _class_ids(args.classes, dataset.class_names)
+    extra = _frame_points(abstraction, dataset, args.frame_views, set(class_ids))
     record = {"checkpoint": str(args.checkpoint), "checkpoint_sha256": sha, "data_root": str(dataset.root),
-              "views": args.views, "voxels_target": args.voxels, "seed": args.seed, "resolution": [width, height],
+              "views": args.views, "frame_views": args.frame_views, "voxels_target": args.voxels, "seed": args.seed, "resolution": [width, height],
               "objects": {}}
     meshes, feats = [], []
     t0 = time.time()
-    for cid in _class_ids(args.classes, dataset.class_names):
+    for cid in class_ids:
         name = dataset.class_names[cid - 1]
         mesh = mesh_for(cid)
         rng = np.random.default_rng([args.seed, cid])
         fused, info = fuse_object(describe, mesh, K, width, height, rng, num_views=args.views,
-                                  num_voxels=args.voxels, background=lambda r: random_background(r, width, height))
+                                  num_voxels=args.voxels, background=lambda r: random_background(r, width, height),
+                                  extra=extra.get(cid))
         save_fused(out, name, fused, sha, info)
         record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
         meshes.append(mesh)
         feats.append(fused)
-        print(f"{name}: {info['views']} views, {info['points']} points -> {info['voxels']} voxels "
+        print(f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> {info['voxels']} voxels "
               f"({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices")
     record["seconds"] = round(time.time() - t0, 1)
     if not args.no_figure:

@@ -35,3 +35,21 @@ def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
     assert "checkpoint not found" in capsys.readouterr().err
     assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
                        "--steps", "0"]) == 2
+
+
+def test_fuse_frame_views_need_images(tmp_path, capsys):
+    """--frame-views on evaluation-only data (../shared/ycbv has no images) names the missing colour file."""
+    from pathlib import Path
+
+    from bench.pipeline import default_checkpoint
+
+    ycbv = Path(__file__).resolve().parents[2] / "shared" / "ycbv"
+    if not ycbv.is_dir() or default_checkpoint() is None:
+        pytest.skip("needs ../shared/ycbv and the reference checkpoint")
+    argv = ["fuse", "--checkpoint", str(default_checkpoint()), "--data-root", str(ycbv), "--classes", "1",
+            "--views", "0", "--frame-views", "2", "--out", str(tmp_path / "f"), "--threads", "1", "--no-figure"]
+    assert bench_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--frame-views" in err and "-color.png" in err
+    assert bench_main(argv[:-7] + ["--views", "0", "--out", str(tmp_path / "g")]) == 2   # nothing to fuse
+    assert "not both 0" in capsys.readouterr().err

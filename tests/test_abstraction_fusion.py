@@ -103,3 +103,35 @@ def test_fuse_object_recovers_a_field_seen_through_stub_views():
                               distance_range_m=(0.3, 0.4), render=render)
     assert info["views"] == 20 and fused.shape == (500, 3)
     assert np.abs(fused - field(vertices)).mean() < 0.03
+
+
+def test_frame_point_features_use_each_objects_label_and_pose():
+    """Two planes of two classes in one annotated frame: each class gets only its own pixels, mapped into its own
+    object frame (the descriptor is the object-frame point itself, so the points must equal the features)."""
+    from types import SimpleNamespace
+
+    from refiner.abstraction.fusion import frame_point_features
+    from refiner.geometry import make_T
+
+    K = np.array([[60.0, 0, 15.5], [0, 60.0, 11.5], [0, 0, 1]])
+    h, w = 24, 32
+    depth = np.where(np.arange(w)[None] < 16, 0.5, 0.8) * np.ones((h, 1))
+    label = np.where(np.arange(w)[None] < 16, 3, 9) * np.ones((h, 1), np.int64)
+    label[:2] = 0                                                     # background rows
+    T3 = make_T(np.eye(3), np.array([0.01, 0.0, 0.5]))
+    c, s = np.cos(0.3), np.sin(0.3)
+    T9 = make_T(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), np.array([-0.02, 0.01, 0.8]))
+    vs, us = np.mgrid[0:h, 0:w]
+    p_cam = np.stack([(us - K[0, 2]) / K[0, 0] * depth, (vs - K[1, 2]) / K[1, 1] * depth, depth], -1)
+    desc = np.zeros((3, h, w))
+    for cid, T in ((3, T3), (9, T9)):
+        m = label == cid
+        desc[:, m] = ((p_cam[m] - T[:3, 3]) @ T[:3, :3]).T
+    objects = [SimpleNamespace(class_id=3, T_cam_obj=T3), SimpleNamespace(class_id=9, T_cam_obj=T9),
+               SimpleNamespace(class_id=5, T_cam_obj=T3)]                  # class 5 has no pixels
+    out = frame_point_features(desc, depth, label, K, objects)
+    assert sorted(out) == [3, 9]
+    assert len(out[3][0]) == 16 * (h - 2) and len(out[9][0]) == 16 * (h - 2)
+    for cid in (3, 9):
+        p, f = out[cid]
+        assert np.allclose(p, f, atol=1e-9)

@@ -145,17 +145,23 @@ def fuse_object(
     distance_range_m: tuple[float, float] = (0.45, 0.9),
     render=None,
     background=None,
+    extra: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Fused per-vertex descriptors (V, D) of one mesh.
 
     describe: ``rgb (H, W, 3) uint8 -> (D, H, W)`` descriptors (e.g. ``LearnedAbstraction(..., mask_background=
     False)``); render: ``render_rgb``-like (default :func:`refiner.render.render_rgb`); background:
     ``rng -> (H, W, 3) uint8`` or None (black). Views whose object pixels are empty are skipped.
+    extra: more object-frame point-feature pairs ((P, 3), (P, D)) fused with the rendered views' (e.g. from
+    annotated dataset frames, :func:`frame_point_features`); ``num_views=0`` fuses only those.
     """
     if render is None:
         from refiner.render import render_rgb as render
     poses = sample_view_poses(rng, num_views, distance_range_m)
     pts, feats = [], []
+    if extra is not None and len(extra[0]):
+        pts.append(np.asarray(extra[0], np.float64))
+        feats.append(np.asarray(extra[1], np.float64))
     for T in poses:
         bg = background(rng) if background is not None else None
         out = render([mesh], T[None], K, width, height, background=bg)
@@ -167,5 +173,22 @@ def fuse_object(
     if not pts:
         raise ValueError(f"mesh {getattr(mesh, 'name', '?')!r}: no view saw the object")
     fused, info = fuse_point_features(np.concatenate(pts), np.concatenate(feats), mesh.vertices, num_voxels)
-    info["views"] = len(pts)
+    info["views"] = len(pts) - int(extra is not None and len(extra[0]) > 0)
+    info["extra_points"] = 0 if extra is None else int(len(extra[0]))
     return fused, info
+
+
+def frame_point_features(desc: np.ndarray, depth: np.ndarray, label: np.ndarray, K: np.ndarray, objects,
+                         ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Object-frame point-feature pairs of every annotated object of one dataset frame.
+
+    desc (D, H, W) network output on the frame's colour image, depth (H, W) metres, label (H, W) class ids,
+    K (3, 3), objects: items with ``class_id`` and ``T_cam_obj`` (4, 4). Returns {class_id: ((P, 3), (P, D))}.
+    """
+    out = {}
+    for o in objects:
+        inst = (label == o.class_id).astype(np.int32)
+        p, f = views_to_point_features(depth, inst, desc, K, np.asarray(o.T_cam_obj, np.float64))
+        if len(p):
+            out[o.class_id] = (p, f)
+    return out
