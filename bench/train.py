@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--antialias-prob", type=float, default=1.0,
                         help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 is ~3.5x faster on CPU)")
     parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
+    parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",
+                        help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
+                             "the match's own object (object)")
     parser.add_argument("--margin", type=float, default=0.5, help="contrastive margin M (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs, initial weights and sampling")
     parser.add_argument("--backbone-weights", type=Path, default=None, help="torchvision ResNet state dict")
@@ -125,7 +128,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
             raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
     cfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
                       channels_last=args.device == "cpu",
-                      loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches))
+                      loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
+                                      non_match_scope=args.non_match_scope))
     trainer = DescriptorTrainer(net, source, cfg, device=args.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -170,7 +174,7 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         "network": dict(net.config),
         "resolution": [width, height],
         "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": args.lr,
-        "weight_decay": args.weight_decay, "margin": args.margin, "non_matches_per_match": args.non_matches,
+        "weight_decay": args.weight_decay, "margin": args.margin, "non_match_scope": args.non_match_scope, "non_matches_per_match": args.non_matches,
         "num_matches": args.num_matches, "antialias_prob": args.antialias_prob, "threads": args.threads,
         "environment": {k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ}, "device": args.device,
         "cpu_seconds": round(trainer.cpu_seconds, 1), "wall_seconds_this_run": round(time.time() - wall0, 1),

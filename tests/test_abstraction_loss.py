@@ -1,6 +1,7 @@
 """Contrastive loss with hard-negative normalisation, background term, full training loss."""
 from __future__ import annotations
 
+import pytest
 import torch
 
 from refiner.abstraction.loss import (
@@ -76,6 +77,25 @@ def test_non_matches_lie_in_mask_and_away_from_true_match():
     assert mask[nm_b[:, 1], nm_b[:, 0]].all()
     true_b = torch.where((nm_a == uv_a[0]).all(1)[:, None], uv_b[0], uv_b[1])
     assert ((nm_b - true_b).float().norm(dim=1) >= 3.0).all()
+
+
+def test_object_scope_draws_non_matches_on_the_matchs_own_object():
+    label = torch.zeros(20, 20, dtype=torch.long)
+    label[2:9, 2:18] = 4                                # object of class 4 (top)
+    label[11:18, 2:18] = 7                              # object of class 7 (bottom)
+    uv_a = torch.tensor([[1, 1], [2, 2], [3, 3]])
+    uv_b = torch.tensor([[5, 5], [12, 14], [15, 4]])     # on class 4, 7, 4
+    g = torch.Generator().manual_seed(0)
+    nm_a, nm_b = sample_non_matches(uv_a, uv_b, label > 0, 100, g, min_distance_px=3.0, label_b=label)
+    own = {(1, 1): 4, (2, 2): 7, (3, 3): 4}
+    got = label[nm_b[:, 1], nm_b[:, 0]]
+    want = torch.tensor([own[tuple(a.tolist())] for a in nm_a])
+    assert torch.equal(got, want) and 200 < len(nm_a) <= 300
+    g = torch.Generator().manual_seed(0)
+    _, scene_b = sample_non_matches(uv_a, uv_b, label > 0, 100, g, min_distance_px=3.0)
+    assert set(label[scene_b[:, 1], scene_b[:, 0]].tolist()) == {4, 7}   # the scene scope mixes objects
+    with pytest.raises(ValueError, match="non_match_scope"):
+        LossConfig(non_match_scope="image")
 
 
 def test_training_loss_terms_and_gradient():

@@ -22,6 +22,14 @@ class LossConfig:
     background_weight: float = DEFAULT_BACKGROUND_WEIGHT
     non_matches_per_match: int = DEFAULT_NON_MATCHES_PER_MATCH
     non_match_min_distance_px: float = 3.0   # a non-match closer than this to the true match is dropped
+    non_match_scope: str = "scene"           # "scene": anywhere on B's objects; "object": on the match's own object
+
+    def __post_init__(self):
+        if self.non_match_scope not in NON_MATCH_SCOPES:
+            raise ValueError(f"non_match_scope must be one of {NON_MATCH_SCOPES}, got {self.non_match_scope!r}")
+
+
+NON_MATCH_SCOPES = ("scene", "object")
 
 
 def gather_descriptors(desc: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -71,23 +79,37 @@ def sample_non_matches(
     per_match: int,
     generator: torch.Generator,
     min_distance_px: float = 3.0,
+    label_b: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """For each match, ``per_match`` random pixels of B's object mask (H, W) bool as non-matches.
 
-    Candidates within ``min_distance_px`` of the true correspondence are dropped.
-    Returns (uv_a (N, 2), uv_b (N, 2)) long.
+    With ``label_b`` (H, W) long class ids, a match's candidates are drawn only from the pixels of its own
+    object (the label at its ``uv_b_true``) inside ``mask_b`` (scope "object"). Candidates within
+    ``min_distance_px`` of the true correspondence are dropped. Returns (uv_a (N, 2), uv_b (N, 2)) long.
     """
-    ys, xs = torch.nonzero(mask_b, as_tuple=True)
     m = uv_a.shape[0]
-    if m == 0 or ys.numel() == 0 or per_match <= 0:
-        empty = torch.zeros((0, 2), dtype=torch.long)
+    empty = torch.zeros((0, 2), dtype=torch.long)
+    if m == 0 or per_match <= 0:
         return empty, empty.clone()
-    pick = torch.randint(0, ys.numel(), (m * per_match,), generator=generator)
-    cand_b = torch.stack([xs[pick], ys[pick]], dim=1)
-    src = torch.arange(m).repeat_interleave(per_match)
-    d = (cand_b - uv_b_true[src]).float().norm(dim=1)
-    keep = d >= min_distance_px
-    return uv_a[src[keep]], cand_b[keep]
+    if label_b is None:
+        groups = [(torch.arange(m), mask_b)]
+    else:
+        own = label_b[uv_b_true[:, 1], uv_b_true[:, 0]]
+        groups = [(torch.nonzero(own == c).flatten(), mask_b & (label_b == c)) for c in torch.unique(own).tolist()]
+    out_a, out_b = [], []
+    for rows, mask in groups:
+        ys, xs = torch.nonzero(mask, as_tuple=True)
+        if ys.numel() == 0 or rows.numel() == 0:
+            continue
+        pick = torch.randint(0, ys.numel(), (rows.numel() * per_match,), generator=generator)
+        cand_b = torch.stack([xs[pick], ys[pick]], dim=1)
+        src = rows.repeat_interleave(per_match)
+        keep = (cand_b - uv_b_true[src]).float().norm(dim=1) >= min_distance_px
+        out_a.append(uv_a[src[keep]])
+        out_b.append(cand_b[keep])
+    if not out_a:
+        return empty, empty.clone()
+    return torch.cat(out_a), torch.cat(out_b)
 
 
 def descriptor_training_loss(
@@ -110,7 +132,8 @@ def descriptor_training_loss(
     desc_b, seg_b = out_b[0][0].float(), out_b[1].float()
     l_pos = match_loss(desc_a, desc_b, uv_a, uv_b)
     nm_a, nm_b = sample_non_matches(
-        uv_a, uv_b, label_b > 0, config.non_matches_per_match, generator, config.non_match_min_distance_px
+        uv_a, uv_b, label_b > 0, config.non_matches_per_match, generator, config.non_match_min_distance_px,
+        label_b=label_b if config.non_match_scope == "object" else None,
     )
     l_neg, n_hard = non_match_loss(desc_a, desc_b, nm_a, nm_b, config.margin)
     l_bg = background_loss(desc_a, label_a == 0, config.background_weight) + background_loss(
