@@ -163,3 +163,18 @@ def test_refine_preset_is_part_of_the_config_hash():
     assert paper.refine_preset == "paper" and config_hash(paper) != config_hash(arc6d)
     with pytest.raises(InputError, match="--refine-preset"):
         RunConfig(init="gt", data_root="/d", refine_preset="fast")
+
+
+def test_data_root_spelling_does_not_change_the_run(tmp_path):
+    """A symlinked or relative spelling of the same data root is the same run (CLI and API resume each other)."""
+    from bench.runner.config import RunConfig, config_hash
+
+    real = tmp_path / "data"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real)
+    a = RunConfig(init="gt", data_root=str(real))
+    b = RunConfig(init="gt", data_root=str(tmp_path / "link"))
+    c = RunConfig(init="gt", data_root=str(tmp_path / "link" / ".." / "data"))
+    assert a.data_root == b.data_root == c.data_root == str(real.resolve())
+    assert config_hash(a) == config_hash(b) == config_hash(c)
+    assert config_hash(RunConfig(init="gt", data_root=str(tmp_path))) != config_hash(a)

@@ -46,6 +46,9 @@ class RunConfig:
     extra: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self):
+        # One spelling per data root (absolute, symlinks resolved), so a run started by the CLI resumes from
+        # the API and vice versa (the root is part of the run hash).
+        object.__setattr__(self, "data_root", str(Path(self.data_root).resolve()))
         if self.abstraction not in ABSTRACTIONS:
             raise InputError(None, f"unknown abstraction {self.abstraction!r}; choose one of {ABSTRACTIONS}",
                              "--abstraction")
