@@ -87,8 +87,9 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
     return path
 
 
-def _frame_points(abstraction, dataset, num_frames: int, class_ids: set[int]) -> dict:
-    """{class_id: ((P, 3), (P, D))} object-frame point-feature pairs from the first ``num_frames`` frames."""
+def _frame_points(describe, dataset, num_frames: int, class_ids: set[int]) -> dict:
+    """{class_id: ((P, 3), (P, D))} object-frame point-feature pairs from the first ``num_frames`` frames;
+    ``describe(rgb (H, W, 3) uint8) -> (D, H, W)``."""
     from refiner.abstraction.fusion import frame_point_features
 
     per_class: dict[int, list] = {}
@@ -97,7 +98,7 @@ def _frame_points(abstraction, dataset, num_frames: int, class_ids: set[int]) ->
         if not frame.has_images():
             raise InputError(frame.color_path, "--frame-views needs the frames' colour, depth and label images",
                              "--frame-views")
-        desc = abstraction(frame.color()).cpu().numpy()
+        desc = describe(frame.color())
         objects = [o for o in frame.objects if o.class_id in class_ids]
         for cid, pf in frame_point_features(desc, frame.depth_m(), frame.label(), frame.K, objects).items():
             per_class.setdefault(cid, []).append(pf)
@@ -143,10 +144,10 @@ def fuse(args: argparse.Namespace) -> dict:
         return abstraction(rgb).cpu().numpy()
 
     class_ids = _class_ids(args.classes, dataset.class_names)
-    extra = _frame_points(abstraction, dataset, args.frame_views, set(class_ids))
+    extra = _frame_points(describe, dataset, args.frame_views, set(class_ids))
     record = {"checkpoint": str(args.checkpoint), "checkpoint_sha256": sha, "data_root": str(dataset.root),
-              "views": args.views, "frame_views": args.frame_views, "voxels_target": args.voxels, "seed": args.seed, "resolution": [width, height],
-              "objects": {}}
+              "views": args.views, "frame_views": args.frame_views, "voxels_target": args.voxels, "seed": args.seed,
+              "resolution": [width, height], "objects": {}}
     meshes, feats = [], []
     t0 = time.time()
     for cid in class_ids:
@@ -160,8 +161,8 @@ def fuse(args: argparse.Namespace) -> dict:
         record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
         meshes.append(mesh)
         feats.append(fused)
-        print(f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> {info['voxels']} voxels "
-              f"({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices")
+        print(f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> "
+              f"{info['voxels']} voxels ({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices")
     record["seconds"] = round(time.time() - t0, 1)
     if not args.no_figure:
         record["figure"] = str(fused_figure(meshes, feats, out / "fused_meshes.png"))

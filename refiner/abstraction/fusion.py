@@ -159,7 +159,8 @@ def fuse_object(
         from refiner.render import render_rgb as render
     poses = sample_view_poses(rng, num_views, distance_range_m)
     pts, feats = [], []
-    if extra is not None and len(extra[0]):
+    has_extra = extra is not None and len(extra[0]) > 0
+    if has_extra:
         pts.append(np.asarray(extra[0], np.float64))
         feats.append(np.asarray(extra[1], np.float64))
     for T in poses:
@@ -173,13 +174,14 @@ def fuse_object(
     if not pts:
         raise ValueError(f"mesh {getattr(mesh, 'name', '?')!r}: no view saw the object")
     fused, info = fuse_point_features(np.concatenate(pts), np.concatenate(feats), mesh.vertices, num_voxels)
-    info["views"] = len(pts) - int(extra is not None and len(extra[0]) > 0)
-    info["extra_points"] = 0 if extra is None else int(len(extra[0]))
+    info["views"] = len(pts) - int(has_extra)
+    info["extra_points"] = int(len(extra[0])) if has_extra else 0
     return fused, info
 
 
-def frame_point_features(desc: np.ndarray, depth: np.ndarray, label: np.ndarray, K: np.ndarray, objects,
-                         ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def frame_point_features(
+    desc: np.ndarray, depth: np.ndarray, label: np.ndarray, K: np.ndarray, objects
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Object-frame point-feature pairs of every annotated object of one dataset frame.
 
     desc (D, H, W) network output on the frame's colour image, depth (H, W) metres, label (H, W) class ids,
