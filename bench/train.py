@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     parser.add_argument("--num-matches", type=int, default=1000, help="pixels sampled in A's masks per pair")
     parser.add_argument("--antialias-prob", type=float, default=1.0,
-                        help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 is ~3.5x faster on CPU)")
+                        help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 makes pair generation ~2.3x "
+                             "faster on llvmpipe)")
     parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
     parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",
                         help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
@@ -90,6 +91,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     """The command as a function (same arguments as the CLI); returns the training record."""
     if args.steps < 1:
         raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
+    if not 0.0 <= args.antialias_prob <= 1.0:
+        raise InputError(None, f"must be a probability in [0, 1], got {args.antialias_prob}", "--antialias-prob")
     import torch
     from tqdm import tqdm
 
@@ -174,7 +177,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         "network": dict(net.config),
         "resolution": [width, height],
         "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": args.lr,
-        "weight_decay": args.weight_decay, "margin": args.margin, "non_match_scope": args.non_match_scope, "non_matches_per_match": args.non_matches,
+        "weight_decay": args.weight_decay, "margin": args.margin, "non_match_scope": args.non_match_scope,
+        "non_matches_per_match": args.non_matches,
         "num_matches": args.num_matches, "antialias_prob": args.antialias_prob, "threads": args.threads,
         "environment": {k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ}, "device": args.device,
         "cpu_seconds": round(trainer.cpu_seconds, 1), "wall_seconds_this_run": round(time.time() - wall0, 1),

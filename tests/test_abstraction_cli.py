@@ -35,6 +35,10 @@ def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
     assert "checkpoint not found" in capsys.readouterr().err
     assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
                        "--steps", "0"]) == 2
+    capsys.readouterr()
+    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
+                       "--antialias-prob", "1.5"]) == 2
+    assert "--antialias-prob" in capsys.readouterr().err
 
 
 def test_fuse_frame_views_need_images(tmp_path, capsys):
