@@ -12,7 +12,9 @@ import math
 import os
 import platform
 import shlex
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -87,6 +89,13 @@ def _synth_description(root: Path) -> dict | None:
     return {k: v for k, v in info.items() if k not in ("sha256", "hashes", "files")}
 
 
+def _catch_sigterm(stop_signal: list[int]):
+    """Record SIGTERM in ``stop_signal`` instead of dying (main thread only); returns the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, lambda signum, _frame: stop_signal.append(signum))
+
+
 def train_descriptors(args: argparse.Namespace) -> dict:
     """The command as a function (same arguments as the CLI); returns the training record."""
     if args.steps < 1:
@@ -147,11 +156,17 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     extra = {"resolution": [width, height], "class_names": list(dataset.class_names),
              "data_root": str(dataset.root), "seed": args.seed}
 
+    stop_signal: list[int] = []           # SIGTERM: finish the current step, save last.pt, exit 128 + signal
+    previous_handler = _catch_sigterm(stop_signal)
     bar = tqdm(total=args.steps, initial=trainer.step_count, desc="train-descriptors", unit="step",
                disable=args.no_progress, dynamic_ncols=True)
     wall0 = time.time()
     try:
         while trainer.step_count < args.steps:
+            if stop_signal:
+                print(f"stopping at step {trainer.step_count}: SIGTERM (saved {last}; continue with --resume)",
+                      file=sys.stderr)
+                break
             if args.max_minutes is not None and time.time() - wall0 > 60.0 * args.max_minutes:
                 print(f"stopping at step {trainer.step_count}: --max-minutes {args.max_minutes} reached", file=sys.stderr)
                 break
@@ -165,6 +180,10 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     finally:
         bar.close()
         trainer.save(last, extra)
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
+    if stop_signal:
+        raise SystemExit(128 + stop_signal[0])
     quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)])
     exported = export_weights(trainer.state(extra), out / EXPORTED)
     recent = trainer.history[-50:]

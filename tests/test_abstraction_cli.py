@@ -57,3 +57,47 @@ def test_fuse_frame_views_need_images(tmp_path, capsys):
     assert "--frame-views" in err and "-color.png" in err
     assert bench_main(argv[:-7] + ["--views", "0", "--out", str(tmp_path / "g")]) == 2   # nothing to fuse
     assert "not both 0" in capsys.readouterr().err
+
+
+def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
+    """A SIGTERM'd training run finishes its step, writes last.pt (not only every --save-every) and exits 143;
+    --resume then continues from that step."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    import torch
+
+    from bench.synth import ensure_default_dataset
+
+    root = ensure_default_dataset()
+    out = tmp_path / "ckpt"
+    cmd = [sys.executable, "-m", "bench.cli", "train-descriptors", "--data-root", str(root), "--out", str(out),
+           "--steps", "100000", "--save-every", "100000", "--resolution", "64x48", "--width", "4", "--depth", "18",
+           "--num-matches", "50", "--non-matches", "5", "--eval-pairs", "1", "--threads", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "LP_NUM_THREADS": "1"})
+    err = bytearray()
+
+    def read_stderr():
+        for chunk in iter(lambda: proc.stderr.read1(4096), b""):
+            err.extend(chunk)
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 120
+    while not re.search(rb"\| +[1-9][0-9]*/100000", bytes(err)):   # the progress bar has counted a step
+        assert proc.poll() is None, err.decode(errors="replace")
+        assert time.monotonic() < deadline, "training did not start"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 143
+    reader.join(timeout=5)
+    assert b"SIGTERM" in err and b"--resume" in err
+    state = torch.load(out / "last.pt", weights_only=True)
+    assert state["step"] >= 1 and len(state["history"]) == state["step"]
+    assert not (out / "descriptor_net.pt").exists()          # no export / evaluation after a signal
