@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 makes pair generation ~2.3x "
                              "faster on llvmpipe)")
     parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
-    parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",
+    parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",  # loss.NON_MATCH_SCOPES
+                        # (not imported here: the loss module pulls torch into argument parsing)
                         help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
                              "the match's own object (object)")
     parser.add_argument("--margin", type=float, default=0.5, help="contrastive margin M (default 0.5)")
