@@ -158,16 +158,19 @@ class Pipeline:
         return out
 
     def observe(self, frame, w: int, h: int):
-        """(A_obs (D, H, W) torch, observed object mask (H, W) bool torch) of the frame."""
+        """(A_obs (D, H, W) torch, observed class-id label (H, W) long torch, 0 = background) of the frame."""
         if self.abstraction == "oracle":
+            import torch
+
             from refiner.oracle import OracleAbstraction
 
             meshes = [self.mesh(o.class_id) for o in frame.objects]   # every GT object is in the image
             T_gt = np.stack([o.T_cam_obj for o in frame.objects])
-            return OracleAbstraction(self.renderer(w, h), meshes, self.config.device).observe(
-                T_gt, frame.K, return_mask=True)
-        A_obs, label = self.predict(frame)
-        return A_obs, label > 0
+            A_obs, inst = OracleAbstraction(self.renderer(w, h), meshes, self.config.device).observe(
+                T_gt, frame.K, return_inst=True)
+            class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
+            return A_obs, class_of[inst]
+        return self.predict(frame)
 
     def predict(self, frame):
         """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long)."""
@@ -189,15 +192,21 @@ class Pipeline:
         return self.renderer(w, h).render([self.mesh(c) for c in class_ids], np.asarray(T_cam_obj), frame.K).feat
 
     def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
+        import torch
+
         from refiner.refine import RefineConfig, refine_scene
 
         w, h = self.image_size(frame)
-        A_obs, obs_mask = self.observe(frame, w, h)
+        A_obs, label = self.observe(frame, w, h)
+        label = label.cpu().numpy()
+        obs_inst = np.zeros(label.shape, dtype=np.int32)   # i + 1 = present[i]; other classes count as none
+        for i, c in enumerate(present):
+            obs_inst[label == c] = i + 1
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         cfg = RefineConfig.preset(self.config.refine_preset,
                                   iterations=self.config.iterations)
         result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
-                              obs_mask=obs_mask)
+                              obs_mask=torch.as_tensor(label > 0), obs_inst=obs_inst)
         poses = np.asarray(result.poses, dtype=np.float64)
         return {c: poses[i] for i, c in enumerate(present)}, self.config.iterations
 

@@ -46,14 +46,17 @@ class OracleAbstraction:
         self.meshes = list(meshes_with_features)
         self.device = torch.device(device)
 
-    def observe(self, T_gt, K, *, return_mask: bool = False):
+    def observe(self, T_gt, K, *, return_mask: bool = False, return_inst: bool = False):
         """A_obs (D, H, W) float32 torch: the features rendered at the GROUND-TRUTH poses ``T_gt`` (N, 4, 4).
 
         With ``return_mask`` also the (H, W) bool object mask of that render (what an abstraction's
-        segmentation would report), for ``refine_scene(..., obs_mask=...)``.
+        segmentation would report), for ``refine_scene(..., obs_mask=...)``; with ``return_inst`` instead the
+        (H, W) int64 instance map (``i + 1`` = meshes[i], 0 = background).
         """
         gbuf = self.renderer.render(self.meshes, np.asarray(T_gt, dtype=np.float64), K)
         A = torch.as_tensor(gbuf.feat, device=self.device).permute(2, 0, 1).contiguous()
+        if return_inst:
+            return A, torch.as_tensor(gbuf.inst.astype(np.int64), device=self.device)
         if return_mask:
             return A, torch.as_tensor(gbuf.inst > 0, device=self.device)
         return A

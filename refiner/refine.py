@@ -31,9 +31,12 @@ import torch
 import torch.nn.functional as F
 
 from refiner.geometry import scale_intrinsics
+from refiner.presets import DEFAULT_PRESET, REFINE_PRESETS
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
+from refiner.silhouette import fill_ring, instance_indicators, silhouette_potential
 
 TRANSLATION_FRAMES = ("ray", "camera", "object")
+FEATURE_REGIONS = ("union", "agree")
 ROTATION_UNITS = ("radius", "radian")
 
 AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]]
@@ -100,8 +103,20 @@ class RefineConfig:
     rotation_unit: str = "radian"
     coarse_to_fine: tuple[int, ...] = ()
     loss_pyramid: int = 1
+    feature_region: str = "union"
+    silhouette_weight: float = 0.0
+    silhouette_band_px: float = 3.0
+    silhouette_ramp_px: float = 4.0
 
     def __post_init__(self):
+        if self.feature_region not in FEATURE_REGIONS:
+            raise ValueError(f"RefineConfig.feature_region must be one of {FEATURE_REGIONS}, "
+                             f"got {self.feature_region!r}")
+        if not (np.isfinite(self.silhouette_weight) and self.silhouette_weight >= 0):
+            raise ValueError(f"RefineConfig.silhouette_weight must be finite and >= 0, got {self.silhouette_weight!r}")
+        if not (self.silhouette_band_px >= 0 and self.silhouette_ramp_px > 0):
+            raise ValueError("RefineConfig.silhouette_band_px must be >= 0 and silhouette_ramp_px > 0, got "
+                             f"{self.silhouette_band_px!r}, {self.silhouette_ramp_px!r}")
         if self.translation_frame not in TRANSLATION_FRAMES:
             raise ValueError(f"RefineConfig.translation_frame must be one of {TRANSLATION_FRAMES}, "
                              f"got {self.translation_frame!r}")
@@ -113,7 +128,7 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
 
     @classmethod
-    def preset(cls, name: str = "paper", **overrides) -> "RefineConfig":
+    def preset(cls, name: str = DEFAULT_PRESET, **overrides) -> "RefineConfig":
         """A named configuration: ``"paper"`` (the defaults: AdaGrad on the object-frame δ in metres/radians,
         plain one-level loss) or ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
         pyramid), with ``overrides`` applied on top (e.g. ``iterations``)."""
@@ -122,11 +137,7 @@ class RefineConfig:
         return cls(**{**REFINE_PRESETS[name], **overrides})
 
 
-REFINE_PRESETS: dict[str, dict] = {
-    "paper": {},
-    "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
-}
-"""Named :class:`RefineConfig` settings; both keep lr 1e-2, decay 0.99 and 50 iterations."""
+
 
 
 @dataclass
@@ -216,9 +227,10 @@ class _Level:
     A_obs_flat: torch.Tensor   # (H*W, D) channels last
     obs_flat: torch.Tensor | None
     union_mark: torch.Tensor
+    psi: torch.Tensor | None = None   # (N, H*W) silhouette potential (refiner.silhouette), or None
 
 
-def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
+def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
     D, H, W = A_obs.shape
     if scale == 1:
         r, K_l, A, m = renderer, np.asarray(K, dtype=np.float64), A_obs, obs_mask
@@ -231,8 +243,14 @@ def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
         m = None if obs_mask is None else F.max_pool2d(obs_mask.to(A_obs.device).float()[None, None], scale)[0, 0] > 0
     h, w = A.shape[1:]
     obs_flat = None if m is None else m.to(A_obs.device).reshape(-1).bool()
+    psi = None
+    if obs_inst is not None and config is not None and config.silhouette_weight > 0:
+        inst_l = np.asarray(obs_inst)[scale // 2::scale, scale // 2::scale]
+        psi = torch.as_tensor(silhouette_potential(inst_l, num_objects, config.silhouette_band_px / scale,
+                                                   config.silhouette_ramp_px / scale),
+                              device=A_obs.device).reshape(num_objects, h * w)
     return _Level(scale, r, K_l, h, w, A.permute(1, 2, 0).reshape(h * w, D).contiguous(), obs_flat,
-                  torch.zeros(h * w, dtype=torch.bool, device=A_obs.device))
+                  torch.zeros(h * w, dtype=torch.bool, device=A_obs.device), psi)
 
 
 def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
@@ -282,6 +300,7 @@ def refine_scene(
     *,
     abstract_render: AbstractRender | None = None,
     obs_mask: torch.Tensor | np.ndarray | None = None,
+    obs_inst: np.ndarray | torch.Tensor | None = None,
 ) -> RefineResult:
     """Refine all objects of one frame jointly.
 
@@ -289,7 +308,9 @@ def refine_scene(
     meshes: N meshes (feature-annotated for the default pipeline); T_init (N, 4, 4) object-to-camera,
     metres; K (3, 3); A_obs (D, H, W) torch observed abstract image (its device is used for all maths);
     abstract_render: optional render-abstraction variant (see :data:`AbstractRender`), default A_R =
-    ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only).
+    ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only;
+    required by ``feature_region="agree"``); obs_inst: optional (H, W) int observed instance map, ``i + 1`` =
+    meshes[i], anything else = none of them (required by ``silhouette_weight > 0``).
     """
     if not isinstance(A_obs, torch.Tensor) or A_obs.ndim != 3:
         raise ValueError(f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} "
@@ -301,9 +322,15 @@ def refine_scene(
     D = A_obs.shape[0]
     if obs_mask is not None and not isinstance(obs_mask, torch.Tensor):
         obs_mask = torch.as_tensor(np.asarray(obs_mask))
-    levels = [_level(s, renderer, K, A_obs, obs_mask) for s in (config.coarse_to_fine or (1,))]
+    if config.feature_region == "agree" and obs_mask is None:
+        raise ValueError('feature_region="agree" needs obs_mask (the observed object pixels)')
+    if config.silhouette_weight > 0 and obs_inst is None:
+        raise ValueError("silhouette_weight > 0 needs obs_inst (the observed instance map)")
+    if obs_inst is not None:
+        obs_inst = obs_inst.cpu().numpy() if isinstance(obs_inst, torch.Tensor) else np.asarray(obs_inst)
     T = np.array(T_init, dtype=np.float64).reshape(-1, 4, 4)
     N = len(T)
+    levels = [_level(s, renderer, K, A_obs, obs_mask, obs_inst, config, N) for s in (config.coarse_to_fine or (1,))]
     cache = np.zeros((N, 6))
     radius = np.array([object_radius(m) for m in meshes]) if config.rotation_unit == "radius" else np.ones(N)
     losses: list[float] = []
@@ -325,10 +352,15 @@ def refine_scene(
         t1 = time.perf_counter()
 
         pixels = gbuffer_pixels(gbuf, device, config.occlusion_test)
+        agree = config.feature_region == "agree"
+        inst_t = torch.as_tensor(np.ascontiguousarray(gbuf.inst), device=device) if (agree or lv.psi is not None) else None
         union_mark.zero_()
-        union_mark[pixels.pix] = True
-        if obs_flat is not None:
-            union_mark |= obs_flat
+        if agree:  # features compared only where the rendered and the observed masks agree
+            union_mark |= (inst_t.reshape(-1) > 0) & obs_flat
+        else:
+            union_mark[pixels.pix] = True
+            if obs_flat is not None:
+                union_mark |= obs_flat
         union = torch.nonzero(union_mark).squeeze(1)
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
@@ -337,6 +369,8 @@ def refine_scene(
             loss = w2 * float((diff * diff).sum())
             if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
                 dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
+                if agree:
+                    dl = dl * union_mark[pixels.pix][:, None].to(dl.dtype)
             else:
                 dL_dA = torch.zeros_like(A_R_flat)
                 dL_dA[union] = 2.0 * w2 * diff
@@ -351,7 +385,16 @@ def refine_scene(
         if backward is not None:
             dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
-        grad = pose_gradient_from_pixels(pixels, image, dl, T, K_l, num_objects=N)
+        grad_image = fill_ring(image, inst_t) if (agree and backward is None) else image
+        if lv.psi is not None:  # the dead-zone silhouette region term (refiner.silhouette)
+            ws = config.silhouette_weight * w2
+            S = instance_indicators(inst_t, N, grad_image.dtype)
+            loss += ws * float((S.reshape(N, -1) * lv.psi).sum())
+            dl_s = torch.zeros((len(pixels.pix), N), dtype=dl.dtype, device=device)
+            dl_s[torch.arange(len(pixels.pix), device=device), pixels.obj] = ws * lv.psi[pixels.obj, pixels.pix].to(dl.dtype)
+            grad_image = torch.cat([grad_image, S], 0)
+            dl = torch.cat([dl, dl_s], 1)
+        grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_l, num_objects=N)
         g = grad.detach().double().cpu().numpy()
         t2 = time.perf_counter()
 

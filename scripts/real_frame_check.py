@@ -242,7 +242,7 @@ def _git_commit() -> str:
 
 
 def main(argv=None) -> int:
-    from bench.runner.config import REFINE_PRESETS
+    from bench.runner.config import DEFAULT_PRESET, REFINE_PRESETS
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True, help="output folder (PNGs, errors.csv/.md, check.json)")
@@ -250,7 +250,7 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=50)
     p.add_argument("--abstraction", default="learned", choices=("learned", "oracle"))
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference one)")
-    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default="paper", help="refinement preset")
+    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=DEFAULT_PRESET, help="refinement preset")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")

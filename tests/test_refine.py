@@ -345,3 +345,45 @@ def test_refine_presets():
     assert (arc6d.translation_frame, arc6d.rotation_unit, arc6d.loss_pyramid) == ("ray", "radius", 5)
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")
+
+
+def _eroded(A_obs, mask, px):
+    """Oracle observation with every object's mask eroded by ``px`` pixels (features there become 0)."""
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+    keep = torch.as_tensor(cv2.erode(mask.numpy().astype(np.uint8), kernel).astype(bool))
+    return A_obs * keep, keep
+
+
+@pytest.mark.gl
+def test_robust_preset_survives_an_eroded_mask(ycb_scene):
+    """The observed masks eroded by 2 px at 320×240 (4 px at 640×480): the arc6d preset (features over the union,
+    step to the background) is pulled off, the robust preset (features where the masks agree + dead-zone
+    silhouette term) still converges from 10° / 2 cm."""
+    renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
+    A_bad, mask_bad = _eroded(A_obs, mask, 2)
+    gt = renderer.render(meshes, T_gt, Kc)
+    obs_inst = np.where(mask_bad.numpy(), gt.inst, 0)
+    T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
+    rob = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("robust"), obs_mask=mask_bad,
+                       obs_inst=obs_inst)
+    arc = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("arc6d"), obs_mask=mask_bad)
+    rot_r, trans_r = _errors(rob.poses, T_gt)
+    rot_a, trans_a = _errors(arc.poses, T_gt)
+    # measured: robust 0.80 / 0.08 / 0.12° and 5.8 / 0.9 / 1.2 mm; arc6d 4.2 / 3.5 / 0.08° and 23 / 24 / 32 mm
+    assert (rot_r < 2.0).all() and (trans_r < 0.01).all(), (rot_r, trans_r)
+    assert trans_a.max() > 2 * trans_r.max() and rot_a.max() > 2 * rot_r.max(), (rot_a, trans_a)
+
+
+def test_robust_loss_needs_its_observations():
+    renderer, shapes, _, T0, A_obs = _spheres()
+    with pytest.raises(ValueError, match="obs_mask"):
+        refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(feature_region="agree"))
+    with pytest.raises(ValueError, match="obs_inst"):
+        refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(silhouette_weight=1.0),
+                     obs_mask=torch.ones(A_obs.shape[1:], dtype=torch.bool))
+    with pytest.raises(ValueError, match="feature_region"):
+        RefineConfig(feature_region="both")
+    with pytest.raises(ValueError, match="silhouette_weight"):
+        RefineConfig(silhouette_weight=-1.0)

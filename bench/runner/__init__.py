@@ -11,7 +11,7 @@ import argparse
 import os
 import sys
 
-from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RunConfig
+from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, DEFAULT_PRESET, REFINE_PRESETS, RunConfig
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
@@ -36,10 +36,11 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
     p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")
-    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default="paper",
-                   help="optimiser setting: paper (default: AdaGrad lr 1e-2 on the object-frame pose, plain loss) "
-                        "or arc6d (AdaGrad on ray-frame translation and radius-unit rotation, 5-level pyramid "
-                        "loss: a larger basin with accurate descriptors, e.g. the oracle)")
+    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=DEFAULT_PRESET,
+                   help=f"refinement setting (default {DEFAULT_PRESET}; refiner.presets): paper (AdaGrad lr 1e-2 on "
+                        "the object-frame pose, plain loss), arc6d (AdaGrad on ray-frame translation and radius-unit "
+                        "rotation, 5-level pyramid loss), robust (arc6d with the mask-robust loss: features where "
+                        "the masks agree + a dead-zone silhouette term)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")

@@ -17,7 +17,7 @@ from pathlib import Path
 from bench.errors import InputError
 
 ABSTRACTIONS = ("learned", "oracle", "none")
-REFINE_PRESETS = ("paper", "arc6d")   # refiner.refine.REFINE_PRESETS (not imported here: that pulls torch)
+from refiner.presets import DEFAULT_PRESET, PRESET_NAMES as REFINE_PRESETS  # torch-free
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
 CONFIG_FILE = "config.json"
 
@@ -41,7 +41,7 @@ class RunConfig:
     device: str = "cpu"
     shard_size: int = 8
     seed: int = 0
-    refine_preset: str = "paper"
+    refine_preset: str = DEFAULT_PRESET
     pipeline: str = DEFAULT_PIPELINE
     extra: tuple[tuple[str, object], ...] = ()
 

@@ -1,0 +1,22 @@
+"""Named refinement settings: the one home of the presets (torch-free, so the CLI can list them cheaply).
+
+Each preset is a dict of :class:`refiner.refine.RefineConfig` field overrides; every preset keeps the paper's
+AdaGrad lr 1e-2, decay 0.99 and 50 iterations.
+
+- ``paper``: the paper's setting (AdaGrad on the object-frame δ in metres / radians, plain one-level loss over
+  the union of the dilated masks).
+- ``arc6d``: AdaGrad's state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (a much
+  larger basin with accurate features; a mask a few pixels off breaks it).
+- ``robust``: ``arc6d`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared only where the
+  rendered and observed masks agree, plus the dead-zone silhouette region term.
+"""
+from __future__ import annotations
+
+REFINE_PRESETS: dict[str, dict] = {
+    "paper": {},
+    "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
+    "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
+               "silhouette_weight": 1.0},
+}
+PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
+DEFAULT_PRESET = "paper"
