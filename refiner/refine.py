@@ -76,6 +76,13 @@ class RefineConfig:
       1-px ring outside each silhouette; the coarse levels carry the residual of observed-object pixels
       further out (``obs_mask``) into the ring and edge pixels, so a rendering that is a few pixels too
       small still gets pulled outward. With it ``obs_mask`` changes the gradient, not only the loss.
+    - ``feature_region``: ``"union"`` (the paper; features compared over the union of the dilated rendered masks
+      and ``obs_mask``, the background counting as 0) or ``"agree"`` (features compared only where the rendered
+      and the observed masks agree, with the image gradient taken on the ring-filled features of
+      :func:`refiner.silhouette.fill_ring`, so no silhouette step enters the feature term; needs ``obs_mask``).
+    - ``silhouette_weight`` (0 = off), ``silhouette_band_px``, ``silhouette_ramp_px``: the dead-zone silhouette
+      region term of :mod:`refiner.silhouette` (needs ``obs_inst``): boundary errors of the observed
+      segmentation up to the band exert no force. Preset ``robust`` = arc6d + ``agree`` + weight 1.
     - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
       among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
       by s²). Default ``()`` = full resolution only.
