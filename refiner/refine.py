@@ -80,9 +80,12 @@ class RefineConfig:
       and ``obs_mask``, the background counting as 0) or ``"agree"`` (features compared only where the rendered
       and the observed masks agree, with the image gradient taken on the ring-filled features of
       :func:`refiner.silhouette.fill_ring`, so no silhouette step enters the feature term; needs ``obs_mask``).
+    - ``feature_weight`` (default 1): scales the feature term (0 = silhouettes only).
     - ``silhouette_weight`` (0 = off), ``silhouette_band_px``, ``silhouette_ramp_px``: the dead-zone silhouette
       region term of :mod:`refiner.silhouette` (needs ``obs_inst``): boundary errors of the observed
       segmentation up to the band exert no force. Preset ``robust`` = arc6d + ``agree`` + weight 1.
+    - ``feature_margin_px``: with ``agree``, features are compared only this many pixels inside the observed
+      mask (its boundary, where a segmentation errs, is left to the silhouette term).
     - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
       among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
       by s²). Default ``()`` = full resolution only.
@@ -111,14 +114,18 @@ class RefineConfig:
     coarse_to_fine: tuple[int, ...] = ()
     loss_pyramid: int = 1
     feature_region: str = "union"
+    feature_weight: float = 1.0
     silhouette_weight: float = 0.0
     silhouette_band_px: float = 3.0
     silhouette_ramp_px: float = 4.0
+    feature_margin_px: int = 0
 
     def __post_init__(self):
         if self.feature_region not in FEATURE_REGIONS:
             raise ValueError(f"RefineConfig.feature_region must be one of {FEATURE_REGIONS}, "
                              f"got {self.feature_region!r}")
+        if not (np.isfinite(self.feature_weight) and self.feature_weight >= 0):
+            raise ValueError(f"RefineConfig.feature_weight must be finite and >= 0, got {self.feature_weight!r}")
         if not (np.isfinite(self.silhouette_weight) and self.silhouette_weight >= 0):
             raise ValueError(f"RefineConfig.silhouette_weight must be finite and >= 0, got {self.silhouette_weight!r}")
         if not (self.silhouette_band_px >= 0 and self.silhouette_ramp_px > 0):
@@ -235,6 +242,7 @@ class _Level:
     obs_flat: torch.Tensor | None
     union_mark: torch.Tensor
     psi: torch.Tensor | None = None   # (N, H*W) silhouette potential (refiner.silhouette), or None
+    agree_flat: torch.Tensor | None = None   # (H*W,) bool observed mask eroded by feature_margin_px (agree)
 
 
 def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
@@ -256,8 +264,13 @@ def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_
         psi = torch.as_tensor(silhouette_potential(inst_l, num_objects, config.silhouette_band_px / scale,
                                                    config.silhouette_ramp_px / scale),
                               device=A_obs.device).reshape(num_objects, h * w)
+    agree = obs_flat
+    margin = 0 if config is None else -(-config.feature_margin_px // scale)
+    if obs_flat is not None and margin > 0:   # erode: a pixel stays if its (2m+1)² window is all observed object
+        win = 2 * margin + 1
+        agree = (-F.max_pool2d(-obs_flat.reshape(1, 1, h, w).float(), win, 1, margin) > 0).reshape(-1)
     return _Level(scale, r, K_l, h, w, A.permute(1, 2, 0).reshape(h * w, D).contiguous(), obs_flat,
-                  torch.zeros(h * w, dtype=torch.bool, device=A_obs.device), psi)
+                  torch.zeros(h * w, dtype=torch.bool, device=A_obs.device), psi, agree)
 
 
 def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
@@ -363,7 +376,7 @@ def refine_scene(
         inst_t = torch.as_tensor(np.ascontiguousarray(gbuf.inst), device=device) if (agree or lv.psi is not None) else None
         union_mark.zero_()
         if agree:  # features compared only where the rendered and the observed masks agree
-            union_mark |= (inst_t.reshape(-1) > 0) & obs_flat
+            union_mark |= (inst_t.reshape(-1) > 0) & lv.agree_flat
         else:
             union_mark[pixels.pix] = True
             if obs_flat is not None:
@@ -371,7 +384,7 @@ def refine_scene(
         union = torch.nonzero(union_mark).squeeze(1)
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
-        w2 = float(lv.scale**2)  # a pixel of level s stands for s² full-resolution pixels
+        w2 = float(lv.scale**2) * config.feature_weight  # a level-s pixel stands for s² full-resolution pixels
         if config.loss_pyramid <= 1:
             loss = w2 * float((diff * diff).sum())
             if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
@@ -394,7 +407,7 @@ def refine_scene(
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
         grad_image = fill_ring(image, inst_t) if (agree and backward is None) else image
         if lv.psi is not None:  # the dead-zone silhouette region term (refiner.silhouette)
-            ws = config.silhouette_weight * w2
+            ws = config.silhouette_weight * float(lv.scale**2)
             S = instance_indicators(inst_t, N, grad_image.dtype)
             loss += ws * float((S.reshape(N, -1) * lv.psi).sum())
             dl_s = torch.zeros((len(pixels.pix), N), dtype=dl.dtype, device=device)
