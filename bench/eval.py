@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -30,13 +31,17 @@ INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds"
 
 
 def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None):
-    """Read GT and estimates. Returns ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
+    """Read GT (for all keyframes from :mod:`bench.datasets.gt_cache`) and estimates. Returns ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
     ``key, index, class_id, object, found`` (one row per GT object, meta order); ``T_est`` is NaN for misses."""
-    selection = range(len(dataset)) if keyframes is None else keyframes
+    if keyframes is None:
+        from bench.datasets.gt_cache import cached_frames
+
+        frames = cached_frames(dataset)          # all keyframes: the columnar GT cache
+    else:
+        frames = (dataset.frame(item) for item in keyframes)
     keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
     nan_T = np.full((4, 4), np.nan)
-    for item in selection:
-        frame = dataset.frame(item)
+    for frame in frames:
         est = init.estimates(frame)
         for obj in frame.objects:
             keys.append(frame.key)
@@ -66,12 +71,16 @@ def score_poses(dataset, class_ids: np.ndarray, T_est: np.ndarray, T_gt: np.ndar
     trees = {} if trees is None else trees
     class_ids = np.asarray(class_ids, dtype=np.int64)
     out = {k: np.full(len(class_ids), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
-    for c in np.unique(class_ids):
+    classes = [int(c) for c in np.unique(class_ids)]
+    for c in classes:                          # model reading stays on this thread (InputError, dataset cache)
+        dataset.model_points(c)
+
+    def score_class(c: int) -> None:
         sel = np.flatnonzero(class_ids == c)
-        pts = dataset.model_points(int(c))
-        tree = trees.get(int(c))
+        pts = dataset.model_points(c)
+        tree = trees.get(c)
         if tree is None:
-            tree = trees[int(c)] = metrics.model_tree(pts)
+            tree = trees[c] = metrics.model_tree(pts)
         Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
         Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
         out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
@@ -79,7 +88,29 @@ def score_poses(dataset, class_ids: np.ndarray, T_est: np.ndarray, T_gt: np.ndar
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
         out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
         out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
+
+    # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
+    # use every core. Each class writes only its own rows: the result does not depend on the schedule.
+    classes.sort(key=lambda c: -int((class_ids == c).sum()))
+    threads = min(scoring_threads(), len(classes))
+    if threads <= 1:
+        for c in classes:
+            score_class(c)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:
+            for future in [pool.submit(score_class, c) for c in classes]:
+                future.result()
     return out
+
+
+def scoring_threads() -> int:
+    """Threads :func:`score_poses` uses: ``ARC6D_EVAL_THREADS``, else the CPU cores this process may use."""
+    env = os.environ.get("ARC6D_EVAL_THREADS")
+    if env:
+        return max(1, int(env))
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None) -> pd.DataFrame:

@@ -7,8 +7,9 @@ has the batch shape ``(...)``. An estimate whose rotation or translation is not 
 from __future__ import annotations
 
 import numpy as np
-from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
+
+from metrics.nearest import PointGrid
 
 CHUNK_POINTS = 1 << 20
 """Points transformed at once (instances x model points); bounds temporary memory to a few tens of MB."""
@@ -20,14 +21,14 @@ ORTHOGONALITY_TOLERANCE = 1e-9
 class ModelTree:
     """Nearest-neighbour index on one model's points ``(P, 3)`` (object frame, metres), built once per model.
 
-    Queries go through pykdtree (exact, OpenMP-parallel; ``OMP_NUM_THREADS`` sets its threads), issued in the
-    tree's leaf order so that consecutive queries touch the same leaves (about 20 % faster, same result).
+    Queries go through :class:`metrics.nearest.PointGrid` (exact: the same distances as pykdtree, bit for bit),
+    issued in a KD-tree's leaf order so that consecutive queries touch the same cells (same result).
     """
 
     def __init__(self, pts: np.ndarray):
         self.data = _check_points(pts)
         self.n = len(self.data)
-        self._tree = KDTree(self.data)
+        self._grid = PointGrid(self.data)
         # A spatially coherent order of the model points (leaf order of a scipy KD-tree); the ADD-S mean over
         # points does not depend on it.
         self.query_order = cKDTree(self.data).indices
@@ -35,8 +36,7 @@ class ModelTree:
 
     def nearest_distance(self, query: np.ndarray) -> np.ndarray:
         """Distance (metres) from each query point ``(Q, 3)`` to its nearest model point, shape ``(Q,)``."""
-        dist, _ = self._tree.query(np.ascontiguousarray(query, dtype=np.float64), k=1)
-        return dist
+        return self._grid.nearest_distance(query)
 
 
 def model_tree(pts: np.ndarray) -> ModelTree:

@@ -146,3 +146,31 @@ def test_non_orthogonal_estimate_is_scored_like_the_toolbox(cloud):
     R_est[1] *= 1.1                                            # scaled: not an isometry
     np.testing.assert_allclose(adds(cloud, R_est, t_est, R_gt, t_gt), adds_naive(cloud, R_est, t_est, R_gt, t_gt),
                                rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_points", [1, 2, 300, 2620])
+def test_point_grid_distances_equal_pykdtree_bit_for_bit(n_points):
+    from pykdtree.kdtree import KDTree
+
+    from metrics.nearest import PointGrid
+
+    rng = np.random.default_rng(n_points)
+    pts = rng.normal(scale=0.05, size=(n_points, 3)) * [1.0, 0.5, 0.2]
+    # queries on the surface, near it, across the grid's reach and far outside it
+    query = np.concatenate([pts[rng.integers(0, n_points, 500)] + rng.normal(scale=s, size=(500, 3))
+                            for s in (0.0, 1e-3, 5e-3, 0.02, 0.2, 3.0)])
+    expected, _ = KDTree(pts).query(query, k=1)
+    got = PointGrid(pts).nearest_distance(query)
+    assert got.tobytes() == expected.tobytes()
+
+
+def test_point_grid_on_repeated_and_collinear_points():
+    from pykdtree.kdtree import KDTree
+
+    from metrics.nearest import PointGrid
+
+    rng = np.random.default_rng(8)
+    for pts in (np.tile([[0.01, 0.02, 0.5]], (50, 1)), np.outer(np.linspace(-0.1, 0.1, 200), [1.0, 2.0, -1.0])):
+        query = rng.normal(scale=0.1, size=(2000, 3))
+        expected, _ = KDTree(pts).query(query, k=1)
+        assert PointGrid(pts).nearest_distance(query).tobytes() == expected.tobytes()

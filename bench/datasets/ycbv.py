@@ -291,14 +291,22 @@ class YCBVideo:
 
                 _, default_factor = camera_for_video(video)
             factor_depth = default_factor
+        return self.make_frame(key, K, factor_depth, objects)
+
+    def frame_index(self, key: str) -> int:
+        """``Frame.index`` of ``key``: its position in ``image_sets/keyframe.txt`` (-1 if unknown)."""
+        return self._index.get(key, -1)
+
+    def make_frame(self, key: str, K: np.ndarray, factor_depth: float, objects: list[GTObject]) -> Frame:
+        """A :class:`Frame` of this dataset from already-read meta values (paths follow the layout)."""
         stem = self.root / "data" / key
         return Frame(
             key=key,
-            index=self._index[key] if key in self._index else -1,
+            index=self.frame_index(key),
             K=K,
             factor_depth=factor_depth,
             objects=objects,
-            meta_path=path,
+            meta_path=self.meta_path(key),
             color_path=stem.with_name(stem.name + "-color.png"),
             depth_path=stem.with_name(stem.name + "-depth.png"),
             label_path=stem.with_name(stem.name + "-label.png"),
