@@ -16,7 +16,7 @@ import torch
 from bench.errors import InputError
 from bench.runner import RunConfig, RunFailed, merge, run
 from bench.runner.merge import same_results
-from bench.runner.shards import parse_slice, plan_shards, read_header, select_slice, shard_path
+from bench.runner.shards import auto_shard_size, parse_slice, plan_shards, read_header, select_slice, shard_path
 
 torch.set_num_threads(1)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -49,6 +49,26 @@ def test_plan_and_slices():
     for bad in ("4/4", "x/2", "1"):
         with pytest.raises(InputError, match="--shard"):
             parse_slice(bad)
+
+
+def test_auto_shard_size_balances_the_workers():
+    # the 24-frame default on 2 workers: 4 shards of 6 (was 3 shards of 8: one worker did two)
+    assert auto_shard_size(24, 2) == 6 and len(plan_shards(24, auto_shard_size(24, 2))) == 4
+    assert len(plan_shards(3, auto_shard_size(3, 2))) == 3              # --limit 3 reaches both workers
+    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 3 and auto_shard_size(0, 4) == 1
+
+
+def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
+    keys = keyframe_list(tmp_path, 5)
+    cfg = fake_config(keys, shard_size=None)
+    out = tmp_path / "run"
+    first = quiet_run(cfg, out, workers=2)
+    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
+    shard_path(out, 2).unlink()
+    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 3 frames per shard
+    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 2, 3)
+    assert same_results(first.merged.instances, again.merged.instances)
+    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 2
 
 
 def test_run_writes_shards_tables_and_instances(tmp_path):

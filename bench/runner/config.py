@@ -29,7 +29,9 @@ class RunConfig:
     ``data_root`` is the resolved dataset root (absolute path string); ``keyframes`` an optional keyframe
     list file; ``limit`` caps the number of frames (first K keyframes). ``pipeline`` names the factory
     ``module:function`` that builds the pipeline from this config (the product's is
-    ``bench.pipeline:build_pipeline``). ``extra`` holds pipeline-specific settings as sorted key/value pairs.
+    ``bench.pipeline:build_pipeline``). ``shard_size`` None (the default) lets the run choose it from the frame and
+    worker counts (:func:`bench.runner.shards.auto_shard_size`, recorded in ``config.json``'s plan; shards do not
+    change the numbers). ``extra`` holds pipeline-specific settings as sorted key/value pairs.
     """
 
     init: str
@@ -39,7 +41,7 @@ class RunConfig:
     abstraction: str = "learned"
     iterations: int = 50
     device: str = "cpu"
-    shard_size: int = 8
+    shard_size: int | None = None
     seed: int = 0
     refine_preset: str = "paper"
     pipeline: str = DEFAULT_PIPELINE
@@ -54,7 +56,7 @@ class RunConfig:
                              "--abstraction")
         if self.iterations < 0:
             raise InputError(None, "must be >= 0", "--iterations")
-        if self.shard_size < 1:
+        if self.shard_size is not None and self.shard_size < 1:
             raise InputError(None, "must be >= 1", "--shard-size")
         if self.limit is not None and self.limit < 1:
             raise InputError(None, "must be >= 1", "--limit")

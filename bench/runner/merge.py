@@ -57,7 +57,7 @@ def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial:
     """Concatenate the shard files of ``run_dir`` in frame order (all planned shards unless ``allow_partial``)."""
     run_dir = Path(run_dir)
     info = info or read_run_info(run_dir)
-    shards = plan_shards(info["plan"]["n_frames"], info["config"]["shard_size"])
+    shards = plan_shards(info["plan"]["n_frames"], info["plan"]["shard_size"])
     frames, missing = [], []
     for shard in shards:
         path = shard_path(run_dir, shard.index)

@@ -14,7 +14,7 @@ from bench.errors import InputError
 from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, config_hash, text_sha256, versions
 from bench.runner.executors import run_inprocess, run_local_pool, run_ray
 from bench.runner.merge import MergedRun, merge, read_run_info
-from bench.runner.shards import finished_shards, plan_shards, select_slice
+from bench.runner.shards import auto_shard_size, finished_shards, plan_shards, select_slice
 from bench.runner.worker import load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
 
@@ -41,11 +41,13 @@ def default_run_dir(init: str, root: Path = Path("runs")) -> Path:
     return root / f"{safe}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
 
 
-def _run_info(config: RunConfig, pipeline) -> dict:
-    """The contents of ``config.json``: config, hashes of the inputs, versions, the shard plan."""
+def _run_info(config: RunConfig, pipeline, workers: int = 1) -> dict:
+    """The contents of ``config.json``: config, hashes of the inputs, versions, the shard plan (its shard size
+    from ``config.shard_size``, else from the frame count and ``workers``)."""
     dataset = pipeline.dataset
     keys = list(dataset.keys)
     n_frames = len(keys) if config.limit is None else min(config.limit, len(keys))
+    shard_size = config.shard_size or auto_shard_size(n_frames, workers)
     described = pipeline.describe()
     inputs = {"keyframes_sha256": text_sha256(keys[:n_frames]), "init": pipeline.init.describe(),
               "pipeline": described}
@@ -56,13 +58,13 @@ def _run_info(config: RunConfig, pipeline) -> dict:
         "config": cfg, "config_hash": run_hash, "abstraction": config.abstraction,
         "abstraction_is_method": config.abstraction == "learned", "synthetic": bool(dataset.synthetic),
         "class_names": list(dataset.class_names), "inputs": inputs, "versions": versions(),
-        "plan": {"n_frames": n_frames, "shard_size": config.shard_size,
-                 "n_shards": len(plan_shards(n_frames, config.shard_size))},
+        "plan": {"n_frames": n_frames, "shard_size": shard_size, "n_shards": len(plan_shards(n_frames, shard_size))},
     }
 
 
-def _prepare_run_dir(run_dir: Path, info: dict) -> None:
-    """Write ``config.json`` for a new run, or check an existing one holds the same config and inputs."""
+def _prepare_run_dir(run_dir: Path, info: dict) -> dict:
+    """Write ``config.json`` for a new run, or check an existing one holds the same config and inputs; returns
+    the info in force (an existing run keeps its shard plan, also when resumed with other ``--workers``)."""
     path = run_dir / CONFIG_FILE
     if path.is_file():
         old = read_run_info(run_dir)
@@ -72,9 +74,10 @@ def _prepare_run_dir(run_dir: Path, info: dict) -> None:
                 diff.append("input files or their contents changed")
             raise InputError(path, "this run directory holds a different configuration ("
                              + "; ".join(diff or ["hash differs"]) + "); use a new --out", "config")
-        return
+        return {**info, "plan": old["plan"]}
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
+    return info
 
 
 def run(
@@ -112,10 +115,10 @@ def run(
     pipeline = load_factory(config.pipeline)(config)
     if hasattr(pipeline, "check_inputs"):
         pipeline.check_inputs()
-    info = _run_info(config, pipeline)
-    _prepare_run_dir(run_dir, info)
+    # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
+    info = _prepare_run_dir(run_dir, _run_info(config, pipeline, workers if part is None else 1))
     run_hash = info["config_hash"]
-    all_shards = plan_shards(info["plan"]["n_frames"], config.shard_size)
+    all_shards = plan_shards(info["plan"]["n_frames"], info["plan"]["shard_size"])
     mine = select_slice(all_shards, part)
     done = finished_shards(run_dir, run_hash) if resume else set()
     jobs = [s for s in mine if s.index not in done]

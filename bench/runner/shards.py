@@ -32,6 +32,20 @@ class Shard:
         return range(self.start, self.stop)
 
 
+MAX_AUTO_SHARD_SIZE = 8
+"""Largest shard :func:`auto_shard_size` picks (a shard is the unit of resume: an interrupt loses at most one)."""
+
+SHARDS_PER_WORKER = 2
+"""Shards per worker that :func:`auto_shard_size` aims at, so a slow frame delays one worker by at most a shard."""
+
+
+def auto_shard_size(n_frames: int, workers: int) -> int:
+    """Frames per shard when ``--shard-size`` is not given: about ``SHARDS_PER_WORKER`` shards per worker (so
+    every worker gets work; 24 frames on 2 workers make 4 shards of 6), at most ``MAX_AUTO_SHARD_SIZE``."""
+    per_shard = -(-max(n_frames, 1) // (SHARDS_PER_WORKER * max(workers, 1)))
+    return max(1, min(MAX_AUTO_SHARD_SIZE, per_shard))
+
+
 def plan_shards(n_frames: int, shard_size: int) -> list[Shard]:
     """Split ``n_frames`` frame positions into consecutive shards of ``shard_size`` (last one shorter)."""
     return [Shard(i, s, min(s + shard_size, n_frames)) for i, s in enumerate(range(0, n_frames, shard_size))]
