@@ -101,6 +101,8 @@ def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | No
     from bench.tables_io import write_table
 
     out = Path(out)
+    # Only the translation axis bins by the silhouette overlap, so only it pays for the scoring renders.
+    config_kwargs = {**config_kwargs, "overlap": AXES[axis][1] == "overlap_init_pct"}
     config = RunConfig(init=init_spec(axis, config_kwargs.get("seed", 0)), **config_kwargs)
     result = run(config, out / f"run_{axis}", **(run_kwargs or {}))
     if result.merged is None:

@@ -85,7 +85,8 @@ def test_run_writes_shards_tables_and_instances(tmp_path):
     assert len(ok) > 5 and (miss["class_id"] == 19).all()          # the fake init misses class 19
     assert np.isinf(miss["add_refined"]).all() and np.isnan(np.stack(miss["T_init"])).all()
     assert (ok["add_refined"] < ok["add_init"]).all()                # fake refinement halves the offset
-    assert ok["overlap_init_pct"].between(0, 100).all() and ok["rot_init_deg"].between(0, 5.01).all()
+    assert ok["rot_init_deg"].between(0, 5.01).all()
+    assert ok["overlap_init_pct"].isna().all()                       # no scoring renders unless asked
     T_gt = np.stack(ok["T_gt"]).reshape(-1, 4, 4)
     assert np.allclose(T_gt[:, 3], [0, 0, 0, 1])
     for part in ("init", "refined"):
@@ -99,6 +100,22 @@ def test_run_writes_shards_tables_and_instances(tmp_path):
     assert info["abstraction"] == "none" and info["abstraction_is_method"] is False
     assert info["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
     assert "NO refinement" in read_header(run_dir / "instances.parquet")["caption"]
+
+
+def test_silhouettes_are_rendered_only_when_the_overlap_is_asked_for(tmp_path, monkeypatch):
+    import runner_fakes
+
+    calls = []
+    original = runner_fakes.FakePipeline.silhouette
+    monkeypatch.setattr(runner_fakes.FakePipeline, "silhouette",
+                        lambda self, *a: calls.append(1) or original(self, *a))
+    keys = keyframe_list(tmp_path, 2)
+    plain = quiet_run(fake_config(keys), tmp_path / "plain").merged.instances
+    assert calls == [] and plain["overlap_init_pct"].isna().all()
+    asked = quiet_run(fake_config(keys, overlap=True), tmp_path / "asked").merged.instances
+    ok = asked["status"] == "ok"
+    assert len(calls) == 2 * ok.sum() and asked.loc[ok, "overlap_init_pct"].between(0, 100).all()
+    assert plain[["add_init", "adds_refined"]].equals(asked[["add_init", "adds_refined"]])
 
 
 def test_resume_skips_finished_and_changed_config_refuses(tmp_path):

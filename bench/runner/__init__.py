@@ -60,6 +60,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="run directory (default runs/<init>-<timestamp>)")
     p.add_argument("--shard", default=None, metavar="i/N", help="run only shards j with j %% N == i (0-based; "
                                                                 "Slurm arrays), then `bench merge RUN_DIR`")
+    p.add_argument("--overlap", action="store_true",
+                   help="also record overlap_init_pct, the init-vs-GT silhouette IoU (two renders per object)")
     add_common_arguments(p)
 
 
@@ -76,7 +78,8 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,
         abstraction=abstraction, iterations=args.iterations, device=args.device, shard_size=args.shard_size,
-        seed=args.seed, refine_preset=args.refine_preset, pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
+        seed=args.seed, refine_preset=args.refine_preset, overlap=bool(getattr(args, "overlap", False)),
+        pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
     )
 
 

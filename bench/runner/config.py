@@ -31,7 +31,8 @@ class RunConfig:
     ``module:function`` that builds the pipeline from this config (the product's is
     ``bench.pipeline:build_pipeline``). ``shard_size`` None (the default) lets the run choose it from the frame and
     worker counts (:func:`bench.runner.shards.auto_shard_size`, recorded in ``config.json``'s plan; shards do not
-    change the numbers). ``extra`` holds pipeline-specific settings as sorted key/value pairs.
+    change the numbers). ``overlap`` fills ``overlap_init_pct`` (two silhouette renders per object, init and GT;
+    NaN otherwise); the translation basin asks for it. ``extra`` holds pipeline-specific settings as sorted key/value pairs.
     """
 
     init: str
@@ -44,6 +45,7 @@ class RunConfig:
     shard_size: int | None = None
     seed: int = 0
     refine_preset: str = "paper"
+    overlap: bool = False
     pipeline: str = DEFAULT_PIPELINE
     extra: tuple[tuple[str, object], ...] = ()
 

@@ -159,8 +159,9 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
             if T_init is not None and np.isfinite(T_init).all():
                 row["rot_init_deg"] = float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3])))
                 row["trans_init_m"] = float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3]))
-                row["overlap_init_pct"] = float(metrics.mask_overlap_pct(
-                    pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)))
+                if config.overlap:                # two renders per object: only when asked (basin trans)
+                    row["overlap_init_pct"] = float(metrics.mask_overlap_pct(
+                        pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)))
         except Exception as exc:
             if on_error == "fail":
                 raise FrameFailed(f"frame {key} class {cid}: {type(exc).__name__}: {exc}") from exc
