@@ -21,6 +21,26 @@ def pytest_configure(config):
         pass
 
 
+CUDA_SKIP_REASON = ("needs a CUDA GPU: torch.cuda.is_available() is False on this machine (CPU-only torch build "
+                    "or no device), so the GPU path is not measured here; run these tests on a machine with CUDA")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``cuda`` skip, with :data:`CUDA_SKIP_REASON`, where torch sees no CUDA device."""
+    cuda_items = [item for item in items if item.get_closest_marker("cuda")]
+    if not cuda_items:
+        return
+    try:
+        import torch
+
+        available = torch.cuda.is_available()
+    except ImportError:
+        available = False
+    if not available:
+        for item in cuda_items:
+            item.add_marker(pytest.mark.skip(reason=CUDA_SKIP_REASON))
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     if not SHARED.is_dir():

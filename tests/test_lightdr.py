@@ -251,7 +251,7 @@ def test_pose_gradient_uses_true_depth_pinhole_jacobian():
     assert np.allclose(g2[3:], g1[3:], rtol=1e-3, atol=1e-2 * np.abs(g1[3:]).max())
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.cuda
 def test_pose_gradient_cuda_matches_cpu():
     render, T_gt, T0 = _sphere_scene()
     g = render(T0)

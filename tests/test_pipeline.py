@@ -79,3 +79,15 @@ def test_learned_run_on_data_without_images_fails_up_front(ycbv_root, tmp_path, 
     err = capsys.readouterr().err
     assert "-color.png" in err and "bench eval" in err
     assert not (tmp_path / "run" / "shards").exists() or not any((tmp_path / "run" / "shards").iterdir())
+
+
+@pytest.mark.cuda
+def test_oracle_refinement_on_cuda_matches_cpu(tmp_path):
+    """``--device cuda`` end to end on one keyframe: the same poses as on the CPU, to float tolerance."""
+    cpu = build_pipeline(config("oracle", tmp_path, iterations=5))
+    gpu = build_pipeline(config("oracle", tmp_path, iterations=5, device="cuda"))
+    frame = cpu.dataset.frame(0)
+    est = cpu.init.estimates(frame)
+    for a, b in zip(cpu.refine_frame(frame, est), gpu.refine_frame(frame, est)):
+        assert a.status == b.status == "ok"
+        np.testing.assert_allclose(b.T_refined, a.T_refined, atol=1e-4)
