@@ -1,16 +1,25 @@
-"""Benchmark: full 2949-keyframe evaluation of the PoseCNN+ICP results (bench.eval) on ../shared/ycbv.
+"""Benchmark: full 2949-keyframe evaluation of the PoseCNN+ICP results on ../shared/ycbv, today's
+implementation against the reference (the implementation of ae421ea), measured in one run.
 
-Prints the load time (meta.mat + result files), the metric time (ADD, ADD-S with one model-frame KD-tree per
-class, rotation/translation errors) and, in the same run, the metric time with the naive toolbox ADD-S (one
-KD-tree per instance on the estimate-posed points, ``metrics.pose_error.adds_naive``), and the ratio.
+- reference: every ``meta.mat`` read through ``YCBVideo.frame``, classes scored one after another, ADD-S
+  nearest neighbours from pykdtree (in KD-tree leaf order), exactly as ``bench.eval`` did at ae421ea;
+- now: ``bench.eval.evaluate`` (columnar GT cache, grid nearest neighbours, classes on threads), first with an
+  empty GT cache (it writes it), then with the cache warm;
+- the ``bench eval`` command itself (a fresh process: imports, evaluation, tables and parquet written), with
+  the cache warm: the figure the README's target (<= 5 s) is about.
 
-    python benchmarks/bm_eval.py            # all keyframes
-    python benchmarks/bm_eval.py --every 10 # every 10th keyframe (quick look)
+Every variant's per-instance table must be identical to the reference's, bit for bit (checked, printed).
+Threads: ``ARC6D_EVAL_THREADS`` (default: all cores); ``OMP_NUM_THREADS`` for pykdtree (default: all cores).
+
+    python benchmarks/bm_eval.py [--repeat 2]
 """
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -21,71 +30,132 @@ SHARED = REPO.parent / "shared"
 POSECNN_ICP = SHARED / "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/posecnn"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--every", type=int, default=1, help="use every N-th keyframe (default 1 = all 2949)")
-    parser.add_argument("--skip-naive", action="store_true", help="do not time the naive per-instance KD-tree ADD-S")
-    args = parser.parse_args()
-    # No torch here: the evaluation does not use it, and torch.set_num_threads() would also cap the OpenMP
-    # threads of pykdtree's ADD-S queries (same libgomp). Threads: OMP_NUM_THREADS (default: all cores).
+class PykdtreeIndex:
+    """The ADD-S index of ae421ea: pykdtree on the model points, queried in a scipy KD-tree's leaf order."""
+
+    def __init__(self, pts: np.ndarray):
+        from pykdtree.kdtree import KDTree
+        from scipy.spatial import cKDTree
+
+        self.data = np.asarray(pts, dtype=np.float64)
+        self.n = len(self.data)
+        self._tree = KDTree(self.data)
+        self.query_order = cKDTree(self.data).indices
+        self.restore_order = np.argsort(self.query_order)
+
+    def nearest_distance(self, query: np.ndarray) -> np.ndarray:
+        dist, _ = self._tree.query(np.ascontiguousarray(query, dtype=np.float64), k=1)
+        return dist
+
+
+def reference_evaluate(ds, init):
+    """``bench.eval.evaluate`` as of ae421ea (no GT cache, one class after another, pykdtree)."""
+    import pandas as pd
 
     import metrics
-    from metrics.pose_error import adds_naive
+    from bench.eval import INSTANCE_COLUMNS, POSE_COLUMNS
+    from refiner.geometry import rot_to_quat
 
+    keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
+    nan_T = np.full((4, 4), np.nan)
+    for i in range(len(ds)):
+        frame = ds.frame(i)
+        est = init.estimates(frame)
+        for obj in frame.objects:
+            keys.append(frame.key)
+            indices.append(frame.index)
+            class_ids.append(obj.class_id)
+            T_gt.append(obj.T_cam_obj)
+            T = est.get(obj.class_id)
+            T_est.append(nan_T if T is None else T)
+    cls = np.asarray(class_ids, dtype=np.int64)
+    T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
+    T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
+    table = pd.DataFrame({"key": pd.Series(keys, dtype=object), "index": np.asarray(indices, dtype=np.int64),
+                          "class_id": cls, "object": [ds.class_names[c - 1] for c in cls],
+                          "found": np.isfinite(T_est).all(axis=(1, 2))})
+    out = {k: np.full(len(cls), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
+    for c in np.unique(cls):
+        sel = np.flatnonzero(cls == c)
+        pts = ds.model_points(int(c))
+        Re, te, Rg, tg = T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3]
+        out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
+        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=PykdtreeIndex(pts))
+        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
+        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
+        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
+    for name, values in out.items():
+        table[name] = values
+    poses = np.full((len(table), 7), np.nan)
+    found = table["found"].to_numpy()
+    poses[found, :4] = rot_to_quat(T_est[found, :3, :3])
+    poses[found, 4:] = T_est[found, :3, 3]
+    for j, name in enumerate(POSE_COLUMNS):
+        table[name] = poses[:, j]
+    return table[INSTANCE_COLUMNS]
+
+
+def timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = fn()
+    return result, time.perf_counter() - t0, time.process_time() - c0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=1, help="alternate reference / now this many times")
+    args = parser.parse_args()
+    # No torch here: the evaluation does not use it, and torch.set_num_threads() would also cap the OpenMP
+    # threads of pykdtree (same libgomp).
+    cache = Path(tempfile.mkdtemp(prefix="bm_eval_cache_"))
+    os.environ["ARC6D_CACHE"] = str(cache)
+
+    import metrics
     from bench.datasets import YCBVideo
-    from bench.eval import collect_instances, score_poses
+    from bench.eval import evaluate, scoring_threads
     from bench.inits import load_init
 
     ds = YCBVideo(SHARED / "ycbv")
     init = load_init(f"simple:{POSECNN_ICP}", ds)
-    keyframes = range(0, len(ds), args.every)
-
-    t0, c0 = time.perf_counter(), time.process_time()
-    table, T_gt, T_est = collect_instances(ds, init, keyframes)
     for c in range(1, len(ds.class_names) + 1):
         ds.model_points(c)
-    t_load, c_load = time.perf_counter() - t0, time.process_time() - c0
+    from metrics import _nearest_kernels  # noqa: F401  (compiled or loaded from numba's disk cache once)
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    scores = score_poses(ds, table["class_id"].to_numpy(), T_est, T_gt)
-    t_metric, c_metric = time.perf_counter() - t0, time.process_time() - c0
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; {len(ds)} keyframes; "
+          f"scoring threads {scoring_threads()}")
+    print("                                   wall s   CPU s (this process; CPU > wall = several cores)")
+    ref_walls, now_walls = [], []
+    reference = None
+    for r in range(args.repeat):
+        reference, w, c = timed(lambda: reference_evaluate(ds, init))
+        ref_walls.append(w)
+        print(f"reference (ae421ea)               {w:7.2f}  {c:7.2f}")
+        for label in (("now, GT cache empty (writes it)" if r == 0 else None), "now, GT cache warm"):
+            if label is None:
+                continue
+            inst, w, c = timed(lambda: evaluate(ds, init))
+            same = inst.equals(reference) and all(
+                inst[k].to_numpy().tobytes() == reference[k].to_numpy().tobytes()
+                for k in ("add", "adds", "rot_err_deg", "trans_err_m"))
+            if "warm" in label:
+                now_walls.append(w)
+            print(f"{label:<33} {w:7.2f}  {c:7.2f}   identical to reference: {same}")
+    table = metrics.auc_table(reference, ds.class_names).set_index("object")
+    print(f"ALL ADD / ADD-S AUC: {table.loc['ALL', 'ADD']:.2f} / {table.loc['ALL', 'ADD-S']:.2f}")
+    print(f"ratio reference / now (GT cache warm), best of {args.repeat}: "
+          f"{min(ref_walls) / min(now_walls):.2f}x wall")
 
-    t0 = time.perf_counter()
-    table["add"], table["adds"] = scores["add"], scores["adds"]
-    auc = metrics.auc_table(table, ds.class_names).set_index("object")
-    t_table = time.perf_counter() - t0
-
-    n_inst = len(table)
-    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; {len(keyframes)} keyframes, "
-          f"{n_inst} instances, {len(ds.model_points(2))} points per model")
-    print("                                          wall s    CPU s (this process; wall > CPU = waiting for a core)")
-    print(f"load (meta.mat + result .mat + points)  {t_load:7.2f}  {c_load:7.2f}")
-    print(f"metrics (ADD, ADD-S one tree per class)  {t_metric:7.2f}  {c_metric:7.2f}")
-    print(f"AUC table                                {t_table:7.2f}")
-    print(f"total                                    {t_load + t_metric + t_table:7.2f}  {c_load + c_metric:7.2f}   (target < 5 s)")
-    print(f"ALL ADD / ADD-S AUC: {auc.loc['ALL', 'ADD']:.2f} / {auc.loc['ALL', 'ADD-S']:.2f}")
-
-    if not args.skip_naive:
-        cls = table["class_id"].to_numpy()
-        t0, c0 = time.perf_counter(), time.process_time()
-        naive = np.full(n_inst, np.inf)
-        for c in np.unique(cls):
-            sel = np.flatnonzero(cls == c)
-            naive[sel] = adds_naive(ds.model_points(int(c)), T_est[sel, :3, :3], T_est[sel, :3, 3],
-                                    T_gt[sel, :3, :3], T_gt[sel, :3, 3])
-        t_naive, c_naive = time.perf_counter() - t0, time.process_time() - c0
-        finite = np.isfinite(naive)
-        max_diff = np.abs(naive[finite] - scores["adds"][finite]).max() if finite.any() else 0.0
-        t0, c0 = time.perf_counter(), time.process_time()
-        for c in np.unique(cls):
-            sel = np.flatnonzero(cls == c)
-            metrics.adds(ds.model_points(int(c)), T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3],
-                         tree=metrics.model_tree(ds.model_points(int(c))))
-        t_adds, c_adds = time.perf_counter() - t0, time.process_time() - c0
-        print(f"ADD-S only, one tree per class           {t_adds:7.2f}  {c_adds:7.2f}")
-        print(f"ADD-S only, naive tree per instance      {t_naive:7.2f}  {c_naive:7.2f}")
-        print(f"ratio naive / one tree per class: wall {t_naive / t_adds:.2f}x, CPU {c_naive / c_adds:.2f}x"
-              f"   (max |ADD-S difference| {max_diff:.1e} m)")
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "bench.cli", "eval", "--data-root", str(SHARED / "ycbv"),
+               "--init", f"simple:{POSECNN_ICP}", "--out", out]
+        env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=REPO)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise SystemExit(f"bench eval failed: {proc.stderr.strip()}")
+    print(f"`bench eval` command, GT cache warm: {wall:.2f} s wall (target <= 5 s); load average now "
+          f"{os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,10 @@
 """numba kernels of :mod:`metrics.nearest` (imported on first use: compiling or loading them takes a moment).
 
+Grid layout: ``dims`` (3,) cells of edge ``cell`` from ``origin``; flat index ``(a * ny + b) * nz + c``; cell
+``f`` spans ``origin + (a, b, c) * cell`` to ``+ cell``. Candidate lists: ``cand[start[f]:start[f + 1]]`` rows
+``(x, y, z, lb2)``, sorted by ``lb2``: the squared lower bound ``(|centre - p| - half diagonal - margin)^2``
+(0 when that is negative) of the distance from any position of the cell to the point.
+
 Squared distances are summed as ``d0 * d0 + d1 * d1 + d2 * d2`` (no fused multiply-add: numba does not
 contract without ``fastmath``), like pykdtree, so distances match it bit for bit.
 """
@@ -9,18 +14,39 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True, nogil=True)
+def centre_distances(pts, origin, cell, dims, reach, dist):
+    # dist[f] = min over points within `reach` cells of |centre(f) - p| (stays inf elsewhere).
+    ny, nz = dims[1], dims[2]
+    inv = 1.0 / cell
+    for j in range(pts.shape[0]):
+        g0 = int(math.floor((pts[j, 0] - origin[0]) * inv))
+        g1 = int(math.floor((pts[j, 1] - origin[1]) * inv))
+        g2 = int(math.floor((pts[j, 2] - origin[2]) * inv))
+        for a in range(max(g0 - reach, 0), min(g0 + reach, dims[0] - 1) + 1):
+            d0 = origin[0] + (a + 0.5) * cell - pts[j, 0]
+            for b in range(max(g1 - reach, 0), min(g1 + reach, ny - 1) + 1):
+                d1 = origin[1] + (b + 0.5) * cell - pts[j, 1]
+                for c in range(max(g2 - reach, 0), min(g2 + reach, nz - 1) + 1):
+                    d2 = origin[2] + (c + 0.5) * cell - pts[j, 2]
+                    d = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                    f = (a * ny + b) * nz + c
+                    if d < dist[f]:
+                        dist[f] = d
+
 
 @numba.njit(cache=True, nogil=True)
-def scatter_candidates(pts, origin, cell, dims, bound, reach, cand_start, fill, cand_points):
-    # For every point p and every cell C within `reach` cells of p's cell with bound[C] >= 0: p is a candidate of
-    # C when the distance from p to C's box is at most bound[C]. Pass 1 (fill False) counts into fill-free
-    # cand_start[C + 1]; pass 2 writes the points, using cand_start[C] as a running cursor.
+def scatter_candidates(pts, origin, cell, dims, bound, reach, start, fill, cand, margin):
+    # Point p is a candidate of cell f (bound[f] >= 0) when its distance to f's box is at most bound[f].
+    # Pass 1 (fill False) counts into start[f + 1]; pass 2 writes rows, start[f] being a running cursor.
     ny, nz = dims[1], dims[2]
+    inv = 1.0 / cell
+    half_diag = 0.5 * math.sqrt(3.0) * cell
     for j in range(pts.shape[0]):
         p0, p1, p2 = pts[j, 0], pts[j, 1], pts[j, 2]
-        g0 = int(math.floor((p0 - origin[0]) / cell))
-        g1 = int(math.floor((p1 - origin[1]) / cell))
-        g2 = int(math.floor((p2 - origin[2]) / cell))
+        g0 = int(math.floor((p0 - origin[0]) * inv))
+        g1 = int(math.floor((p1 - origin[1]) * inv))
+        g2 = int(math.floor((p2 - origin[2]) * inv))
         for a in range(max(g0 - reach, 0), min(g0 + reach, dims[0] - 1) + 1):
             lo0 = origin[0] + a * cell
             e0 = max(max(lo0 - p0, p0 - (lo0 + cell)), 0.0)
@@ -36,36 +62,58 @@ def scatter_candidates(pts, origin, cell, dims, bound, reach, cand_start, fill, 
                     e2 = max(max(lo2 - p2, p2 - (lo2 + cell)), 0.0)
                     if e0 * e0 + e1 * e1 + e2 * e2 <= u * u:
                         if fill:
-                            o = cand_start[f]
-                            cand_points[o, 0] = p0
-                            cand_points[o, 1] = p1
-                            cand_points[o, 2] = p2
-                            cand_start[f] = o + 1
+                            o = start[f]
+                            cand[o, 0] = p0
+                            cand[o, 1] = p1
+                            cand[o, 2] = p2
+                            m0 = lo0 + 0.5 * cell - p0
+                            m1 = lo1 + 0.5 * cell - p1
+                            m2 = lo2 + 0.5 * cell - p2
+                            lb = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2) - half_diag - margin
+                            cand[o, 3] = lb * lb if lb > 0 else 0.0
+                            start[f] = o + 1
                         else:
-                            cand_start[f + 1] += 1
+                            start[f + 1] += 1
 
 
 @numba.njit(cache=True, nogil=True)
-def scan(query, origin, cell, dims, cand_start, cand_points, out):
-    # out[i] = nearest distance of query i, NaN where its cell has no list (outside the grid or far);
-    # cell f's list is cand_points[cand_start[f]:cand_start[f + 1]].
+def sort_lists(start, cand):
+    # Insertion sort of every list by lb2 (the lists are short).
+    for f in range(start.shape[0] - 1):
+        for i in range(start[f] + 1, start[f + 1]):
+            r0, r1, r2, r3 = cand[i, 0], cand[i, 1], cand[i, 2], cand[i, 3]
+            k = i - 1
+            while k >= start[f] and cand[k, 3] > r3:
+                cand[k + 1, 0], cand[k + 1, 1], cand[k + 1, 2], cand[k + 1, 3] = \
+                    cand[k, 0], cand[k, 1], cand[k, 2], cand[k, 3]
+                k -= 1
+            cand[k + 1, 0], cand[k + 1, 1], cand[k + 1, 2], cand[k + 1, 3] = r0, r1, r2, r3
+
+
+@numba.njit(cache=True, nogil=True)
+def scan(query, origin, cell, dims, start, cand, out):
+    # out[i] = nearest distance of query i, NaN where its cell has no list (outside the grid or far).
+    # A list is scanned until the next point's lower bound exceeds the best distance found (exact).
+    inv = 1.0 / cell
     for i in range(query.shape[0]):
         f = 0
         for a in range(3):
-            g = math.floor((query[i, a] - origin[a]) / cell)
+            g = math.floor((query[i, a] - origin[a]) * inv)
             if not (g >= 0 and g < dims[a]):  # also False for NaN
                 f = -1
                 break
             f = f * dims[a] + int(g)
-        if f < 0 or cand_start[f] == cand_start[f + 1]:
+        if f < 0 or start[f] == start[f + 1]:
             out[i] = np.nan
             continue
         q0, q1, q2 = query[i, 0], query[i, 1], query[i, 2]
         best = np.inf
-        for j in range(cand_start[f], cand_start[f + 1]):
-            d0 = q0 - cand_points[j, 0]
-            d1 = q1 - cand_points[j, 1]
-            d2 = q2 - cand_points[j, 2]
+        for j in range(start[f], start[f + 1]):
+            if cand[j, 3] > best:
+                break
+            d0 = q0 - cand[j, 0]
+            d1 = q1 - cand[j, 1]
+            d2 = q2 - cand[j, 2]
             d = d0 * d0 + d1 * d1 + d2 * d2
             if d < best:
                 best = d

@@ -5,8 +5,9 @@ the surface, a KD-tree elsewhere.
 model gets the list of model points that can be the nearest point of *any* position inside it: every position
 ``x`` of the cell is within ``U = |c - p*| + half diagonal`` of the centre's nearest point ``p*``, so the nearest
 point of ``x`` lies within ``U`` of the cell box; the list holds exactly the points whose distance to the box is
-at most ``U`` (some ten to thirty points on the YCB-Video models). A query in such a cell scans its list; any
-other query (farther from the model) goes to the KD-tree.
+at most ``U``, sorted by a lower bound of their distance from any position of the cell. A query in such a cell
+scans its list until that bound exceeds the best distance found; any other query (farther from the model) goes
+to the KD-tree.
 
 Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in that order) of the nearest point,
 bit for bit what pykdtree returns: the result is exact, not an approximation. The kernels are compiled by numba
@@ -17,8 +18,9 @@ from __future__ import annotations
 import numpy as np
 from pykdtree.kdtree import KDTree
 
-CELL_SPACINGS = 2.0
-"""Cell edge in units of the model's median nearest-neighbour spacing."""
+CELL_SPACINGS = 3.0
+"""Cell edge in units of the model's median nearest-neighbour spacing (fastest build + query of the settings
+tried on the PoseCNN+ICP YCB-Video evaluation, with REACH)."""
 
 REACH = 0.01
 """Metres: cells whose centre is within this distance of the model get candidate lists."""
@@ -35,8 +37,6 @@ class PointGrid:
     construction, so one instance may be queried from several threads."""
 
     def __init__(self, pts: np.ndarray, cell: float | None = None, reach: float | None = None):
-        from scipy.ndimage import binary_dilation
-
         pts = np.ascontiguousarray(pts, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
             raise ValueError(f"pts must be a non-empty finite (P, 3) array, got shape {pts.shape}")
@@ -50,37 +50,29 @@ class PointGrid:
         pad = self.reach + 2 * self.cell
         self.origin = pts.min(axis=0) - pad
         self.dims = np.floor((pts.max(axis=0) + pad - self.origin) / self.cell).astype(np.int64) + 1
-        cells = np.floor((pts - self.origin) / self.cell).astype(np.int64)
-        flat = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
         n_cells = int(np.prod(self.dims))
-        occupied = np.zeros(n_cells, bool)
-        occupied[flat] = True
-        # Cells near the model: dilate the occupied cells, then keep those whose centre is within reach.
-        occupied = occupied.reshape(tuple(self.dims))
-        steps = int(np.ceil(self.reach / self.cell)) + 1
-        near = np.flatnonzero(binary_dilation(occupied, structure=np.ones((3, 3, 3), bool), iterations=steps))
-        idx = np.stack(np.unravel_index(near, tuple(self.dims)), axis=1)
-        centre_dist, _ = self._tree.query(self.origin + (idx + 0.5) * self.cell, k=1)
-        keep = centre_dist <= self.reach
-        near, centre_dist = near[keep].astype(np.int64), centre_dist[keep]
-        bound = np.full(n_cells, -1.0)               # -1: no list, the KD-tree answers
-        bound[near] = centre_dist + 0.5 * np.sqrt(3.0) * self.cell + BOUND_MARGIN
-        reach_cells = int(np.ceil(bound.max(initial=0.0) / self.cell)) + 1
         k = _kernels()
-        self._cand_start = np.zeros(n_cells + 1, dtype=np.int64)
-        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, reach_cells, self._cand_start, False,
-                             np.zeros((0, 3)))
-        np.cumsum(self._cand_start, out=self._cand_start)
-        self._cand_points = np.empty((int(self._cand_start[-1]), 3))
-        cursor = self._cand_start[:-1].copy()
-        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, reach_cells, cursor, True,
-                             self._cand_points)
+        # Exact centre distances of the cells near a point, then the cells within reach get lists.
+        near_cells = int(np.ceil(self.reach / self.cell)) + 1
+        centre_dist = np.full(n_cells, np.inf)
+        k.centre_distances(pts, self.origin, self.cell, self.dims, near_cells, centre_dist)
+        half_diag = 0.5 * np.sqrt(3.0) * self.cell
+        bound = np.where(centre_dist <= self.reach, centre_dist + half_diag + BOUND_MARGIN, -1.0)
+        list_cells = int(np.ceil((self.reach + half_diag + BOUND_MARGIN) / self.cell)) + 1
+        self._start = np.zeros(n_cells + 1, dtype=np.int64)
+        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start, False,
+                             np.zeros((0, 4)), BOUND_MARGIN)
+        np.cumsum(self._start, out=self._start)
+        self._cand = np.empty((int(self._start[-1]), 4))
+        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start[:-1].copy(),
+                             True, self._cand, BOUND_MARGIN)
+        k.sort_lists(self._start, self._cand)
 
     def nearest_distance(self, query: np.ndarray) -> np.ndarray:
         """Distance (metres) from each query point ``(Q, 3)`` to its nearest point, shape ``(Q,)``."""
         query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
         out = np.empty(len(query))
-        _kernels().scan(query, self.origin, self.cell, self.dims, self._cand_start, self._cand_points, out)
+        _kernels().scan(query, self.origin, self.cell, self.dims, self._start, self._cand, out)
         far = np.flatnonzero(np.isnan(out))
         if len(far):
             out[far], _ = self._tree.query(query[far], k=1)
