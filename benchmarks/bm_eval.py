@@ -124,11 +124,12 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; {len(ds)} keyframes; "
           f"scoring threads {scoring_threads()}")
     print("                                   wall s   CPU s (this process; CPU > wall = several cores)")
-    ref_walls, now_walls = [], []
+    ref_walls, now_walls, ref_cpus, now_cpus = [], [], [], []
     reference = None
     for r in range(args.repeat):
         reference, w, c = timed(lambda: reference_evaluate(ds, init))
         ref_walls.append(w)
+        ref_cpus.append(c)
         print(f"reference (ae421ea)               {w:7.2f}  {c:7.2f}")
         for label in (("now, GT cache empty (writes it)" if r == 0 else None), "now, GT cache warm"):
             if label is None:
@@ -139,11 +140,12 @@ def main() -> None:
                 for k in ("add", "adds", "rot_err_deg", "trans_err_m"))
             if "warm" in label:
                 now_walls.append(w)
+                now_cpus.append(c)
             print(f"{label:<33} {w:7.2f}  {c:7.2f}   identical to reference: {same}")
     table = metrics.auc_table(reference, ds.class_names).set_index("object")
     print(f"ALL ADD / ADD-S AUC: {table.loc['ALL', 'ADD']:.2f} / {table.loc['ALL', 'ADD-S']:.2f}")
     print(f"ratio reference / now (GT cache warm), best of {args.repeat}: "
-          f"{min(ref_walls) / min(now_walls):.2f}x wall")
+          f"{min(ref_walls) / min(now_walls):.2f}x wall, {min(ref_cpus) / min(now_cpus):.2f}x CPU")
 
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "bench.cli", "eval", "--data-root", str(SHARED / "ycbv"),

@@ -1,11 +1,13 @@
 """Runner throughput: frames per minute with 1 and 2 local workers in one run, and the speedup ratio.
 
-The same run (default synthetic benchmark, ``posecnn`` init, default abstraction unless ``--abstraction``)
-is executed into fresh run directories with ``--workers 1`` (in-process) and ``--workers 2`` (spawned
-processes, one torch thread and one GL context each). Wall time includes everything a user waits for:
-pipeline start-up in the workers, refinement, scoring, shard writes and the merge.
+The same run (default synthetic benchmark: all 24 frames, ``posecnn`` init, 50 iterations, default abstraction
+unless ``--abstraction``, shard size chosen by the runner unless ``--shard-size``) is executed into fresh run
+directories with ``--workers 1`` (in-process) and ``--workers 2`` (spawned processes, one torch thread and one
+GL context each), i.e. ``bench run --init posecnn --workers W``. Wall time includes everything a user waits
+for: pipeline start-up in the workers, refinement, scoring, shard writes and the merge. The machine's load
+average is sampled every 5 s during each run and printed (other processes share the cores).
 
-    python benchmarks/bm_runner.py [--frames 8] [--iterations 20] [--abstraction oracle] [--shard-size 1]
+    python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S]
 """
 from __future__ import annotations
 
@@ -13,10 +15,17 @@ import argparse
 import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def _sample_load(loads: list, stop: threading.Event) -> None:
+    loads.append(os.getloadavg()[0])
+    while not stop.wait(5.0):
+        loads.append(os.getloadavg()[0])
 
 
 def main(argv=None) -> int:
@@ -27,10 +36,10 @@ def main(argv=None) -> int:
     from bench.runner import RunConfig, default_abstraction, run
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--frames", type=int, default=8)
-    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--frames", type=int, default=24)
+    p.add_argument("--iterations", type=int, default=50)
     p.add_argument("--abstraction", default=None, choices=("learned", "oracle", "none"))
-    p.add_argument("--shard-size", type=int, default=1)
+    p.add_argument("--shard-size", type=int, default=None, help="default: the runner's choice")
     p.add_argument("--init", default="posecnn")
     args = p.parse_args(argv)
 
@@ -38,17 +47,25 @@ def main(argv=None) -> int:
                        abstraction=args.abstraction or default_abstraction(), iterations=args.iterations,
                        shard_size=args.shard_size)
     print(f"bm_runner: {args.frames} frames, {args.iterations} iterations, abstraction {config.abstraction}, "
-          f"init {config.init}, shard size {args.shard_size}, {os.cpu_count()} cores, "
+          f"init {config.init}, shard size {args.shard_size or 'auto'}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f} (other processes share these cores)")
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
+            loads, stop = [], threading.Event()
+            sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
+            sampler.start()
             t0 = time.perf_counter()
             res = run(config, Path(tmp) / f"w{workers}", workers=workers, progress=False, quiet=True)
             seconds = time.perf_counter() - t0
+            stop.set()
+            sampler.join()
             n = res.merged.instances["key"].nunique()
             rates[workers] = 60.0 * n / seconds
-            print(f"  workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers]:6.2f} frames/min")
+            plan = res.merged.info["plan"]
+            print(f"  workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers]:6.2f} frames/min "
+                  f"({plan['n_shards']} shards of {plan['shard_size']}); load average during the run "
+                  f"min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}")
     print(f"  speedup 2 vs 1 workers: {rates[2] / rates[1]:.2f}x (load average now {os.getloadavg()[0]:.1f}; "
           "each spawned worker pays torch import + pipeline/GL start-up once)")
     return 0
