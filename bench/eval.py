@@ -31,12 +31,15 @@ INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds"
 
 
 def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None):
-    """Read GT (for all keyframes from :mod:`bench.datasets.gt_cache`) and estimates. Returns ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
+    """Read GT and estimates (for all keyframes through the GT and result-file caches). Returns
+    ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
     ``key, index, class_id, object, found`` (one row per GT object, meta order); ``T_est`` is NaN for misses."""
     if keyframes is None:
         from bench.datasets.gt_cache import cached_frames
 
         frames = cached_frames(dataset)          # all keyframes: the columnar GT cache
+        if hasattr(init, "preload"):             # per-keyframe result files: their columnar cache
+            init.preload(frames)
     else:
         frames = (dataset.frame(item) for item in keyframes)
     keys, indices, class_ids, T_gt, T_est = [], [], [], [], []

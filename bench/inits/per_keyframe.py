@@ -41,6 +41,7 @@ class PerKeyframeSource(InitSource):
         self.missing = missing
         if not self.directory.is_dir():
             raise InputError(self.directory, f"results folder of init '{name}' not found")
+        self._parsed: dict[Path, tuple] = {}
 
     def path_for(self, frame) -> Path:
         return self.directory / f"{frame.index:0{self.digits}d}{self.suffix}"
@@ -54,8 +55,21 @@ class PerKeyframeSource(InitSource):
                 path, f"no result file for keyframe {frame.key} (index {frame.index}); add ',missing=miss' to the "
                 "spec to count such keyframes as misses"
             )
-        class_ids, poses = self.read(path)
+        parsed = self._parsed.get(path)
+        class_ids, poses = parsed if parsed is not None else self.read(path)
         return match_by_class(frame, class_ids, poses)
+
+    def preload(self, frames) -> None:
+        """Parse the result files of ``frames`` at once through the columnar cache
+        (:mod:`bench.inits.result_cache`); :meth:`estimates` then answers from memory."""
+        from bench.inits.result_cache import cached_reads
+
+        paths = [p for p in (self.path_for(f) for f in frames) if p.is_file()]
+        self._parsed = cached_reads(self, paths)
+
+    def read_parameters(self) -> dict:
+        """What decides :meth:`read`'s result besides the file (part of the cache key)."""
+        return {"num_classes": self.num_classes}
 
     def read(self, path: Path) -> tuple[np.ndarray, list[np.ndarray | None]]:
         """(class ids (N,), poses list of T (4, 4) | None) of one result file."""
@@ -102,6 +116,9 @@ class PoseCNNResults(PerKeyframeSource):
 
     def describe(self) -> dict:
         return {**super().describe(), "field": self.field}
+
+    def read_parameters(self) -> dict:
+        return {**super().read_parameters(), "field": self.field}
 
 
 class SimpleMatResults(PerKeyframeSource):

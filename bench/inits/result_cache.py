@@ -1,0 +1,78 @@
+"""Parsed per-keyframe result files of an init source in one columnar file (like the GT cache).
+
+``cached_reads(source, paths)`` returns ``{path: (class_ids (N,), poses list of T (4, 4) | None)}``, the same
+values as ``source.read(path)`` for every path, bit for bit. The file, ``<cache>/inits/<sha256>.npz``
+(``$ARC6D_CACHE`` or ``~/.cache/arc6d``), is named by a hash of this format's version, the source's kind and
+reading parameters (:meth:`PerKeyframeSource.read_parameters`), and the name and bytes of every result file, so
+any change reads the files again (with all their checks, errors naming the file) and writes a new cache. Arrays:
+``counts`` (F,) rows per file, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres (NaN rows where ``miss``),
+``miss`` (M,) bool (an all-zero pose row).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+FORMAT_VERSION = b"arc6d-init-cache-1"
+
+
+def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list[np.ndarray | None]]]:
+    """Parsed contents of the existing result files ``paths`` of ``source``, via the cache."""
+    from bench.synth import default_cache_dir
+
+    h = hashlib.sha256(FORMAT_VERSION)
+    params = json.dumps({"kind": type(source).__name__, **source.read_parameters()}, sort_keys=True)
+    h.update(len(params).to_bytes(8, "little") + params.encode())
+    for path in paths:
+        data = Path(path).read_bytes()
+        name = Path(path).name.encode()
+        h.update(len(name).to_bytes(8, "little") + name + len(data).to_bytes(8, "little") + data)
+    cache = default_cache_dir() / "inits" / f"{h.hexdigest()}.npz"
+    parsed = _read(cache, paths) if cache.is_file() else None
+    if parsed is None:
+        parsed = {path: source.read(path) for path in paths}
+        _write(cache, [parsed[p] for p in paths])
+    return parsed
+
+
+def _read(cache: Path, paths: list[Path]):
+    try:
+        with np.load(cache, allow_pickle=False) as z:
+            counts, class_ids, T, miss = (z[n] for n in ("counts", "class_ids", "T", "miss"))
+    except (OSError, ValueError, KeyError):
+        return None
+    if len(counts) != len(paths) or counts.sum() != len(class_ids) or not len(T) == len(miss) == len(class_ids):
+        return None
+    out, start = {}, 0
+    for path, n in zip(paths, counts):
+        stop = start + int(n)
+        out[path] = (class_ids[start:stop], [None if miss[m] else T[m] for m in range(start, stop)])
+        start = stop
+    return out
+
+
+def _write(cache: Path, parsed: list) -> None:
+    rows = [(c, T) for class_ids, poses in parsed for c, T in zip(class_ids, poses)]
+    nan_T = np.full((4, 4), np.nan)
+    arrays = {
+        "counts": np.asarray([len(class_ids) for class_ids, _ in parsed], dtype=np.int64),
+        "class_ids": np.asarray([c for c, _ in rows], dtype=np.int64),
+        "T": np.asarray([nan_T if T is None else T for _, T in rows], dtype=np.float64).reshape(-1, 4, 4),
+        "miss": np.asarray([T is None for _, T in rows], dtype=bool),
+    }
+    tmp = None
+    try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=cache.parent, prefix=cache.stem, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, cache)
+    except OSError:                                   # a read-only cache only costs speed
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
