@@ -3,10 +3,10 @@ implementation against the reference (the implementation of ae421ea), measured i
 
 - reference: every ``meta.mat`` read through ``YCBVideo.frame``, classes scored one after another, ADD-S
   nearest neighbours from pykdtree (in KD-tree leaf order), exactly as ``bench.eval`` did at ae421ea;
-- now: ``bench.eval.evaluate`` (columnar GT cache, grid nearest neighbours, classes on threads), first with an
-  empty GT cache (it writes it), then with the cache warm;
+- now: ``bench.eval.evaluate`` (columnar GT and result-file caches, grid nearest neighbours, classes on
+  threads), first with empty caches (it writes them, in a fresh ``ARC6D_CACHE``), then with the caches warm;
 - the ``bench eval`` command itself (a fresh process: imports, evaluation, tables and parquet written), with
-  the cache warm: the figure the README's target (<= 5 s) is about.
+  the caches warm: the figure the README's target (<= 5 s) is about.
 
 Every variant's per-instance table must be identical to the reference's, bit for bit (checked, printed).
 Threads: ``ARC6D_EVAL_THREADS`` (default: all cores); ``OMP_NUM_THREADS`` for pykdtree (default: all cores).
@@ -131,7 +131,7 @@ def main() -> None:
         ref_walls.append(w)
         ref_cpus.append(c)
         print(f"reference (ae421ea)               {w:7.2f}  {c:7.2f}")
-        for label in (("now, GT cache empty (writes it)" if r == 0 else None), "now, GT cache warm"):
+        for label in (("now, caches empty (writes them)" if r == 0 else None), "now, caches warm"):
             if label is None:
                 continue
             inst, w, c = timed(lambda: evaluate(ds, init))
@@ -144,7 +144,7 @@ def main() -> None:
             print(f"{label:<33} {w:7.2f}  {c:7.2f}   identical to reference: {same}")
     table = metrics.auc_table(reference, ds.class_names).set_index("object")
     print(f"ALL ADD / ADD-S AUC: {table.loc['ALL', 'ADD']:.2f} / {table.loc['ALL', 'ADD-S']:.2f}")
-    print(f"ratio reference / now (GT cache warm), best of {args.repeat}: "
+    print(f"ratio reference / now (caches warm), best of {args.repeat}: "
           f"{min(ref_walls) / min(now_walls):.2f}x wall, {min(ref_cpus) / min(now_cpus):.2f}x CPU")
 
     with tempfile.TemporaryDirectory() as out:
@@ -156,7 +156,7 @@ def main() -> None:
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             raise SystemExit(f"bench eval failed: {proc.stderr.strip()}")
-    print(f"`bench eval` command, GT cache warm: {wall:.2f} s wall (target <= 5 s); load average now "
+    print(f"`bench eval` command, caches warm: {wall:.2f} s wall (target <= 5 s); load average now "
           f"{os.getloadavg()[0]:.1f}")
 
 
