@@ -6,13 +6,20 @@ has the batch shape ``(...)``. An estimate whose rotation or translation is not 
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 from metrics.nearest import PointGrid
 
 CHUNK_POINTS = 1 << 20
 """Points transformed at once (instances x model points); bounds temporary memory to a few tens of MB."""
+
+GRID_MIN_QUERIES = 200_000
+"""Query points from which :class:`ModelTree` builds its grid (its build costs about as much as this many
+KD-tree queries; ``bench run`` scores one instance at a time and never builds it)."""
 
 ORTHOGONALITY_TOLERANCE = 1e-9
 """``max |R^T R - I|`` above which an estimated rotation is not treated as an isometry by :func:`adds`."""
@@ -21,14 +28,18 @@ ORTHOGONALITY_TOLERANCE = 1e-9
 class ModelTree:
     """Nearest-neighbour index on one model's points ``(P, 3)`` (object frame, metres), built once per model.
 
-    Queries go through :class:`metrics.nearest.PointGrid` (exact: the same distances as pykdtree, bit for bit),
-    issued in a KD-tree's leaf order so that consecutive queries touch the same cells (same result).
+    Small queries go to a KD-tree (pykdtree, built at once); from ``GRID_MIN_QUERIES`` query points on, a
+    :class:`metrics.nearest.PointGrid` is built (once, then used for every query) and answers several times
+    faster. Both give the same distances bit for bit. Queries are issued in a KD-tree's leaf order so that
+    consecutive queries touch the same cells (same result). Safe to share between threads.
     """
 
     def __init__(self, pts: np.ndarray):
         self.data = _check_points(pts)
         self.n = len(self.data)
-        self._grid = PointGrid(self.data)
+        self._tree = KDTree(self.data)
+        self._grid: PointGrid | None = None
+        self._lock = threading.Lock()
         # A spatially coherent order of the model points (leaf order of a scipy KD-tree); the ADD-S mean over
         # points does not depend on it.
         self.query_order = cKDTree(self.data).indices
@@ -36,6 +47,14 @@ class ModelTree:
 
     def nearest_distance(self, query: np.ndarray) -> np.ndarray:
         """Distance (metres) from each query point ``(Q, 3)`` to its nearest model point, shape ``(Q,)``."""
+        query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
+        if self._grid is None and len(query) >= GRID_MIN_QUERIES:
+            with self._lock:
+                if self._grid is None:
+                    self._grid = PointGrid(self.data)
+        if self._grid is None:
+            dist, _ = self._tree.query(query, k=1)
+            return dist
         return self._grid.nearest_distance(query)
 
 

@@ -174,3 +174,19 @@ def test_point_grid_on_repeated_and_collinear_points():
         query = rng.normal(scale=0.1, size=(2000, 3))
         expected, _ = KDTree(pts).query(query, k=1)
         assert PointGrid(pts).nearest_distance(query).tobytes() == expected.tobytes()
+
+
+def test_small_and_large_queries_give_the_same_bits(cloud, monkeypatch):
+    import metrics.pose_error as pe
+
+    rng = np.random.default_rng(9)
+    R_est, t_est = random_poses(rng, 12)
+    R_gt = R_est @ Rotation.from_rotvec(rng.normal(scale=0.1, size=(12, 3))).as_matrix()
+    t_gt = t_est + rng.normal(scale=0.01, size=(12, 3))
+    kd_tree = model_tree(cloud)
+    via_kd = adds(cloud, R_est, t_est, R_gt, t_gt, tree=kd_tree)
+    assert kd_tree._grid is None                               # 12 x 300 queries: below the grid threshold
+    monkeypatch.setattr(pe, "GRID_MIN_QUERIES", 1)
+    grid_tree = model_tree(cloud)
+    via_grid = adds(cloud, R_est, t_est, R_gt, t_gt, tree=grid_tree)
+    assert grid_tree._grid is not None and via_grid.tobytes() == via_kd.tobytes()
