@@ -29,7 +29,10 @@ def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list
     params = json.dumps({"kind": type(source).__name__, **source.read_parameters()}, sort_keys=True)
     h.update(len(params).to_bytes(8, "little") + params.encode())
     for path in paths:
-        data = Path(path).read_bytes()
+        try:
+            data = Path(path).read_bytes()
+        except OSError:                               # unreadable: the reader reports it, naming the file
+            return {p: source.read(p) for p in paths}
         name = Path(path).name.encode()
         h.update(len(name).to_bytes(8, "little") + name + len(data).to_bytes(8, "little") + data)
     cache = default_cache_dir() / "inits" / f"{h.hexdigest()}.npz"
