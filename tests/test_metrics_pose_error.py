@@ -146,3 +146,47 @@ def test_non_orthogonal_estimate_is_scored_like_the_toolbox(cloud):
     R_est[1] *= 1.1                                            # scaled: not an isometry
     np.testing.assert_allclose(adds(cloud, R_est, t_est, R_gt, t_gt), adds_naive(cloud, R_est, t_est, R_gt, t_gt),
                                rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_points", [1, 2, 300, 2620])
+def test_point_grid_distances_equal_pykdtree_bit_for_bit(n_points):
+    from pykdtree.kdtree import KDTree
+
+    from metrics.nearest import PointGrid
+
+    rng = np.random.default_rng(n_points)
+    pts = rng.normal(scale=0.05, size=(n_points, 3)) * [1.0, 0.5, 0.2]
+    # queries on the surface, near it, across the grid's reach and far outside it
+    query = np.concatenate([pts[rng.integers(0, n_points, 500)] + rng.normal(scale=s, size=(500, 3))
+                            for s in (0.0, 1e-3, 5e-3, 0.02, 0.2, 3.0)])
+    expected, _ = KDTree(pts).query(query, k=1)
+    got = PointGrid(pts).nearest_distance(query)
+    assert got.tobytes() == expected.tobytes()
+
+
+def test_point_grid_on_repeated_and_collinear_points():
+    from pykdtree.kdtree import KDTree
+
+    from metrics.nearest import PointGrid
+
+    rng = np.random.default_rng(8)
+    for pts in (np.tile([[0.01, 0.02, 0.5]], (50, 1)), np.outer(np.linspace(-0.1, 0.1, 200), [1.0, 2.0, -1.0])):
+        query = rng.normal(scale=0.1, size=(2000, 3))
+        expected, _ = KDTree(pts).query(query, k=1)
+        assert PointGrid(pts).nearest_distance(query).tobytes() == expected.tobytes()
+
+
+def test_small_and_large_queries_give_the_same_bits(cloud, monkeypatch):
+    import metrics.pose_error as pe
+
+    rng = np.random.default_rng(9)
+    R_est, t_est = random_poses(rng, 12)
+    R_gt = R_est @ Rotation.from_rotvec(rng.normal(scale=0.1, size=(12, 3))).as_matrix()
+    t_gt = t_est + rng.normal(scale=0.01, size=(12, 3))
+    kd_tree = model_tree(cloud)
+    via_kd = adds(cloud, R_est, t_est, R_gt, t_gt, tree=kd_tree)
+    assert kd_tree._grid is None                               # 12 x 300 queries: below the grid threshold
+    monkeypatch.setattr(pe, "GRID_MIN_QUERIES", 1)
+    grid_tree = model_tree(cloud)
+    via_grid = adds(cloud, R_est, t_est, R_gt, t_gt, tree=grid_tree)
+    assert grid_tree._grid is not None and via_grid.tobytes() == via_kd.tobytes()

@@ -16,7 +16,7 @@ import torch
 from bench.errors import InputError
 from bench.runner import RunConfig, RunFailed, merge, run
 from bench.runner.merge import same_results
-from bench.runner.shards import parse_slice, plan_shards, read_header, select_slice, shard_path
+from bench.runner.shards import auto_shard_size, parse_slice, plan_shards, read_header, select_slice, shard_path
 
 torch.set_num_threads(1)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -51,6 +51,26 @@ def test_plan_and_slices():
             parse_slice(bad)
 
 
+def test_auto_shard_size_balances_the_workers():
+    # the 24-frame default on 2 workers: 4 shards of 6 (was 3 shards of 8: one worker did two)
+    assert auto_shard_size(24, 2) == 6 and len(plan_shards(24, auto_shard_size(24, 2))) == 4
+    assert len(plan_shards(3, auto_shard_size(3, 2))) == 3              # --limit 3 reaches both workers
+    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 3 and auto_shard_size(0, 4) == 1
+
+
+def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
+    keys = keyframe_list(tmp_path, 5)
+    cfg = fake_config(keys, shard_size=None)
+    out = tmp_path / "run"
+    first = quiet_run(cfg, out, workers=2)
+    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
+    shard_path(out, 2).unlink()
+    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 3 frames per shard
+    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 2, 3)
+    assert same_results(first.merged.instances, again.merged.instances)
+    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 2
+
+
 def test_run_writes_shards_tables_and_instances(tmp_path):
     cfg = fake_config(keyframe_list(tmp_path, 5))
     res = quiet_run(cfg, tmp_path / "run")
@@ -65,7 +85,8 @@ def test_run_writes_shards_tables_and_instances(tmp_path):
     assert len(ok) > 5 and (miss["class_id"] == 19).all()          # the fake init misses class 19
     assert np.isinf(miss["add_refined"]).all() and np.isnan(np.stack(miss["T_init"])).all()
     assert (ok["add_refined"] < ok["add_init"]).all()                # fake refinement halves the offset
-    assert ok["overlap_init_pct"].between(0, 100).all() and ok["rot_init_deg"].between(0, 5.01).all()
+    assert ok["rot_init_deg"].between(0, 5.01).all()
+    assert ok["overlap_init_pct"].isna().all()                       # no scoring renders unless asked
     T_gt = np.stack(ok["T_gt"]).reshape(-1, 4, 4)
     assert np.allclose(T_gt[:, 3], [0, 0, 0, 1])
     for part in ("init", "refined"):
@@ -79,6 +100,22 @@ def test_run_writes_shards_tables_and_instances(tmp_path):
     assert info["abstraction"] == "none" and info["abstraction_is_method"] is False
     assert info["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
     assert "NO refinement" in read_header(run_dir / "instances.parquet")["caption"]
+
+
+def test_silhouettes_are_rendered_only_when_the_overlap_is_asked_for(tmp_path, monkeypatch):
+    import runner_fakes
+
+    calls = []
+    original = runner_fakes.FakePipeline.silhouette
+    monkeypatch.setattr(runner_fakes.FakePipeline, "silhouette",
+                        lambda self, *a: calls.append(1) or original(self, *a))
+    keys = keyframe_list(tmp_path, 2)
+    plain = quiet_run(fake_config(keys), tmp_path / "plain").merged.instances
+    assert calls == [] and plain["overlap_init_pct"].isna().all()
+    asked = quiet_run(fake_config(keys, overlap=True), tmp_path / "asked").merged.instances
+    ok = asked["status"] == "ok"
+    assert len(calls) == 2 * ok.sum() and asked.loc[ok, "overlap_init_pct"].between(0, 100).all()
+    assert plain[["add_init", "adds_refined"]].equals(asked[["add_init", "adds_refined"]])
 
 
 def test_resume_skips_finished_and_changed_config_refuses(tmp_path):

@@ -1,0 +1,96 @@
+"""Exact nearest-neighbour distances from query points to one model's points: a grid of candidate lists near
+the surface, a KD-tree elsewhere.
+
+:class:`PointGrid` covers the model with cubic cells. Each cell whose centre ``c`` lies within ``REACH`` of the
+model gets the list of model points that can be the nearest point of *any* position inside it: every position
+``x`` of the cell is within ``U = |c - p*| + half diagonal`` of the centre's nearest point ``p*``, so the nearest
+point of ``x`` lies within ``U`` of the cell box; the list holds exactly the points whose distance to the box is
+at most ``U``, sorted by a lower bound of their distance from any position of the cell. A query in such a cell
+scans its list until that bound exceeds the best distance found; any other query (farther from the model) goes
+to the KD-tree.
+
+Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in that order) of the nearest point,
+bit for bit what pykdtree returns: the result is exact, not an approximation. The kernels are compiled by numba
+(cached on disk after the first use) and release the GIL, so callers can query from several threads at once.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pykdtree.kdtree import KDTree
+
+CELL_SPACINGS = 3.0
+"""Cell edge in units of the model's median nearest-neighbour spacing (fastest build + query of the settings
+tried on the PoseCNN+ICP YCB-Video evaluation, with REACH)."""
+
+REACH = 0.01
+"""Metres: cells whose centre is within this distance of the model get candidate lists."""
+
+MAX_CELLS_PER_AXIS = 256
+"""Upper limit on the grid's cells along each axis (coarser cells for widely spread points)."""
+
+BOUND_MARGIN = 1e-9
+"""Metres added to each cell's bound, against rounding in the query's cell index (the lists only grow)."""
+
+
+class PointGrid:
+    """Exact nearest-neighbour index on points ``(P, 3)`` float64 (metres), built once per model; read-only after
+    construction, so one instance may be queried from several threads."""
+
+    def __init__(self, pts: np.ndarray, cell: float | None = None, reach: float | None = None):
+        pts = np.ascontiguousarray(pts, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+            raise ValueError(f"pts must be a non-empty finite (P, 3) array, got shape {pts.shape}")
+        self.data = pts
+        self._tree = KDTree(pts)
+        self.reach = float(REACH if reach is None else reach)
+        extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
+        if cell is None:
+            cell = max(CELL_SPACINGS * _median_spacing(pts, self._tree), (extent + 2 * self.reach) / MAX_CELLS_PER_AXIS)
+        self.cell = float(cell)
+        pad = self.reach + 2 * self.cell
+        self.origin = pts.min(axis=0) - pad
+        self.dims = np.floor((pts.max(axis=0) + pad - self.origin) / self.cell).astype(np.int64) + 1
+        n_cells = int(np.prod(self.dims))
+        k = _kernels()
+        # Exact centre distances of the cells near a point, then the cells within reach get lists.
+        near_cells = int(np.ceil(self.reach / self.cell)) + 1
+        centre_dist = np.full(n_cells, np.inf)
+        k.centre_distances(pts, self.origin, self.cell, self.dims, near_cells, centre_dist)
+        half_diag = 0.5 * np.sqrt(3.0) * self.cell
+        bound = np.where(centre_dist <= self.reach, centre_dist + half_diag + BOUND_MARGIN, -1.0)
+        list_cells = int(np.ceil((self.reach + half_diag + BOUND_MARGIN) / self.cell)) + 1
+        self._start = np.zeros(n_cells + 1, dtype=np.int64)
+        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start, False,
+                             np.zeros((0, 4)), BOUND_MARGIN)
+        np.cumsum(self._start, out=self._start)
+        self._cand = np.empty((int(self._start[-1]), 4))
+        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start[:-1].copy(),
+                             True, self._cand, BOUND_MARGIN)
+        k.sort_lists(self._start, self._cand)
+
+    def nearest_distance(self, query: np.ndarray) -> np.ndarray:
+        """Distance (metres) from each query point ``(Q, 3)`` to its nearest point, shape ``(Q,)``."""
+        query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
+        out = np.empty(len(query))
+        _kernels().scan(query, self.origin, self.cell, self.dims, self._start, self._cand, out)
+        far = np.flatnonzero(np.isnan(out))
+        if len(far):
+            out[far], _ = self._tree.query(query[far], k=1)
+        return out
+
+
+def _median_spacing(pts: np.ndarray, tree: KDTree) -> float:
+    """Median distance from a point to its nearest other point (metres; 1 mm for a single or repeated point)."""
+    if len(pts) >= 2:
+        dist, _ = tree.query(pts, k=2)
+        spacing = float(np.median(dist[:, 1]))
+        if spacing > 0:
+            return spacing
+    return 1e-3
+
+
+def _kernels():
+    """The compiled kernels (numba; compiled on first use, then cached on disk beside the module)."""
+    from metrics import _nearest_kernels
+
+    return _nearest_kernels
