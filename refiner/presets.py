@@ -8,7 +8,9 @@ AdaGrad lr 1e-2, decay 0.99 and 50 iterations.
 - ``arc6d``: AdaGrad's state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (a much
   larger basin with accurate features; a mask a few pixels off breaks it).
 - ``robust``: ``arc6d`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared only where the
-  rendered and observed masks agree, plus the dead-zone silhouette region term.
+  rendered and observed masks agree and 2 px inside the observed mask, plus the dead-zone silhouette region term
+  (4-px dead zone). Chosen on a validation set (``bench synth --seed 17``, 6 frames, oracle features with 3-px
+  mask errors); the measurement is in ``results/mask_error_curve/``.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ REFINE_PRESETS: dict[str, dict] = {
     "paper": {},
     "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
     "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
-               "silhouette_weight": 1.0},
+               "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
 }
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
 DEFAULT_PRESET = "paper"
