@@ -111,6 +111,35 @@ def test_subset_keyframe_list_keeps_canonical_index(tiny, tmp_path):
     assert len(ds) == 1 and ds.frame(0).index == 2
 
 
+def test_subset_key_absent_from_the_root_list_is_an_error(tiny, tmp_path):
+    """It used to get its position in the subset list, i.e. read another keyframe's result file."""
+    sub = tmp_path / "sub.txt"
+    sub.write_text("0060/000001\n0048/000009\n")
+    with pytest.raises(InputError, match="'0048/000009' .1 of 2 listed. is not in .*keyframe.txt") as err:
+        YCBVideo(tiny, keyframes=sub)
+    assert err.value.path == str(sub)
+
+
+@pytest.mark.parametrize("which", ["root", "subset"])
+def test_duplicate_keyframe_is_an_error(tiny, tmp_path, which):
+    """A repeated key used to shift the result-file numbers of the frames after it (or score a frame twice)."""
+    path = tiny / "image_sets" / "keyframe.txt" if which == "root" else tmp_path / "sub.txt"
+    path.write_text("0048/000001\n0048/000002\n0048/000001\n0060/000001\n")
+    with pytest.raises(InputError, match="line 3: keyframe '0048/000001' repeats line 1") as err:
+        YCBVideo(tiny, keyframes=None if which == "root" else path)
+    assert err.value.path == str(path)
+
+
+def test_keyframe_list_bom_accepted_and_non_utf8_rejected(tiny):
+    path = tiny / "image_sets" / "keyframe.txt"
+    path.write_bytes(b"\xef\xbb\xbf0048/000001\r\n0048/000002\r\n0060/000001\r\n")
+    assert YCBVideo(tiny).keys == ["0048/000001", "0048/000002", "0060/000001"]
+    path.write_bytes(b"0048/000001\n\xff\xfe0048/000002\n")
+    with pytest.raises(InputError, match="keyframe list is not UTF-8 text .byte 12") as err:
+        YCBVideo(tiny)
+    assert err.value.path == str(path)
+
+
 def test_images_absent_raise_input_error_naming_file(tiny):
     f = YCBVideo(tiny).frame(0)
     assert not f.has_images()

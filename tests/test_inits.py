@@ -112,6 +112,7 @@ def test_missing_result_file_is_an_error_unless_miss_option(ds, tmp_path):
         ({"class_ids": np.array([[7]])}, "class_ids", "unknown class id 7"),
         ({"class_ids": np.array([[1, 2]])}, "poses", "1 pose rows for 2 class ids"),
         ({"class_ids": None}, "class_ids", "missing"),
+        ({"poses": np.array([[0.0, 0, 0, 0, 0.1, 0, 1]])}, "poses", "row 0: zero quaternion with a non-zero translation"),
     ],
 )
 def test_simple_bad_input_names_file_and_field(ds, tmp_path, fields, field, message):
@@ -192,6 +193,12 @@ def test_bop_csv_round_trip(ds, tmp_path):
         ("48,1,9,0.9,1 0 0 0 1 0 0 0 1,0 0 1,0", "obj_id", "unknown class id 9"),
         ("48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 nan 1,0", "R/t", "NaN"),
         ("48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 1,0", "t", "3 values"),
+        ("-48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 0 1,0", "scene_id", "negative id -48"),
+        ("48,-1,3,0.9,1 0 0 0 1 0 0 0 1,0 0 1,0", "im_id", "negative id -1"),
+        ("48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 0 1,fast", "time", "'fast' is not a number"),
+        ("48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 0 1,inf", "time", "finite"),
+        ("48,1,3,nan,1 0 0 0 1 0 0 0 1,0 0 1,0", "score", "finite"),
+        ("48,x,3,0.9,1 0 0 0 1 0 0 0 1,0 0 1,0", "im_id", "not an integer"),
     ],
 )
 def test_bop_bad_rows(ds, tmp_path, line, field, message):
@@ -200,6 +207,25 @@ def test_bop_bad_rows(ds, tmp_path, line, field, message):
     with pytest.raises(InputError, match=message) as err:
         load_init(f"bop:{path}", ds)
     assert err.value.path == str(path) and err.value.field == field and "line 2" in str(err.value)
+
+
+def test_bop_csv_bom_accepted_and_non_utf8_rejected(ds, tmp_path):
+    path = tmp_path / "r.csv"
+    row = "48,1,3,0.9,1 0 0 0 1 0 0 0 1,0 0 700,0.5\r\n"
+    path.write_bytes(b"\xef\xbb\xbf" + ("scene_id,im_id,obj_id,score,R,t,time\r\n" + row).encode())
+    assert load_init(f"bop:{path}", ds).rows[(48, 1)][3][0] == 0.9
+    path.write_bytes(b"scene_id,im_id,obj_id,score,R,t,time\n48,1,3,0.9\xff\n")
+    with pytest.raises(InputError, match="not UTF-8 text .byte 47") as err:
+        load_init(f"bop:{path}", ds)
+    assert err.value.path == str(path)
+
+
+def test_heatmaps_non_utf8_is_one_line_error(ds, tmp_path):
+    d = tmp_path / "hm"
+    d.mkdir()
+    (d / "000001.csv").write_bytes(b"class_id,qw,qx,qy,qz,tx,ty,tz\n2,1,0,0,0,0,0,\xe91\n")
+    with pytest.raises(InputError, match="000001.csv: result file is not UTF-8"):
+        load_init(f"heatmaps:{d}", ds).estimates(ds.frame(1))
 
 
 def test_bop_bad_header(ds, tmp_path):
@@ -261,6 +287,9 @@ def test_perturbed_ranges_and_reproducibility(ds):
     ("perturbed:a,b", "must be numbers"),
     ("perturbed:1,2,3,4", "perturbed"),
     ("perturbed:200,0.1", "ROT_DEG"),
+    ("perturbed:10,inf", "finite TRANS_M"),
+    ("perturbed:10,nan", "finite TRANS_M"),
+    ("perturbed:nan,0.1", "ROT_DEG"),
     ("gt:x", "no argument"),
 ])
 def test_bad_specs(ds, spec, message):

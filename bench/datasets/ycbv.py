@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.datasets.matfile import load_mat, mat_field
+from bench.datasets.textfile import read_text
 from bench.errors import InputError
 from refiner.geometry import is_rotation, make_T, orthonormalize
 
@@ -114,13 +115,29 @@ class Frame:
 
 
 def _read_lines(path: Path, what: str) -> list[str]:
-    if not path.is_file():
-        raise InputError(path, f"{what} not found")
-    lines = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines()]
+    lines = [ln.strip() for ln in read_text(path, what).splitlines()]
     lines = [ln for ln in lines if ln]
     if not lines:
         raise InputError(path, f"{what} is empty")
     return lines
+
+
+def _read_keys(path: Path) -> list[str]:
+    """The keys of a keyframe list file; a key listed twice is an :class:`InputError` (it would shift the
+    numbering of result files, or score a frame twice)."""
+    first_line: dict[str, int] = {}
+    keys = []
+    for n, raw in enumerate(read_text(path, "keyframe list").splitlines(), start=1):
+        if not raw.strip():
+            continue
+        key = _parse_key(raw, path, n)
+        if key in first_line:
+            raise InputError(path, f"line {n}: keyframe {key!r} repeats line {first_line[key]}")
+        first_line[key] = n
+        keys.append(key)
+    if not keys:
+        raise InputError(path, "keyframe list is empty")
+    return keys
 
 
 def _parse_key(key: str, path: Path, line_no: int) -> str:
@@ -135,7 +152,8 @@ class YCBVideo:
     """A YCB-Video root. ``keyframes`` is a list file (default ``image_sets/keyframe.txt``).
 
     ``Frame.index`` is the frame's position in the dataset's own ``image_sets/keyframe.txt`` (the NNNN of result
-    files), also when a subset list is given; keys absent from that list get their position in the given list.
+    files), also when a subset list is given; a subset key absent from that list, or a key listed twice, is an
+    :class:`InputError`. Without ``image_sets/keyframe.txt`` the given list numbers the frames.
     """
 
     def __init__(self, root: str | Path, keyframes: str | Path | None = None):
@@ -158,14 +176,15 @@ class YCBVideo:
         default_list = self.root / "image_sets" / "keyframe.txt"
         list_path = default_list if keyframes is None else Path(keyframes)
         self.keyframes_path = list_path
-        self.keys: list[str] = [
-            _parse_key(k, list_path, i + 1) for i, k in enumerate(_read_lines(list_path, "keyframe list"))
-        ]
+        self.keys: list[str] = _read_keys(list_path)
         self._position = {k: i for i, k in enumerate(self.keys)}
         if list_path != default_list and default_list.is_file():
-            canonical = [_parse_key(k, default_list, i + 1) for i, k in enumerate(_read_lines(default_list, "keyframe list"))]
-            canonical_pos = {k: i for i, k in enumerate(canonical)}
-            self._index = {k: canonical_pos.get(k, i) for i, k in enumerate(self.keys)}
+            canonical_pos = {k: i for i, k in enumerate(_read_keys(default_list))}
+            absent = [k for k in self.keys if k not in canonical_pos]
+            if absent:
+                raise InputError(list_path, f"keyframe {absent[0]!r} ({len(absent)} of {len(self.keys)} listed) is "
+                                 f"not in {default_list}, whose line numbers number the result files")
+            self._index = {k: canonical_pos[k] for k in self.keys}
         else:
             self._index = dict(self._position)
         self._points: dict[int, np.ndarray] = {}

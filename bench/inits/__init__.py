@@ -12,6 +12,7 @@ Specs (``,missing=miss`` after a path counts keyframes without a result file/row
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from bench.errors import InputError
@@ -64,8 +65,8 @@ def load_init(spec: str, dataset) -> InitSource:
             seed = int(values[2]) if len(values) > 2 else 0
         except ValueError:
             raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED an integer") from None
-        if not (0 <= rot <= 180 and trans >= 0):
-            raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and TRANS_M >= 0")
+        if not (0 <= rot <= 180 and 0 <= trans < math.inf):   # also rejects NaN and inf
+            raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and a finite TRANS_M >= 0")
         return PerturbedGroundTruth(rot, trans, seed)
     if kind == "gt":
         if arg:

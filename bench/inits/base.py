@@ -46,8 +46,9 @@ def match_by_class(frame, class_ids: np.ndarray, poses: list[np.ndarray | None])
 def quat_rows_to_T(rows: np.ndarray, path: str | Path, field: str) -> list[np.ndarray | None]:
     """Pose rows ``(N, 7)`` = qw qx qy qz tx ty tz (metres) -> list of ``T`` (4, 4) or ``None``.
 
-    A row whose quaternion is all zero is a failure (``None``; DenseFusion writes all-zero rows). Other
-    quaternions are normalised; NaN/inf, or a norm off 1 by more than ``QUAT_NORM_TOLERANCE``, raise
+    An all-zero row is a failure (``None``; DenseFusion writes all-zero rows); a zero quaternion with a
+    non-zero translation is an :class:`InputError` (neither a pose nor the failure marker). Other quaternions
+    are normalised; NaN/inf, or a norm off 1 by more than ``QUAT_NORM_TOLERANCE``, raise
     :class:`InputError` naming ``path``, ``field`` and the row.
     """
     rows = np.asarray(rows)
@@ -65,7 +66,12 @@ def quat_rows_to_T(rows: np.ndarray, path: str | Path, field: str) -> list[np.nd
     if not finite.all():
         raise InputError(path, f"row {int(np.flatnonzero(~finite)[0])}: NaN or inf in the pose", field=field)
     q = rows[:, :4]
-    present = q.any(axis=1)  # all-zero quaternion = failure
+    present = q.any(axis=1)  # all-zero row = failure
+    half_zero = ~present & rows[:, 4:].any(axis=1)
+    if half_zero.any():
+        i = int(np.flatnonzero(half_zero)[0])
+        raise InputError(path, f"row {i}: zero quaternion with a non-zero translation (only an all-zero row means "
+                               f"'no estimate'; {int(half_zero.sum())} such row(s))", field=field)
     norms = np.linalg.norm(q, axis=1)
     bad = present & (np.abs(norms - 1.0) > QUAT_NORM_TOLERANCE)
     if bad.any():

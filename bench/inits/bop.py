@@ -9,11 +9,13 @@ YCB-Video class id. Several rows for one (scene, image, object): the highest sco
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from bench.datasets.textfile import read_text
 from bench.errors import InputError
 from bench.inits.base import InitSource, class_id_column
 from refiner.geometry import is_rotation, make_T, orthonormalize
@@ -76,39 +78,52 @@ def read_bop_csv(path: str | Path, num_classes: int) -> dict[tuple[int, int], di
     if not path.is_file():
         raise InputError(path, "BOP results CSV not found")
     out: dict[tuple[int, int], dict[int, tuple[float, np.ndarray, np.ndarray]]] = {}
-    with open(path, newline="", encoding="utf-8") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or [h.strip() for h in header] != BOP_HEADER:
-            raise InputError(path, f"first line must be the header {','.join(BOP_HEADER)}", field="header")
-        for n, cells in enumerate(reader, start=2):
-            if not cells:
-                continue
-            if len(cells) != len(BOP_HEADER):
-                raise InputError(path, f"line {n}: expected {len(BOP_HEADER)} columns, got {len(cells)}")
+    reader = csv.reader(io.StringIO(read_text(path, "BOP results CSV"), newline=""))
+    header = next(reader, None)
+    if header is None or [h.strip() for h in header] != BOP_HEADER:
+        raise InputError(path, f"first line must be the header {','.join(BOP_HEADER)}", field="header")
+    for n, cells in enumerate(reader, start=2):
+        if not cells:
+            continue
+        if len(cells) != len(BOP_HEADER):
+            raise InputError(path, f"line {n}: expected {len(BOP_HEADER)} columns, got {len(cells)}")
+        values = {}
+        for name, i, parse in (("scene_id", 0, int), ("im_id", 1, int), ("score", 3, float), ("time", 6, float)):
             try:
-                scene, im = int(cells[0]), int(cells[1])
-                score = float(cells[3])
-                R = np.array([float(v) for v in cells[4].split()])
-                t = np.array([float(v) for v in cells[5].split()])
+                values[name] = parse(cells[i])
             except ValueError:
-                raise InputError(path, f"line {n}: not a number") from None
-            try:
-                obj = int(class_id_column([cells[2]], path, "obj_id", num_classes)[0])
-            except InputError as err:
-                raise InputError(path, f"line {n}: {err.message}", field="obj_id") from None
-            if R.size != 9:
-                raise InputError(path, f"line {n}: expected 9 values, got {R.size}", field="R")
-            if t.size != 3:
-                raise InputError(path, f"line {n}: expected 3 values, got {t.size}", field="t")
-            R = R.reshape(3, 3)
-            if not (np.isfinite(R).all() and np.isfinite(t).all()):
-                raise InputError(path, f"line {n}: NaN or inf in the pose", field="R/t")
-            if not is_rotation(R, tol=ROTATION_TOLERANCE):
-                raise InputError(path, f"line {n}: not a rotation matrix (tolerance {ROTATION_TOLERANCE})", field="R")
-            per_image = out.setdefault((scene, im), {})
-            if obj not in per_image or score > per_image[obj][0]:
-                per_image[obj] = (score, orthonormalize(R), t)
+                raise InputError(path, f"line {n}: {cells[i]!r} is not {'an integer' if parse is int else 'a number'}",
+                                 field=name) from None
+        scene, im, score, seconds = values["scene_id"], values["im_id"], values["score"], values["time"]
+        for name, v in (("scene_id", scene), ("im_id", im)):
+            if v < 0:
+                raise InputError(path, f"line {n}: negative id {v}", field=name)
+        if not np.isfinite(score):
+            raise InputError(path, f"line {n}: score is {score} (must be a finite number)", field="score")
+        if not np.isfinite(seconds):
+            raise InputError(path, f"line {n}: time is {seconds} (must be a finite number; -1 = unknown)",
+                             field="time")
+        try:
+            R = np.array([float(v) for v in cells[4].split()])
+            t = np.array([float(v) for v in cells[5].split()])
+        except ValueError:
+            raise InputError(path, f"line {n}: not a number", field="R/t") from None
+        try:
+            obj = int(class_id_column([cells[2]], path, "obj_id", num_classes)[0])
+        except InputError as err:
+            raise InputError(path, f"line {n}: {err.message}", field="obj_id") from None
+        if R.size != 9:
+            raise InputError(path, f"line {n}: expected 9 values, got {R.size}", field="R")
+        if t.size != 3:
+            raise InputError(path, f"line {n}: expected 3 values, got {t.size}", field="t")
+        R = R.reshape(3, 3)
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
+            raise InputError(path, f"line {n}: NaN or inf in the pose", field="R/t")
+        if not is_rotation(R, tol=ROTATION_TOLERANCE):
+            raise InputError(path, f"line {n}: not a rotation matrix (tolerance {ROTATION_TOLERANCE})", field="R")
+        per_image = out.setdefault((scene, im), {})
+        if obj not in per_image or score > per_image[obj][0]:
+            per_image[obj] = (score, orthonormalize(R), t)
     return out
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.datasets.matfile import load_mat, mat_field
+from bench.datasets.textfile import read_text
 from bench.errors import InputError
 from bench.inits.base import InitSource, class_id_column, match_by_class, quat_rows_to_T
 
@@ -127,7 +128,7 @@ class HeatmapsResults(PerKeyframeSource):
     suffix = ".csv"
 
     def read(self, path: Path):
-        lines = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        lines = [ln.strip() for ln in read_text(path, "result file").splitlines() if ln.strip()]
         if not lines or [h.strip() for h in lines[0].split(",")] != HEATMAPS_HEADER:
             raise InputError(path, f"first line must be the header {','.join(HEATMAPS_HEADER)}", field="header")
         rows = []
