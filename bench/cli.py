@@ -2,7 +2,7 @@
 ``add_arguments(parser)`` and ``main(args) -> int``; every command is also a plain Python function there.
 
 User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileError`) print one clear line and
-exit with status 2, no traceback.
+exit with status 2, no traceback; a run without any usable result (:class:`bench.errors.RunFailed`) exits 1.
 """
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench.errors import InputError
+    from bench.errors import InputError, RunFailed
     from refiner.mesh import MeshFileError   # the library's own file error (refiner never imports bench)
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -72,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, MeshFileError) as err:
         print(f"bench {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except RunFailed as err:
+        print(f"bench {args.command}: failed: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"bench {args.command}: interrupted; finished shards are kept", file=sys.stderr)
         return 130

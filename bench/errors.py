@@ -21,3 +21,10 @@ class InputError(Exception):
             parts.append(f"field '{field}'")
         parts.append(message)
         super().__init__(": ".join(parts))
+
+
+class RunFailed(RuntimeError):
+    """A run that produced no usable result: no frame succeeded, or ``--on-error fail`` stopped it.
+
+    The CLI prints one line and exits with status 1; finished shards are kept (rerunning resumes).
+    """

@@ -122,17 +122,16 @@ def main(args: argparse.Namespace) -> int:
     from bench.datasets import YCBVideo, resolve_data_root
     from bench.inits import load_init
 
+    from bench.tables_io import ensure_out_dir, write_table
+
     root = resolve_data_root(args.data_root)
     dataset = YCBVideo(root, keyframes=args.keyframes)
     init = load_init(args.init, dataset)
+    out = ensure_out_dir(args.out)   # a bad --out fails before the evaluation, in one line
     t0 = time.perf_counter()
     instances = evaluate(dataset, init)
     seconds = time.perf_counter() - t0
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    from bench.tables_io import write_table
-
     write_table(table, out, "table")
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances)

@@ -113,6 +113,7 @@ def fuse(args: argparse.Namespace) -> dict:
         raise InputError(None, "need --views >= 0, --frame-views >= 0 (not both 0) and --voxels >= 10", "--views")
     import torch
 
+    from bench.checkpoint import load_checkpoint_network
     from bench.datasets import YCBVideo, resolve_data_root
     from refiner.abstraction import LearnedAbstraction, save_fused
     from refiner.abstraction.fusion import fuse_object
@@ -122,10 +123,8 @@ def fuse(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(max(1, args.threads))
     dataset = YCBVideo(resolve_data_root(args.data_root))
-    try:
-        abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
-    except ValueError as err:
-        raise InputError(args.checkpoint, str(err), "--checkpoint") from None
+    load_checkpoint_network(args.checkpoint, "cpu")   # a bad file is one clear line, before any work
+    abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "fused"
     sha = file_sha256(args.checkpoint)
     width = abstraction.network_width_px or 320

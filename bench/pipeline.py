@@ -125,7 +125,15 @@ class Pipeline:
         return DEFAULT_IMAGE_SIZE
 
     def check_inputs(self) -> None:
-        """Fail before any work when the dataset cannot feed this abstraction (e.g. no colour images)."""
+        """Fail before any work when the dataset cannot feed this abstraction (e.g. no colour images), or the
+        learned abstraction's checkpoint does not load or has no fused features beside it."""
+        if self.abstraction == "learned":
+            from bench.checkpoint import load_checkpoint_network
+
+            load_checkpoint_network(self.checkpoint, "cpu")
+            if not self._fused_dir().is_dir():
+                raise InputError(self._fused_dir(), "no fused features beside the checkpoint (make them with "
+                                 f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
         if self.abstraction == "learned" and len(self.dataset) and not self.dataset.frame(0).has_images():
             raise InputError(self.dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
                              "and this dataset has none (evaluation-only data): use `bench eval` to score the "

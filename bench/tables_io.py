@@ -72,11 +72,31 @@ def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_del
     return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex)
 
 
+def ensure_out_dir(path, field: str = "--out") -> Path:
+    """Create the output folder ``path`` (and parents) and check it can be written, before any work;
+    :class:`bench.errors.InputError` naming it and ``field`` when it is a file or cannot be created/written."""
+    from bench.errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(path, "exists and is not a directory", field)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as exc:
+        raise InputError(path, f"cannot create or write the output folder ({exc.strerror or exc})", field) from None
+    return path
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``; the file gets
+    the usual permissions (0666 less the umask, e.g. 0644), not ``mkstemp``'s 0600."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)
         os.replace(tmp, path)

@@ -39,6 +39,11 @@ class FakePipeline:
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = FakeInit(config.seed)
         self.nan_key = config.extra_value("nan_key")
+        # refinement raises, and so does scoring (like a bad checkpoint whose fused features are missing)
+        self.broken = bool(config.extra_value("broken"))
+        # the refined pose moves by 1e-9 m per torch thread: stands in for float sums whose rounding depends on
+        # the thread count, so a run's numbers show which thread count each frame ran with
+        self.thread_sensitive = bool(config.extra_value("thread_sensitive"))
         # seconds per frame, to give the kill test time (an environment knob: not part of the results)
         self.sleep_s = float(os.environ.get("ARC6D_FAKE_SLEEP_S", "0"))
 
@@ -50,6 +55,8 @@ class FakePipeline:
 
         if self.sleep_s:
             time.sleep(self.sleep_s)
+        if self.broken:
+            raise RuntimeError("network exploded")
         out = []
         noise = np.random.uniform(0.4, 0.6)  # seeded by the runner per frame
         for obj in frame.objects:
@@ -61,10 +68,16 @@ class FakePipeline:
             T[:3, 3] += noise * (obj.T_cam_obj[:3, 3] - T[:3, 3])
             if frame.key == self.nan_key:
                 T[0, 3] = np.nan
+            if self.thread_sensitive:
+                import torch
+
+                T[2, 3] += 1e-9 * torch.get_num_threads()
             out.append(ObjectResult(obj.class_id, T0, T, self.config.iterations, "ok"))
         return out
 
     def silhouette(self, frame, class_id, T):
+        if self.broken:
+            raise FileNotFoundError("fused: no such fused-feature folder")
         pts = self.dataset.model_points(class_id)
         X = pts @ T[:3, :3].T + T[:3, 3]
         uv = X @ frame.K.T

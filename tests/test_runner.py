@@ -24,15 +24,29 @@ YCBV = SHARED / "ycbv"
 
 
 def keyframe_list(tmp_path: Path, n: int, extra: list[str] = ()) -> Path:
+    """The first ``n`` keys of the shared list, then ``extra`` keys (which must be in the data root's list)."""
     keys = (YCBV / "image_sets" / "keyframe.txt").read_text().split()[:n] + list(extra)
     path = tmp_path / "keys.txt"
     path.write_text("\n".join(keys) + "\n")
     return path
 
 
+def root_with_extra_keys(tmp_path: Path, extra: list[str]) -> Path:
+    """A data root that is the shared YCB-Video (data and models linked) with ``extra`` keys appended to its
+    keyframe list: their meta files do not exist (unreadable frames)."""
+    root = tmp_path / "ycbv_extra"
+    (root / "image_sets").mkdir(parents=True)
+    (root / "image_sets" / "classes.txt").write_bytes((YCBV / "image_sets" / "classes.txt").read_bytes())
+    keys = (YCBV / "image_sets" / "keyframe.txt").read_text().split() + list(extra)
+    (root / "image_sets" / "keyframe.txt").write_text("\n".join(keys) + "\n")
+    for name in ("data", "models"):
+        (root / name).symlink_to(YCBV / name)
+    return root
+
+
 def fake_config(keyframes: Path, **kw) -> RunConfig:
     extra = tuple(sorted(kw.pop("extra", {}).items()))
-    return RunConfig(init="fake", data_root=str(YCBV), keyframes=str(keyframes), abstraction="none",
+    return RunConfig(init="fake", data_root=str(kw.pop("data_root", YCBV)), keyframes=str(keyframes), abstraction="none",
                      iterations=kw.pop("iterations", 3), shard_size=kw.pop("shard_size", 2),
                      pipeline="runner_fakes:build", extra=extra, **kw)
 
@@ -111,9 +125,13 @@ def test_slices_then_merge_equal_one_run(tmp_path):
 
 def test_failing_frames_recorded_or_stop(tmp_path):
     keys_path = keyframe_list(tmp_path, 4, extra=["0099/000001"])   # last key has no meta file
+    root = root_with_extra_keys(tmp_path, ["0099/000001"])
     nan_key = keys_path.read_text().split()[2]          # frame of shard 1
-    cfg = fake_config(keys_path, extra={"nan_key": nan_key})
-    inst = quiet_run(cfg, tmp_path / "skip").merged.instances
+    cfg = fake_config(keys_path, extra={"nan_key": nan_key}, data_root=root)
+    result = quiet_run(cfg, tmp_path / "skip")
+    assert (result.frames, result.frames_failed) == (5, 2)
+    assert json.loads((tmp_path / "skip" / "config.json").read_text())["outcome"]["frames_failed"] == 2
+    inst = result.merged.instances
     bad = inst[inst["status"] == "error"]
     assert set(bad["key"]) == {nan_key, "0099/000001"}
     assert bad.loc[bad["key"] == nan_key, "error"].str.contains("non-finite").all()
@@ -123,7 +141,7 @@ def test_failing_frames_recorded_or_stop(tmp_path):
 
     out = tmp_path / "fail"
     with pytest.raises(RunFailed, match=nan_key):
-        quiet_run(fake_config(keys_path, extra={"nan_key": nan_key}), out, on_error="fail")
+        quiet_run(fake_config(keys_path, extra={"nan_key": nan_key}, data_root=root), out, on_error="fail")
     assert shard_path(out, 0).is_file()                       # finished work is kept
     assert not shard_path(out, 1).exists()                    # the failing shard is not marked finished
 
@@ -141,11 +159,15 @@ def test_cli_exit_status_and_summary(tmp_path, capsys):
     from bench.cli import main
 
     keys = keyframe_list(tmp_path, 2, extra=["0099/000001"])
-    argv = ["run", "--init", "fake", "--data-root", str(YCBV), "--keyframes", str(keys), "--abstraction", "none",
+    root = root_with_extra_keys(tmp_path, ["0099/000001"])
+    argv = ["run", "--init", "fake", "--data-root", str(root), "--keyframes", str(keys), "--abstraction", "none",
             "--shard-size", "2", "--workers", "1", "--no-progress", "--pipeline", "runner_fakes:build"]
-    assert main(argv + ["--out", str(tmp_path / "a")]) == 0
-    out = capsys.readouterr().out
+    assert main(argv + ["--out", str(tmp_path / "a")]) == 4          # finished, but a frame failed
+    captured = capsys.readouterr()
+    out = captured.out
     assert "ADD-S MEAN" in out and "error 1" in out and "unreadable frames 1" in out
+    assert "frames: 3  ok 2  failed 1" in out and "1 of 3 frame(s) failed" in captured.err
+    assert main(["merge", str(tmp_path / "a")]) == 4
     assert main(argv + ["--out", str(tmp_path / "b"), "--on-error", "fail"]) == 1
     assert "0099/000001" in capsys.readouterr().err
     assert main(argv + ["--out", str(tmp_path / "a"), "--iterations", "9"]) == 2      # changed config refused

@@ -13,7 +13,7 @@ import sys
 
 from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RunConfig
 from bench.runner.merge import MergedRun, merge
-from bench.runner.run import RunFailed, RunResult, run
+from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
 
 __all__ = ["RunConfig", "RunResult", "RunFailed", "MergedRun", "run", "merge", "add_run_arguments", "run_main",
@@ -42,7 +42,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "loss: a larger basin with accurate descriptors, e.g. the oracle)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
-    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes, >= 1 (default: all cores; "
+                                                             "1 = in this process)")
     p.add_argument("--executor", choices=("local", "ray"), default="local")
     p.add_argument("--address", default=None, help="Ray cluster address for --executor ray (e.g. auto)")
     p.add_argument("--shard-size", type=int, default=8, metavar="S", help="frames per shard file (default 8)")
@@ -96,13 +97,27 @@ def execution_from_args(args) -> dict:
 
 
 def run_main(args) -> int:
+    """Exit status: 0 every frame succeeded; 4 finished with failed frames (counted in the summary); 1 no frame
+    succeeded or ``--on-error fail`` stopped the run (:class:`RunFailed`, via the CLI); 143 SIGTERM."""
+    from bench.runner.processes import SIGTERM_EXIT_STATUS, Terminated, sigterm_as_interrupt
+
     config = config_from_args(args)
     part = parse_slice(args.shard) if args.shard else None
-    try:
-        run(config, args.out, part=part, **execution_from_args(args))
-    except RunFailed as exc:
-        print(f"bench run: failed: {exc}", file=sys.stderr)
-        return 1
+    with sigterm_as_interrupt():
+        try:
+            result = run(config, args.out, part=part, **execution_from_args(args))
+        except Terminated:
+            print("bench run: terminated (SIGTERM); finished shards are kept, rerun the same command to resume",
+                  file=sys.stderr)
+            return SIGTERM_EXIT_STATUS
+    return _frames_status(result.frames, result.frames_failed)
+
+
+def _frames_status(frames: int, failed: int) -> int:
+    if failed:
+        print(f"bench run: {failed} of {frames} frame(s) failed (status 'error' in instances.parquet; scored as "
+              f"misses); exit status {EXIT_SOME_FRAMES_FAILED}", file=sys.stderr)
+        return EXIT_SOME_FRAMES_FAILED
     return 0
 
 
@@ -111,5 +126,6 @@ def add_merge_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def merge_main(args) -> int:
-    merge(args.run_dir)
-    return 0
+    """Exit status as ``bench run``: 0, 4 (some frames failed) or 1 (none succeeded)."""
+    outcome = merge(args.run_dir).info["outcome"]
+    return _frames_status(outcome["frames"], outcome["frames_failed"])

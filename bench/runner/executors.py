@@ -6,7 +6,9 @@ worker itself, so finished shards survive whatever happens to the parent. Each r
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import os
 import queue as queue_mod
 import threading
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
@@ -31,45 +33,68 @@ def run_inprocess(jobs: list[Shard], common: dict, tick: Tick) -> tuple[list[Sha
 
 
 def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int) -> tuple[list[ShardOutcome], str | None]:
-    """Run shards on ``workers`` spawned processes (one torch thread and one GL context each)."""
+    """Run shards on ``workers`` spawned processes (one torch thread and one GL context each).
+
+    Workers die with this process (``PR_SET_PDEATHSIG``) and are killed when this call is interrupted (Ctrl-C,
+    SIGTERM, an unexpected error); shards they finished stay on disk. No manager process: progress comes back
+    on a queue handed to each worker when it starts.
+    """
     ctx = mp.get_context("spawn")
     outcomes: list[ShardOutcome] = []
     failure = None
-    with ctx.Manager() as manager:
-        ticks = manager.Queue()
-        stop = threading.Event()
+    ticks = ctx.Queue()
+    stop = threading.Event()
 
-        def drain():
-            while not stop.is_set():
-                try:
-                    tick(ticks.get(timeout=0.2))
-                except queue_mod.Empty:
-                    continue
-                except (EOFError, OSError):
-                    return
+    def drain():
+        while not stop.is_set():
+            try:
+                tick(ticks.get(timeout=0.2))
+            except queue_mod.Empty:
+                continue
+            except (EOFError, OSError, ValueError):
+                return
 
-        drainer = threading.Thread(target=drain, daemon=True)
-        drainer.start()
-        try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker_process) as pool:
-                pending = {pool.submit(run_shard, shard=s, progress=ticks, **common) for s in jobs}
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                    for fut in done:
-                        exc = fut.exception()
-                        if exc is None:
-                            outcomes.append(fut.result())
-                        elif isinstance(exc, FrameFailed):
-                            failure = failure or str(exc)
-                        else:
-                            raise exc
-                    if failure:  # stop handing out new shards; the ones running finish and are kept
-                        for fut in pending:
-                            fut.cancel()
-        finally:
-            stop.set()
-            drainer.join(timeout=2)
+    drainer = threading.Thread(target=drain, daemon=True)
+    drainer.start()
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker_process,
+                               initargs=(os.getpid(), ticks))
+    try:
+        pending = {pool.submit(run_shard, shard=s, **common) for s in jobs}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for fut in done:
+                exc = fut.exception()
+                if exc is None:
+                    outcomes.append(fut.result())
+                elif isinstance(exc, FrameFailed):
+                    failure = failure or str(exc)
+                else:
+                    raise exc
+            if failure:  # stop handing out new shards; the ones running finish and are kept
+                for fut in pending:
+                    fut.cancel()
+    except BaseException:
+        _kill_workers(pool)
+        raise
+    else:
+        pool.shutdown(wait=True)
+    finally:
+        stop.set()
+        drainer.join(timeout=2)
+        ticks.close()
     return outcomes, failure
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: cancel queued shards and SIGKILL its workers (their unfinished shards are not written)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        with contextlib.suppress(Exception):
+            proc.kill()
+    for proc in processes:
+        with contextlib.suppress(Exception):
+            proc.join(timeout=5)
 
 
 def run_ray(jobs: list[Shard], common: dict, tick: Tick, address: str | None, use_gpu: bool,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench.errors import InputError
+from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE
 from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
@@ -34,9 +34,19 @@ def read_run_info(run_dir: str | Path) -> dict:
     if not path.is_file():
         raise InputError(path, "not a run directory (no config.json)")
     try:
-        return json.loads(path.read_text())
-    except ValueError as exc:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, OSError) as exc:   # UnicodeDecodeError is a ValueError
         raise InputError(path, f"not valid JSON ({exc})") from None
+    if not isinstance(info, dict):
+        raise InputError(path, f"expected a JSON object, got {type(info).__name__}")
+    for field, kind in RUN_INFO_FIELDS.items():
+        if not isinstance(info.get(field), kind):
+            raise InputError(path, f"missing or not a {kind.__name__}", field)
+    return info
+
+
+RUN_INFO_FIELDS = {"config": dict, "config_hash": str, "plan": dict}
+"""Fields of ``config.json`` that every reader relies on, and their JSON types."""
 
 
 def method_caption(info: dict) -> str:
@@ -68,7 +78,7 @@ def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial:
         if header.get("config_hash") != info["config_hash"]:
             raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
                                    f"{info['config_hash']})", "config_hash")
-        frames.append(read_rows(path))
+        frames.append(read_rows(path, header, require_checksum=True))
     if missing and not allow_partial:
         shown = ", ".join(f"{i:04d}" for i in missing[:10]) + (" ..." if len(missing) > 10 else "")
         raise InputError(run_dir / "shards", f"{len(missing)} of {len(shards)} shards not finished yet ({shown}); "
@@ -115,22 +125,47 @@ def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_tabl
     lines.append(f"instances: {int((instances['class_id'] > 0).sum())}  ok {int(counts.get('ok', 0))}  "
                  f"miss {int(counts.get(STATUS_MISS, 0))}  error {int(counts.get(STATUS_ERROR, 0))}"
                  + (f"  unreadable frames {unread}" if unread else ""))
-    if counts.get(STATUS_ERROR, 0):
-        first = instances[instances["status"] == STATUS_ERROR].iloc[0]
-        lines.append(f"first error: frame {first['key']}: {first['error']}")
+    outcome = info.get("outcome") or frame_outcome(instances, info["plan"]["n_frames"])
+    lines.append(f"frames: {outcome['frames']}  ok {outcome['frames_ok']}  failed {outcome['frames_failed']}")
+    if outcome["first_error"]:
+        lines.append(f"first error: {outcome['first_error']}")
     return "\n".join(lines)
 
 
-def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
-    """Merge all shards of ``run_dir`` into ``instances.parquet`` and the two ``table.csv`` files.
+def frame_outcome(instances: pd.DataFrame, n_frames: int) -> dict:
+    """How many of ``n_frames`` frames failed (a frame fails when any of its rows has status ``error``,
+    including an unreadable frame), with the first error; written into ``config.json`` as ``outcome``."""
+    errors = instances[instances["status"] == STATUS_ERROR]
+    failed = int(errors["key"].nunique())
+    return {"frames": int(n_frames), "frames_failed": failed, "frames_ok": int(n_frames) - failed,
+            "instances": int((instances["class_id"] > 0).sum()), "instances_error": int(len(errors)),
+            "first_error": "" if errors.empty else f"frame {errors.iloc[0]['key']}: {errors.iloc[0]['error']}"}
 
-    Raises :class:`InputError` if a shard is missing or belongs to another configuration.
+
+def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
+    """Merge all shards of ``run_dir`` into ``instances.parquet`` and the two ``table.csv`` files, and record
+    the frame outcome in ``config.json`` (``outcome``).
+
+    Raises :class:`InputError` if a shard is missing, damaged or belongs to another configuration, and
+    :class:`bench.errors.RunFailed` when no frame succeeded (then no tables are written: nothing to score).
     """
     from bench.datasets import YCBVideo
+    from bench.tables_io import atomic_write_text
 
     run_dir = Path(run_dir)
     info = read_run_info(run_dir)
     instances = load_instances(run_dir, info)
+    for leftover in run_dir.glob(f".{INSTANCES_FILE}.*.tmp"):   # a merge killed while writing
+        leftover.unlink(missing_ok=True)
+    info["outcome"] = frame_outcome(instances, info["plan"]["n_frames"])
+    atomic_write_text(run_dir / CONFIG_FILE, json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
+    outcome = info["outcome"]
+    if outcome["frames"] and not outcome["frames_ok"]:
+        for stale in [run_dir / INSTANCES_FILE, *(run_dir / p / f"table.{x}" for p in ("init", "refined")
+                                                   for x in ("csv", "md", "tex"))]:
+            stale.unlink(missing_ok=True)
+        raise RunFailed(f"{run_dir}: no frame succeeded ({outcome['frames_failed']} of {outcome['frames']} "
+                        f"failed; first error: {outcome['first_error']}); no tables written")
     class_names = info.get("class_names") or YCBVideo(info["config"]["data_root"]).class_names
     init_table, refined_table = tables(instances, class_names)
     write_tables(run_dir, init_table, refined_table, info)

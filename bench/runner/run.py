@@ -8,22 +8,22 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import pandas as pd
 from tqdm import tqdm
 
-from bench.errors import InputError
+from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, config_hash, text_sha256, versions
 from bench.runner.executors import run_inprocess, run_local_pool, run_ray
-from bench.runner.merge import MergedRun, merge, read_run_info
-from bench.runner.shards import finished_shards, plan_shards, select_slice
-from bench.runner.worker import load_factory, set_pipeline
+from bench.runner.lock import run_lock
+from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
+from bench.runner.shards import finished_shards, plan_shards, read_rows, remove_leftovers, select_slice, shard_path
+from bench.runner.worker import COLUMNS, load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
 
 EXECUTORS = ("local", "ray")
 ON_ERROR = ("skip", "fail")
-
-
-class RunFailed(RuntimeError):
-    """A frame failed under ``--on-error fail`` (finished shards are kept; resume retries the rest)."""
+EXIT_SOME_FRAMES_FAILED = 4
+"""CLI exit status of a run that finished (tables written) while some frames failed (``--on-error skip``)."""
 
 
 @dataclass
@@ -33,6 +33,23 @@ class RunResult:
     shards_skipped: int       # finished shards found and kept (resume)
     shards_total: int         # shards of the whole run (all slices)
     merged: MergedRun | None  # None while other slices are unfinished
+    frames: int = 0           # frames of the shards this call covers (the whole run once merged)
+    frames_failed: int = 0    # of those, frames with an error row (see merge.frame_outcome)
+
+
+def check_device(device: str) -> None:
+    """:class:`InputError` (``--device``) when a CUDA device is asked for and this machine has none (or fewer)."""
+    if not device.startswith("cuda"):
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise InputError(None, f"{device!r} asked for, but CUDA is not available here (torch {torch.__version__}, "
+                               f"torch.cuda.is_available() is False); use --device cpu", "--device")
+    index = int(device.split(":", 1)[1]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+        raise InputError(None, f"{device!r} asked for, but only {torch.cuda.device_count()} CUDA device(s) exist",
+                         "--device")
 
 
 def default_run_dir(init: str, root: Path = Path("runs")) -> Path:
@@ -105,18 +122,27 @@ def run(
     if part is not None and out is None:
         raise InputError(None, "--shard i/N needs an explicit --out shared by all slices", "--out")
     run_dir = Path(out) if out is not None else default_run_dir(config.init)
+    if workers is not None and workers < 1:
+        raise InputError(None, f"must be >= 1, got {workers}", "--workers")
     workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise InputError(None, "must be >= 1", "--workers")
 
+    check_device(config.device)
     pipeline = load_factory(config.pipeline)(config)
     if hasattr(pipeline, "check_inputs"):
         pipeline.check_inputs()
     info = _run_info(config, pipeline)
+    with run_lock(run_dir, part):   # also checks that --out can be written, before any work
+        return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error,
+                           progress, quiet)
+
+
+def _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error, progress,
+                quiet) -> RunResult:
     _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
     all_shards = plan_shards(info["plan"]["n_frames"], config.shard_size)
     mine = select_slice(all_shards, part)
+    removed = remove_leftovers(run_dir, [s.index for s in mine])
     done = finished_shards(run_dir, run_hash) if resume else set()
     jobs = [s for s in mine if s.index not in done]
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
@@ -127,7 +153,8 @@ def run(
     if not quiet:
         print(f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; "
               f"{'ABSTRACTION ' + config.abstraction.upper() + ' (diagnostic)' if config.abstraction != 'learned' else 'learned abstraction'}"
-              f"{'; SYNTHETIC data' if info['synthetic'] else ''}")
+              f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
+              f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}")
     bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
     try:
         if not jobs:
@@ -148,7 +175,18 @@ def run(
     merged = None
     if len(finished) == len(all_shards):
         merged = merge(run_dir, quiet=quiet)
-    elif not quiet:
-        print(f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
-              f"`bench merge {run_dir}`")
-    return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged)
+        outcome = merged.info["outcome"]
+    else:
+        if not quiet:
+            print(f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
+                  f"`bench merge {run_dir}`")
+        outcome = _slice_outcome(run_dir, mine)
+    return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"],
+                     outcome["frames_failed"])
+
+
+def _slice_outcome(run_dir: Path, mine: list) -> dict:
+    """:func:`merge.frame_outcome` of this slice's shards (all finished when this is called)."""
+    frames = [read_rows(shard_path(run_dir, s.index), require_checksum=True) for s in mine]
+    instances = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+    return frame_outcome(instances, sum(len(s.positions) for s in mine))

@@ -1,15 +1,19 @@
 """Shard files of a run: ``RUN_DIR/shards/NNNN.parquet``, each written atomically with a JSON header.
 
 A shard is a contiguous block of frame positions. Its file exists only once the whole block is done
-(temp file + ``os.replace``), so a killed run never leaves a half shard that looks finished.
+(temp file + ``os.replace``), so a killed run never leaves a half shard that looks finished; the temp files a
+killed run leaves are removed when it resumes (:func:`remove_leftovers`). The header holds a SHA-256 of the
+rows (:func:`rows_sha256`), checked by :func:`read_rows`: damaged bytes are an error, never numbers.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -17,6 +21,7 @@ import pyarrow.parquet as pq
 from bench.errors import InputError
 
 HEADER_KEY = b"arc6d"
+CHECKSUM_FIELD = "rows_sha256"
 
 
 @dataclass(frozen=True)
@@ -66,7 +71,7 @@ def write_shard(path: Path, rows: pd.DataFrame, header: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     table = pa.Table.from_pandas(rows, preserve_index=False)
     meta = dict(table.schema.metadata or {})
-    meta[HEADER_KEY] = json.dumps(header, sort_keys=True).encode()
+    meta[HEADER_KEY] = json.dumps({**header, CHECKSUM_FIELD: rows_sha256(rows)}, sort_keys=True).encode()
     table = table.replace_schema_metadata(meta)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     pq.write_table(table, tmp)
@@ -86,11 +91,54 @@ def read_header(path: Path) -> dict:
     return json.loads(meta[HEADER_KEY])
 
 
-def read_rows(path: Path) -> pd.DataFrame:
+def read_rows(path: Path, header: dict | None = None, require_checksum: bool = False) -> pd.DataFrame:
+    """The rows of a shard (or merged) file, checked against the header's :data:`CHECKSUM_FIELD` (files of
+    older versions have none: accepted unless ``require_checksum``, as the merge does for shards)."""
+    header = read_header(path) if header is None else header
     try:
-        return pq.read_table(path).to_pandas()
+        rows = pq.read_table(path).to_pandas()
     except (OSError, pa.ArrowInvalid) as exc:
         raise InputError(path, f"unreadable Parquet file ({exc})") from None
+    expected = header.get(CHECKSUM_FIELD)
+    if expected is None:
+        if not require_checksum:
+            return rows
+        raise InputError(path, "no row checksum in the header (written by an older arc6d); recompute it: delete "
+                               "the file and resume", CHECKSUM_FIELD)
+    if rows_sha256(rows) != expected:
+        raise InputError(path, "the rows do not match the checksum in the header (damaged file); delete it and "
+                               "resume to recompute that shard", CHECKSUM_FIELD)
+    return rows
+
+
+def rows_sha256(rows: pd.DataFrame) -> str:
+    """Hex SHA-256 of a table's column names and values (floats as float64 bytes, pose lists stacked, text as
+    UTF-8), identical before writing and after reading back."""
+    h = hashlib.sha256()
+    for name in rows.columns:
+        col = rows[name]
+        h.update(f"\x00{name}\x00{len(col)}\x00".encode())
+        values = col.to_numpy()
+        if values.dtype.kind in "biuf":
+            h.update(np.ascontiguousarray(values, dtype=np.float64 if values.dtype.kind == "f" else np.int64).tobytes())
+        elif len(values) and all(isinstance(v, (list, tuple, np.ndarray)) for v in values):
+            h.update(np.ascontiguousarray(np.stack([np.asarray(v, dtype=np.float64) for v in values])).tobytes())
+        else:
+            h.update("\x1f".join(map(str, values)).encode("utf-8"))
+    return h.hexdigest()
+
+
+def remove_leftovers(run_dir: Path, shard_indices) -> list[Path]:
+    """Delete the temp files (``.NNNN.parquet.PID.tmp``) of the given shards left by a killed run; returns them.
+
+    Only this run's (or slice's) shards: another slice may be writing its own right now."""
+    wanted = {f"{i:04d}" for i in shard_indices}
+    removed = []
+    for path in (Path(run_dir) / "shards").glob(".[0-9][0-9][0-9][0-9].parquet.*.tmp"):
+        if path.name[1:5] in wanted:
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
 
 
 def finished_shards(run_dir: Path, config_hash: str) -> set[int]:

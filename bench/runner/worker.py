@@ -3,6 +3,7 @@ and write the shard file. Used in-process, by local worker processes and by Ray 
 """
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import random
@@ -56,18 +57,53 @@ def set_pipeline(run_hash: str, pipeline) -> None:
     _PIPELINES[run_hash] = pipeline
 
 
-def init_worker_process() -> None:
+FRAME_TORCH_THREADS = 1
+"""Torch CPU threads while a frame is refined and scored, in every executor: float sums depend on the thread
+count, so a frame's numbers are the same with ``--workers 1`` (in-process) and with pool workers."""
+
+_PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
+
+
+def init_worker_process(parent_pid: int | None = None, progress=None) -> None:
     """Initializer of worker processes: one torch thread and one software-rasteriser thread each (the workers
-    are the parallelism; Mesa llvmpipe would otherwise start one render thread per core in every worker)."""
+    are the parallelism; Mesa llvmpipe would otherwise start one render thread per core in every worker).
+
+    With ``parent_pid`` (local pool) the worker dies with that parent (:func:`processes.die_with_parent`) and
+    ignores Ctrl-C (the parent stops it); ``progress`` is a queue told once per finished frame."""
+    global _PROGRESS
+    if parent_pid is not None:
+        import signal
+
+        from bench.runner.processes import die_with_parent
+
+        die_with_parent(parent_pid)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _PROGRESS = progress
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ.setdefault("LP_NUM_THREADS", "1")
     try:
         import torch
 
-        torch.set_num_threads(1)
+        torch.set_num_threads(FRAME_TORCH_THREADS)
     except ImportError:
         pass
+
+
+@contextlib.contextmanager
+def frame_threads():
+    """Run the block with :data:`FRAME_TORCH_THREADS` torch threads, restoring the caller's count after."""
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(FRAME_TORCH_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def seed_frame(seed: int, frame_index: int) -> None:
@@ -164,7 +200,9 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         except Exception as exc:
             if on_error == "fail":
                 raise FrameFailed(f"frame {key} class {cid}: {type(exc).__name__}: {exc}") from exc
-            row["status"], row["error"] = STATUS_ERROR, f"scoring: {type(exc).__name__}: {exc}"
+            # the refinement's own error (e.g. a bad checkpoint) stays first; the scoring failure follows it
+            row["status"] = STATUS_ERROR
+            row["error"] = "; ".join(e for e in (row["error"], f"scoring: {type(exc).__name__}: {exc}") if e)
             row["add_refined"] = row["adds_refined"] = float("inf")
         if row["status"] == STATUS_ERROR and on_error == "fail":
             raise FrameFailed(f"frame {key} class {cid}: {row['error']}")
@@ -190,15 +228,18 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
               progress=None) -> ShardOutcome:
     """Refine the frames of ``shard`` and write ``RUN_DIR/shards/NNNN.parquet`` atomically.
 
-    ``progress`` is an optional queue (or callable) told once per finished frame.
+    ``progress`` is an optional queue (or callable) told once per finished frame (default: the pool's queue).
+    Frames run with :data:`FRAME_TORCH_THREADS` torch threads whatever the executor.
     """
     config = RunConfig.from_dict(config_dict)
-    pipeline = get_pipeline(config, run_hash)
+    progress = _PROGRESS if progress is None else progress
     rows: list[dict] = []
-    for position in shard.positions:
-        rows.extend(frame_rows(pipeline, position, config, on_error))
-        if progress is not None:
-            (progress if callable(progress) else progress.put)(1)
+    with frame_threads():
+        pipeline = get_pipeline(config, run_hash)
+        for position in shard.positions:
+            rows.extend(frame_rows(pipeline, position, config, on_error))
+            if progress is not None:
+                (progress if callable(progress) else progress.put)(1)
     df = pd.DataFrame(rows, columns=COLUMNS)
     path = shard_path(Path(run_dir), shard.index)
     write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop})
