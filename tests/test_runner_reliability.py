@@ -36,9 +36,11 @@ def _bench(args: list[str], **kw) -> subprocess.CompletedProcess:
                           timeout=120, **kw)
 
 
-def _start(args: list[str], sleep_s: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "bench.cli", *args], env=_env(sleep_s), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+def _start(args: list[str], sleep_s: float, stderr_path: Path) -> subprocess.Popen:
+    """Start ``bench ARGS`` with stderr to a file (a pipe would block reading while orphans hold it open)."""
+    with open(stderr_path, "w") as err:
+        return subprocess.Popen([sys.executable, "-m", "bench.cli", *args], env=_env(sleep_s),
+                                stdout=subprocess.DEVNULL, stderr=err)
 
 
 def _children() -> dict[int, list[int]]:
@@ -73,7 +75,7 @@ def _alive(pid: int) -> bool:
 def _wait_for(predicate, proc: subprocess.Popen, what: str, timeout: float = 60):
     deadline = time.monotonic() + timeout
     while not predicate():
-        assert proc.poll() is None, f"exited early: {proc.stderr.read()}"
+        assert proc.poll() is None, f"exited early with status {proc.returncode}"
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         time.sleep(0.05)
 
@@ -110,9 +112,9 @@ def test_checks_before_any_work(tmp_path):
 
 
 def test_refinement_error_stays_first_when_scoring_fails_too(tmp_path):
-    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True})
-    from bench.errors import RunFailed
+    from bench.runner import RunFailed
 
+    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True})
     with pytest.raises(RunFailed, match="no frame succeeded"):
         quiet_run(cfg, tmp_path / "run")
     from bench.runner.shards import read_rows
@@ -129,17 +131,20 @@ def test_killed_parent_leaves_no_workers(tmp_path, sig):
     keys = keyframe_list(tmp_path, 8)
     out = tmp_path / "run"
     proc = _start(["run", *FAKE, "--keyframes", str(keys), "--shard-size", "1", "--workers", "2", "--out", str(out)],
-                  sleep_s=0.5)
+                  sleep_s=0.5, stderr_path=tmp_path / "stderr.txt")
     _wait_for(lambda: shard_path(out, 0).exists() or shard_path(out, 1).exists(), proc, "a first shard")
     family = _descendants(proc.pid)
     assert len(family) >= 2, family                                 # at least the two workers
     proc.send_signal(sig)
     rc = proc.wait(timeout=60)
-    err = proc.stderr.read()
     deadline = time.monotonic() + 20
     while any(_alive(p) for p in family) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [p for p in family if _alive(p)], "processes outlived the killed parent"
+    left = [p for p in family if _alive(p)]
+    for p in left:                                                  # do not leave them running after the test
+        os.kill(p, signal.SIGKILL)
+    assert not left, "processes outlived the killed parent"
+    err = (tmp_path / "stderr.txt").read_text()
     shards = sorted(p.name for p in (out / "shards").glob("*.parquet"))
     time.sleep(1.5)
     assert sorted(p.name for p in (out / "shards").glob("*.parquet")) == shards    # nobody writes on
@@ -158,7 +163,7 @@ def test_second_run_into_the_same_out_is_refused_and_a_stale_lock_is_taken_over(
     keys = keyframe_list(tmp_path, 4)
     out = tmp_path / "run"
     args = ["run", *FAKE, "--keyframes", str(keys), "--shard-size", "1", "--workers", "1", "--out", str(out)]
-    first = _start(args, sleep_s=0.3)
+    first = _start(args, sleep_s=0.3, stderr_path=tmp_path / "stderr.txt")
     try:
         _wait_for(lambda: (out / "run.lock").exists(), first, "the lock")
         second = _bench(args)

@@ -3,7 +3,8 @@
 Python API: :func:`run` (``RunConfig`` -> shards -> merged tables), :func:`merge`, :class:`RunConfig`.
 Modules: ``config`` (what decides the numbers; hashed), ``shards`` (atomic shard files with headers),
 ``worker`` (one shard: refine, score, write), ``executors`` (in-process, local processes, Ray),
-``merge`` (instances.parquet, tables, summary), ``run`` (the orchestration).
+``merge`` (instances.parquet, tables, summary), ``run`` (the orchestration), ``lock`` (one run per run
+directory), ``processes`` (workers die with their parent; SIGTERM stops a run like Ctrl-C).
 """
 from __future__ import annotations
 

@@ -113,7 +113,11 @@ def run(
     shards ``j`` with ``j % N == i`` (Slurm arrays; merge later with :func:`bench.runner.merge`).
     ``resume`` skips shards already finished for the same config (``False`` recomputes them). Under
     ``on_error="fail"`` the first failing frame stops the run with :class:`RunFailed` after the running
-    shards finish; finished shards are kept.
+    shards finish; finished shards are kept. :class:`RunFailed` also when no frame succeeded.
+
+    Before any frame: the device exists, the pipeline's inputs check out (``check_inputs``), ``out`` is a
+    writable directory and no other live run holds its lock (:func:`bench.runner.lock.run_lock`, held until
+    the return). Temp files of a killed run of these shards are removed.
     """
     if executor not in EXECUTORS:
         raise InputError(None, f"unknown executor {executor!r}; choose one of {EXECUTORS}", "--executor")
@@ -181,6 +185,9 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
             print(f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
                   f"`bench merge {run_dir}`")
         outcome = _slice_outcome(run_dir, mine)
+        if outcome["frames"] and outcome["frames_failed"] == outcome["frames"]:
+            raise RunFailed(f"{run_dir}: no frame of this slice succeeded ({outcome['frames_failed']} of "
+                            f"{outcome['frames']} failed; first error: {outcome['first_error']})")
     return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"],
                      outcome["frames_failed"])
 
