@@ -34,7 +34,10 @@ def _load(name: str):
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    from bench import version
+
     parser = argparse.ArgumentParser(prog="bench", description="arc6d: YCB-Video pose-refinement benchmark harness")
+    parser.add_argument("--version", action="version", version=f"arc6d {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = None
     if argv:

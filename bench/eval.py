@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+import bench
 from bench.errors import InputError
 
 POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
@@ -169,15 +170,6 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "auc": {"max_threshold_m": 0.1, "ALL": "pooled curve over all instances", "MEAN": "mean of per-class AUCs"},
         "seconds": round(seconds, 3),
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-                     "pandas": pd.__version__, "arc6d": _arc6d_version()},
+                     "pandas": pd.__version__, "arc6d": bench.version()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-
-
-def _arc6d_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("arc6d")
-    except Exception:  # not installed (running from a checkout)
-        return "unknown"
