@@ -279,3 +279,24 @@ def test_simple_on_shared_posecnn_icp_first_keyframe(ycbv_root, shared_dir):
         np.testing.assert_allclose(est[int(c)][:3, 3], row[4:], atol=1e-15)
     master_chef = ds.frame(0).objects[0]
     assert np.linalg.norm(est[1][:3, 3] - master_chef.T_cam_obj[:3, 3]) < 0.01  # ICP is within 1 cm here
+
+
+def test_bop_csv_of_another_dataset_is_refused_even_with_missing_miss(ds, tmp_path):
+    """A synthetic BOP CSV (scene 9048) against this dataset's keys (scenes 48/49) matches nothing: refused."""
+    path = write_bop_csv([BOPRow(9048, 1, 3, 1.0, _pose(0.3, [0, 0, 0.8]))], tmp_path / "synth.csv", ds)
+    for spec in (f"bop:{path}", f"bop:{path},missing=miss"):
+        with pytest.raises(InputError, match="none of its 1 images matches a keyframe") as err:
+            load_init(spec, ds)
+        assert err.value.path == str(path) and err.value.field == "scene_id/im_id"
+    write_bop_csv([BOPRow(9048, 1, 3, 1.0, _pose(0.3, [0, 0, 0.8])), BOPRow(49, 3, 1, 1.0, _pose(0.1, [0, 0, 1]))],
+                  path, ds)
+    assert load_init(f"bop:{path},missing=miss", ds).estimates(ds.frame(2))[1] is not None  # one match is enough
+
+
+def test_result_folder_of_another_dataset_is_refused(ds, tmp_path):
+    d = tmp_path / "simple"
+    d.mkdir()
+    scipy.io.savemat(str(d / "0042.mat"), {"class_ids": np.array([[1]]), "poses": _row(_pose(0.1, [0, 0, 0.7]))[None]})
+    with pytest.raises(InputError, match="none of its 1 result files .*0042.mat") as err:
+        load_init(f"simple:{d},missing=miss", ds)
+    assert err.value.path == str(d)

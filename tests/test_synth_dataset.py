@@ -45,7 +45,7 @@ def test_layout_and_manifest(dataset):
     files = _files(dataset)
     del files["arc6d_synth.json"]
     assert files == info["sha256"]  # every written file is listed with its hash, nothing else exists
-    assert (dataset / "image_sets/keyframe.txt").read_text().split() == ["0048/000001", "0048/000002"]
+    assert (dataset / "image_sets/keyframe.txt").read_text().split() == ["9048/000001", "9048/000002"]
     assert len((dataset / "image_sets/classes.txt").read_text().split()) == 21
     generated = {p.parent.name for p in (dataset / "models").glob("*/texture_map.png")}
     assert generated and not generated & {"011_banana", "037_scissors", "040_large_marker", "051_large_clamp",
@@ -56,7 +56,7 @@ def test_read_back_with_the_reader(dataset):
     ds = YCBVideo(dataset)
     assert ds.synthetic and len(ds) == 2 and ds.models_root == MODELS.resolve()
     fr = ds.frame(0)
-    assert fr.key == "0048/000001" and fr.has_images() and fr.factor_depth == 10000
+    assert fr.key == "9048/000001" and fr.has_images() and fr.factor_depth == 10000
     assert np.allclose(fr.K, [[1066.778 / 2, 0, 312.9869 / 2], [0, 1067.487 / 2, 241.3109 / 2], [0, 0, 1]])
     assert 3 <= len(fr.objects) <= 6 and len({o.class_id for o in fr.objects}) == len(fr.objects)
     colour, depth, label = fr.color(), fr.depth_m(), fr.label()
@@ -127,8 +127,8 @@ def test_same_seed_is_byte_identical_other_seed_differs(dataset, tmp_path):
     other = synth.generate(tmp_path / "c", scenes=1, frames_per_scene=1, seed=4, width=W, height=H,
                            models_root=MODELS, progress=False)
     a, b = _files(dataset), _files(other)
-    assert a["data/0048/000001-color.png"] != b["data/0048/000001-color.png"]
-    assert a["data/0048/000001-meta.mat"] != b["data/0048/000001-meta.mat"]
+    assert a["data/9048/000001-color.png"] != b["data/9048/000001-color.png"]
+    assert a["data/9048/000001-meta.mat"] != b["data/9048/000001-meta.mat"]
 
 
 def test_preview_is_a_contact_sheet(dataset):
@@ -182,6 +182,36 @@ def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypa
     out = tmp_path / "cli"
     assert main(["synth", "--out", str(out), "--scenes", "1", "--frames-per-scene", "1", "--width", "64",
                  "--height", "48", "--seed", "2", "--split", "train", "--preview"]) == 0
-    assert (out / "preview.png").is_file() and (out / "data/0001/000001-color.png").is_file()
+    assert (out / "preview.png").is_file() and (out / "data/9001/000001-color.png").is_file()
     assert main(["synth", "--out", str(out), "--scenes", "0"]) == 2
     assert "--scenes" in capsys.readouterr().err
+
+
+def test_cli_refuses_a_used_folder_unless_overwrite(tmp_path, capsys, monkeypatch):
+    from bench.cli import main
+
+    monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
+    out = tmp_path / "used"
+    args = ["synth", "--out", str(out), "--scenes", "1", "--frames-per-scene", "1", "--width", "64", "--height", "48"]
+    assert main(args + ["--preview"]) == 0
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
+    assert (out / "preview.png").is_file()              # refused: nothing touched
+    assert main(args + ["--overwrite"]) == 0
+    assert not (out / "preview.png").exists()           # cleared first: no stale preview of the earlier run
+    assert (out / "arc6d_synth.json").is_file()
+
+
+def test_scene_ids_collide_with_no_real_ycbv_scene(dataset):
+    """Synthetic keys never name a real YCB-Video scene (0000-0091), so a synthetic pose file cannot be scored
+    against the real ground truth by accident."""
+    from data_manifests import load_manifest, manifest_path
+
+    m = load_manifest()
+    real_keys = set(manifest_path(m["keyframes_file"]).read_text().split())
+    synth_keys = (dataset / "image_sets/keyframe.txt").read_text().split()
+    assert synth_keys and not set(synth_keys) & real_keys
+    ids = {synth.dataset.scene_id(split, s) for split in ("test", "train") for s in range(200)}
+    assert not ids & set(range(92))

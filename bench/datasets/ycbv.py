@@ -217,6 +217,10 @@ class YCBVideo:
     def meta_path(self, key: str) -> Path:
         return self.root / "data" / f"{key}-meta.mat"
 
+    def result_index(self, key: str) -> int:
+        """``Frame.index`` of a key without reading its frame (the NNNN of result files)."""
+        return self._index[key]
+
     def frame(self, i_or_key: int | str) -> Frame:
         """The frame at list position ``i`` (int) or with key ``"SSSS/FFFFFF"`` (str); reads its meta.mat."""
         if isinstance(i_or_key, (int, np.integer)):

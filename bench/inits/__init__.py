@@ -35,7 +35,16 @@ def _spec_error(spec: str, message: str) -> InputError:
 
 
 def load_init(spec: str, dataset) -> InitSource:
-    """The initialization source named by ``spec`` (see the module docstring) for ``dataset`` (a ``YCBVideo``)."""
+    """The initialization source named by ``spec`` (see the module docstring) for ``dataset`` (a ``YCBVideo``).
+
+    A pose file with estimates for none of the dataset's keyframes is refused (:class:`InputError`), also with
+    ``missing=miss``."""
+    source = _make_source(spec, dataset)
+    source.check_dataset(dataset)
+    return source
+
+
+def _make_source(spec: str, dataset) -> InitSource:
     kind, _, arg = spec.partition(":")
     kind = kind.strip().lower()
     num_classes = len(dataset.class_names)

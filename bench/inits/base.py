@@ -27,6 +27,11 @@ class InitSource:
         """Provenance for run headers: source name, parameters, input files and their sha256."""
         return {"name": self.name}
 
+    def check_dataset(self, dataset) -> None:
+        """Raise :class:`InputError` when a pose file holds estimates but none for a keyframe of ``dataset``
+        (a pose set of another dataset, e.g. synthetic poses against real data). Sources made from the
+        dataset itself have nothing to check."""
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 

@@ -126,6 +126,15 @@ class BOPResults(InitSource):
         self.rows = read_bop_csv(self.path, len(dataset.class_names))
         self._centers: dict[int, np.ndarray] = {}
 
+    def check_dataset(self, dataset) -> None:
+        if not self.rows or any(bop_ids(k) in self.rows for k in dataset.keys):
+            return
+        first = min(self.rows)
+        raise InputError(
+            self.path, f"none of its {len(self.rows)} images matches a keyframe of {dataset.root} (first row "
+            f"scene_id {first[0]}, im_id {first[1]}; first keyframe {dataset.keys[0]}): results of another dataset?",
+            field="scene_id/im_id")
+
     def _center(self, class_id: int) -> np.ndarray:
         c = self._centers.get(class_id)
         if c is None:

@@ -45,6 +45,14 @@ class PerKeyframeSource(InitSource):
     def path_for(self, frame) -> Path:
         return self.directory / f"{frame.index:0{self.digits}d}{self.suffix}"
 
+    def check_dataset(self, dataset) -> None:
+        names = {p.name for p in self.directory.glob("?" * self.digits + self.suffix)}
+        if not names or any(f"{dataset.result_index(k):0{self.digits}d}{self.suffix}" in names for k in dataset.keys):
+            return
+        raise InputError(
+            self.directory, f"none of its {len(names)} result files ({min(names)} ...) belongs to a keyframe of "
+            f"{dataset.root} (keyframe positions 0..{len(dataset) - 1}): results of another dataset?")
+
     def estimates(self, frame) -> dict[int, np.ndarray | None]:
         path = self.path_for(frame)
         if not path.is_file():

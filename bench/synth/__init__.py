@@ -28,19 +28,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames-per-scene", type=int, default=8, help="camera poses per scene (default 8)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; same seed = byte-identical files")
     parser.add_argument("--split", choices=["test", "train"], default="test",
-                        help="scene ids from 0048 (test, default) or 0001 (train)")
+                        help="scene ids from 9048 (test, default) or 9001 (train); no real YCB-Video scene uses them")
     parser.add_argument("--width", type=int, default=640, help="image width px (default 640)")
     parser.add_argument("--height", type=int, default=480, help="image height px (default 480)")
     parser.add_argument("--models-root", type=Path, default=None,
                         help="YCB-Video models folder (default $ARC6D_MODELS or ../shared/ycbv/models)")
     parser.add_argument("--preview", action="store_true", help="also write DIR/preview.png (contact sheet)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="clear a non-empty --out folder first (without it, a non-empty folder is refused)")
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``bench synth`` from parsed arguments; prints the dataset root."""
     out = generate(args.out, scenes=args.scenes, frames_per_scene=args.frames_per_scene, seed=args.seed,
                    split=args.split, width=args.width, height=args.height, models_root=args.models_root,
-                   preview=args.preview)
+                   preview=args.preview, overwrite=args.overwrite)
     print(f"synthetic dataset written to {out}")
     if args.preview:
         print(f"preview: {out / 'preview.png'}")
@@ -79,5 +81,6 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     with open(cache / f".synth-mini-v{GENERATOR_VERSION}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not _is_current(root):
-            generate(root, models_root=models_root, progress=False, preview=True, **DEFAULT_DATASET)
+            # overwrite: a folder without a current manifest is an interrupted or older generation
+            generate(root, models_root=models_root, progress=False, preview=True, overwrite=True, **DEFAULT_DATASET)
     return root

@@ -10,12 +10,14 @@ Output under ``out``::
     results_PoseCNN_RSS2018/NNNNNN.mat  PoseCNN-like inits (rois, poses, poses_icp), see bench.synth.inits
     arc6d_synth.json             written last: synthetic flag, models_root, version, seed, parameters, sha256s
 
-Every random draw comes from a generator seeded by ``(seed, scene id[, frame id], stream)``, so the same seed
-gives byte-identical files and any frame can be reproduced alone.
+Every random draw comes from a generator seeded by ``(seed, scene draw number[, frame id], stream)``, so the
+same seed gives byte-identical files and any frame can be reproduced alone. Scene folders are numbered
+``SYNTH_SCENE_ID_OFFSET`` + draw number (test 9048.., train 9001..), ids no real YCB-Video scene uses.
 """
 from __future__ import annotations
 
 import os
+import shutil
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -27,7 +29,8 @@ from refiner.geometry import rot_to_quat
 
 from . import inits, layout, noise, textures, writer
 
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
+"""3: scene ids 9000 + the draw number (were the draw number, colliding with real YCB-Video scenes); same pixels."""
 YCBV_CLASSES = (
     "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
     "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can", "011_banana",
@@ -38,6 +41,10 @@ YCBV_K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0
 """Intrinsics of the first YCB-Video camera (pixels, for 640x480)."""
 FACTOR_DEPTH = 10000.0
 SPLIT_FIRST_SCENE = {"train": 1, "test": 48}
+"""First scene *draw number* of a split (seeds the scene's random draws; the real dataset's first scene of it)."""
+SYNTH_SCENE_ID_OFFSET = 9000
+"""Scene folder id = offset + draw number (test 9048.., train 9001..): no real YCB-Video scene (0000-0091) uses
+these, so a synthetic key or BOP ``scene_id`` never matches real data."""
 TABLE_HALF_SIZE_M = (0.8, 0.6)
 OBJECTS_PER_SCENE = (3, 6)
 STREAM_SCENE, STREAM_FRAME, STREAM_NOISE, STREAM_INIT = 1, 2, 3, 4
@@ -61,8 +68,13 @@ class SynthParams:
                 raise InputError(None, f"must be >= 1, got {getattr(self, name)}", f"--{name.replace('_', '-')}")
         if self.split not in SPLIT_FIRST_SCENE:
             raise InputError(None, f"must be one of {sorted(SPLIT_FIRST_SCENE)}, got {self.split!r}", "--split")
-        if self.frames_per_scene > 999999 or SPLIT_FIRST_SCENE[self.split] + self.scenes - 1 > 9999:
+        if self.frames_per_scene > 999999 or scene_id(self.split, self.scenes - 1) > 9999:
             raise InputError(None, "too many scenes/frames for the SSSS/FFFFFF layout", "--scenes")
+
+
+def scene_id(split: str, s: int) -> int:
+    """Folder id (the ``SSSS`` of keys) of the ``s``-th (0-based) scene of ``split``."""
+    return SYNTH_SCENE_ID_OFFSET + SPLIT_FIRST_SCENE[split] + s
 
 
 def default_models_root() -> Path:
@@ -198,18 +210,21 @@ def generate(
     models_root: str | Path | None = None,
     preview: bool = False,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> Path:
     """Render a synthetic YCB-Video-layout dataset into ``out`` (see the module docstring); returns ``out``.
 
     ``scenes`` arrangements of 3-6 objects, ``frames_per_scene`` camera poses each, ``width`` x ``height`` px
     (the YCB-Video intrinsics are scaled for sizes other than 640x480). ``preview`` also writes
-    ``out/preview.png``. The manifest ``arc6d_synth.json`` is removed first and written last.
+    ``out/preview.png``. A non-empty ``out`` is refused (InputError naming ``--out``) unless ``overwrite``,
+    which clears it first, so no stale file of an earlier dataset survives. The manifest ``arc6d_synth.json``
+    is written last.
     """
     params = SynthParams(scenes, frames_per_scene, seed, split, width, height)
     params.check()
     models_root = check_models_root(default_models_root() if models_root is None else Path(models_root))
     out = Path(out).expanduser().resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare_out(out, overwrite)
     (out / "arc6d_synth.json").unlink(missing_ok=True)
     K = YCBV_K.copy()
     K[0] *= width / 640.0
@@ -223,8 +238,9 @@ def generate(
 
     bar = tqdm(total=scenes * frames_per_scene, desc="bench synth", unit="frame", disable=not progress)
     for s in range(scenes):
-        scene_id = first + s
-        rng = _rng(seed, scene_id, STREAM_SCENE)
+        draw = first + s                      # seeds every draw of the scene (unchanged by the folder id)
+        sid = scene_id(split, s)
+        rng = _rng(seed, draw, STREAM_SCENE)
         n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
         candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
         lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj)
@@ -236,12 +252,12 @@ def generate(
         names = [YCBV_CLASSES[int(c) - 1] for c in lay.class_ids]
         for f in range(frames_per_scene):
             frame_id = f + 1
-            key = f"{scene_id:04d}/{frame_id:06d}"
-            frng = _rng(seed, scene_id, frame_id, STREAM_FRAME)
+            key = f"{sid:04d}/{frame_id:06d}"
+            frng = _rng(seed, draw, frame_id, STREAM_FRAME)
             T_cam_obj = cams[f] @ lay.T_table_obj
             light = noise.sample_light(frng, cams[f])
             colour, depth, inst = render_frame(meshes, table, T_cam_obj, cams[f], K, width, height, light, background)
-            colour = noise.camera_noise(colour, _rng(seed, scene_id, frame_id, STREAM_NOISE))
+            colour = noise.camera_noise(colour, _rng(seed, draw, frame_id, STREAM_NOISE))
             label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
             depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
             base = f"data/{key}"
@@ -256,7 +272,7 @@ def generate(
                 "factor_depth": np.array([[FACTOR_DEPTH]]),
                 "center": centers,
             })
-            detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, scene_id, frame_id, STREAM_INIT))
+            detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, draw, frame_id, STREAM_INIT))
             rows = np.nonzero(detected)[0]
             rois = np.array([[0, lay.class_ids[i], *_bbox(inst == i + 1, centers[i])] for i in rows], np.float64).reshape(-1, 6)
             rel = f"results_PoseCNN_RSS2018/{len(keys):06d}.mat"
@@ -284,7 +300,7 @@ def generate(
         "seed": seed,
         "parameters": {
             "scenes": scenes, "frames_per_scene": frames_per_scene, "split": split, "width": width, "height": height,
-            "first_scene_id": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
+            "first_scene_id": scene_id(split, 0), "first_scene_draw": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
             "camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0],
             "intrinsic_matrix": K.tolist(), "factor_depth": FACTOR_DEPTH,
         },
@@ -292,6 +308,21 @@ def generate(
         "sha256": dict(sorted(hashes.items())),
     })
     return out
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    """Create ``out`` empty: refuse a non-empty folder unless ``overwrite``, which removes its contents."""
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder", "--out")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise InputError(out, "folder is not empty; pass --overwrite to clear it first", "--out")
+        for entry in out.iterdir():
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:
