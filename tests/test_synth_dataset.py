@@ -134,9 +134,14 @@ def test_same_seed_is_byte_identical_other_seed_differs(dataset, tmp_path):
 def test_preview_is_a_contact_sheet(dataset):
     import cv2
 
+    from PIL import Image
+
     img = cv2.imread(str(dataset / "preview.png"))
-    assert img is not None and img.shape[1] == 3 * 320 and img.shape[0] >= 240
+    assert img is not None and img.shape[1] == 3 * 320 and img.shape[0] >= 2 * 160 + 52
     assert img[:, 320:640].std() > 10 and img[:, 640:].std() > 10  # label colours and depth are not blank
+    title = Image.open(dataset / "preview.png").text["Description"]   # the stamp drawn in the title band
+    assert title.startswith("SYNTHETIC data") and "seed 3" in title
+    assert img[:20].std() > 5                                        # the title band is not blank
 
 
 def test_mat_files_are_deterministic_and_readable(tmp_path):

@@ -283,7 +283,7 @@ def generate(
             })
             keys.append(key)
             if preview and len(sheet_frames) < 4 and (f == 0 or f == frames_per_scene // 2):
-                sheet_frames.append((colour, label, depth_u16.astype(np.float32) / FACTOR_DEPTH))
+                sheet_frames.append((key, colour, label, depth_u16.astype(np.float32) / FACTOR_DEPTH))
             bar.update(1)
     bar.close()
     hashes["image_sets/keyframe.txt"] = writer.write_text(out / "image_sets/keyframe.txt", keys)
@@ -291,7 +291,11 @@ def generate(
     if preview:
         from .preview import contact_sheet
 
-        hashes["preview.png"] = writer.write_png(out / "preview.png", contact_sheet(sheet_frames))
+        title = (f"SYNTHETIC data: arc6d bench synth v{GENERATOR_VERSION}, seed {seed}, {split} split, "
+                 f"{scenes} scenes x {frames_per_scene} frames")
+        hashes["preview.png"] = writer.write_png(out / "preview.png",
+                                                 contact_sheet(sheet_frames, list(YCBV_CLASSES), title),
+                                                 text={"Description": title})
     writer.write_json(out / "arc6d_synth.json", {
         "synthetic": True,
         "generator": "arc6d bench synth",

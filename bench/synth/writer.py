@@ -11,6 +11,8 @@ import hashlib
 import io
 import json
 import os
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -32,20 +34,29 @@ def write_bytes(path: Path, data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an (H, W, 3) uint8 RGB, (H, W) uint8 or (H, W) uint16 image (fixed compression level)."""
+def encode_png(image: np.ndarray, text: dict[str, str] | None = None) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 RGB, (H, W) uint8 or (H, W) uint16 image (fixed compression level);
+    ``text`` adds Latin-1 ``tEXt`` chunks (keyword -> value, e.g. ``{"Description": ...}``) after the header."""
     img = np.ascontiguousarray(image)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
     if not ok:
         raise RuntimeError(f"PNG encoding failed for an image of shape {image.shape} {image.dtype}")
-    return buf.tobytes()
+    data = buf.tobytes()
+    if not text:
+        return data
+    ihdr_end = 8 + 4 + 4 + 13 + 4     # signature, then the IHDR chunk (length, type, 13 bytes, CRC)
+    chunks = b""
+    for key, value in text.items():
+        body = b"tEXt" + key.encode("latin-1") + b"\0" + value.encode("latin-1")
+        chunks += struct.pack(">I", len(body) - 4) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+    return data[:ihdr_end] + chunks + data[ihdr_end:]
 
 
-def write_png(path: Path, image: np.ndarray) -> str:
+def write_png(path: Path, image: np.ndarray, text: dict[str, str] | None = None) -> str:
     """Atomically write ``image`` (see :func:`encode_png`) to ``path``; returns its SHA-256."""
-    return write_bytes(path, encode_png(image))
+    return write_bytes(path, encode_png(image, text))
 
 
 def encode_mat(fields: dict[str, np.ndarray]) -> bytes:
