@@ -34,6 +34,7 @@ class BasinResult:
     table: pd.DataFrame        # bin,count,ADD,ADD-S (percent)
     instances: pd.DataFrame    # the run's per-instance rows
     paths: dict[str, Path]
+    caption: str = ""          # how it was made (says SYNTHETIC on synthetic data)
 
 
 def init_spec(axis: str, seed: int) -> str:
@@ -113,7 +114,7 @@ def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | No
     paths["parquet"] = parquet
     for p in plot_basin(table, axis, caption, out / f"basin_{axis}"):
         paths[p.suffix.lstrip(".")] = p
-    return BasinResult(table, result.merged.instances, paths)
+    return BasinResult(table, result.merged.instances, paths, caption)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -134,6 +135,7 @@ def main(args) -> int:
     kwargs["extra"] = tuple(sorted(kwargs["extra"].items()))
     out = Path(args.out) if args.out else Path("runs") / f"basin-{args.axis}"
     res = basin(args.axis, out, kwargs, execution_from_args(args))
+    print(res.caption)
     print(res.table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")
     return 0

@@ -134,14 +134,25 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from bench.tables_io import write_table
 
-    write_table(table, out, "table")
+    caption = eval_caption(dataset, args.init, args.symmetric)
+    write_table(table, out, "table", caption=caption)
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
+    print(caption)
     with pd.option_context("display.max_rows", 100, "display.width", 120):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
     return 0
+
+
+def eval_caption(dataset, init_spec: str, symmetric: str) -> str:
+    """How a ``bench eval`` table was made: init, no refinement, SYNTHETIC or real data (folder name only),
+    keyframes, symmetric set."""
+    from bench.tables_io import data_label
+
+    return (f"bench eval: init {init_spec}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
+            f"{len(dataset)} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
 
 
 def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame) -> dict:

@@ -145,7 +145,11 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
 
 
 def export_bop(run: ReportRun, path: Path) -> Path:
-    """The run's refined poses (status ok) as a BOP results CSV; ``time`` = the frame's refinement seconds."""
+    """The run's refined poses (status ok) as a BOP results CSV; ``time`` = the frame's refinement seconds.
+    ``<stem>.provenance.txt`` beside it says how they were made (SYNTHETIC on synthetic data)."""
+    from bench.runner.merge import method_caption
+    from bench.tables_io import write_provenance
+
     from bench.datasets import YCBVideo
     from bench.inits import BOPRow, write_bop_csv
     from bench.inits.bop import bop_ids
@@ -156,7 +160,9 @@ def export_bop(run: ReportRun, path: Path) -> Path:
         scene, im = bop_ids(r["key"])
         rows.append(BOPRow(scene, im, int(r["class_id"]), 1.0, np.asarray(r["T_refined"], float).reshape(4, 4),
                            float(r["seconds"])))
-    return write_bop_csv(rows, path, dataset)
+    write_bop_csv(rows, path, dataset)
+    write_provenance(path, f"BOP results CSV (refined poses, mm, BOP model frame): {method_caption(run.info)}")
+    return path
 
 
 def _outline(mask: np.ndarray) -> np.ndarray:
@@ -254,7 +260,7 @@ def _safe(label: str) -> str:
 def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 3) -> dict[str, Path]:
     """Write Table I (CSV/Markdown/LaTeX), BOP CSVs and qualitative figures for ``run_dirs`` into ``out``."""
     from bench.runner.merge import method_caption
-    from bench.tables_io import atomic_write_text
+    from bench.tables_io import atomic_write_text, write_provenance
 
     if not run_dirs:
         raise InputError(None, "give at least one run directory", "RUN_DIR")
@@ -268,6 +274,7 @@ def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 
     atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
     atomic_write_text(paths["md"], f"{caption}\n\n" + table_one_markdown(table))
     atomic_write_text(paths["tex"], table_one_latex(table, caption))
+    paths["provenance"] = write_provenance(paths["csv"], caption)
     for r in runs:
         paths[f"bop:{r.label}"] = export_bop(r, out / "bop" / f"{_safe(r.label)}.csv")
         if figure_frames > 0:

@@ -3,6 +3,8 @@
 A table is a DataFrame whose first column holds row labels (``object`` for AUC tables, ``bin`` for basin
 tables) and whose other columns are numbers: floats are printed with one decimal in Markdown/LaTeX,
 integer columns as integers, NaN as ``--``. A rule separates the class rows from the ``ALL``/``MEAN`` rows.
+A caption (how the numbers were made; it says SYNTHETIC for synthetic data) heads the Markdown, is the LaTeX
+caption, and, since CSV has no room for a note, is written to ``<stem>.provenance.txt`` beside the CSV.
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ from pathlib import Path
 import pandas as pd
 
 SUMMARY_ROWS = ("ALL", "MEAN")
+SYNTHETIC_LABEL = "SYNTHETIC data"
+"""How every output made on the embedded/generated synthetic benchmark names its data."""
 DELTA_VALUE_COLUMNS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
 DELTA_COLUMNS_SIGNED = ("delta ADD", "delta ADD-S")
 GAIN_COLOUR = "green!50!black"
@@ -23,16 +27,22 @@ _LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$"
                    "<": r"$<$", ">": r"$>$"}
 
 
+def data_label(synthetic: bool) -> str:
+    """``"SYNTHETIC data"`` or ``"real data"``: the words captions use for a dataset."""
+    return SYNTHETIC_LABEL if synthetic else "real data"
+
+
 def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
                 label: str | None = None) -> dict[str, Path]:
-    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` under ``out_dir`` (created); returns paths by suffix."""
+    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)
+    under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file)."""
     _check_table(table)
     cells = [[_fmt_cell(table[c].iloc[i], table[c]) for c in table.columns[1:]] for i in range(len(table))]
     names = [str(v) for v in table.iloc[:, 0]]
-    md = _markdown([str(c) for c in table.columns], names, cells)
+    md = _md_caption(caption) + _markdown([str(c) for c in table.columns], names, cells)
     header = " & ".join(_latex_escape(str(c)) for c in table.columns) + r" \\"
     tex = _latex(names, cells, "l" + "r" * (len(table.columns) - 1), [header], caption, label)
-    return _write_all(table, Path(out_dir), stem, md, tex)
+    return _write_all(table, Path(out_dir), stem, md, tex, caption)
 
 
 def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_delta", caption: str | None = None,
@@ -62,14 +72,15 @@ def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_del
         md_cells.append(md_row)
         tex_cells.append(tex_row)
     md_header = ["object", "init ADD", "init ADD-S", "refined ADD", "Δ ADD", "refined ADD-S", "Δ ADD-S"]
-    md = _markdown(md_header, names, md_cells)
+    md = _md_caption(caption) + _markdown(md_header, names, md_cells)
     headers = [
         r" & \multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined} \\",
         r"\cmidrule(lr){2-3} \cmidrule(lr){4-7}",
         r"Object & ADD & ADD-S & ADD & $\Delta$ & ADD-S & $\Delta$ \\",
     ]
     tex = _latex(names, tex_cells, "lrrrrrr", headers, caption, label)
-    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex)
+    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex,
+                      caption)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -86,7 +97,25 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
-def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str) -> dict[str, Path]:
+def provenance_path(csv_path: str | Path) -> Path:
+    """``<stem>.provenance.txt`` beside ``<stem>.csv``: the note a CSV has no room for."""
+    csv_path = Path(csv_path)
+    return csv_path.with_name(csv_path.stem + ".provenance.txt")
+
+
+def write_provenance(csv_path: str | Path, caption: str) -> Path:
+    """Write ``caption`` (one line) to :func:`provenance_path` of ``csv_path``; returns that path."""
+    path = provenance_path(csv_path)
+    atomic_write_text(path, caption.strip() + "\n")
+    return path
+
+
+def _md_caption(caption: str | None) -> str:
+    return "" if caption is None else caption.strip() + "\n\n"
+
+
+def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str,
+               caption: str | None = None) -> dict[str, Path]:
     if not stem or "/" in stem or os.sep in stem:
         raise ValueError(f"stem must be a plain file name, got {stem!r}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -94,6 +123,8 @@ def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str)
     atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
     atomic_write_text(paths["md"], md)
     atomic_write_text(paths["tex"], tex)
+    if caption is not None:
+        paths["provenance"] = write_provenance(paths["csv"], caption)
     return paths
 
 

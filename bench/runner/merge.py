@@ -14,6 +14,7 @@ from bench.errors import InputError
 from bench.runner.config import CONFIG_FILE
 from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
+from bench.tables_io import data_label
 
 INSTANCES_FILE = "instances.parquet"
 
@@ -40,16 +41,21 @@ def read_run_info(run_dir: str | Path) -> dict:
 
 
 def method_caption(info: dict) -> str:
-    """One line saying how the numbers were made: init, abstraction (oracle/none flagged), data, iterations."""
+    """One line saying how the numbers were made: init, abstraction (oracle/none flagged) with its checkpoint,
+    refinement preset and iterations, data (SYNTHETIC or real, by folder name: no local path), frames, seed."""
     c = info["config"]
     abstraction = {
         "learned": "learned abstraction",
         "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]
-    data = "SYNTHETIC data" if info.get("synthetic") else "real data"
-    iterations = "" if c["abstraction"] == "none" else f"{c['iterations']} iterations; "
-    return (f"init {c['init']}; {abstraction}; {iterations}{data} ({c['data_root']}); "
+    pipeline = info.get("inputs", {}).get("pipeline", {})
+    if c["abstraction"] == "learned" and pipeline.get("checkpoint"):
+        sha = pipeline.get("checkpoint_sha256") or ""
+        abstraction += f" (checkpoint {Path(pipeline['checkpoint']).name}{' ' + sha[:8] if sha else ''})"
+    data = f"{data_label(bool(info.get('synthetic')))} ({Path(c['data_root']).name})"
+    refine = "" if c["abstraction"] == "none" else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; "
+    return (f"init {c['init']}; {abstraction}; {refine}{data}; "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
 
@@ -91,15 +97,13 @@ def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFram
 
 
 def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> None:
-    """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``method.txt`` beside each,
-    saying how the numbers were made (the CSV itself stays exactly the eval table)."""
-    from bench.tables_io import atomic_write_text, write_table
+    """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``table.provenance.txt``
+    beside each, saying how the numbers were made (the CSV itself stays exactly the eval table)."""
+    from bench.tables_io import write_table
 
     caption = method_caption(info)
     for part, table in (("init", init_table), ("refined", refined_table)):
-        text = f"{part} poses: {caption}"
-        write_table(table, run_dir / part, "table", caption=text)
-        atomic_write_text(run_dir / part / "method.txt", text + "\n")
+        write_table(table, run_dir / part, "table", caption=f"{part} poses: {caption}")
 
 
 def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> str:
