@@ -178,3 +178,23 @@ def test_data_root_spelling_does_not_change_the_run(tmp_path):
     assert a.data_root == b.data_root == c.data_root == str(real.resolve())
     assert config_hash(a) == config_hash(b) == config_hash(c)
     assert config_hash(RunConfig(init="gt", data_root=str(tmp_path))) != config_hash(a)
+
+
+def test_refused_config_names_only_what_changed(tmp_path):
+    """A changed --iterations is named alone (the pipeline's copy of it is no 'input change'); a changed input
+    file is named by its entry and field."""
+    from bench.runner.run import _prepare_run_dir
+
+    def info(iterations, init_sha="a1"):
+        config = {"init": "posecnn", "iterations": iterations, "refine_preset": "paper"}
+        inputs = {"keyframes_sha256": "k", "init": {"name": "posecnn", "sha256": init_sha},
+                  "pipeline": {"abstraction": "learned", "iterations": iterations, "refine_preset": "paper"}}
+        return {"config": config, "config_hash": f"{iterations}-{init_sha}", "inputs": inputs}
+
+    _prepare_run_dir(tmp_path, info(50))
+    with pytest.raises(InputError) as err:
+        _prepare_run_dir(tmp_path, info(9))
+    assert "iterations: 50 -> 9" in err.value.message and "input" not in err.value.message
+    with pytest.raises(InputError) as err:
+        _prepare_run_dir(tmp_path, info(50, init_sha="b2"))
+    assert "input init changed (sha256)" in err.value.message and "iterations" not in err.value.message

@@ -61,6 +61,21 @@ def _run_info(config: RunConfig, pipeline) -> dict:
     }
 
 
+def input_difference(old: dict, new: dict, config: dict) -> list[str]:
+    """The input entries (``init``, ``pipeline``, ``keyframes_sha256``) that differ, leaving out the fields that
+    merely repeat a config field (e.g. the pipeline's ``iterations``), which the config difference names."""
+    out = []
+    for name in sorted(set(old) | set(new)):
+        a, b = old.get(name), new.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k not in config]
+            if keys:
+                out.append(f"input {name} changed ({', '.join(keys)})")
+        elif a != b:
+            out.append(f"input {name} changed")
+    return out
+
+
 def _prepare_run_dir(run_dir: Path, info: dict) -> None:
     """Write ``config.json`` for a new run, or check an existing one holds the same config and inputs."""
     path = run_dir / CONFIG_FILE
@@ -68,8 +83,7 @@ def _prepare_run_dir(run_dir: Path, info: dict) -> None:
         old = read_run_info(run_dir)
         if old.get("config_hash") != info["config_hash"]:
             diff = config_difference(old.get("config", {}), info["config"])
-            if old.get("inputs") != info["inputs"]:
-                diff.append("input files or their contents changed")
+            diff += input_difference(old.get("inputs", {}), info["inputs"], info["config"])
             raise InputError(path, "this run directory holds a different configuration ("
                              + "; ".join(diff or ["hash differs"]) + "); use a new --out", "config")
         return
