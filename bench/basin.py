@@ -5,13 +5,16 @@ A basin sweep is a runner run with a ``perturbed`` initialization and a differen
   the initial rotation angle;
 - ``trans``: GT translated uniformly in ±5 cm per axis (no rotation), AUC per 10 % bin of the pixel overlap
   (IoU, ``metrics.mask_overlap_pct``) of the initial vs GT silhouettes.
-Outputs in ``--out DIR``: ``basin_<axis>.csv`` (``bin,count,ADD,ADD-S``, AUC percent; also ``.md``/``.tex``),
-``basin_<axis>.png`` / ``.pdf``, ``basin_<axis>.parquet`` (per instance) and the run directory ``run_<axis>/``.
+``samples_per_object`` K > 1 runs K sweeps whose perturbation sizes are stratified over the axis' bins
+(``perturbed:...,strata=N,sample=k``: K >= N puts every object in every rotation bin once per N samples).
+Outputs in ``--out DIR``: ``basin_<axis>.csv`` (``bin,count,init ADD,init ADD-S,ADD,ADD-S``, AUC percent of the
+initial and the refined poses; also ``.md``/``.tex`` and ``basin_<axis>.provenance.txt``), ``basin_<axis>.png``
+/ ``.pdf`` (bins with fewer than ``SMALL_BIN`` instances hatched and marked), ``basin_<axis>.parquet`` (per
+instance, with its ``sample``) and the run directories ``run_<axis>/`` (``run_<axis>_sK/`` for K > 1).
 """
 from __future__ import annotations
 
 import argparse
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,25 +26,31 @@ from bench.errors import InputError
 AXES = {
     # axis: (init spec template, per-instance column binned, x label)
     "rot": ("perturbed:{rot_deg:g},0,{seed}", "rot_init_deg", "Angular perturbation [°]"),
-    "trans": ("perturbed:0,{trans_m:g},{seed}", "overlap_init_pct", "Pixel overlap [%]"),
+    "trans": ("perturbed:0,{trans_m:g},{seed}", "overlap_init_pct",
+              "Pixel overlap of init and GT silhouettes (IoU) [%]"),
 }
+SMALL_BIN = 10
+"""Bins with fewer instances than this are hatched and marked 'n < 10' in the plot (their AUC is noise)."""
+BASIN_COLUMNS = ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
 MAX_ROT_DEG = 45.0
 MAX_TRANS_M = 0.05
 
 
 @dataclass
 class BasinResult:
-    table: pd.DataFrame        # bin,count,ADD,ADD-S (percent)
+    table: pd.DataFrame        # BASIN_COLUMNS (percent)
     instances: pd.DataFrame    # the run's per-instance rows
     paths: dict[str, Path]
     caption: str = ""          # how it was made (says SYNTHETIC on synthetic data)
 
 
-def init_spec(axis: str, seed: int) -> str:
-    """The ``perturbed`` initialization of an axis (rotation only, or translation only)."""
+def init_spec(axis: str, seed: int, strata: int = 0, sample: int = 0) -> str:
+    """The ``perturbed`` initialization of an axis (rotation only, or translation only); ``strata`` > 0 makes
+    it the ``sample``-th stratified draw."""
     if axis not in AXES:
         raise InputError(None, f"unknown axis {axis!r}; choose rot or trans", "--axis")
-    return AXES[axis][0].format(rot_deg=MAX_ROT_DEG, trans_m=MAX_TRANS_M, seed=seed)
+    spec = AXES[axis][0].format(rot_deg=MAX_ROT_DEG, trans_m=MAX_TRANS_M, seed=seed)
+    return spec + (f",strata={strata},sample={sample}" if strata else "")
 
 
 def basin_edges(axis: str) -> np.ndarray:
@@ -51,37 +60,58 @@ def basin_edges(axis: str) -> np.ndarray:
 
 
 def tabulate(instances: pd.DataFrame, axis: str) -> pd.DataFrame:
-    """Basin table of refined ADD / ADD-S AUC per bin of the axis' initial-error column (GT rows only)."""
+    """Basin table (:data:`BASIN_COLUMNS`): ADD / ADD-S AUC of the initial and of the refined poses per bin of
+    the axis' initial-error column (GT rows only)."""
     from metrics.basin import basin_table
 
     rows = instances[instances["class_id"] > 0]
-    return basin_table(rows[AXES[axis][1]].to_numpy(float), rows["add_refined"].to_numpy(float),
-                       rows["adds_refined"].to_numpy(float), basin_edges(axis))
+    x, edges = rows[AXES[axis][1]].to_numpy(float), basin_edges(axis)
+    init = basin_table(x, rows["add_init"].to_numpy(float), rows["adds_init"].to_numpy(float), edges)
+    refined = basin_table(x, rows["add_refined"].to_numpy(float), rows["adds_refined"].to_numpy(float), edges)
+    return pd.DataFrame({"bin": refined["bin"], "count": refined["count"], "init ADD": init["ADD"],
+                         "init ADD-S": init["ADD-S"], "ADD": refined["ADD"], "ADD-S": refined["ADD-S"]})[BASIN_COLUMNS]
 
 
 def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> list[Path]:
-    """Grouped bars (ADD, ADD-S) per bin with values on top and counts under the labels; PNG and PDF."""
+    """Grouped bars per bin: init ADD / ADD-S (light) beside refined ADD / ADD-S, values on top, counts under
+    the labels, bins with fewer than :data:`SMALL_BIN` instances hatched; legend above the axes; PNG and PDF."""
+    import textwrap
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     x = np.arange(len(table))
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
-    for k, (col, colour) in enumerate((("ADD", "#3465a4"), ("ADD-S", "#cc0000"))):
+    small = table["count"].to_numpy() < SMALL_BIN
+    series = (("init ADD", "#a9c4e6"), ("init ADD-S", "#f0a8a8"), ("ADD", "#3465a4"), ("ADD-S", "#cc0000"))
+    width = 0.2
+    fig, ax = plt.subplots(figsize=(8.0, 4.8))
+    for k, (col, colour) in enumerate(series):
         vals = table[col].to_numpy(float)
-        bars = ax.bar(x + (k - 0.5) * 0.38, np.nan_to_num(vals), 0.38, label=col, color=colour)
-        for b, v in zip(bars, vals):
+        bars = ax.bar(x + (k - 1.5) * width, np.nan_to_num(vals), width, color=colour,
+                      label=("refined " + col) if not col.startswith("init") else col)
+        for b, v, is_small in zip(bars, vals, small):
+            if is_small:
+                b.set_hatch("///")
+                b.set_edgecolor("#555555")
             if np.isfinite(v):
                 ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{v:.1f}", ha="center", va="bottom",
-                        fontsize=7, rotation=90)
-    ax.set_xticks(x, [f"{b}\nn={c}" for b, c in zip(table["bin"], table["count"])], fontsize=7)
-    ax.set_ylim(0, 115)
-    ax.set_ylabel("Area under Curve (AUC)")
+                        fontsize=6, rotation=90)
+    labels = [f"{b}\nn={c}" + ("\n(n<10)" if s else "") for b, c, s in zip(table["bin"], table["count"], small)]
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_ylim(0, 118)
+    ax.set_ylabel("Area under Curve (AUC) [%]")
     ax.set_xlabel(AXES[axis][2])
-    ax.legend(loc="lower left" if axis == "rot" else "lower right")
-    ax.set_title(caption, fontsize=7, wrap=True)
-    fig.tight_layout()
+    handles, names = ax.get_legend_handles_labels()
+    if small.any():
+        handles.append(Patch(facecolor="white", edgecolor="#555555", hatch="///"))
+        names.append(f"bin with n < {SMALL_BIN}")
+    ax.legend(handles, names, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(names), fontsize=7,
+              frameon=False)
+    fig.text(0.01, 0.01, "\n".join(textwrap.wrap(caption, 150)), fontsize=6, va="bottom")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     paths = []
     for suffix in (".png", ".pdf"):
         path = out_stem.with_suffix(suffix)
@@ -91,30 +121,46 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     return paths
 
 
-def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | None = None) -> BasinResult:
+def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | None = None,
+          samples_per_object: int = 1) -> BasinResult:
     """Run the ``axis`` sweep with the runner into ``out/run_<axis>`` and tabulate/plot it in ``out``.
 
     ``config_kwargs``: :class:`bench.runner.RunConfig` fields except ``init`` (set from the axis and
     ``seed``); ``run_kwargs``: :func:`bench.runner.run` keywords (workers, executor, resume, ...).
+    ``samples_per_object`` K > 1: K runs ``out/run_<axis>_s<k>`` with perturbation sizes stratified over the
+    axis' bins, pooled into one table.
     """
     from bench.runner import RunConfig, run
     from bench.runner.merge import method_caption
+    from bench.runner.shards import write_shard
     from bench.tables_io import write_table
 
+    if samples_per_object < 1:
+        raise InputError(None, f"must be >= 1, got {samples_per_object}", "--samples-per-object")
     out = Path(out)
-    config = RunConfig(init=init_spec(axis, config_kwargs.get("seed", 0)), **config_kwargs)
-    result = run(config, out / f"run_{axis}", **(run_kwargs or {}))
-    if result.merged is None:
-        raise InputError(out / f"run_{axis}", "run not complete (slices unfinished); cannot tabulate")
-    table = tabulate(result.merged.instances, axis)
-    caption = f"basin ({axis}): " + method_caption(result.merged.info)
+    seed = config_kwargs.get("seed", 0)
+    strata = len(basin_edges(axis)) - 1 if samples_per_object > 1 else 0
+    parts, infos = [], []
+    for k in range(samples_per_object):
+        run_dir = out / (f"run_{axis}" if samples_per_object == 1 else f"run_{axis}_s{k}")
+        config = RunConfig(init=init_spec(axis, seed, strata, k), **config_kwargs)
+        result = run(config, run_dir, **(run_kwargs or {}))
+        if result.merged is None:
+            raise InputError(run_dir, "run not complete (slices unfinished); cannot tabulate")
+        parts.append(result.merged.instances.assign(sample=k))
+        infos.append(result.merged.info)
+    instances = pd.concat(parts, ignore_index=True)
+    table = tabulate(instances, axis)
+    caption = f"basin ({axis}): " + method_caption(infos[0])
+    if samples_per_object > 1:
+        caption += f"; {samples_per_object} samples per object, sizes stratified over {strata} strata"
     paths = write_table(table, out, f"basin_{axis}", caption=caption)
     parquet = out / f"basin_{axis}.parquet"
-    shutil.copyfile(out / f"run_{axis}" / "instances.parquet", parquet)
+    write_shard(parquet, instances, {"caption": caption, "runs": [i["config_hash"] for i in infos]})
     paths["parquet"] = parquet
     for p in plot_basin(table, axis, caption, out / f"basin_{axis}"):
         paths[p.suffix.lstrip(".")] = p
-    return BasinResult(table, result.merged.instances, paths, caption)
+    return BasinResult(table, instances, paths, caption)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -123,6 +169,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--axis", choices=tuple(AXES), required=True,
                    help="rot: ±45° about a random axis, 5° bins; trans: ±5 cm per axis, 10 %% overlap bins")
     p.add_argument("--out", default=None, help="output folder (default runs/basin-<axis>)")
+    p.add_argument("--samples-per-object", type=int, default=1, metavar="K",
+                   help="K perturbations per object, sizes stratified over the bins (K runs; default 1: one "
+                        "uniform draw)")
     add_common_arguments(p)
 
 
@@ -134,7 +183,7 @@ def main(args) -> int:
     kwargs.pop("init")
     kwargs["extra"] = tuple(sorted(kwargs["extra"].items()))
     out = Path(args.out) if args.out else Path("runs") / f"basin-{args.axis}"
-    res = basin(args.axis, out, kwargs, execution_from_args(args))
+    res = basin(args.axis, out, kwargs, execution_from_args(args), samples_per_object=args.samples_per_object)
     print(res.caption)
     print(res.table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")

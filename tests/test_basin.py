@@ -31,7 +31,9 @@ def test_init_specs():
 def test_rot_sweep_outputs(tmp_path):
     res = sweep("rot", tmp_path)
     csv = pd.read_csv(tmp_path / "out" / "basin_rot.csv")
-    assert list(csv.columns) == ["bin", "count", "ADD", "ADD-S"]
+    assert list(csv.columns) == ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
+    # abstraction none: refined = init, so the init columns equal the refined ones
+    assert np.allclose(csv["init ADD"], csv["ADD"], equal_nan=True) and np.allclose(csv["init ADD-S"], csv["ADD-S"], equal_nan=True)
     assert csv["bin"].tolist()[:2] == ["(0-5]", "(5-10]"] and len(csv) == 9
     inst = res.instances
     assert csv["count"].sum() == len(inst) == 15
@@ -44,6 +46,7 @@ def test_rot_sweep_outputs(tmp_path):
     row = csv.iloc[0]
     if row["count"]:
         assert row["ADD"] == pytest.approx(100 * vocap_auc(inst.loc[sel, "add_refined"]))
+    assert "init ADD" in (tmp_path / "out" / "basin_rot.md").read_text()
     for suffix in ("png", "pdf", "parquet", "md", "tex"):
         assert (tmp_path / "out" / f"basin_rot.{suffix}").stat().st_size > 0
 
@@ -55,3 +58,48 @@ def test_trans_sweep_bins_by_overlap(tmp_path):
     assert (inst["rot_init_deg"] < 1e-3).all() and (inst["trans_init_m"] <= np.sqrt(3) * 0.05).all()
     table = tabulate(inst, "trans")
     assert table["bin"].iloc[-1] == "(90-100]" and table["count"].sum() == len(inst)
+
+
+def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
+    """K = 9 stratified samples put every object in every 5° rotation bin exactly once."""
+    keys = tmp_path / "keys.txt"
+    keys.write_text("\n".join((YCBV / "image_sets" / "keyframe.txt").read_text().split()[:2]) + "\n")
+    cfg = {"data_root": str(YCBV), "keyframes": str(keys), "abstraction": "none", "iterations": 0, "seed": 1}
+    res = basin("rot", tmp_path / "out", cfg, {"workers": 1, "progress": False, "quiet": True}, samples_per_object=9)
+    n_objects = len(res.instances) // 9
+    assert n_objects > 0 and res.table["count"].tolist() == [n_objects] * 9
+    assert sorted(res.instances["sample"].unique()) == list(range(9))
+    assert "9 samples per object" in res.caption and (tmp_path / "out" / "run_rot_s8").is_dir()
+    with pytest.raises(InputError, match="--samples-per-object"):
+        basin("rot", tmp_path / "x", cfg, {"workers": 1, "progress": False, "quiet": True}, samples_per_object=0)
+
+
+def test_small_bins_are_marked_and_init_is_plotted(tmp_path):
+    from bench.basin import plot_basin
+
+    table = pd.DataFrame({"bin": ["(0-5]", "(5-10]"], "count": [40, 1], "init ADD": [50.0, 100.0],
+                          "init ADD-S": [60.0, 100.0], "ADD": [70.0, 100.0], "ADD-S": [80.0, 100.0]})
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    captured = {}
+    real_savefig = plt.Figure.savefig
+
+    def spy(fig, path, **kw):
+        captured["fig"] = fig
+        return real_savefig(fig, path, **kw)
+
+    plt.Figure.savefig = spy
+    try:
+        plot_basin(table, "rot", "caption", tmp_path / "b")
+    finally:
+        plt.Figure.savefig = real_savefig
+    ax = captured["fig"].axes[0]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend[:4] == ["init ADD", "init ADD-S", "refined ADD", "refined ADD-S"] and "bin with n < 10" in legend
+    assert [t.get_text() for t in ax.get_xticklabels()][1].endswith("(n<10)")
+    hatched = [p for p in ax.patches if p.get_hatch()]
+    assert len(hatched) == 4                                # the four bars of the n = 1 bin
+    assert ax.get_legend().get_bbox_to_anchor().y0 >= ax.bbox.y1 - 1   # the legend sits above the bars

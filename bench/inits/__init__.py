@@ -7,7 +7,8 @@ Specs (``,missing=miss`` after a path counts keyframes without a result file/row
 - ``simple:DIR``: ``NNNN.mat`` with ``class_ids`` + ``poses`` (akeaveny/densefusion results folders).
 - ``bop:FILE.csv``: BOP results CSV (mm, BOP model frame; converted, see :mod:`bench.inits.bop`).
 - ``heatmaps:DIR``: ``NNNNNN.csv`` in this project's plain format (:mod:`bench.inits.per_keyframe`).
-- ``perturbed[:ROT_DEG,TRANS_M[,SEED]]``: GT perturbed (defaults 45°, 0.05 m, seed 0).
+- ``perturbed[:ROT_DEG,TRANS_M[,SEED][,strata=N,sample=K]]``: GT perturbed (defaults 45°, 0.05 m, seed 0);
+  with ``strata`` the perturbation size is stratified (:class:`PerturbedGroundTruth`).
 - ``gt``: the ground truth.
 """
 from __future__ import annotations
@@ -65,17 +66,22 @@ def _make_source(spec: str, dataset) -> InitSource:
         return BOPResults(spec, path, dataset, missing)
     if kind == "perturbed":
         values = [v for v in arg.split(",") if v.strip()] if arg else []
-        if len(values) > 3:
-            raise _spec_error(spec, "use perturbed[:ROT_DEG,TRANS_M[,SEED]]")
+        options = dict(v.split("=", 1) for v in values if "=" in v)
+        values = [v for v in values if "=" not in v]
+        if len(values) > 3 or set(options) - {"strata", "sample"}:
+            raise _spec_error(spec, "use perturbed[:ROT_DEG,TRANS_M[,SEED][,strata=N,sample=K]]")
         try:
             rot = float(values[0]) if len(values) > 0 else 45.0
             trans = float(values[1]) if len(values) > 1 else 0.05
             seed = int(values[2]) if len(values) > 2 else 0
+            strata, sample = int(options.get("strata", 0)), int(options.get("sample", 0))
         except ValueError:
-            raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED an integer") from None
+            raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED, strata and sample integers") from None
         if not (0 <= rot <= 180 and trans >= 0):
             raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and TRANS_M >= 0")
-        return PerturbedGroundTruth(rot, trans, seed)
+        if strata < 0 or sample < 0:
+            raise _spec_error(spec, "strata and sample must be >= 0")
+        return PerturbedGroundTruth(rot, trans, seed, strata, sample)
     if kind == "gt":
         if arg:
             raise _spec_error(spec, "'gt' takes no argument")
