@@ -90,8 +90,7 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     fig, ax = plt.subplots(figsize=(8.0, 4.8))
     for k, (col, colour) in enumerate(series):
         vals = table[col].to_numpy(float)
-        bars = ax.bar(x + (k - 1.5) * width, np.nan_to_num(vals), width, color=colour,
-                      label=("refined " + col) if not col.startswith("init") else col)
+        bars = ax.bar(x + (k - 1.5) * width, np.nan_to_num(vals), width, color=colour)
         for b, v, is_small in zip(bars, vals, small):
             if is_small:
                 b.set_hatch("///")
@@ -104,7 +103,9 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     ax.set_ylim(0, 118)
     ax.set_ylabel("Area under Curve (AUC) [%]")
     ax.set_xlabel(AXES[axis][2])
-    handles, names = ax.get_legend_handles_labels()
+    # explicit handles: a bar container's legend entry would copy its first bar's hatch
+    handles = [Patch(facecolor=colour) for _, colour in series]
+    names = [col if col.startswith("init") else "refined " + col for col, _ in series]
     if small.any():
         handles.append(Patch(facecolor="white", edgecolor="#555555", hatch="///"))
         names.append(f"bin with n < {SMALL_BIN}")

@@ -115,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keyframes", default=None, help="keyframe list file (default image_sets/keyframe.txt)")
     parser.add_argument("--symmetric", default="posecnn", choices=["posecnn", "bop"],
                         help="symmetric-object set for the ADD(-S) column (default posecnn)")
+    parser.add_argument("--limit", type=int, default=None, metavar="K", help="evaluate only the first K keyframes")
+    parser.add_argument("--plot", action="store_true",
+                        help="also write accuracy_curves.png/.pdf (accuracy vs threshold, per class and ALL)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -126,16 +129,23 @@ def main(args: argparse.Namespace) -> int:
     root = resolve_data_root(args.data_root)
     dataset = YCBVideo(root, keyframes=args.keyframes)
     init = load_init(args.init, dataset)
+    if args.limit is not None and args.limit < 1:
+        raise InputError(None, f"must be >= 1, got {args.limit}", "--limit")
+    n_keyframes = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     t0 = time.perf_counter()
-    instances = evaluate(dataset, init)
+    instances = evaluate(dataset, init, range(n_keyframes))
     seconds = time.perf_counter() - t0
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from bench.tables_io import write_table
 
-    caption = eval_caption(dataset, args.init, args.symmetric)
+    caption = eval_caption(dataset, args.init, args.symmetric, n_keyframes)
     write_table(table, out, "table", caption=caption)
+    if args.plot:
+        from bench.curves import plot_accuracy_curves
+
+        plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves")
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
@@ -146,13 +156,13 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def eval_caption(dataset, init_spec: str, symmetric: str) -> str:
+def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | None = None) -> str:
     """How a ``bench eval`` table was made: init, no refinement, SYNTHETIC or real data (folder name only),
     keyframes, symmetric set."""
     from bench.tables_io import data_label
 
     return (f"bench eval: init {init_spec}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
-            f"{len(dataset)} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
+            f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
 
 
 def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame) -> dict:
@@ -173,7 +183,7 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "keyframes_file": str(Path(dataset.keyframes_path).resolve()),
         "keyframes_sha256": keyframes_sha,
         "keyframes_match_manifest": keyframes_sha == manifest["keyframes_sha256"],
-        "num_keyframes": len(dataset),
+        "num_keyframes": len(dataset) if getattr(args, "limit", None) is None else min(args.limit, len(dataset)),
         "num_instances": int(len(instances)),
         "num_misses": int((~instances["found"]).sum()),
         "symmetric": {"name": args.symmetric},
