@@ -108,3 +108,19 @@ def test_cli_input_error_is_one_line_exit_2(root, tmp_path, capsys, make_bad):
         assert "0001.mat" in err
     elif make_bad == "corrupt_meta":
         assert "000002-meta.mat" in err and "corrupt" in err
+
+
+def test_cli_limit_and_accuracy_curves(root, tmp_path, capsys):
+    from bench.curves import accuracy_curve
+
+    out = tmp_path / "lim"
+    assert cli_main(["eval", "--data-root", str(root), "--init", f"simple:{root / 'res'}", "--out", str(out),
+                     "--limit", "1", "--plot"]) == 0
+    assert len(pd.read_parquet(out / "instances.parquet")) == 2          # only the first keyframe's objects
+    assert json.loads((out / "config.json").read_text())["num_keyframes"] == 1
+    assert "1 keyframes" in (out / "table.provenance.txt").read_text()
+    assert (out / "accuracy_curves.png").stat().st_size > 10_000 and (out / "accuracy_curves.pdf").is_file()
+    t, acc = accuracy_curve([0.01, np.inf, 0.05, 0.2], max_threshold=0.1, points=11)
+    np.testing.assert_allclose(acc[[0, 1, 4, 5, 10]], [0, 0.25, 0.25, 0.5, 0.5])   # misses stay in n
+    assert cli_main(["eval", "--data-root", str(root), "--init", "gt", "--out", str(out), "--limit", "0"]) == 2
+    assert "--limit" in capsys.readouterr().err
