@@ -3,7 +3,10 @@
 - ``table1.{csv,md,tex}``: per class (then ``ALL`` pooled and ``MEAN`` class mean), for each run side by side:
   init ADD / ADD-S and refined ADD (Δ) / ADD-S (Δ), AUC percent. LaTeX uses booktabs and coloured Δ
   (``xcolor``). Each run is labelled by its init spec, plus its abstraction where that is not the learned one.
-- ``bop/<label>.csv``: the refined poses of each run as a BOP results CSV (BOP model frame, mm).
+- ``bop/<METHOD>_ycbv-test.csv``: the refined poses of each run as a BOP results CSV (BOP model frame, mm),
+  named as the BOP toolkit expects (``METHOD`` = ``arc6d-`` + the run label, no underscores); ``score`` is the
+  constant 1.0 (the refiner has no confidence; the init's score is not carried), ``time`` the frame's
+  refinement seconds; ``<stem>.provenance.txt`` beside it.
 - ``qualitative_<label>.png``: a few frames: observed image, init and refined silhouette outlines (GT in
   white), the observed abstract image A_O and the rendered one A_R at the refined poses.
 """
@@ -158,7 +161,7 @@ def export_bop(run: ReportRun, path: Path) -> Path:
     rows = []
     for _, r in run.instances[run.instances["status"] == "ok"].iterrows():
         scene, im = bop_ids(r["key"])
-        rows.append(BOPRow(scene, im, int(r["class_id"]), 1.0, np.asarray(r["T_refined"], float).reshape(4, 4),
+        rows.append(BOPRow(scene, im, int(r["class_id"]), BOP_SCORE, np.asarray(r["T_refined"], float).reshape(4, 4),
                            float(r["seconds"])))
     write_bop_csv(rows, path, dataset)
     write_provenance(path, f"BOP results CSV (refined poses, mm, BOP model frame): {method_caption(run.info)}")
@@ -253,6 +256,15 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
     return path
 
 
+BOP_SCORE = 1.0
+"""``score`` of every exported row: the refiner gives no confidence, and the init's score is not carried."""
+
+
+def bop_file_name(label: str, dataset: str = "ycbv", split: str = "test") -> str:
+    """BOP's ``METHOD_DATASET-SPLIT.csv`` for a run label: ``arc6d-<label>`` with no underscore in METHOD."""
+    return f"arc6d-{_safe(label).replace('_', '-')}_{dataset}-{split}.csv"
+
+
 def _safe(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_") or "run"
 
@@ -276,7 +288,7 @@ def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 
     atomic_write_text(paths["tex"], table_one_latex(table, caption))
     paths["provenance"] = write_provenance(paths["csv"], caption)
     for r in runs:
-        paths[f"bop:{r.label}"] = export_bop(r, out / "bop" / f"{_safe(r.label)}.csv")
+        paths[f"bop:{r.label}"] = export_bop(r, out / "bop" / bop_file_name(r.label))
         if figure_frames > 0:
             paths[f"figure:{r.label}"] = qualitative_figure(r, out / f"qualitative_{_safe(r.label)}.png",
                                                             figure_frames)

@@ -56,3 +56,21 @@ def test_bop_export_round_trips(two_runs):
     T = np.asarray(r["T_refined"]).reshape(4, 4)
     pts = np.loadtxt(YCBV / "models" / r["object"] / "points.xyz")
     assert np.allclose(R, T[:3, :3]) and np.allclose(t_mm / 1000 - R @ bop_model_center(pts), T[:3, 3])
+    path = paths["bop:perturbed:10,0.02,1 [none]"]
+    assert path.name == "arc6d-perturbed-10-0.02-1-none_ycbv-test.csv"       # BOP's METHOD_DATASET-SPLIT.csv
+
+
+def test_bop_export_round_trips_through_bench_eval(two_runs, capsys):
+    """bench eval --init bop:<export> scores the refined poses exactly as the run did."""
+    from bench.cli import main
+
+    tmp, (pert, _) = two_runs
+    paths = report([pert.run_dir], tmp / "rep2", figure_frames=0)
+    keys = pert.merged.info["config"]["keyframes"]
+    assert main(["eval", "--data-root", str(YCBV), "--keyframes", keys, "--init",
+                 f"bop:{paths['bop:perturbed:10,0.02,1 [none]']}", "--out", str(tmp / "ev")]) == 0
+    got = pd.read_csv(tmp / "ev" / "table.csv").set_index("object")
+    want = pert.merged.refined_table.set_index("object")
+    for row in ("ALL", "MEAN"):
+        assert got.loc[row, "ADD"] == pytest.approx(want.loc[row, "ADD"], abs=1e-6)
+        assert got.loc[row, "ADD-S"] == pytest.approx(want.loc[row, "ADD-S"], abs=1e-6)
