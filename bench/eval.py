@@ -138,10 +138,11 @@ def main(args: argparse.Namespace) -> int:
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from bench.tables_io import write_table
+    from bench.tables_io import COUNT_NOTE, instance_counts, with_counts, write_table
 
     caption = eval_caption(dataset, args.init, args.symmetric, n_keyframes)
-    write_table(table, out, "table", caption=caption)
+    counts = instance_counts(table, instances, dataset.class_names)
+    write_table(table, out, "table", caption=caption, counts=counts)
     if args.plot:
         from bench.curves import plot_accuracy_curves
 
@@ -151,7 +152,8 @@ def main(args: argparse.Namespace) -> int:
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
     print(caption)
     with pd.option_context("display.max_rows", 100, "display.width", 120):
-        print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+        print(with_counts(table, counts).to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(COUNT_NOTE)
     print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
     return 0
 

@@ -32,16 +32,40 @@ def data_label(synthetic: bool) -> str:
     return SYNTHETIC_LABEL if synthetic else "real data"
 
 
+COUNT_NOTE = ("n: instances per row. The toolbox AUC (right-endpoint step sum) exceeds the exact area by up to "
+              "1/n, so on small subsets the pooled ALL row can sit below every class row.")
+
+
+def instance_counts(table: pd.DataFrame, instances: pd.DataFrame, class_names: list[str]) -> list[int]:
+    """Instances per row of an AUC table (``object`` rows; ``ALL`` and ``MEAN`` count every instance)."""
+    by_name = instances["class_id"].map(lambda c: class_names[int(c) - 1]).value_counts()
+    return [len(instances) if name in SUMMARY_ROWS else int(by_name.get(name, 0)) for name in table.iloc[:, 0]]
+
+
+def with_counts(table: pd.DataFrame, counts: list[int] | None) -> pd.DataFrame:
+    """``table`` with an integer ``n`` column after the label column (unchanged when ``counts`` is None)."""
+    if counts is None:
+        return table
+    out = table.copy()
+    out.insert(1, "n", pd.Series(counts, dtype="int64", index=out.index))
+    return out
+
+
 def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
-                label: str | None = None) -> dict[str, Path]:
+                label: str | None = None, counts: list[int] | None = None) -> dict[str, Path]:
     """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)
-    under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file)."""
+    under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file).
+    ``counts`` (instances per row) adds an ``n`` column to the Markdown and LaTeX (and :data:`COUNT_NOTE`
+    under the Markdown); the CSV keeps the table's own columns."""
     _check_table(table)
-    cells = [[_fmt_cell(table[c].iloc[i], table[c]) for c in table.columns[1:]] for i in range(len(table))]
-    names = [str(v) for v in table.iloc[:, 0]]
-    md = _md_caption(caption) + _markdown([str(c) for c in table.columns], names, cells)
-    header = " & ".join(_latex_escape(str(c)) for c in table.columns) + r" \\"
-    tex = _latex(names, cells, "l" + "r" * (len(table.columns) - 1), [header], caption, label)
+    shown = with_counts(table, counts)
+    cells = [[_fmt_cell(shown[c].iloc[i], shown[c]) for c in shown.columns[1:]] for i in range(len(shown))]
+    names = [str(v) for v in shown.iloc[:, 0]]
+    md = _md_caption(caption) + _markdown([str(c) for c in shown.columns], names, cells)
+    if counts is not None:
+        md += "\n" + COUNT_NOTE + "\n"
+    header = " & ".join(_latex_escape(str(c)) for c in shown.columns) + r" \\"
+    tex = _latex(names, cells, "l" + "r" * (len(shown.columns) - 1), [header], caption, label)
     return _write_all(table, Path(out_dir), stem, md, tex, caption)
 
 

@@ -124,3 +124,16 @@ def test_cli_limit_and_accuracy_curves(root, tmp_path, capsys):
     np.testing.assert_allclose(acc[[0, 1, 4, 5, 10]], [0, 0.25, 0.25, 0.5, 0.5])   # misses stay in n
     assert cli_main(["eval", "--data-root", str(root), "--init", "gt", "--out", str(out), "--limit", "0"]) == 2
     assert "--limit" in capsys.readouterr().err
+
+
+def test_markdown_and_console_show_the_count_per_row(root, tmp_path, capsys):
+    out = tmp_path / "n"
+    assert cli_main(["eval", "--data-root", str(root), "--init", f"simple:{root / 'res'}", "--out", str(out)]) == 0
+    md = (out / "table.md").read_text().splitlines()
+    head = next(line for line in md if line.startswith("| object"))
+    assert head.startswith("| object | n | ADD |")
+    assert any(line.startswith("| ALL | 3 |") for line in md) and any(line.startswith("| 002_master_chef_can | 1 |") for line in md)
+    assert "can sit below every class row" in md[-1]
+    assert list(pd.read_csv(out / "table.csv").columns)[:2] == ["object", "ADD"]     # the CSV keeps its columns
+    printed = capsys.readouterr().out
+    assert " n " in printed and "can sit below every class row" in printed

@@ -96,14 +96,19 @@ def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFram
     return metrics.auc_table(init, class_names), metrics.auc_table(refined, class_names)
 
 
-def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> None:
+def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict,
+                 instances: pd.DataFrame | None = None) -> None:
     """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``table.provenance.txt``
-    beside each, saying how the numbers were made (the CSV itself stays exactly the eval table)."""
-    from bench.tables_io import write_table
+    beside each, saying how the numbers were made (the CSV itself stays exactly the eval table); with
+    ``instances``, the Markdown/LaTeX show the instances per row."""
+    from bench.tables_io import instance_counts, write_table
 
     caption = method_caption(info)
+    scored = None if instances is None else instances[instances["class_id"] > 0]
     for part, table in (("init", init_table), ("refined", refined_table)):
-        write_table(table, run_dir / part, "table", caption=f"{part} poses: {caption}")
+        counts = None if scored is None or not info.get("class_names") else \
+            instance_counts(table, scored, info["class_names"])
+        write_table(table, run_dir / part, "table", caption=f"{part} poses: {caption}", counts=counts)
 
 
 def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> str:
@@ -137,7 +142,7 @@ def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
     instances = load_instances(run_dir, info)
     class_names = info.get("class_names") or YCBVideo(info["config"]["data_root"]).class_names
     init_table, refined_table = tables(instances, class_names)
-    write_tables(run_dir, init_table, refined_table, info)
+    write_tables(run_dir, init_table, refined_table, info, instances)
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")
               if k in info}
     header["caption"] = method_caption(info)
