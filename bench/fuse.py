@@ -75,7 +75,7 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
         g = gb.render([mesh.with_features(colours)], T[None], K)
         fimg = np.where(g.inst[..., None] > 0, (np.clip(g.feat, 0, 1) * 255).astype(np.uint8), 255).astype(np.uint8)
         tile = np.concatenate([rgb, fimg], axis=0)
-        cv2.putText(tile, mesh.name[:16], (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+        _put_fitting_text(tile, mesh.name, size_px - 6)
         tiles.append(tile)
     cols = min(7, len(tiles))
     while len(tiles) % cols:
@@ -85,6 +85,16 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
     return path
+
+
+def _put_fitting_text(tile: np.ndarray, text: str, max_width_px: int, scale: float = 0.35) -> None:
+    """Draw ``text`` at the tile's top left, the font shrunk until the whole text fits ``max_width_px``."""
+    import cv2
+
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    while scale > 0.2 and cv2.getTextSize(text, font, scale, 1)[0][0] > max_width_px:
+        scale -= 0.01
+    cv2.putText(tile, text, (3, 12), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
 
 
 def _frame_points(describe, dataset, num_frames: int, class_ids: set[int]) -> dict:

@@ -133,13 +133,13 @@ def save_abstract_sheet(path: Path, rgb, A_obs, A_init, A_refined, seg_label, gt
     panels = [(rgb, "observed RGB"), (_features_rgb(A_obs, lo, hi), a_obs_title),
               (_features_rgb(A_init, lo, hi), "A_R at init"), (_features_rgb(A_refined, lo, hi), "A_R refined"),
               (_label_rgb(seg_label), seg_title), (_label_rgb(gt_label), "GT label")]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.4))
+    # constrained layout keeps each row's titles clear of the images above them (tight_layout clipped row 2)
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7.0), layout="constrained")
     for ax, (img, name) in zip(axes.ravel(), panels):
         ax.imshow(img)
         ax.set_title(name, fontsize=9)
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
 
