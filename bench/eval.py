@@ -132,8 +132,11 @@ def main(args: argparse.Namespace) -> int:
     if args.limit is not None and args.limit < 1:
         raise InputError(None, f"must be >= 1, got {args.limit}", "--limit")
     n_keyframes = len(dataset) if args.limit is None else min(args.limit, len(dataset))
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
-    instances = evaluate(dataset, init, range(n_keyframes))
+    keyframes = tqdm(range(n_keyframes), desc="bench eval", unit="keyframe", disable=not sys.stderr.isatty())
+    instances = evaluate(dataset, init, keyframes)
     seconds = time.perf_counter() - t0
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
     out = Path(args.out)
