@@ -1,8 +1,9 @@
 """``bench report RUN_DIR [RUN_DIR ...] --out DIR``: the paper's Table I, BOP CSVs and a qualitative figure.
 
 - ``table1.{csv,md,tex}``: per class (then ``ALL`` pooled and ``MEAN`` class mean), for each run side by side:
-  init ADD / ADD-S and refined ADD (Δ) / ADD-S (Δ), AUC percent. LaTeX uses booktabs and coloured Δ
-  (``xcolor``). Each run is labelled by its init spec, plus its abstraction where that is not the learned one.
+  init ADD / ADD-S / ADD(-S) / <2cm (shown once for runs that refine the same init) and refined ADD (Δ) /
+  ADD-S (Δ) / ADD(-S) / <2cm, AUC percent (``<2cm``: share of instances with ADD-S below 2 cm). LaTeX uses
+  booktabs and coloured Δ (``xcolor``). Each run is labelled by its init spec, plus its abstraction where that is not the learned one.
 - ``bop/<METHOD>_ycbv-test.csv``: the refined poses of each run as a BOP results CSV (BOP model frame, mm),
   named as the BOP toolkit expects (``METHOD`` = ``arc6d-`` + the run label, no underscores); ``score`` is the
   constant 1.0 (the refiner has no confidence; the init's score is not carried), ``time`` the frame's
@@ -24,6 +25,9 @@ from bench.errors import InputError
 
 GAIN, LOSS = "green!50!black", "red"
 VALUE_KEYS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
+EXTRA_KEYS = ["ADD(-S)", "<2cm"]
+ALL_KEYS = VALUE_KEYS + [f"{p} {k}" for k in EXTRA_KEYS for p in ("init", "refined")]
+INIT_KEYS = ["init ADD", "init ADD-S", "init ADD(-S)", "init <2cm"]
 
 
 @dataclass
@@ -53,7 +57,8 @@ def run_label(info: dict) -> str:
 
 
 def table_one(runs: list[ReportRun]) -> pd.DataFrame:
-    """Wide Table I: ``object`` then, per run, ``<label> | init ADD`` ... ``<label> | delta ADD-S`` (percent).
+    """Wide Table I: ``object`` then, per run, ``<label> | init ADD`` ... ``<label> | delta ADD-S`` and the init
+    and refined ``ADD(-S)`` / ``<2cm`` (``<label> | refined <2cm``), percent.
 
     Class rows are the union of the runs' classes (class-id order), then ``ALL`` and ``MEAN``.
     """
@@ -74,7 +79,10 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
         ref = metrics.auc_table(pd.DataFrame({"class_id": rows["class_id"], "add": rows["add_refined"],
                                               "adds": rows["adds_refined"]}), class_names, classes=classes)
         delta = metrics.auc_table_delta(init, ref)
-        part = delta.rename(columns={k: f"{label} | {k}" for k in VALUE_KEYS})
+        for k in EXTRA_KEYS:                                   # ADD(-S) and <2cm, init and refined
+            delta[f"init {k}"] = init[k].to_numpy()
+            delta[f"refined {k}"] = ref[k].to_numpy()
+        part = delta.rename(columns={k: f"{label} | {k}" for k in ALL_KEYS})
         out = part if out is None else out.merge(part, on="object", sort=False)
     return out
 
@@ -100,48 +108,78 @@ def _labels(table: pd.DataFrame) -> list[str]:
     return seen
 
 
+def _init_shown(table: pd.DataFrame, labels: list[str]) -> list[bool]:
+    """Per run: show its init columns? Only when they differ from every init block already shown (runs that
+    refine the same init show it once)."""
+    shown, out = [], []
+    for lab in labels:
+        values = table[[f"{lab} | {k}" for k in INIT_KEYS]].to_numpy(float)
+        new = not any(np.array_equal(values, v, equal_nan=True) for v in shown)
+        if new:
+            shown.append(values)
+        out.append(new)
+    return out
+
+
 def table_one_markdown(table: pd.DataFrame) -> str:
     labels = _labels(table)
-    head = ["object"] + [f"{lab}: {k}" for lab in labels for k in ("init ADD", "init ADD-S", "refined ADD (Δ)",
-                                                                    "refined ADD-S (Δ)")]
+    show_init = _init_shown(table, labels)
+    head = ["object"]
+    for lab, init in zip(labels, show_init):
+        if init:
+            head += [f"{lab}: {k}" for k in INIT_KEYS]
+        head += [f"{lab}: refined ADD (Δ)", f"{lab}: refined ADD-S (Δ)", f"{lab}: refined ADD(-S)",
+                 f"{lab}: refined <2cm"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" + "---:|" * (len(head) - 1)]
     for _, row in table.iterrows():
         cells = [str(row["object"])]
-        for lab in labels:
+        for lab, init in zip(labels, show_init):
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
-            cells += [_num(g("init ADD")), _num(g("init ADD-S")), f"{_num(g('refined ADD'))} ({_signed(g('delta ADD'))})",
-                      f"{_num(g('refined ADD-S'))} ({_signed(g('delta ADD-S'))})"]
+            if init:
+                cells += [_num(g(k)) for k in INIT_KEYS]
+            cells += [f"{_num(g('refined ADD'))} ({_signed(g('delta ADD'))})",
+                      f"{_num(g('refined ADD-S'))} ({_signed(g('delta ADD-S'))})",
+                      _num(g("refined ADD(-S)")), _num(g("refined <2cm"))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def table_one_latex(table: pd.DataFrame, caption: str) -> str:
-    """booktabs LaTeX of :func:`table_one` (needs ``\\usepackage{booktabs,xcolor}``)."""
+    """booktabs LaTeX of :func:`table_one` (needs ``\\usepackage{booktabs,xcolor}``): per run its init block
+    (ADD, ADD-S, ADD(-S), <2cm; once for runs with the same init) and its refined block (ADD, Δ, ADD-S, Δ,
+    ADD(-S), <2cm)."""
     labels = _labels(table)
-    n = len(labels)
+    show_init = _init_shown(table, labels)
 
     def delta(v: float) -> str:
         if not np.isfinite(v):
             return "--"
         return rf"\textcolor{{{GAIN if v >= 0 else LOSS}}}{{{_signed(v)}}}"
 
-    lines = [r"\begin{table*}", r"\centering", r"\begin{tabular}{l" + "rr rrrr" * n + "}", r"\toprule"]
-    lines.append(" & " + " & ".join(rf"\multicolumn{{2}}{{c}}{{{_tex_escape(lab)}}} & "
-                                     rf"\multicolumn{{4}}{{c}}{{{_tex_escape(lab)} refined}}" for lab in labels)
-                 + r" \\")
-    lines.append(" ".join(rf"\cmidrule(lr){{{2 + 6 * i}-{3 + 6 * i}}} \cmidrule(lr){{{4 + 6 * i}-{7 + 6 * i}}}"
-                          for i in range(n)))
-    lines.append("Object & " + " & ".join(r"ADD & ADD-S & ADD & $\Delta$ & ADD-S & $\Delta$" for _ in labels)
-                 + r" \\")
-    lines.append(r"\midrule")
+    groups, rules, names, col = [], [], [], 2
+    for lab, init in zip(labels, show_init):
+        if init:
+            groups.append(rf"\multicolumn{{4}}{{c}}{{{_tex_escape(lab)} init}}")
+            rules.append(rf"\cmidrule(lr){{{col}-{col + 3}}}")
+            names.append(r"ADD & ADD-S & ADD(-S) & $<$2cm")
+            col += 4
+        groups.append(rf"\multicolumn{{6}}{{c}}{{{_tex_escape(lab)} refined}}")
+        rules.append(rf"\cmidrule(lr){{{col}-{col + 5}}}")
+        names.append(r"ADD & $\Delta$ & ADD-S & $\Delta$ & ADD(-S) & $<$2cm")
+        col += 6
+    lines = [r"\begin{table*}", r"\centering", r"\begin{tabular}{l" + "r" * (col - 2) + "}", r"\toprule",
+             " & " + " & ".join(groups) + r" \\", " ".join(rules), "Object & " + " & ".join(names) + r" \\",
+             r"\midrule"]
     for _, row in table.iterrows():
         if row["object"] == "ALL":
             lines.append(r"\midrule")
         cells = [_tex_escape(str(row["object"]))]
-        for lab in labels:
+        for lab, init in zip(labels, show_init):
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
-            cells += [_num(g("init ADD")), _num(g("init ADD-S")), _num(g("refined ADD")), delta(g("delta ADD")),
-                      _num(g("refined ADD-S")), delta(g("delta ADD-S"))]
+            if init:
+                cells += [_num(g(k)) for k in INIT_KEYS]
+            cells += [_num(g("refined ADD")), delta(g("delta ADD")), _num(g("refined ADD-S")), delta(g("delta ADD-S")),
+                      _num(g("refined ADD(-S)")), _num(g("refined <2cm"))]
         lines.append(" & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{_tex_escape(caption)}}}", r"\end{table*}"]
     return "\n".join(lines) + "\n"

@@ -74,3 +74,22 @@ def test_bop_export_round_trips_through_bench_eval(two_runs, capsys):
     for row in ("ALL", "MEAN"):
         assert got.loc[row, "ADD"] == pytest.approx(want.loc[row, "ADD"], abs=1e-6)
         assert got.loc[row, "ADD-S"] == pytest.approx(want.loc[row, "ADD-S"], abs=1e-6)
+
+
+def test_table_one_keeps_adds_and_2cm_and_shows_a_shared_init_once(two_runs):
+    from bench.report import load_run, table_one, table_one_latex, table_one_markdown
+
+    tmp, (pert, gt) = two_runs
+    same = [load_run(pert.run_dir), load_run(pert.run_dir)]            # two runs refining the same init
+    md = table_one_markdown(table_one(same)).splitlines()
+    head = md[0]
+    assert head.count("init ADD-S") == 1 and head.count("refined ADD(-S)") == 2 and head.count("refined <2cm") == 2
+    assert "init <2cm" in head
+    assert all(line.count("|") == head.count("|") for line in md[1:])
+    tex = table_one_latex(table_one(same), "c").splitlines()
+    spec = next(line for line in tex if line.startswith(r"\begin{tabular}"))
+    n_cols = len(spec.removeprefix(r"\begin{tabular}{").removesuffix("}"))
+    body = [line for line in tex if line.endswith(r"\\") and not line.startswith(" &")]
+    assert all(line.count("&") == n_cols - 1 for line in body)
+    md_diff = table_one_markdown(table_one([load_run(pert.run_dir), load_run(gt.run_dir)])).splitlines()[0]
+    assert md_diff.count("init ADD-S") == 2                             # different inits: one block each
