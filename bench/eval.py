@@ -164,9 +164,9 @@ def main(args: argparse.Namespace) -> int:
 def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | None = None) -> str:
     """How a ``bench eval`` table was made: init, no refinement, SYNTHETIC or real data (folder name only),
     keyframes, symmetric set."""
-    from bench.tables_io import data_label
+    from bench.tables_io import caption_spec, data_label
 
-    return (f"bench eval: init {init_spec}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
+    return (f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
             f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
 
 

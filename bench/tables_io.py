@@ -51,6 +51,17 @@ def with_counts(table: pd.DataFrame, counts: list[int] | None) -> pd.DataFrame:
     return out
 
 
+def caption_spec(spec: str) -> str:
+    """An init spec as captions show it: an absolute path is cut to its last two parts (``simple:.../a/b``),
+    so no caption names a local folder; options after the path are kept."""
+    kind, sep, arg = spec.partition(":")
+    if not sep or not arg.startswith("/"):
+        return spec
+    path, comma, options = arg.partition(",")
+    parts = [p for p in path.split("/") if p]
+    return f"{kind}:.../{'/'.join(parts[-2:])}{comma}{options}"
+
+
 def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
                 label: str | None = None, counts: list[int] | None = None) -> dict[str, Path]:
     """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)

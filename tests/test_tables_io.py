@@ -83,3 +83,11 @@ def test_bad_input(tmp_path, table):
         write_delta_table(table, tmp_path)
     with pytest.raises(ValueError, match="stem"):
         write_table(table, tmp_path, stem="a/b")
+
+
+def test_caption_spec_names_no_local_folder():
+    from bench.tables_io import caption_spec
+
+    assert caption_spec("simple:/work/shared/x/results/posecnn,missing=miss") == "simple:.../results/posecnn,missing=miss"
+    assert caption_spec("bop:/tmp/a.csv") == "bop:.../tmp/a.csv"
+    assert caption_spec("simple:../shared/res") == "simple:../shared/res" and caption_spec("posecnn") == "posecnn"

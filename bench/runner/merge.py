@@ -14,7 +14,7 @@ from bench.errors import InputError
 from bench.runner.config import CONFIG_FILE
 from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
-from bench.tables_io import data_label
+from bench.tables_io import caption_spec, data_label
 
 INSTANCES_FILE = "instances.parquet"
 
@@ -55,7 +55,7 @@ def method_caption(info: dict) -> str:
         abstraction += f" (checkpoint {Path(pipeline['checkpoint']).name}{' ' + sha[:8] if sha else ''})"
     data = f"{data_label(bool(info.get('synthetic')))} ({Path(c['data_root']).name})"
     refine = "" if c["abstraction"] == "none" else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; "
-    return (f"init {c['init']}; {abstraction}; {refine}{data}; "
+    return (f"init {caption_spec(c['init'])}; {abstraction}; {refine}{data}; "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
 
