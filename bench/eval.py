@@ -24,14 +24,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+import bench
 from bench.errors import InputError
 
 POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
 INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds", "rot_err_deg", "trans_err_m", *POSE_COLUMNS]
 
 
-def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None):
-    """Read GT and estimates (for all keyframes through the GT and result-file caches). Returns
+def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False):
+    """Read GT and estimates (for all keyframes through the GT and result-file caches; ``progress`` shows a bar
+    on stderr). Returns
     ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
     ``key, index, class_id, object, found`` (one row per GT object, meta order); ``T_est`` is NaN for misses."""
     if keyframes is None:
@@ -41,7 +43,13 @@ def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = Non
         if hasattr(init, "preload"):             # per-keyframe result files: their columnar cache
             init.preload(frames)
     else:
+        keyframes = list(keyframes)
         frames = (dataset.frame(item) for item in keyframes)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, total=len(dataset) if keyframes is None else len(keyframes), desc="bench eval",
+                      unit="keyframe")
     keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
     nan_T = np.full((4, 4), np.nan)
     for frame in frames:
@@ -116,10 +124,10 @@ def scoring_threads() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None) -> pd.DataFrame:
+def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False) -> pd.DataFrame:
     """Per-instance errors of ``init`` on ``dataset`` (all keyframes, or the given positions/keys); see the
     module docstring for the columns."""
-    table, T_gt, T_est = collect_instances(dataset, init, keyframes)
+    table, T_gt, T_est = collect_instances(dataset, init, keyframes, progress)
     return _with_scores(dataset, table, T_gt, T_est)
 
 
@@ -148,6 +156,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keyframes", default=None, help="keyframe list file (default image_sets/keyframe.txt)")
     parser.add_argument("--symmetric", default="posecnn", choices=["posecnn", "bop"],
                         help="symmetric-object set for the ADD(-S) column (default posecnn)")
+    parser.add_argument("--limit", type=int, default=None, metavar="K", help="evaluate only the first K keyframes")
+    parser.add_argument("--plot", action="store_true",
+                        help="also write accuracy_curves.png/.pdf (accuracy vs threshold, per class and ALL)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -161,19 +172,42 @@ def main(args: argparse.Namespace) -> int:
     root = resolve_data_root(args.data_root)
     dataset = YCBVideo(root, keyframes=args.keyframes)
     init = load_init(args.init, dataset)
+    if args.limit is not None and args.limit < 1:
+        raise InputError(None, f"must be >= 1, got {args.limit}", "--limit")
     out = ensure_out_dir(args.out)   # a bad --out fails before the evaluation, in one line
+    n_keyframes = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     t0 = time.perf_counter()
-    instances = evaluate(dataset, init)
+    keyframes = None if args.limit is None else range(n_keyframes)   # None: all, through the caches
+    instances = evaluate(dataset, init, keyframes, progress=sys.stderr.isatty())
     seconds = time.perf_counter() - t0
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
-    write_table(table, out, "table")
+    from bench.tables_io import COUNT_NOTE, instance_counts, with_counts
+
+    caption = eval_caption(dataset, args.init, args.symmetric, n_keyframes)
+    counts = instance_counts(table, instances, dataset.class_names)
+    write_table(table, out, "table", caption=caption, counts=counts)
+    if args.plot:
+        from bench.curves import plot_accuracy_curves
+
+        plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves")
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
+    print(caption)
     with pd.option_context("display.max_rows", 100, "display.width", 120):
-        print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+        print(with_counts(table, counts).to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(COUNT_NOTE)
     print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
     return 0
+
+
+def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | None = None) -> str:
+    """How a ``bench eval`` table was made: init, no refinement, SYNTHETIC or real data (folder name only),
+    keyframes, symmetric set."""
+    from bench.tables_io import caption_spec, data_label
+
+    return (f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
+            f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
 
 
 def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame) -> dict:
@@ -194,7 +228,7 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "keyframes_file": str(Path(dataset.keyframes_path).resolve()),
         "keyframes_sha256": keyframes_sha,
         "keyframes_match_manifest": keyframes_sha == manifest["keyframes_sha256"],
-        "num_keyframes": len(dataset),
+        "num_keyframes": len(dataset) if getattr(args, "limit", None) is None else min(args.limit, len(dataset)),
         "num_instances": int(len(instances)),
         "num_misses": int((~instances["found"]).sum()),
         "symmetric": {"name": args.symmetric},
@@ -202,15 +236,6 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "auc": {"max_threshold_m": 0.1, "ALL": "pooled curve over all instances", "MEAN": "mean of per-class AUCs"},
         "seconds": round(seconds, 3),
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-                     "pandas": pd.__version__, "arc6d": _arc6d_version()},
+                     "pandas": pd.__version__, "arc6d": bench.version()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-
-
-def _arc6d_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("arc6d")
-    except Exception:  # not installed (running from a checkout)
-        return "unknown"

@@ -3,6 +3,8 @@
 A table is a DataFrame whose first column holds row labels (``object`` for AUC tables, ``bin`` for basin
 tables) and whose other columns are numbers: floats are printed with one decimal in Markdown/LaTeX,
 integer columns as integers, NaN as ``--``. A rule separates the class rows from the ``ALL``/``MEAN`` rows.
+A caption (how the numbers were made; it says SYNTHETIC for synthetic data) heads the Markdown, is the LaTeX
+caption, and, since CSV has no room for a note, is written to ``<stem>.provenance.txt`` beside the CSV.
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ from pathlib import Path
 import pandas as pd
 
 SUMMARY_ROWS = ("ALL", "MEAN")
+SYNTHETIC_LABEL = "SYNTHETIC data"
+"""How every output made on the embedded/generated synthetic benchmark names its data."""
 DELTA_VALUE_COLUMNS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
 DELTA_COLUMNS_SIGNED = ("delta ADD", "delta ADD-S")
 GAIN_COLOUR = "green!50!black"
@@ -23,16 +27,57 @@ _LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$"
                    "<": r"$<$", ">": r"$>$"}
 
 
+def data_label(synthetic: bool) -> str:
+    """``"SYNTHETIC data"`` or ``"real data"``: the words captions use for a dataset."""
+    return SYNTHETIC_LABEL if synthetic else "real data"
+
+
+COUNT_NOTE = ("n: instances per row. The toolbox AUC (right-endpoint step sum) exceeds the exact area by up to "
+              "1/n, so on small subsets the pooled ALL row can sit below every class row.")
+
+
+def instance_counts(table: pd.DataFrame, instances: pd.DataFrame, class_names: list[str]) -> list[int]:
+    """Instances per row of an AUC table (``object`` rows; ``ALL`` and ``MEAN`` count every instance)."""
+    by_name = instances["class_id"].map(lambda c: class_names[int(c) - 1]).value_counts()
+    return [len(instances) if name in SUMMARY_ROWS else int(by_name.get(name, 0)) for name in table.iloc[:, 0]]
+
+
+def with_counts(table: pd.DataFrame, counts: list[int] | None) -> pd.DataFrame:
+    """``table`` with an integer ``n`` column after the label column (unchanged when ``counts`` is None)."""
+    if counts is None:
+        return table
+    out = table.copy()
+    out.insert(1, "n", pd.Series(counts, dtype="int64", index=out.index))
+    return out
+
+
+def caption_spec(spec: str) -> str:
+    """An init spec as captions show it: an absolute path is cut to its last two parts (``simple:.../a/b``),
+    so no caption names a local folder; options after the path are kept."""
+    kind, sep, arg = spec.partition(":")
+    if not sep or not arg.startswith("/"):
+        return spec
+    path, comma, options = arg.partition(",")
+    parts = [p for p in path.split("/") if p]
+    return f"{kind}:.../{'/'.join(parts[-2:])}{comma}{options}"
+
+
 def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
-                label: str | None = None) -> dict[str, Path]:
-    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` under ``out_dir`` (created); returns paths by suffix."""
+                label: str | None = None, counts: list[int] | None = None) -> dict[str, Path]:
+    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)
+    under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file).
+    ``counts`` (instances per row) adds an ``n`` column to the Markdown and LaTeX (and :data:`COUNT_NOTE`
+    under the Markdown); the CSV keeps the table's own columns."""
     _check_table(table)
-    cells = [[_fmt_cell(table[c].iloc[i], table[c]) for c in table.columns[1:]] for i in range(len(table))]
-    names = [str(v) for v in table.iloc[:, 0]]
-    md = _markdown([str(c) for c in table.columns], names, cells)
-    header = " & ".join(_latex_escape(str(c)) for c in table.columns) + r" \\"
-    tex = _latex(names, cells, "l" + "r" * (len(table.columns) - 1), [header], caption, label)
-    return _write_all(table, Path(out_dir), stem, md, tex)
+    shown = with_counts(table, counts)
+    cells = [[_fmt_cell(shown[c].iloc[i], shown[c]) for c in shown.columns[1:]] for i in range(len(shown))]
+    names = [str(v) for v in shown.iloc[:, 0]]
+    md = _md_caption(caption) + _markdown([str(c) for c in shown.columns], names, cells)
+    if counts is not None:
+        md += "\n" + COUNT_NOTE + "\n"
+    header = " & ".join(_latex_escape(str(c)) for c in shown.columns) + r" \\"
+    tex = _latex(names, cells, "l" + "r" * (len(shown.columns) - 1), [header], caption, label)
+    return _write_all(table, Path(out_dir), stem, md, tex, caption)
 
 
 def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_delta", caption: str | None = None,
@@ -62,14 +107,15 @@ def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_del
         md_cells.append(md_row)
         tex_cells.append(tex_row)
     md_header = ["object", "init ADD", "init ADD-S", "refined ADD", "Δ ADD", "refined ADD-S", "Δ ADD-S"]
-    md = _markdown(md_header, names, md_cells)
+    md = _md_caption(caption) + _markdown(md_header, names, md_cells)
     headers = [
         r" & \multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined} \\",
         r"\cmidrule(lr){2-3} \cmidrule(lr){4-7}",
         r"Object & ADD & ADD-S & ADD & $\Delta$ & ADD-S & $\Delta$ \\",
     ]
     tex = _latex(names, tex_cells, "lrrrrrr", headers, caption, label)
-    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex)
+    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex,
+                      caption)
 
 
 def ensure_out_dir(path, field: str = "--out") -> Path:
@@ -93,6 +139,9 @@ def atomic_write_text(path: Path, text: str) -> None:
     the usual permissions (0666 less the umask, e.g. 0644), not ``mkstemp``'s 0600."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)     # mkstemp creates 0600; a result file gets the usual permissions
     try:
         umask = os.umask(0)
         os.umask(umask)
@@ -106,7 +155,25 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
-def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str) -> dict[str, Path]:
+def provenance_path(csv_path: str | Path) -> Path:
+    """``<stem>.provenance.txt`` beside ``<stem>.csv``: the note a CSV has no room for."""
+    csv_path = Path(csv_path)
+    return csv_path.with_name(csv_path.stem + ".provenance.txt")
+
+
+def write_provenance(csv_path: str | Path, caption: str) -> Path:
+    """Write ``caption`` (one line) to :func:`provenance_path` of ``csv_path``; returns that path."""
+    path = provenance_path(csv_path)
+    atomic_write_text(path, caption.strip() + "\n")
+    return path
+
+
+def _md_caption(caption: str | None) -> str:
+    return "" if caption is None else caption.strip() + "\n\n"
+
+
+def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str,
+               caption: str | None = None) -> dict[str, Path]:
     if not stem or "/" in stem or os.sep in stem:
         raise ValueError(f"stem must be a plain file name, got {stem!r}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -114,6 +181,8 @@ def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str)
     atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
     atomic_write_text(paths["md"], md)
     atomic_write_text(paths["tex"], tex)
+    if caption is not None:
+        paths["provenance"] = write_provenance(paths["csv"], caption)
     return paths
 
 

@@ -56,3 +56,40 @@ def test_bop_export_round_trips(two_runs):
     T = np.asarray(r["T_refined"]).reshape(4, 4)
     pts = np.loadtxt(YCBV / "models" / r["object"] / "points.xyz")
     assert np.allclose(R, T[:3, :3]) and np.allclose(t_mm / 1000 - R @ bop_model_center(pts), T[:3, 3])
+    path = paths["bop:perturbed:10,0.02,1 [none]"]
+    assert path.name == "arc6d-perturbed-10-0.02-1-none_ycbv-test.csv"       # BOP's METHOD_DATASET-SPLIT.csv
+
+
+def test_bop_export_round_trips_through_bench_eval(two_runs, capsys):
+    """bench eval --init bop:<export> scores the refined poses exactly as the run did."""
+    from bench.cli import main
+
+    tmp, (pert, _) = two_runs
+    paths = report([pert.run_dir], tmp / "rep2", figure_frames=0)
+    keys = pert.merged.info["config"]["keyframes"]
+    assert main(["eval", "--data-root", str(YCBV), "--keyframes", keys, "--init",
+                 f"bop:{paths['bop:perturbed:10,0.02,1 [none]']}", "--out", str(tmp / "ev")]) == 0
+    got = pd.read_csv(tmp / "ev" / "table.csv").set_index("object")
+    want = pert.merged.refined_table.set_index("object")
+    for row in ("ALL", "MEAN"):
+        assert got.loc[row, "ADD"] == pytest.approx(want.loc[row, "ADD"], abs=1e-6)
+        assert got.loc[row, "ADD-S"] == pytest.approx(want.loc[row, "ADD-S"], abs=1e-6)
+
+
+def test_table_one_keeps_adds_and_2cm_and_shows_a_shared_init_once(two_runs):
+    from bench.report import load_run, table_one, table_one_latex, table_one_markdown
+
+    tmp, (pert, gt) = two_runs
+    same = [load_run(pert.run_dir), load_run(pert.run_dir)]            # two runs refining the same init
+    md = table_one_markdown(table_one(same)).splitlines()
+    head = md[0]
+    assert head.count("init ADD-S") == 1 and head.count("refined ADD(-S)") == 2 and head.count("refined <2cm") == 2
+    assert "init <2cm" in head
+    assert all(line.count("|") == head.count("|") for line in md[1:])
+    tex = table_one_latex(table_one(same), "c").splitlines()
+    spec = next(line for line in tex if line.startswith(r"\begin{tabular}"))
+    n_cols = len(spec.removeprefix(r"\begin{tabular}{").removesuffix("}"))
+    body = [line for line in tex if line.endswith(r"\\") and not line.startswith(" &")]
+    assert all(line.count("&") == n_cols - 1 for line in body)
+    md_diff = table_one_markdown(table_one([load_run(pert.run_dir), load_run(gt.run_dir)])).splitlines()[0]
+    assert md_diff.count("init ADD-S") == 2                             # different inits: one block each

@@ -7,7 +7,8 @@ Specs (``,missing=miss`` after a path counts keyframes without a result file/row
 - ``simple:DIR``: ``NNNN.mat`` with ``class_ids`` + ``poses`` (akeaveny/densefusion results folders).
 - ``bop:FILE.csv``: BOP results CSV (mm, BOP model frame; converted, see :mod:`bench.inits.bop`).
 - ``heatmaps:DIR``: ``NNNNNN.csv`` in this project's plain format (:mod:`bench.inits.per_keyframe`).
-- ``perturbed[:ROT_DEG,TRANS_M[,SEED]]``: GT perturbed (defaults 45°, 0.05 m, seed 0).
+- ``perturbed[:ROT_DEG,TRANS_M[,SEED][,strata=N,sample=K]]``: GT perturbed (defaults 45°, 0.05 m, seed 0);
+  with ``strata`` the perturbation size is stratified (:class:`PerturbedGroundTruth`).
 - ``gt``: the ground truth.
 """
 from __future__ import annotations
@@ -36,7 +37,16 @@ def _spec_error(spec: str, message: str) -> InputError:
 
 
 def load_init(spec: str, dataset) -> InitSource:
-    """The initialization source named by ``spec`` (see the module docstring) for ``dataset`` (a ``YCBVideo``)."""
+    """The initialization source named by ``spec`` (see the module docstring) for ``dataset`` (a ``YCBVideo``).
+
+    A pose file with estimates for none of the dataset's keyframes is refused (:class:`InputError`), also with
+    ``missing=miss``."""
+    source = _make_source(spec, dataset)
+    source.check_dataset(dataset)
+    return source
+
+
+def _make_source(spec: str, dataset) -> InitSource:
     kind, _, arg = spec.partition(":")
     kind = kind.strip().lower()
     num_classes = len(dataset.class_names)
@@ -57,17 +67,22 @@ def load_init(spec: str, dataset) -> InitSource:
         return BOPResults(spec, path, dataset, missing)
     if kind == "perturbed":
         values = [v for v in arg.split(",") if v.strip()] if arg else []
-        if len(values) > 3:
-            raise _spec_error(spec, "use perturbed[:ROT_DEG,TRANS_M[,SEED]]")
+        options = dict(v.split("=", 1) for v in values if "=" in v)
+        values = [v for v in values if "=" not in v]
+        if len(values) > 3 or set(options) - {"strata", "sample"}:
+            raise _spec_error(spec, "use perturbed[:ROT_DEG,TRANS_M[,SEED][,strata=N,sample=K]]")
         try:
             rot = float(values[0]) if len(values) > 0 else 45.0
             trans = float(values[1]) if len(values) > 1 else 0.05
             seed = int(values[2]) if len(values) > 2 else 0
+            strata, sample = int(options.get("strata", 0)), int(options.get("sample", 0))
         except ValueError:
-            raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED an integer") from None
+            raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED, strata and sample integers") from None
         if not (0 <= rot <= 180 and 0 <= trans < math.inf):   # also rejects NaN and inf
             raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and a finite TRANS_M >= 0")
-        return PerturbedGroundTruth(rot, trans, seed)
+        if strata < 0 or sample < 0:
+            raise _spec_error(spec, "strata and sample must be >= 0")
+        return PerturbedGroundTruth(rot, trans, seed, strata, sample)
     if kind == "gt":
         if arg:
             raise _spec_error(spec, "'gt' takes no argument")

@@ -14,6 +14,7 @@ from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE
 from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
+from bench.tables_io import caption_spec, data_label
 
 INSTANCES_FILE = "instances.parquet"
 
@@ -50,16 +51,21 @@ RUN_INFO_FIELDS = {"config": dict, "config_hash": str, "plan": dict}
 
 
 def method_caption(info: dict) -> str:
-    """One line saying how the numbers were made: init, abstraction (oracle/none flagged), data, iterations."""
+    """One line saying how the numbers were made: init, abstraction (oracle/none flagged) with its checkpoint,
+    refinement preset and iterations, data (SYNTHETIC or real, by folder name: no local path), frames, seed."""
     c = info["config"]
     abstraction = {
         "learned": "learned abstraction",
         "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]
-    data = "SYNTHETIC data" if info.get("synthetic") else "real data"
-    iterations = "" if c["abstraction"] == "none" else f"{c['iterations']} iterations; "
-    return (f"init {c['init']}; {abstraction}; {iterations}{data} ({c['data_root']}); "
+    pipeline = info.get("inputs", {}).get("pipeline", {})
+    if c["abstraction"] == "learned" and pipeline.get("checkpoint"):
+        sha = pipeline.get("checkpoint_sha256") or ""
+        abstraction += f" (checkpoint {Path(pipeline['checkpoint']).name}{' ' + sha[:8] if sha else ''})"
+    data = f"{data_label(bool(info.get('synthetic')))} ({Path(c['data_root']).name})"
+    refine = "" if c["abstraction"] == "none" else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; "
+    return (f"init {caption_spec(c['init'])}; {abstraction}; {refine}{data}; "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
 
@@ -100,16 +106,19 @@ def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFram
     return metrics.auc_table(init, class_names), metrics.auc_table(refined, class_names)
 
 
-def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> None:
-    """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``method.txt`` beside each,
-    saying how the numbers were made (the CSV itself stays exactly the eval table)."""
-    from bench.tables_io import atomic_write_text, write_table
+def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict,
+                 instances: pd.DataFrame | None = None) -> None:
+    """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``table.provenance.txt``
+    beside each, saying how the numbers were made (the CSV itself stays exactly the eval table); with
+    ``instances``, the Markdown/LaTeX show the instances per row."""
+    from bench.tables_io import instance_counts, write_table
 
     caption = method_caption(info)
+    scored = None if instances is None else instances[instances["class_id"] > 0]
     for part, table in (("init", init_table), ("refined", refined_table)):
-        text = f"{part} poses: {caption}"
-        write_table(table, run_dir / part, "table", caption=text)
-        atomic_write_text(run_dir / part / "method.txt", text + "\n")
+        counts = None if scored is None or not info.get("class_names") else \
+            instance_counts(table, scored, info["class_names"])
+        write_table(table, run_dir / part, "table", caption=f"{part} poses: {caption}", counts=counts)
 
 
 def summary_text(instances: pd.DataFrame, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict) -> str:
@@ -168,7 +177,7 @@ def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
                         f"failed; first error: {outcome['first_error']}); no tables written")
     class_names = info.get("class_names") or YCBVideo(info["config"]["data_root"]).class_names
     init_table, refined_table = tables(instances, class_names)
-    write_tables(run_dir, init_table, refined_table, info)
+    write_tables(run_dir, init_table, refined_table, info, instances)
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")
               if k in info}
     header["caption"] = method_caption(info)
