@@ -256,11 +256,22 @@ def pose_gradient_from_pixels(
     a = fx * gu * inv_z
     b = fy * gv * inv_z
     c = -(a * xc + b * yc) * inv_z
-    # dX_cam/dδ = R_o [I | -[X]x]: translation part R_o^T g, rotation part X x (R_o^T g) = R_o^T ((R_o X) x g).
+    return point_gradient_to_pose((a, b, c), RX, obj, T, N)
+
+
+def point_gradient_to_pose(g_cam, RX, obj: torch.Tensor, T: torch.Tensor, N: int) -> torch.Tensor:
+    """Sum per-pixel dL/dX_cam over each object's pixels and map it to dL/dδ (N, 6).
+
+    ``g_cam`` three (P,) tensors dL/dX_cam (camera-frame x, y, z), ``RX`` three (P,) tensors ``R_o X``
+    (camera-frame offset of the pixel's surface point from the object origin, metres), ``obj`` (P,) object
+    index, ``T`` (N, 4, 4) torch poses. dX_cam/dδ = R_o [I | −[X]×]: translation part R_oᵀ g, rotation part
+    X × (R_oᵀ g) = R_oᵀ ((R_o X) × g).
+    """
+    a, b, c = g_cam
     rows = torch.stack([a, b, c, RX[1] * c - RX[2] * b, RX[2] * a - RX[0] * c, RX[0] * b - RX[1] * a])
-    acc = torch.zeros((6, N), dtype=rows.dtype, device=device)
+    acc = torch.zeros((6, N), dtype=rows.dtype, device=rows.device)
     acc.index_add_(1, obj, rows)
-    Rt = T[:, :3, :3].transpose(1, 2)
+    Rt = T[:, :3, :3].transpose(1, 2).to(rows.dtype)
     acc = acc.T
     return torch.cat([(Rt @ acc[:, :3, None])[..., 0], (Rt @ acc[:, 3:, None])[..., 0]], 1)
 

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.geometry import scale_intrinsics
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
 
@@ -100,6 +101,9 @@ class RefineConfig:
     rotation_unit: str = "radian"
     coarse_to_fine: tuple[int, ...] = ()
     loss_pyramid: int = 1
+    depth_weight: float = 0.0
+    depth_scale_m: float = DEPTH_SCALE_M
+    depth_outlier_m: float = DEPTH_OUTLIER_M
 
     def __post_init__(self):
         if self.translation_frame not in TRANSLATION_FRAMES:
@@ -111,6 +115,10 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.loss_pyramid must be an integer >= 1, got {self.loss_pyramid!r}")
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
+        if not (self.depth_weight >= 0 and np.isfinite(self.depth_weight)):
+            raise ValueError(f"RefineConfig.depth_weight must be finite and >= 0, got {self.depth_weight!r}")
+        if not (self.depth_scale_m > 0 and self.depth_outlier_m > 0):
+            raise ValueError("RefineConfig.depth_scale_m and depth_outlier_m must be > 0 (metres)")
 
     @classmethod
     def preset(cls, name: str = "paper", **overrides) -> "RefineConfig":
@@ -125,6 +133,7 @@ class RefineConfig:
 REFINE_PRESETS: dict[str, dict] = {
     "paper": {},
     "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
+    "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 1.0},
 }
 """Named :class:`RefineConfig` settings; both keep lr 1e-2, decay 0.99 and 50 iterations."""
 
@@ -155,8 +164,12 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _default_abstract_render(gbuf, device):
-    """A_R = the G-buffer features of the feature-annotated meshes; image = A_R, backward = identity."""
+def _default_abstract_render(gbuf, device, D: int):
+    """A_R = the G-buffer features of the feature-annotated meshes; image = A_R, backward = identity.
+    ``D = 0`` (no feature channels, depth term only): empty (0, H, W) images."""
+    if D == 0:
+        empty = torch.zeros((0, *np.shape(gbuf.inst)), dtype=torch.float32, device=device)
+        return empty, empty, None
     if gbuf.feat is None:
         raise ValueError("meshes carry no features: annotate them (Mesh.with_features) or pass abstract_render")
     feat = torch.as_tensor(gbuf.feat, device=device).permute(2, 0, 1)
@@ -227,7 +240,7 @@ def _level(scale, renderer, K, A_obs, obs_mask) -> _Level:
             raise ValueError(f"coarse_to_fine scale {scale} does not divide the image size {W} x {H}")
         r = type(renderer)(W // scale, H // scale)
         K_l = scale_intrinsics(K, 1.0 / scale)   # s×s pixel blocks averaged
-        A = F.avg_pool2d(A_obs[None].float(), scale)[0]
+        A = F.avg_pool2d(A_obs[None].float(), scale)[0] if D else A_obs.new_zeros((0, H // scale, W // scale))
         m = None if obs_mask is None else F.max_pool2d(obs_mask.to(A_obs.device).float()[None, None], scale)[0, 0] > 0
     h, w = A.shape[1:]
     obs_flat = None if m is None else m.to(A_obs.device).reshape(-1).bool()
@@ -282,6 +295,7 @@ def refine_scene(
     *,
     abstract_render: AbstractRender | None = None,
     obs_mask: torch.Tensor | np.ndarray | None = None,
+    depth_obs: torch.Tensor | np.ndarray | None = None,
 ) -> RefineResult:
     """Refine all objects of one frame jointly.
 
@@ -289,7 +303,10 @@ def refine_scene(
     meshes: N meshes (feature-annotated for the default pipeline); T_init (N, 4, 4) object-to-camera,
     metres; K (3, 3); A_obs (D, H, W) torch observed abstract image (its device is used for all maths);
     abstract_render: optional render-abstraction variant (see :data:`AbstractRender`), default A_R =
-    ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only).
+    ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only);
+    depth_obs: observed depth (H, W) metres, 0 = no reading, needed when ``config.depth_weight > 0``
+    (:mod:`refiner.depth`; its loss and gradient are added to the feature term's). ``A_obs`` with D = 0
+    channels refines with the depth term alone.
     """
     if not isinstance(A_obs, torch.Tensor) or A_obs.ndim != 3:
         raise ValueError(f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} "
@@ -302,6 +319,16 @@ def refine_scene(
     if obs_mask is not None and not isinstance(obs_mask, torch.Tensor):
         obs_mask = torch.as_tensor(np.asarray(obs_mask))
     levels = [_level(s, renderer, K, A_obs, obs_mask) for s in (config.coarse_to_fine or (1,))]
+    depths = [None] * len(levels)
+    if config.depth_weight > 0:
+        if depth_obs is None:
+            raise ValueError("RefineConfig.depth_weight > 0 needs depth_obs, the observed depth (H, W) in metres")
+        depth_full = as_depth_tensor(depth_obs, device)
+        if tuple(depth_full.shape) != tuple(A_obs.shape[1:]):
+            raise ValueError(f"depth_obs must be (H, W) = {tuple(A_obs.shape[1:])}, got {tuple(depth_full.shape)}")
+        depths = [downsample_depth(depth_full, lv.scale) for lv in levels]
+    elif D == 0:
+        raise ValueError("A_obs has no channels and RefineConfig.depth_weight is 0: nothing to refine against")
     T = np.array(T_init, dtype=np.float64).reshape(-1, 4, 4)
     N = len(T)
     cache = np.zeros((N, 6))
@@ -313,12 +340,13 @@ def refine_scene(
     t_start = time.perf_counter()
 
     for it in range(config.iterations):
-        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
+        level_index = min(it * len(levels) // config.iterations, len(levels) - 1)
+        lv = levels[level_index]
         H, W, K_l, A_obs_flat, obs_flat, union_mark = lv.height, lv.width, lv.K, lv.A_obs_flat, lv.obs_flat, lv.union_mark
         t0 = time.perf_counter()
         gbuf = lv.renderer.render(meshes, T, K_l)
         if abstract_render is None:
-            image, A_R, backward = _default_abstract_render(gbuf, device)
+            image, A_R, backward = _default_abstract_render(gbuf, device, D)
         else:
             image, A_R, backward = abstract_render(gbuf)
         _sync(device)
@@ -352,6 +380,12 @@ def refine_scene(
             dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
         grad = pose_gradient_from_pixels(pixels, image, dl, T, K_l, num_objects=N)
+        if depths[level_index] is not None:
+            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, depths[level_index], T, K_l,
+                                                     weight=config.depth_weight, scale_m=config.depth_scale_m,
+                                                     outlier_m=config.depth_outlier_m)
+            loss += w2 * d_loss
+            grad = grad + w2 * d_grad.to(grad.dtype)
         g = grad.detach().double().cpu().numpy()
         t2 = time.perf_counter()
 
