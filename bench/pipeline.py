@@ -7,7 +7,9 @@ Abstractions (``config.abstraction``):
 - ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated (fused) meshes
   -> LightDR -> A_R every iteration.
 - ``oracle``: A_O rendered from the feature-annotated meshes at the GT poses (a diagnostic, never the method).
-- ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0).
+- ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0) — unless a depth weight
+  is set (``--depth-weight W``): then the depth term alone refines the poses (the depth-only baseline).
+Depth (``--depth-weight W`` or preset ``rgbd``, :mod:`refiner.depth`): the frame's depth PNG / ``factor_depth``.
 Heavy parts (meshes, GL context, network) are built on first use, so building a pipeline is cheap.
 """
 from __future__ import annotations
@@ -69,6 +71,8 @@ class Pipeline:
                                  "(train one with `bench train-descriptors`, or pass --abstraction oracle)",
                                  "--checkpoint")
             self.checkpoint = Path(ckpt)
+        self.depth_weight = effective_depth_weight(config)
+        self.refines = self.abstraction != "none" or self.depth_weight > 0
         self._meshes: dict[int, object] = {}
         self._renderers: dict[tuple[int, int], object] = {}
         self._network = None
@@ -79,8 +83,8 @@ class Pipeline:
         from data_manifests import file_sha256
 
         d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
-             "refines": self.abstraction != "none",
-             "refine_preset": self.config.refine_preset}
+             "refines": self.refines,
+             "refine_preset": self.config.refine_preset, "depth_weight": self.depth_weight}
         if self.checkpoint is not None:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)
@@ -130,6 +134,14 @@ class Pipeline:
             raise InputError(self.dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
                              "and this dataset has none (evaluation-only data): use `bench eval` to score the "
                              "initialization, or --abstraction oracle|none")
+        if self.depth_weight > 0 and len(self.dataset):
+            self.check_depth(self.dataset.frame(0))
+
+    def check_depth(self, frame) -> None:
+        """The depth term needs every frame's depth image: a clear error naming the file when it is absent."""
+        if not frame.depth_path.is_file():
+            raise InputError(frame.depth_path, f"depth image not found, and the depth term is on (depth weight "
+                             f"{self.depth_weight:g}); run without --depth-weight / preset rgbd", "--depth-weight")
 
     # ---- the work ---------------------------------------------------------------------------------------
     def silhouette(self, frame, class_id: int, T_cam_obj: np.ndarray) -> np.ndarray:
@@ -144,7 +156,7 @@ class Pipeline:
         present = [c for c in cids if estimates.get(c) is not None]
         refined: dict[int, np.ndarray] = {}
         iterations = 0
-        if present and self.abstraction != "none":
+        if present and self.refines:
             refined, iterations = self._refine(frame, present, estimates)
         elif present:
             refined = {c: np.array(estimates[c], dtype=np.float64) for c in present}
@@ -158,7 +170,12 @@ class Pipeline:
         return out
 
     def observe(self, frame, w: int, h: int):
-        """(A_obs (D, H, W) torch, observed object mask (H, W) bool torch) of the frame."""
+        """(A_obs (D, H, W) torch, observed object mask (H, W) bool torch or None) of the frame; ``none``: no
+        channels (D = 0, the depth term alone) and no mask."""
+        if self.abstraction == "none":
+            import torch
+
+            return torch.zeros((0, h, w), dtype=torch.float32, device=self.config.device), None
         if self.abstraction == "oracle":
             from refiner.oracle import OracleAbstraction
 
@@ -194,12 +211,24 @@ class Pipeline:
         w, h = self.image_size(frame)
         A_obs, obs_mask = self.observe(frame, w, h)
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
-        cfg = RefineConfig.preset(self.config.refine_preset,
-                                  iterations=self.config.iterations)
+        cfg = RefineConfig.preset(self.config.refine_preset, iterations=self.config.iterations,
+                                  depth_weight=self.depth_weight)
+        depth = None
+        if self.depth_weight > 0:
+            self.check_depth(frame)
+            depth = frame.depth_m()
         result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
-                              obs_mask=obs_mask)
+                              obs_mask=obs_mask, depth_obs=depth)
         poses = np.asarray(result.poses, dtype=np.float64)
         return {c: poses[i] for i, c in enumerate(present)}, self.config.iterations
+
+
+def effective_depth_weight(config) -> float:
+    """The run's depth weight: ``--depth-weight`` (``extra["depth_weight"]``) if given, else its preset's."""
+    from refiner.refine import REFINE_PRESETS
+
+    given = config.extra_value("depth_weight")
+    return float(REFINE_PRESETS[config.refine_preset].get("depth_weight", 0.0) if given is None else given)
 
 
 def build_pipeline(config) -> Pipeline:

@@ -361,7 +361,7 @@ def refine_scene(
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
         w2 = float(lv.scale**2)  # a pixel of level s stands for s² full-resolution pixels
-        if config.loss_pyramid <= 1:
+        if config.loss_pyramid <= 1 or D == 0:  # D = 0: no feature channels, the depth term alone
             loss = w2 * float((diff * diff).sum())
             if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
                 dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))

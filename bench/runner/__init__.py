@@ -8,9 +8,11 @@ Modules: ``config`` (what decides the numbers; hashed), ``shards`` (atomic shard
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
+from bench.errors import InputError
 from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RunConfig
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import RunFailed, RunResult, run
@@ -39,7 +41,13 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine-preset", choices=REFINE_PRESETS, default="paper",
                    help="optimiser setting: paper (default: AdaGrad lr 1e-2 on the object-frame pose, plain loss) "
                         "or arc6d (AdaGrad on ray-frame translation and radius-unit rotation, 5-level pyramid "
-                        "loss: a larger basin with accurate descriptors, e.g. the oracle)")
+                        "loss: a larger basin with accurate descriptors, e.g. the oracle) or rgbd (arc6d's "
+                        "optimiser plus the depth term, see --depth-weight)")
+    p.add_argument("--depth-weight", type=float, default=None, metavar="W",
+                   help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
+                        "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
+                        "the preset's (rgbd: see README, others 0). With --abstraction none it refines with the "
+                        "depth alone (the depth-only baseline)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
@@ -71,6 +79,10 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
+    if getattr(args, "depth_weight", None) is not None:
+        if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
+            raise InputError(None, f"must be a finite number >= 0, got {args.depth_weight}", "--depth-weight")
+        extra["depth_weight"] = float(args.depth_weight)
     return RunConfig(
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,

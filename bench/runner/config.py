@@ -17,7 +17,7 @@ from pathlib import Path
 from bench.errors import InputError
 
 ABSTRACTIONS = ("learned", "oracle", "none")
-REFINE_PRESETS = ("paper", "arc6d")   # refiner.refine.REFINE_PRESETS (not imported here: that pulls torch)
+REFINE_PRESETS = ("paper", "arc6d", "rgbd")   # refiner.refine.REFINE_PRESETS (not imported here: that pulls torch)
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
 CONFIG_FILE = "config.json"
 
