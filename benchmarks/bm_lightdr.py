@@ -6,6 +6,10 @@ loss + occlusion test + dilation + pose gradient + AdaGrad update (``refine_scen
 render / gradient / update. Torch threads are set explicitly (1 and 2); on CUDA (when available) the
 maths runs on the GPU (render stays OpenGL), synchronised before every timestamp, warm-up excluded.
 
+The depth term (``RefineConfig.depth_weight``, :mod:`refiner.depth`; observed depth = the GT render's depth)
+against the same setting without it, in the same run, 1 thread: presets ``paper`` and ``rgbd`` (with its
+depth weight set to 0 as the reference); the ratio of process CPU ms per iteration is the figure to quote.
+
 Also the coarse-to-fine schedules (2, 1) and (4, 2, 1) (``RefineConfig.coarse_to_fine``; off by default
 because they converge less often) against full resolution in the same run, 1 thread.
 
@@ -30,7 +34,7 @@ from refiner.geometry import axis_angle_to_rot  # noqa: E402
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels  # noqa: E402
 from refiner.mesh import load_mesh  # noqa: E402
 from refiner.oracle import OracleAbstraction, with_oracle_features  # noqa: E402
-from refiner.refine import RefineConfig, refine_scene  # noqa: E402
+from refiner.refine import REFINE_PRESETS, RefineConfig, refine_scene  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 TARGET_MS = 60.0
@@ -52,17 +56,19 @@ def scene(key: str = "0048/000001"):
 
 
 def time_refine(renderer, meshes, T0, K, A_obs, iterations: int, repeats: int,
-                coarse_to_fine: tuple[int, ...] = ()) -> dict[str, float]:
+                coarse_to_fine: tuple[int, ...] = (), preset: str = "paper", depth_obs=None,
+                **overrides) -> dict[str, float]:
     """Median over ``repeats`` of the per-iteration ms: wall (total, render, gradient, update) and the
     process CPU time (``cpu``; robust to other processes on a shared machine, sums all threads).
-    Default ``RefineConfig`` apart from ``iterations`` and ``coarse_to_fine``."""
-    cfg = RefineConfig(iterations=iterations, coarse_to_fine=coarse_to_fine)
-    refine_scene(renderer, meshes, T0, K, A_obs, RefineConfig(iterations=len(coarse_to_fine) or 2,
-                                                              coarse_to_fine=coarse_to_fine))  # warm-up
+    ``RefineConfig.preset(preset)`` apart from ``iterations``, ``coarse_to_fine`` and ``overrides``."""
+    cfg = RefineConfig.preset(preset, iterations=iterations, coarse_to_fine=coarse_to_fine, **overrides)
+    warm = RefineConfig.preset(preset, iterations=len(coarse_to_fine) or 2, coarse_to_fine=coarse_to_fine,
+                               **overrides)
+    refine_scene(renderer, meshes, T0, K, A_obs, warm, depth_obs=depth_obs)  # warm-up
     runs = []
     for _ in range(repeats):
         cpu0 = time.process_time()
-        res = refine_scene(renderer, meshes, T0, K, A_obs, cfg)
+        res = refine_scene(renderer, meshes, T0, K, A_obs, cfg, depth_obs=depth_obs)
         per = {k: 1000 * v / iterations for k, v in res.timings.items()}
         per["total"] = 1000 * res.seconds / iterations
         per["cpu"] = 1000 * (time.process_time() - cpu0) / iterations  # all threads of this process, GL included
@@ -124,6 +130,16 @@ def main() -> None:
     torch.set_num_threads(1)
     A_obs = OracleAbstraction(renderer, meshes, "cpu").observe(T_gt, K)
     full = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats)
+    depth_obs = renderer.render(meshes, T_gt, K).depth
+    for preset, weight in (("paper", REFINE_PRESETS["rgbd"]["depth_weight"]), ("rgbd", None)):
+        base = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, preset=preset,
+                           **({"depth_weight": 0.0} if weight is None else {}))
+        extra = {} if weight is None else {"depth_weight": weight}
+        it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, preset=preset,
+                         depth_obs=depth_obs, **extra)
+        print(f"[cpu, torch threads 1, preset {preset}] depth term on / off: process CPU ms/iteration "
+              f"{it['cpu']:.1f} / {base['cpu']:.1f} = {it['cpu'] / base['cpu']:.2f} x (wall total {it['total']:.1f} "
+              f"/ {base['total']:.1f}, gradient {it['gradient']:.1f} / {base['gradient']:.1f})")
     for c2f in ((2, 1), (4, 2, 1)):
         it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, c2f)
         print(f"[cpu, torch threads 1, coarse_to_fine={c2f}] ms/iteration (mean over the schedule): total "

@@ -74,6 +74,11 @@ class RefineConfig:
       1-px ring outside each silhouette; the coarse levels carry the residual of observed-object pixels
       further out (``obs_mask``) into the ring and edge pixels, so a rendering that is a few pixels too
       small still gets pulled outward. With it ``obs_mask`` changes the gradient, not only the loss.
+    - ``depth_weight`` (default 0 = RGB only, the paper; preset ``rgbd`` > 0): weight w of the depth term of
+      :mod:`refiner.depth` (rendered − observed depth over the rendered masks, truncated Huber on
+      r / ``depth_scale_m``, so ``depth_scale_m`` = 1 cm of depth error costs like one abstract unit;
+      residuals beyond ``depth_outlier_m`` — an occluder in front or background behind — cost nothing),
+      added to the feature loss and gradient; needs ``refine_scene(..., depth_obs=...)``.
     - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
       among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
       by s²). Default ``()`` = full resolution only.
@@ -123,8 +128,9 @@ class RefineConfig:
     @classmethod
     def preset(cls, name: str = "paper", **overrides) -> "RefineConfig":
         """A named configuration: ``"paper"`` (the defaults: AdaGrad on the object-frame δ in metres/radians,
-        plain one-level loss) or ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
-        pyramid), with ``overrides`` applied on top (e.g. ``iterations``)."""
+        plain one-level loss), ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
+        pyramid) or ``"rgbd"`` (arc6d plus the depth term), with ``overrides`` applied on top (e.g.
+        ``iterations``)."""
         if name not in REFINE_PRESETS:
             raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
         return cls(**{**REFINE_PRESETS[name], **overrides})
@@ -135,7 +141,9 @@ REFINE_PRESETS: dict[str, dict] = {
     "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
     "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 1.0},
 }
-"""Named :class:`RefineConfig` settings; both keep lr 1e-2, decay 0.99 and 50 iterations."""
+"""Named :class:`RefineConfig` settings; all keep lr 1e-2, decay 0.99 and 50 iterations. ``rgbd``'s depth
+weight was chosen on a validation set of its own seed (``bench synth --scenes 3 --frames-per-scene 8 --seed
+13``, PoseCNN-like init, learned abstraction; never on synth-mini): see README "RGB-D refinement"."""
 
 
 @dataclass

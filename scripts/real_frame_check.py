@@ -160,7 +160,8 @@ def save_overlay(path: Path, image: np.ndarray, title: str) -> None:
 
 
 def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction: str = "learned",
-                 checkpoint: str | None = None, refine_preset: str = "paper") -> list[dict]:
+                 checkpoint: str | None = None, refine_preset: str = "paper",
+                 depth_weight: float | None = None) -> list[dict]:
     """Refine ``init`` on every keyframe of ``root``; write the pictures into ``out``; return per-object rows."""
     import torch
 
@@ -169,6 +170,8 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
     from metrics import POSECNN_SYMMETRIC
 
     extra = (("checkpoint", str(checkpoint)),) if checkpoint else ()
+    if depth_weight is not None:
+        extra = tuple(sorted(extra + (("depth_weight", float(depth_weight)),)))
     config = RunConfig(init=init, data_root=str(root), abstraction=abstraction, iterations=iterations, extra=extra,
                        refine_preset=refine_preset)
     pipe = build_pipeline(config)
@@ -202,6 +205,8 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
         save_overlay(out / f"frame_{name}_overlay.png", img,
                      f"real frame {name}: white = GT, red = init ({init}), green = refined "
                      f"({abstraction}, {iterations} it.)")
+        if abstraction == "none":  # depth only: no abstract images to show
+            continue
         cids = [r.class_id for r in ok]
         with torch.no_grad():
             A_obs, _ = pipe.observe(frame, rgb.shape[1], rgb.shape[0])
@@ -248,9 +253,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True, help="output folder (PNGs, errors.csv/.md, check.json)")
     p.add_argument("--init", default="perturbed:15,0.02,0", help="initialization spec (bench.inits)")
     p.add_argument("--iterations", type=int, default=50)
-    p.add_argument("--abstraction", default="learned", choices=("learned", "oracle"))
+    p.add_argument("--abstraction", default="learned", choices=("learned", "oracle", "none"),
+                   help="none: no abstract images; with --depth-weight the depth-only baseline")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference one)")
     p.add_argument("--refine-preset", choices=REFINE_PRESETS, default="paper", help="refinement preset")
+    p.add_argument("--depth-weight", type=float, default=None, metavar="W",
+                   help="weight of the depth term (default: the preset's; rgbd uses depth)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -262,10 +270,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="arc6d_real_") as tmp:
         root = build_real_layout(Path(tmp) / "ycbv_real")
         rows = check_frames(root, args.out, args.init, args.iterations, args.abstraction, args.checkpoint,
-                            args.refine_preset)
+                            args.refine_preset, args.depth_weight)
     write_tables(rows, args.out)
     info = {"init": args.init, "iterations": args.iterations, "abstraction": args.abstraction,
-            "refine_preset": args.refine_preset,
+            "refine_preset": args.refine_preset, "depth_weight": args.depth_weight,
             "checkpoint": args.checkpoint or "reference (results/descriptors/descriptor_net.pt)",
             "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
             "git_commit": _git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
