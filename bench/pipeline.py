@@ -84,7 +84,9 @@ class Pipeline:
 
         d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
              "refines": self.refines,
-             "refine_preset": self.config.refine_preset, "depth_weight": self.depth_weight}
+             "refine_preset": self.config.refine_preset}
+        if self.depth_weight > 0:  # only then: RGB-only runs keep their hashes
+            d["depth_weight"] = self.depth_weight
         if self.checkpoint is not None:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)

@@ -85,3 +85,17 @@ def test_depth_only_baseline_refines_on_synthetic_depth(tmp_path):
     ident = build_pipeline(RunConfig(**common, extra=(("depth_weight", 0.0),)))
     assert ident.describe()["refines"] is False
     assert all(r.iterations == 0 for r in ident.refine_frame(frame, est))
+
+
+def test_run_caption_says_depth():
+    from bench.runner.merge import method_caption
+
+    def info(abstraction, pipeline):
+        return {"config": {"abstraction": abstraction, "init": "posecnn", "iterations": 50, "data_root": "/d",
+                           "seed": 0}, "inputs": {"pipeline": pipeline}, "synthetic": True,
+                "plan": {"n_frames": 24}, "config_hash": "abc"}
+
+    assert "NO refinement" in method_caption(info("none", {"refines": False}))
+    depth_only = method_caption(info("none", {"refines": True, "depth_weight": 0.3}))
+    assert "DEPTH ONLY" in depth_only and "0.3" in depth_only and "50 iterations" in depth_only
+    assert "learned abstraction + depth (weight 0.3)" in method_caption(info("learned", {"depth_weight": 0.3}))

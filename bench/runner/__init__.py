@@ -34,7 +34,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, metavar="K", help="use only the first K keyframes")
     p.add_argument("--abstraction", choices=ABSTRACTIONS, default=None,
                    help="learned (the method; default once its checkpoint exists), oracle (GT-rendered "
-                        "features, a diagnostic), none (no refinement: refined = init)")
+                        "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
     p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")

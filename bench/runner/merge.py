@@ -47,8 +47,13 @@ def method_caption(info: dict) -> str:
         "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]
+    depth_weight = (info.get("inputs", {}).get("pipeline") or {}).get("depth_weight", 0.0)
+    if depth_weight and c["abstraction"] == "none":
+        abstraction = f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g})"
+    elif depth_weight:
+        abstraction += f" + depth (weight {depth_weight:g})"
     data = "SYNTHETIC data" if info.get("synthetic") else "real data"
-    iterations = "" if c["abstraction"] == "none" else f"{c['iterations']} iterations; "
+    iterations = "" if c["abstraction"] == "none" and not depth_weight else f"{c['iterations']} iterations; "
     return (f"init {c['init']}; {abstraction}; {iterations}{data} ({c['data_root']}); "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
