@@ -139,7 +139,7 @@ class RefineConfig:
 REFINE_PRESETS: dict[str, dict] = {
     "paper": {},
     "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
-    "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 1.0},
+    "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
 }
 """Named :class:`RefineConfig` settings; all keep lr 1e-2, decay 0.99 and 50 iterations. ``rgbd``'s depth
 weight was chosen on a validation set of its own seed (``bench synth --scenes 3 --frames-per-scene 8 --seed
