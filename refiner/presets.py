@@ -11,6 +11,10 @@ AdaGrad lr 1e-2, decay 0.99 and 50 iterations.
   rendered and observed masks agree and 2 px inside the observed mask, plus the dead-zone silhouette region term
   (4-px dead zone). Chosen on a validation set (``bench synth --seed 17``, 6 frames, oracle features with 3-px
   mask errors); the measurement is in ``results/mask_error_curve/``.
+- ``rgbd``: ``arc6d``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
+  costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
+  --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini): README
+  "RGB-D refinement".
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ REFINE_PRESETS: dict[str, dict] = {
     "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
     "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
                "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
+    "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
 }
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
 DEFAULT_PRESET = "paper"

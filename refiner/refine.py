@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.geometry import scale_intrinsics
 from refiner.presets import DEFAULT_PRESET, REFINE_PRESETS
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
@@ -86,6 +87,11 @@ class RefineConfig:
       segmentation up to the band exert no force. Preset ``robust`` = arc6d + ``agree`` + weight 1.
     - ``feature_margin_px``: with ``agree``, features are compared only this many pixels inside the observed
       mask (its boundary, where a segmentation errs, is left to the silhouette term).
+    - ``depth_weight`` (default 0 = RGB only, the paper; preset ``rgbd`` > 0): weight w of the depth term of
+      :mod:`refiner.depth` (rendered − observed depth over the rendered masks, truncated Huber on
+      r / ``depth_scale_m``, so ``depth_scale_m`` = 1 cm of depth error costs like one abstract unit;
+      residuals beyond ``depth_outlier_m`` — an occluder in front or background behind — cost nothing),
+      added to the feature loss and gradient; needs ``refine_scene(..., depth_obs=...)``.
     - ``coarse_to_fine``: integer downsampling factors, e.g. ``(4, 2, 1)``; the iterations are split equally
       among them (render and compare at 1/s resolution, intrinsics scaled, A_obs s×s averaged, loss weighted
       by s²). Default ``()`` = full resolution only.
@@ -119,6 +125,9 @@ class RefineConfig:
     silhouette_band_px: float = 3.0
     silhouette_ramp_px: float = 4.0
     feature_margin_px: int = 0
+    depth_weight: float = 0.0
+    depth_scale_m: float = DEPTH_SCALE_M
+    depth_outlier_m: float = DEPTH_OUTLIER_M
 
     def __post_init__(self):
         if self.feature_region not in FEATURE_REGIONS:
@@ -140,12 +149,17 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.loss_pyramid must be an integer >= 1, got {self.loss_pyramid!r}")
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
+        if not (self.depth_weight >= 0 and np.isfinite(self.depth_weight)):
+            raise ValueError(f"RefineConfig.depth_weight must be finite and >= 0, got {self.depth_weight!r}")
+        if not (self.depth_scale_m > 0 and self.depth_outlier_m > 0):
+            raise ValueError("RefineConfig.depth_scale_m and depth_outlier_m must be > 0 (metres)")
 
     @classmethod
     def preset(cls, name: str = DEFAULT_PRESET, **overrides) -> "RefineConfig":
         """A named configuration: ``"paper"`` (the defaults: AdaGrad on the object-frame δ in metres/radians,
-        plain one-level loss) or ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
-        pyramid), with ``overrides`` applied on top (e.g. ``iterations``)."""
+        plain one-level loss), ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
+        pyramid) or ``"rgbd"`` (arc6d plus the depth term), with ``overrides`` applied on top (e.g.
+        ``iterations``)."""
         if name not in REFINE_PRESETS:
             raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
         return cls(**{**REFINE_PRESETS[name], **overrides})
@@ -180,8 +194,12 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _default_abstract_render(gbuf, device):
-    """A_R = the G-buffer features of the feature-annotated meshes; image = A_R, backward = identity."""
+def _default_abstract_render(gbuf, device, D: int):
+    """A_R = the G-buffer features of the feature-annotated meshes; image = A_R, backward = identity.
+    ``D = 0`` (no feature channels, depth term only): empty (0, H, W) images."""
+    if D == 0:
+        empty = torch.zeros((0, *np.shape(gbuf.inst)), dtype=torch.float32, device=device)
+        return empty, empty, None
     if gbuf.feat is None:
         raise ValueError("meshes carry no features: annotate them (Mesh.with_features) or pass abstract_render")
     feat = torch.as_tensor(gbuf.feat, device=device).permute(2, 0, 1)
@@ -254,7 +272,7 @@ def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_
             raise ValueError(f"coarse_to_fine scale {scale} does not divide the image size {W} x {H}")
         r = type(renderer)(W // scale, H // scale)
         K_l = scale_intrinsics(K, 1.0 / scale)   # s×s pixel blocks averaged
-        A = F.avg_pool2d(A_obs[None].float(), scale)[0]
+        A = F.avg_pool2d(A_obs[None].float(), scale)[0] if D else A_obs.new_zeros((0, H // scale, W // scale))
         m = None if obs_mask is None else F.max_pool2d(obs_mask.to(A_obs.device).float()[None, None], scale)[0, 0] > 0
     h, w = A.shape[1:]
     obs_flat = None if m is None else m.to(A_obs.device).reshape(-1).bool()
@@ -321,6 +339,7 @@ def refine_scene(
     abstract_render: AbstractRender | None = None,
     obs_mask: torch.Tensor | np.ndarray | None = None,
     obs_inst: np.ndarray | torch.Tensor | None = None,
+    depth_obs: torch.Tensor | np.ndarray | None = None,
 ) -> RefineResult:
     """Refine all objects of one frame jointly.
 
@@ -330,7 +349,10 @@ def refine_scene(
     abstract_render: optional render-abstraction variant (see :data:`AbstractRender`), default A_R =
     ``gbuf.feat``; obs_mask: optional (H, W) bool pixels that the observation labels as object (loss only;
     required by ``feature_region="agree"``); obs_inst: optional (H, W) int observed instance map, ``i + 1`` =
-    meshes[i], anything else = none of them (required by ``silhouette_weight > 0``).
+    meshes[i], anything else = none of them (required by ``silhouette_weight > 0``);
+    depth_obs: observed depth (H, W) metres, 0 = no reading, needed when ``config.depth_weight > 0``
+    (:mod:`refiner.depth`; its loss and gradient are added to the feature term's). ``A_obs`` with D = 0
+    channels refines with the depth term alone.
     """
     if not isinstance(A_obs, torch.Tensor) or A_obs.ndim != 3:
         raise ValueError(f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} "
@@ -351,6 +373,16 @@ def refine_scene(
     T = np.array(T_init, dtype=np.float64).reshape(-1, 4, 4)
     N = len(T)
     levels = [_level(s, renderer, K, A_obs, obs_mask, obs_inst, config, N) for s in (config.coarse_to_fine or (1,))]
+    depths = [None] * len(levels)
+    if config.depth_weight > 0:
+        if depth_obs is None:
+            raise ValueError("RefineConfig.depth_weight > 0 needs depth_obs, the observed depth (H, W) in metres")
+        depth_full = as_depth_tensor(depth_obs, device)
+        if tuple(depth_full.shape) != tuple(A_obs.shape[1:]):
+            raise ValueError(f"depth_obs must be (H, W) = {tuple(A_obs.shape[1:])}, got {tuple(depth_full.shape)}")
+        depths = [downsample_depth(depth_full, lv.scale) for lv in levels]
+    elif D == 0:
+        raise ValueError("A_obs has no channels and RefineConfig.depth_weight is 0: nothing to refine against")
     cache = np.zeros((N, 6))
     radius = np.array([object_radius(m) for m in meshes]) if config.rotation_unit == "radius" else np.ones(N)
     losses: list[float] = []
@@ -360,12 +392,13 @@ def refine_scene(
     t_start = time.perf_counter()
 
     for it in range(config.iterations):
-        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
+        level_index = min(it * len(levels) // config.iterations, len(levels) - 1)
+        lv = levels[level_index]
         H, W, K_l, A_obs_flat, obs_flat, union_mark = lv.height, lv.width, lv.K, lv.A_obs_flat, lv.obs_flat, lv.union_mark
         t0 = time.perf_counter()
         gbuf = lv.renderer.render(meshes, T, K_l)
         if abstract_render is None:
-            image, A_R, backward = _default_abstract_render(gbuf, device)
+            image, A_R, backward = _default_abstract_render(gbuf, device, D)
         else:
             image, A_R, backward = abstract_render(gbuf)
         _sync(device)
@@ -384,8 +417,9 @@ def refine_scene(
         union = torch.nonzero(union_mark).squeeze(1)
         A_R_flat = A_R.permute(1, 2, 0).reshape(H * W, D)  # channels last, (H*W, D)
         diff = A_R_flat.index_select(0, union) - A_obs_flat.index_select(0, union)
-        w2 = float(lv.scale**2) * config.feature_weight  # a level-s pixel stands for s² full-resolution pixels
-        if config.loss_pyramid <= 1:
+        w_level = float(lv.scale**2)  # a pixel of level s stands for s² full-resolution pixels
+        w2 = w_level * config.feature_weight
+        if config.loss_pyramid <= 1 or D == 0:  # D = 0: no feature channels, the depth term alone
             loss = w2 * float((diff * diff).sum())
             if backward is None:  # image is A_R: dL/dI at the dilated pixels directly.
                 dl = 2.0 * w2 * (A_R_flat.index_select(0, pixels.pix) - A_obs_flat.index_select(0, pixels.pix))
@@ -407,7 +441,7 @@ def refine_scene(
             dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
         grad_image = fill_ring(image, inst_t) if (agree and backward is None) else image
         if lv.psi is not None:  # the dead-zone silhouette region term (refiner.silhouette)
-            ws = config.silhouette_weight * float(lv.scale**2)
+            ws = config.silhouette_weight * w_level
             S = instance_indicators(inst_t, N, grad_image.dtype)
             loss += ws * float((S.reshape(N, -1) * lv.psi).sum())
             dl_s = torch.zeros((len(pixels.pix), N), dtype=dl.dtype, device=device)
@@ -415,6 +449,12 @@ def refine_scene(
             grad_image = torch.cat([grad_image, S], 0)
             dl = torch.cat([dl, dl_s], 1)
         grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_l, num_objects=N)
+        if depths[level_index] is not None:
+            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, depths[level_index], T, K_l,
+                                                     weight=config.depth_weight, scale_m=config.depth_scale_m,
+                                                     outlier_m=config.depth_outlier_m)
+            loss += w_level * d_loss
+            grad = grad + w_level * d_grad.to(grad.dtype)
         g = grad.detach().double().cpu().numpy()
         t2 = time.perf_counter()
 

@@ -9,9 +9,11 @@ directory), ``processes`` (workers die with their parent; SIGTERM stops a run li
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
+from bench.errors import InputError
 from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, DEFAULT_PRESET, REFINE_PRESETS, RunConfig
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
@@ -33,7 +35,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, metavar="K", help="use only the first K keyframes")
     p.add_argument("--abstraction", choices=ABSTRACTIONS, default=None,
                    help="learned (the method; default once its checkpoint exists), oracle (GT-rendered "
-                        "features, a diagnostic), none (no refinement: refined = init)")
+                        "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
     p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")
@@ -41,7 +43,13 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"refinement setting (default {DEFAULT_PRESET}; refiner.presets): paper (AdaGrad lr 1e-2 on "
                         "the object-frame pose, plain loss), arc6d (AdaGrad on ray-frame translation and radius-unit "
                         "rotation, 5-level pyramid loss), robust (arc6d with the mask-robust loss: features where "
-                        "the masks agree + a dead-zone silhouette term)")
+                        "the masks agree + a dead-zone silhouette term), rgbd (arc6d's optimiser plus the depth "
+                        "term, see --depth-weight)")
+    p.add_argument("--depth-weight", type=float, default=None, metavar="W",
+                   help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
+                        "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
+                        "the preset's (rgbd: see README, others 0). With --abstraction none it refines with the "
+                        "depth alone (the depth-only baseline)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes, >= 1 (default: all cores; "
@@ -77,6 +85,10 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
+    if getattr(args, "depth_weight", None) is not None:
+        if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
+            raise InputError(None, f"must be a finite number >= 0, got {args.depth_weight}", "--depth-weight")
+        extra["depth_weight"] = float(args.depth_weight)
     return RunConfig(
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,

@@ -59,12 +59,18 @@ def method_caption(info: dict) -> str:
         "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]
-    pipeline = info.get("inputs", {}).get("pipeline", {})
+    pipeline = info.get("inputs", {}).get("pipeline") or {}
     if c["abstraction"] == "learned" and pipeline.get("checkpoint"):
         sha = pipeline.get("checkpoint_sha256") or ""
         abstraction += f" (checkpoint {Path(pipeline['checkpoint']).name}{' ' + sha[:8] if sha else ''})"
+    depth_weight = pipeline.get("depth_weight", 0.0)
+    if depth_weight and c["abstraction"] == "none":
+        abstraction = f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g})"
+    elif depth_weight:
+        abstraction += f" + depth (weight {depth_weight:g})"
     data = f"{data_label(bool(info.get('synthetic')))} ({Path(c['data_root']).name})"
-    refine = "" if c["abstraction"] == "none" else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; "
+    refine = ("" if c["abstraction"] == "none" and not depth_weight
+              else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; ")
     return (f"init {caption_spec(c['init'])}; {abstraction}; {refine}{data}; "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
