@@ -248,7 +248,8 @@ def test_refused_config_names_only_what_changed(tmp_path):
         config = {"init": "posecnn", "iterations": iterations, "refine_preset": "paper"}
         inputs = {"keyframes_sha256": "k", "init": {"name": "posecnn", "sha256": init_sha},
                   "pipeline": {"abstraction": "learned", "iterations": iterations, "refine_preset": "paper"}}
-        return {"config": config, "config_hash": f"{iterations}-{init_sha}", "inputs": inputs}
+        return {"config": config, "config_hash": f"{iterations}-{init_sha}", "inputs": inputs,
+                "plan": {"n_frames": 1, "shard_size": 1}}
 
     _prepare_run_dir(tmp_path, info(50))
     with pytest.raises(InputError) as err:
