@@ -343,8 +343,28 @@ def test_refine_presets():
     assert RefineConfig.preset("paper") == RefineConfig()
     arc6d = RefineConfig.preset("arc6d")
     assert (arc6d.translation_frame, arc6d.rotation_unit, arc6d.loss_pyramid) == ("ray", "radius", 5)
+    robust = RefineConfig.preset("robust")
+    assert (robust.feature_region, robust.feature_margin_px, robust.silhouette_weight, robust.silhouette_band_px) == (
+        "agree", 2, 1.0, 4.0)
+    assert (robust.translation_frame, robust.loss_pyramid, robust.depth_weight) == ("ray", 5, 0.0)
+    assert RefineConfig.preset("rgbd").depth_weight > 0
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")
+
+
+def test_presets_module_is_the_one_home_and_torch_free():
+    """bench's CLI choices and the config default come from refiner.presets, which imports no torch."""
+    import ast
+    from pathlib import Path
+
+    import refiner.presets as presets
+    from bench.runner.config import DEFAULT_PRESET, REFINE_PRESETS
+
+    assert REFINE_PRESETS == tuple(presets.REFINE_PRESETS) and DEFAULT_PRESET == presets.DEFAULT_PRESET == "paper"
+    tree = ast.parse(Path(presets.__file__).read_text())
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert imported <= {"__future__"}, imported
 
 
 def _eroded(A_obs, mask, px):
