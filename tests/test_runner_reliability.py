@@ -114,7 +114,7 @@ def test_checks_before_any_work(tmp_path):
 def test_refinement_error_stays_first_when_scoring_fails_too(tmp_path):
     from bench.runner import RunFailed
 
-    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True})
+    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True}, overlap=True)   # scoring renders
     with pytest.raises(RunFailed, match="no frame succeeded"):
         quiet_run(cfg, tmp_path / "run")
     from bench.runner.shards import read_rows
