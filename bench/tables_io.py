@@ -135,24 +135,10 @@ def ensure_out_dir(path, field: str = "--out") -> Path:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``; the file gets
-    the usual permissions (0666 less the umask, e.g. 0644), not ``mkstemp``'s 0600."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)     # mkstemp creates 0600; a result file gets the usual permissions
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write UTF-8 ``text`` to ``path`` atomically (:func:`bench.atomic.atomic_write`), 0666 less the umask."""
+    from bench.atomic import atomic_write
+
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def provenance_path(csv_path: str | Path) -> Path:

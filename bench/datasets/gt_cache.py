@@ -12,11 +12,11 @@ objects per frame, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres, ``K`` (F,
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from bench.atomic import save_npz_cache
 
 from bench.datasets.ycbv import Frame, GTObject
 
@@ -81,14 +81,4 @@ def _write(path: Path, frames: list[Frame]) -> None:
         "K": np.asarray([f.K for f in frames], dtype=np.float64).reshape(-1, 3, 3),
         "factor_depth": np.asarray([f.factor_depth for f in frames], dtype=np.float64),
     }
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except OSError:                                   # a read-only cache only costs speed
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
+    save_npz_cache(path, arrays)

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from bench.atomic import save_npz_cache
 
 FORMAT_VERSION = b"arc6d-init-cache-1"
 
@@ -68,14 +68,4 @@ def _write(cache: Path, parsed: list) -> None:
         "T": np.asarray([nan_T if T is None else T for _, T in rows], dtype=np.float64).reshape(-1, 4, 4),
         "miss": np.asarray([T is None for _, T in rows], dtype=bool),
     }
-    tmp = None
-    try:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache.parent, prefix=cache.stem, suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, cache)
-    except OSError:                                   # a read-only cache only costs speed
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
+    save_npz_cache(cache, arrays)

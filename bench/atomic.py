@@ -1,0 +1,38 @@
+"""Atomic file writes: a temporary file in the target's folder, then ``os.replace`` (readers never see a partial
+file; a killed writer leaves only a ``.tmp`` beside it). Files get the usual permissions (0666 less the umask),
+not ``mkstemp``'s 0600."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import BinaryIO, Callable
+
+
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
+    """Call ``write(fh)`` on a binary temporary file beside ``path``, then move it into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_npz_cache(path: str | Path, arrays: dict) -> None:
+    """Write a cache ``.npz`` atomically; a folder that cannot be written only costs speed (no error)."""
+    import numpy as np
+
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))
+    except OSError:
+        pass
