@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bench.runner.ci import BASELINE, ci_config, ci_run, scores
+from bench.runner.ci import BASELINE, RGBD_RUN, ci_config, ci_run, scores
 
 torch.set_num_threads(1)
 pytestmark = [pytest.mark.slow, pytest.mark.gl]
@@ -32,4 +32,20 @@ def test_ci_regression(tmp_path):
         assert abs(got["refined"][name] - want) <= tol, f"refined {name}: {got['refined'][name]:.2f} vs baseline {want:.2f} ± {tol}"
     for name in ("ADD MEAN", "ADD-S MEAN"):
         assert got["refined"][name] > got["init"][name], name
+    assert (merged.instances["status"] != "error").all()
+
+
+def test_ci_rgbd_gain_on_posecnn(tmp_path):
+    """The RGB-D method (preset rgbd) keeps its gain on the main job's PoseCNN-like init (12 frames)."""
+    block = json.loads(BASELINE.read_text())["rgbd_posecnn"]
+    _, merged, _ = ci_run(tmp_path / "rgbd", workers=2, run_spec=RGBD_RUN)
+    got = scores(merged)
+    for name, want in block["scores"]["init"].items():
+        assert got["init"][name] == pytest.approx(want, abs=1e-3), name
+    for name, want in block["scores"]["refined"].items():
+        assert abs(got["refined"][name] - want) <= 2.0, f"rgbd refined {name}: {got['refined'][name]:.2f} vs {want:.2f}"
+    for metric, gain in block["min_gain"].items():
+        for row in ("MEAN", "ALL"):
+            name = f"{metric} {row}"
+            assert got["refined"][name] - got["init"][name] >= gain, (name, got["refined"][name], got["init"][name])
     assert (merged.instances["status"] != "error").all()

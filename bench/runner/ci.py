@@ -7,6 +7,10 @@ attraction), so "refined above init" is a property the method must keep; the Pos
 (median 29° rotation error, gross outliers) is a benchmark result, not a CI invariant. The regression test re-runs it and requires every refined AUC (ADD / ADD-S, ALL and
 MEAN) within ``tolerance_auc`` points of the baseline, and refined above init (MEAN ADD and ADD-S).
 
+A second run guards the RGB-D method's gain on the main job's init (``RGBD_RUN``: ``bench run --init posecnn
+--limit 12 --refine-preset rgbd``): its refined AUCs stay within ``tolerance_auc`` of the baseline's
+``rgbd_posecnn`` block and refined − init stays at least ``RGBD_MIN_GAIN`` (issue 15's goal) on MEAN and ALL.
+
 Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
 """
 from __future__ import annotations
@@ -24,19 +28,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
 CI_RUN = {"init": "perturbed:15,0.02,0", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0}
+RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0, "refine_preset": "rgbd"}
+RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}
+"""Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL."""
 TOLERANCE_AUC = 2.0
 """Allowed |refined AUC - baseline| in percentage points (GL rasterisation and float summation order differ
 slightly between machines and drivers; same machine + seed gives identical numbers)."""
 SCORES = [("ADD", "ALL"), ("ADD-S", "ALL"), ("ADD", "MEAN"), ("ADD-S", "MEAN")]
 
 
-def ci_config(abstraction: str | None = None):
-    """The :class:`RunConfig` of the CI run (default data root, default abstraction)."""
+def ci_config(abstraction: str | None = None, run: dict = CI_RUN):
+    """The :class:`RunConfig` of a CI run (default data root, default abstraction; ``run``: ``CI_RUN`` or
+    ``RGBD_RUN``)."""
     from bench.datasets import resolve_data_root
     from bench.runner import RunConfig, default_abstraction
 
     return RunConfig(data_root=str(resolve_data_root(None).resolve()),
-                     abstraction=abstraction or default_abstraction(), **CI_RUN)
+                     abstraction=abstraction or default_abstraction(), **run)
 
 
 def scores(merged) -> dict:
@@ -48,11 +56,11 @@ def scores(merged) -> dict:
     return out
 
 
-def ci_run(out_dir: str | Path, workers: int = 2, abstraction: str | None = None):
-    """Run the CI configuration into ``out_dir``; returns ``(config, MergedRun, seconds)``."""
+def ci_run(out_dir: str | Path, workers: int = 2, abstraction: str | None = None, run_spec: dict = CI_RUN):
+    """Run a CI configuration into ``out_dir``; returns ``(config, MergedRun, seconds)``."""
     from bench.runner import run
 
-    config = ci_config(abstraction)
+    config = ci_config(abstraction, run_spec)
     t0 = time.perf_counter()
     res = run(config, out_dir, workers=workers, progress=False, quiet=True)
     return config, res.merged, time.perf_counter() - t0
@@ -64,6 +72,7 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         config, merged, seconds = ci_run(Path(tmp) / "run", workers)
+        rgbd_config, rgbd_merged, rgbd_seconds = ci_run(Path(tmp) / "rgbd", workers, run_spec=RGBD_RUN)
     baseline = {
         "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
                 "it and requires each refined score within tolerance_auc of these and refined > init (MEAN)",
@@ -80,6 +89,17 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         "tolerance_auc": TOLERANCE_AUC,
         "scores": scores(merged),
         "instances": int(len(merged.instances)),
+        "rgbd_posecnn": {
+            "what": "RGB-D method (preset rgbd: learned abstraction + depth) on the PoseCNN-like init of the same "
+                    "12 frames; the test requires refined within tolerance_auc of these and refined - init >= "
+                    "min_gain on MEAN and ALL",
+            "equivalent_bench_run": f"bench run --init {RGBD_RUN['init']} --limit {RGBD_RUN['limit']} --refine-preset "
+                                    f"{RGBD_RUN['refine_preset']} --shard-size {RGBD_RUN['shard_size']}",
+            "config": {k: v for k, v in rgbd_config.to_dict().items() if k != "data_root"},
+            "min_gain": RGBD_MIN_GAIN,
+            "scores": scores(rgbd_merged),
+            "seconds": round(rgbd_seconds, 1),
+        },
         "produced": {"commit": git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                      "machine": f"{socket.gethostname()} ({platform.machine()}, {os.cpu_count()} cores)",
                      "seconds": round(seconds, 1), "workers": workers, "versions": versions()},
