@@ -4,8 +4,10 @@ dataset (``bench.datasets.YCBVideo``) + initialization (``bench.inits.load_init`
 + LightDR settings -> ``refine_frame(frame, estimates) -> list[ObjectResult]`` (one per GT object).
 
 Abstractions (``config.abstraction``):
-- ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated (fused) meshes
-  -> LightDR -> A_R every iteration.
+- ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated meshes
+  -> LightDR -> A_R every iteration. The mesh features follow the checkpoint's training objective: the fused
+  descriptors in ``<checkpoint dir>/fused`` (``contrastive``) or the regression target itself,
+  :func:`refiner.abstraction.coords.coordinate_features` (``coords``).
 - ``oracle``: A_O rendered from the feature-annotated meshes at the GT poses (a diagnostic, never the method).
 - ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0).
 Heavy parts (meshes, GL context, network) are built on first use, so building a pipeline is cheap.
@@ -62,6 +64,7 @@ class Pipeline:
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = load_init(config.init, self.dataset)
         self.checkpoint = None
+        self.objective = None           # the learned checkpoint's training objective
         if self.abstraction == "learned":
             ckpt = config.extra_value("checkpoint") or default_checkpoint()
             if ckpt is None or not Path(ckpt).is_file():
@@ -69,6 +72,12 @@ class Pipeline:
                                  "(train one with `bench train-descriptors`, or pass --abstraction oracle)",
                                  "--checkpoint")
             self.checkpoint = Path(ckpt)
+            from refiner.abstraction.training import checkpoint_objective
+
+            try:
+                self.objective = checkpoint_objective(self.checkpoint)
+            except (ValueError, OSError, RuntimeError) as err:
+                raise InputError(self.checkpoint, str(err), "--checkpoint") from None
         self._meshes: dict[int, object] = {}
         self._renderers: dict[tuple[int, int], object] = {}
         self._network = None
@@ -84,6 +93,7 @@ class Pipeline:
         if self.checkpoint is not None:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)
+            d["objective"] = self.objective
         return d
 
     # ---- resources (lazy) -------------------------------------------------------------------------------
@@ -99,6 +109,10 @@ class Pipeline:
         return self._meshes[class_id]
 
     def _with_features(self, class_id: int, mesh):
+        if self.abstraction == "learned" and self.objective == "coords":
+            from refiner.abstraction.coords import coordinate_features
+
+            return mesh.with_features(coordinate_features(mesh))
         if self.abstraction == "learned":
             from refiner.abstraction import load_fused_features
 

@@ -1,8 +1,13 @@
-"""``bench train-descriptors``: train the dense-descriptor network on real-synthetic pairs (paper Sec. III).
+"""``bench train-descriptors``: train the abstraction network.
 
-Frame A comes from a pose-annotated YCB-Video-layout dataset with images (e.g. ``bench synth --split train``);
-B is rendered on the fly. Writes ``OUT/last.pt`` (resumable training state, atomic), ``OUT/descriptor_net.pt``
-(inference weights for :class:`refiner.abstraction.LearnedAbstraction`) and ``OUT/training.json``.
+``--objective contrastive`` (default; paper Sec. III): real-synthetic pairs, frame A from a pose-annotated
+YCB-Video-layout dataset with images (``--data-root``, e.g. ``bench synth --split train``), B rendered on the fly;
+the mesh features come from ``bench fuse``. ``--objective coords``: dense regression of normalised object
+coordinates (:mod:`refiner.abstraction.coords`) on an unbounded seeded stream of synthetic frames
+(:mod:`bench.coord_data`), rendered by one worker process beside the trainer; the mesh features are the target
+itself. Writes ``OUT/last.pt`` (resumable training state, atomic), ``OUT/descriptor_net.pt`` (inference weights
+for :class:`refiner.abstraction.LearnedAbstraction`, with the objective), ``OUT/training.json`` and, with
+``--val-root``, ``OUT/validation.png``.
 """
 from __future__ import annotations
 
@@ -18,12 +23,16 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from bench.errors import InputError
 
 HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
 EXPORTED = "descriptor_net.pt"
 RECORD = "training.json"
+CURVE = "validation.png"
+DEFAULT_STREAM_SEED = 1000     # coords objective: training-stream seeds start here (bench synth sets use lower ones)
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -37,12 +46,33 @@ def parse_resolution(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data-root", required=True, type=Path, help="YCB-Video-layout dataset with images")
+    parser.add_argument("--objective", choices=("contrastive", "coords"), default="contrastive",  # training.OBJECTIVES
+                        help="contrastive: the paper's pixel-wise contrastive pairs + bench fuse (default); coords: "
+                             "regress normalised object coordinates on an unbounded synthetic stream (D = 3)")
+    parser.add_argument("--data-root", type=Path, default=None,
+                        help="YCB-Video-layout dataset with images (contrastive objective; required there)")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
+    parser.add_argument("--stream-seed", type=int, default=DEFAULT_STREAM_SEED,
+                        help=f"coords objective: seed of the training stream (default {DEFAULT_STREAM_SEED}; use >= 1000)")
+    parser.add_argument("--frames-per-scene", type=int, default=8,
+                        help="coords objective: stream frames per sampled scene (default 8)")
+    parser.add_argument("--no-augment", action="store_true", help="coords objective: no appearance augmentation")
+    parser.add_argument("--data-workers", type=int, default=1, choices=[0, 1],
+                        help="coords objective: processes that render the stream beside the trainer (default 1)")
+    parser.add_argument("--schedule", choices=("cosine", "constant"), default="cosine",  # schedule.SCHEDULES
+                        help="learning rate: linear warm-up then cosine decay over --steps (default), or constant")
+    parser.add_argument("--warmup-steps", type=int, default=None, help="warm-up steps (default 5%% of --steps)")
+    parser.add_argument("--val-root", type=Path, default=None,
+                        help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
+                             "boundary error are logged at every timed checkpoint and at the end")
+    parser.add_argument("--val-frames", type=int, default=None, help="use only the first N validation frames")
+    parser.add_argument("--save-every-minutes", type=float, default=5.0,
+                        help="also checkpoint (and validate) every this many minutes of wall time (default 5)")
     parser.add_argument("--keyframes", type=Path, default=None, help="frame list (default image_sets/keyframe.txt)")
     parser.add_argument("--steps", type=int, default=1000, help="optimiser steps in total (default 1000)")
     parser.add_argument("--batch", type=int, default=1, help="pairs per step (default 1, as in the paper)")
-    parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    parser.add_argument("--lr", type=float, default=None,
+                        help="Adam (peak) learning rate (default 1e-4 contrastive, 1e-3 coords)")
     parser.add_argument("--weight-decay", type=float, default=1e-4, help="Adam weight decay (default 1e-4)")
     parser.add_argument("--width", type=int, default=64, help="ResNet base width (64 = standard; 16 = small)")
     parser.add_argument("--depth", type=int, default=34, choices=[18, 34], help="ResNet depth (default 34)")
@@ -66,7 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop (and save, evaluate, export) after this much wall time in this run")
     parser.add_argument("--save-every", type=int, default=100, help="checkpoint every N steps (default 100)")
     parser.add_argument("--eval-pairs", type=int, default=20, help="held-out pairs for the quality figure")
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/last.pt exactly (weights, optimiser, RNG, step, schedule, stream "
+                             "position); the schedule's --lr/--steps/--warmup-steps must match")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -97,56 +129,140 @@ def _catch_sigterm(stop_signal: list[int]):
     return signal.signal(signal.SIGTERM, lambda signum, _frame: stop_signal.append(signum))
 
 
-def train_descriptors(args: argparse.Namespace) -> dict:
-    """The command as a function (same arguments as the CLI); returns the training record."""
+def _check_arguments(args: argparse.Namespace) -> None:
     if args.steps < 1:
         raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
     if not 0.0 <= args.antialias_prob <= 1.0:
         raise InputError(None, f"must be a probability in [0, 1], got {args.antialias_prob}", "--antialias-prob")
+    if args.objective == "contrastive" and args.data_root is None:
+        raise InputError(None, "the contrastive objective trains on a dataset with images", "--data-root")
+    if args.objective == "coords" and args.descriptor_dim != 3:
+        raise InputError(None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}",
+                         "--descriptor-dim")
+    if args.frames_per_scene < 1:
+        raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
+    if args.warmup_steps is not None and not 0 <= args.warmup_steps < args.steps:
+        raise InputError(None, f"must be in [0, --steps), got {args.warmup_steps}", "--warmup-steps")
+    if args.val_root is not None and not (Path(args.val_root) / "image_sets" / "keyframe.txt").is_file():
+        raise InputError(Path(args.val_root) / "image_sets" / "keyframe.txt", "validation set not found "
+                         "(make one with `bench synth --out DIR --seed S`)", "--val-root")
+
+
+def _schedule(args: argparse.Namespace, lr: float):
+    from refiner.abstraction.schedule import LRSchedule
+
+    warmup = args.warmup_steps if args.warmup_steps is not None else round(0.05 * args.steps)
+    return LRSchedule(kind=args.schedule, lr=lr, steps=args.steps, warmup_steps=warmup)
+
+
+def _coords_source(args: argparse.Namespace, width: int, height: int, start: int):
+    """(source(index) -> CoordSample, description, close()) of the coords objective's stream."""
+    import functools
+
+    from bench.coord_data import CoordinateSamples, Prefetcher
+
+    factory = functools.partial(CoordinateSamples, args.stream_seed, width, height, args.frames_per_scene,
+                                None if args.no_augment else "default")
+    description = {"kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
+                   "stream_seed": args.stream_seed, "frames_per_scene": args.frames_per_scene,
+                   "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
+                   "data_workers": args.data_workers}
+    if args.data_workers == 0:
+        return factory(), description, lambda: None
+    source = Prefetcher(factory, start=start)
+    return source, description, source.close
+
+
+def write_validation_curve(validation: list[dict], path: Path) -> Path | None:
+    """PNG of the validation records (coordinate error mm, IoU, boundary px) against the step; None if empty."""
+    if not validation:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [v["step"] for v in validation]
+    panels = [("coord_error_mm_median", "median coordinate error (mm)"), ("iou", "foreground IoU"),
+              ("boundary_px", "mask boundary error (px, 640x480)")]
+    panels = [p for p in panels if any(v.get(p[0]) is not None for v in validation)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.3))
+    for ax, (key, title) in zip(np.atleast_1d(axes), panels):
+        ax.plot(steps, [np.nan if v.get(key) is None else v[key] for v in validation], marker="o", ms=3)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    fig.suptitle("validation during bench train-descriptors", fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def train_descriptors(args: argparse.Namespace) -> dict:
+    """The command as a function (same arguments as the CLI); returns the training record."""
+    _check_arguments(args)
     import torch
     from tqdm import tqdm
 
-    from bench.datasets import YCBVideo
     from refiner.abstraction.loss import LossConfig
     from refiner.abstraction.network import DescriptorNet
-    from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
     from refiner.abstraction.resnet import load_backbone_weights
-    from refiner.abstraction.training import DescriptorTrainer, TrainConfig, export_weights
+    from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, TrainConfig, export_weights
     from data_manifests import file_sha256
 
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError(None, "CUDA is not available in this torch build", "--device")
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
-    dataset = YCBVideo(args.data_root, args.keyframes)
-    if len(dataset) == 0:
-        raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
-    first = dataset.frame(0)
-    if not first.has_images():
-        raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-    train_idx, held_idx = _split_frames(len(dataset))
+    coords = args.objective == "coords"
+    lr = args.lr if args.lr is not None else (1e-3 if coords else 1e-4)
     width, height = args.resolution
-    pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
-                          antialias_prob=args.antialias_prob)
-    mesh_for = dataset_meshes(dataset)
-    source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
-    held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
+    out = Path(args.out)
+    last = out / LAST
+    dataset = None
+    if coords:
+        from bench.synth.dataset import YCBV_CLASSES
 
-    net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(dataset.class_names) + 1,
+        class_names = list(YCBV_CLASSES)
+    else:
+        from bench.datasets import YCBVideo
+
+        dataset = YCBVideo(args.data_root, args.keyframes)
+        if len(dataset) == 0:
+            raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
+        first = dataset.frame(0)
+        if not first.has_images():
+            raise InputError(first.color_path, "training needs colour, depth and label images", "color")
+        class_names = list(dataset.class_names)
+    net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(class_names) + 1,
                         depth=args.depth, width=args.width)
     if args.backbone_weights is not None:
         try:
             load_backbone_weights(net.encoder, args.backbone_weights)
         except (KeyError, ValueError, RuntimeError, OSError) as err:
             raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
-    cfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
-                      channels_last=args.device == "cpu",
+    cfg = TrainConfig(lr=lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
+                      channels_last=args.device == "cpu", schedule=_schedule(args, lr),
                       loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
                                       non_match_scope=args.non_match_scope))
-    trainer = DescriptorTrainer(net, source, cfg, device=args.device)
-    out = Path(args.out)
+    close_source = lambda: None  # noqa: E731
+    held = None
+    if coords:
+        trainer = CoordinateTrainer(net, None, cfg, device=args.device)
+    else:
+        from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
+
+        train_idx, held_idx = _split_frames(len(dataset))
+        pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
+                              antialias_prob=args.antialias_prob)
+        mesh_for = dataset_meshes(dataset)
+        source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
+        held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
+        trainer = DescriptorTrainer(net, source, cfg, device=args.device)
     out.mkdir(parents=True, exist_ok=True)
-    last = out / LAST
     if args.resume:
         if not last.is_file():
             raise InputError(last, "nothing to resume", "--resume")
@@ -154,14 +270,39 @@ def train_descriptors(args: argparse.Namespace) -> dict:
             trainer.load(last)
         except ValueError as err:
             raise InputError(last, str(err), "--resume") from None
-    extra = {"resolution": [width, height], "class_names": list(dataset.class_names),
-             "data_root": str(dataset.root), "seed": args.seed}
+    data_description = None
+    if coords:
+        trainer.source, data_description, close_source = _coords_source(
+            args, width, height, start=trainer.step_count * args.batch)
+    validation = None
+    if args.val_root is not None:
+        from bench.coord_data import CoordinateValidation
+
+        validation = CoordinateValidation(args.val_root, args.val_frames)
+
+    def validate() -> dict | None:
+        if validation is None:
+            return None
+        if trainer.validation and trainer.validation[-1]["step"] == trainer.step_count:
+            return trainer.validation[-1]
+        metrics = validation.evaluate(trainer.net, width, coords=coords, device=args.device)
+        entry = {"step": trainer.step_count,
+                 "cpu_seconds": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1), **metrics}
+        trainer.validation.append(entry)
+        err = entry["coord_error_mm_median"]
+        print(f"validation at step {trainer.step_count}: " + (f"coord error {err:.1f} mm, " if err is not None else "")
+              + f"IoU {entry['iou']:.3f}, boundary {entry['boundary_px']:.2f} px", file=sys.stderr)
+        write_validation_curve(trainer.validation, out / CURVE)
+        return entry
+
+    extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
+             "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
 
     stop_signal: list[int] = []           # SIGTERM: finish the current step, save last.pt, exit 128 + signal
     previous_handler = _catch_sigterm(stop_signal)
     bar = tqdm(total=args.steps, initial=trainer.step_count, desc="train-descriptors", unit="step",
                disable=args.no_progress, dynamic_ncols=True)
-    wall0 = time.time()
+    wall0 = last_save = time.time()
     try:
         while trainer.step_count < args.steps:
             if stop_signal:
@@ -174,36 +315,61 @@ def train_descriptors(args: argparse.Namespace) -> dict:
             terms = trainer.step()
             bar.update(1)
             recent = trainer.history[-50:]
+            shown = ("coords", "segmentation") if coords else ("match", "non_match")
             bar.set_postfix(loss=f"{sum(h['total'] for h in recent) / len(recent):.3f}",
-                            pos=f"{terms['match']:.3f}", neg=f"{terms['non_match']:.3f}")
-            if trainer.step_count % args.save_every == 0:
+                            **{k: f"{terms[k]:.3f}" for k in shown}, lr=f"{terms['lr']:.1e}")
+            timed = args.save_every_minutes is not None and time.time() - last_save > 60.0 * args.save_every_minutes
+            if timed:
+                validate()
+            if trainer.step_count % args.save_every == 0 or timed:
                 trainer.save(last, extra)
+                last_save = time.time()
     finally:
         bar.close()
+        close_source()
         trainer.save(last, extra)
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
     if stop_signal:
         raise SystemExit(128 + stop_signal[0])
-    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)])
+    final_validation = validate()
+    trainer.save(last, extra)
+    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
     exported = export_weights(trainer.state(extra), out / EXPORTED)
     recent = trainer.history[-50:]
+    finished = trainer.step_count >= args.steps
     record = {
         "command": "bench train-descriptors " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train-descriptors" else None,
-        "data_root": str(dataset.root),
-        "data_generator": _synth_description(dataset.root),
-        "frames": {"train": len(train_idx), "held_out": len(held_idx), "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}"},
+        "objective": args.objective,
+        "status": "finished" if finished else f"stopped at step {trainer.step_count} of {args.steps} "
+                                              f"(--max-minutes); continue with --resume",
+        "data_root": None if dataset is None else str(dataset.root),
+        "data_generator": None if dataset is None else _synth_description(dataset.root),
+        "training_stream": data_description,
+        "samples_seen": trainer.step_count * args.batch if coords else None,
+        "frames": None if dataset is None else {"train": len(train_idx), "held_out": len(held_idx),
+                                                "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}"},
         "network": dict(net.config),
         "resolution": [width, height],
-        "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": args.lr,
+        "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": lr,
+        "schedule": cfg.schedule.to_dict(),
         "weight_decay": args.weight_decay, "margin": args.margin, "non_match_scope": args.non_match_scope,
         "non_matches_per_match": args.non_matches,
         "num_matches": args.num_matches, "antialias_prob": args.antialias_prob, "threads": args.threads,
         "environment": {k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ}, "device": args.device,
-        "cpu_seconds": round(trainer.cpu_seconds, 1), "wall_seconds_this_run": round(time.time() - wall0, 1),
+        "cpu_seconds": round(trainer.cpu_seconds, 1),
+        "data_worker_cpu_seconds": round(trainer.data_cpu_seconds, 1),
+        "cpu_seconds_total": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1),
+        "cpu_seconds_note": "cpu_seconds: the trainer process's time in step() (with --data-workers 0 the stream "
+                            "is rendered there); data_worker_cpu_seconds: the stream's worker process",
+        "wall_seconds_this_run": round(time.time() - wall0, 1),
         "final_loss_mean_last_50": {k: sum(h[k] for h in recent) / len(recent) for k in recent[-1]},
         "descriptor_quality": quality,
+        "validation_root": None if args.val_root is None else str(Path(args.val_root).resolve()),
+        "validation_final": final_validation,
+        "validation": trainer.validation,
+        "validation_curve": CURVE if trainer.validation else None,
         "checkpoint": exported.name, "checkpoint_sha256": file_sha256(exported),
         "torch": torch.__version__, "python": platform.python_version(), "machine": platform.machine(),
     }
@@ -211,8 +377,9 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         record["command"] = "train_descriptors(" + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items())
                                                              if not k.startswith("_")) + ")"
     (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
-    print(f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
-          f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)")
+    if quality is not None:
+        print(f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
+              f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)")
     print(f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
           f"wrote {exported} and {out / RECORD}")
     return record

@@ -10,21 +10,19 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from refiner.abstraction.coords import COORD_LOW, coordinate_features
 
-ORACLE_LOW = 0.2
+
+ORACLE_LOW = COORD_LOW
 """Smallest oracle descriptor value per channel (background renders as 0)."""
 
 
 def oracle_features(mesh) -> np.ndarray:
-    """(V, 3) float32 per-vertex descriptors: object coordinates normalised by the mesh's axis-aligned
-    bounding box to [−1, 1] per axis, then mapped affinely to [ORACLE_LOW, 1] — a fixed, smooth, unique
-    field (diagnostic; not learned). The offset keeps every descriptor away from the background value 0
-    (the G-buffer clears to 0), so each silhouette step points the same way as the observed object."""
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    half = np.maximum(0.5 * (hi - lo), 1e-9)
-    unit = (v - 0.5 * (lo + hi)) / half
-    return (ORACLE_LOW + (1.0 - ORACLE_LOW) * 0.5 * (unit + 1.0)).astype(np.float32)
+    """(V, 3) float32 per-vertex descriptors: the normalised object coordinates of
+    :func:`refiner.abstraction.coords.coordinate_features` (object coordinates normalised by the mesh's
+    bounding box, mapped to [ORACLE_LOW, 1]) — a fixed, smooth, unique field (here a diagnostic rendered at the
+    GT poses). The offset keeps every descriptor away from the background value 0."""
+    return coordinate_features(mesh)
 
 
 def with_oracle_features(meshes) -> list:

@@ -101,9 +101,9 @@ _MESHES: dict[tuple[Path, str], object] = {}
 
 class _Models:
     """Render meshes (with the texture used for rendering) and stable poses per 1-based class id; generated
-    textures are written to ``out/models/<name>/texture_map.png`` as they are first used."""
+    textures are written to ``out/models/<name>/texture_map.png`` as they are first used (not when ``out`` is None)."""
 
-    def __init__(self, models_root: Path, out: Path, hashes: dict[str, str]):
+    def __init__(self, models_root: Path, out: Path | None, hashes: dict[str, str]):
         self.models_root, self.out, self.hashes = models_root, out, hashes
 
     def mesh(self, class_id: int):
@@ -113,7 +113,7 @@ class _Models:
         obj = self.models_root / name / "textured.obj"
         real_texture = (self.models_root / name / "texture_map.png").is_file()
         rel = f"models/{name}/texture_map.png"
-        if not real_texture and rel not in self.hashes:
+        if self.out is not None and not real_texture and rel not in self.hashes:
             self.hashes[rel] = writer.write_png(self.out / rel, _object_texture(name))
         key = (self.models_root, name)
         if key not in _MESHES:
@@ -172,6 +172,50 @@ def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light:
     return out.color, out.depth, inst
 
 
+@dataclass
+class Scene:
+    """One sampled arrangement: objects on a table, a background and a camera path.
+
+    ``layout``: class ids + table-frame poses; ``cams``: (M, 4, 4) ``T_cam_table``; ``meshes``: render meshes of
+    ``layout.class_ids``; ``K`` (3, 3) for ``width`` x ``height`` px.
+    """
+
+    layout: layout.Layout
+    table: object
+    background: np.ndarray
+    cams: np.ndarray
+    meshes: list
+    K: np.ndarray
+    width: int
+    height: int
+
+    def render(self, f: int, frame_rng: np.random.Generator, noise_rng: np.random.Generator):
+        """Frame ``f`` of the path: ``(T_cam_obj (N, 4, 4), colour (H, W, 3) uint8 with camera noise, depth_m (H, W),
+        inst (H, W) int32: i + 1 = object i, 0 = table/background)``; light from ``frame_rng``."""
+        T_cam_obj = self.cams[f] @ self.layout.T_table_obj
+        light = noise.sample_light(frame_rng, self.cams[f])
+        colour, depth, inst = render_frame(self.meshes, self.table, T_cam_obj, self.cams[f], self.K, self.width,
+                                           self.height, light, self.background)
+        return T_cam_obj, noise.camera_noise(colour, noise_rng), depth, inst
+
+
+def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, height: int, n_frames: int,
+                 include_class: int | None = None) -> Scene:
+    """Draw a :class:`Scene` of 3-6 distinct classes (``models``: a :class:`_Models`); ``include_class`` (1-based)
+    replaces the first drawn class unless already drawn (the draws stay the same, so ``None`` is the generator's
+    scene)."""
+    n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
+    candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
+    if include_class is not None and include_class not in candidates:
+        candidates[0] = include_class
+    lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj)
+    table = table_mesh(textures.table_texture(rng))
+    background = textures.background_image(rng, width, height)
+    target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
+    cams = _visible_camera(rng, n_frames, target, lay.T_table_obj, K, width, height)
+    return Scene(lay, table, background, cams, [models.mesh(int(c)) for c in lay.class_ids], K, width, height)
+
+
 def _bbox(mask: np.ndarray, fallback_uv: np.ndarray) -> list[float]:
     ys, xs = np.nonzero(mask)
     if len(xs) == 0:
@@ -224,24 +268,14 @@ def generate(
     bar = tqdm(total=scenes * frames_per_scene, desc="bench synth", unit="frame", disable=not progress)
     for s in range(scenes):
         scene_id = first + s
-        rng = _rng(seed, scene_id, STREAM_SCENE)
-        n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
-        candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
-        lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj)
-        table = table_mesh(textures.table_texture(rng))
-        background = textures.background_image(rng, width, height)
-        target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
-        cams = _visible_camera(rng, frames_per_scene, target, lay.T_table_obj, K, width, height)
-        meshes = [models.mesh(int(c)) for c in lay.class_ids]
+        scene = sample_scene(_rng(seed, scene_id, STREAM_SCENE), models, K, width, height, frames_per_scene)
+        lay, cams = scene.layout, scene.cams
         names = [YCBV_CLASSES[int(c) - 1] for c in lay.class_ids]
         for f in range(frames_per_scene):
             frame_id = f + 1
             key = f"{scene_id:04d}/{frame_id:06d}"
-            frng = _rng(seed, scene_id, frame_id, STREAM_FRAME)
-            T_cam_obj = cams[f] @ lay.T_table_obj
-            light = noise.sample_light(frng, cams[f])
-            colour, depth, inst = render_frame(meshes, table, T_cam_obj, cams[f], K, width, height, light, background)
-            colour = noise.camera_noise(colour, _rng(seed, scene_id, frame_id, STREAM_NOISE))
+            T_cam_obj, colour, depth, inst = scene.render(f, _rng(seed, scene_id, frame_id, STREAM_FRAME),
+                                                          _rng(seed, scene_id, frame_id, STREAM_NOISE))
             label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
             depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
             base = f"data/{key}"

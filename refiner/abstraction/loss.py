@@ -149,3 +149,31 @@ def descriptor_training_loss(
         "background": l_bg.detach(),
         "segmentation": l_seg.detach(),
     }
+
+
+DEFAULT_COORD_BETA = 0.02     # smooth-L1 switch point, in coordinate-feature units (features span 0.2-1.0)
+DEFAULT_COORD_WEIGHT = 10.0   # weight of the regression term (an L1 of 0.1 then weighs as much as a CE of 1)
+
+
+def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                             label: torch.Tensor, background_weight: float = DEFAULT_BACKGROUND_WEIGHT,
+                             beta: float = DEFAULT_COORD_BETA, weight: float = DEFAULT_COORD_WEIGHT
+                             ) -> dict[str, torch.Tensor]:
+    """Loss of the supervised ``coords`` objective on a batch.
+
+    desc (B, 3, H, W), seg (B, C, H, W) logits (network outputs); target (B, 3, H, W) coordinate features,
+    valid (B, H, W) bool (object pixels with a target), label (B, H, W) long class ids (0 = background).
+    ``weight`` x smooth-L1 regression on valid pixels + background term + segmentation cross-entropy. Returns 'total'
+    (differentiable) and the detached terms 'coords', 'background', 'segmentation'.
+    """
+    desc, seg = desc.float(), seg.float()
+    mask = valid[:, None].expand_as(desc)
+    if bool(valid.any()):
+        l_coord = weight * F.smooth_l1_loss(desc[mask], target[mask], beta=beta, reduction="mean")
+    else:
+        l_coord = desc.sum() * 0.0
+    l_bg = sum(background_loss(desc[i], label[i] == 0, background_weight) for i in range(desc.shape[0]))
+    l_bg = l_bg / desc.shape[0]
+    l_seg = F.cross_entropy(seg, label)
+    total = l_coord + l_bg + l_seg
+    return {"total": total, "coords": l_coord.detach(), "background": l_bg.detach(), "segmentation": l_seg.detach()}

@@ -49,26 +49,35 @@ class LearnedAbstraction:
     @torch.no_grad()
     def predict(self, rgb: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (H, W, 3) uint8 -> (A_obs (D, H, W) float32, label (H, W) long class ids, 0 = background)."""
-        h, w = rgb.shape[:2]
-        x = uint8_to_input(rgb).to(self.device)
-        resize = self.network_width_px is not None and self.network_width_px != w
-        if resize:
-            size = (max(32, round(h * self.network_width_px / w)), self.network_width_px)
-            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        desc, seg = self.net(x)
-        if resize:
-            desc = F.interpolate(desc, size=(h, w), mode="bilinear", align_corners=False)
-            seg = F.interpolate(seg, size=(h, w), mode="bilinear", align_corners=False)
-        desc = desc[0].float().contiguous()
-        label = seg[0].argmax(dim=0)
+        desc, seg = predict_dense(self.net, rgb, self.network_width_px, self.device, self.channels_last)
+        label = seg.argmax(dim=0)
         if self.mask_background:
             desc = desc * (label > 0)
         return desc, label
 
     def __call__(self, rgb: np.ndarray) -> torch.Tensor:
         return self.predict(rgb)[0]
+
+
+@torch.no_grad()
+def predict_dense(net, rgb: np.ndarray, network_width_px: int | None = None, device="cpu",
+                  channels_last: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network outputs at the image's resolution: rgb (H, W, 3) uint8 -> (desc (D, H, W) float32,
+    seg (C, H, W) logits). The image is resized to ``network_width_px`` (aspect kept) before the network and
+    the outputs are resized back bilinearly (None: no resizing)."""
+    h, w = rgb.shape[:2]
+    x = uint8_to_input(rgb).to(device)
+    resize = network_width_px is not None and network_width_px != w
+    if resize:
+        size = (max(32, round(h * network_width_px / w)), network_width_px)
+        x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    desc, seg = net(x)
+    if resize:
+        desc = F.interpolate(desc, size=(h, w), mode="bilinear", align_corners=False)
+        seg = F.interpolate(seg, size=(h, w), mode="bilinear", align_corners=False)
+    return desc[0].float().contiguous(), seg[0].float()
 
 
 class RenderAbstraction:

@@ -14,9 +14,11 @@ from typing import Callable
 import numpy as np
 import torch
 
-from refiner.abstraction.loss import LossConfig, descriptor_training_loss
+from refiner.abstraction.loss import (DEFAULT_COORD_BETA, LossConfig,
+                                     coordinate_training_loss, descriptor_training_loss)
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
+from refiner.abstraction.schedule import LRSchedule
 
 CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
@@ -33,6 +35,25 @@ class TrainingPair:
 
 PairSource = Callable[[int], TrainingPair]
 
+OBJECTIVES = ("contrastive", "coords")
+"""``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
+``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`)."""
+
+
+@dataclass
+class CoordSample:
+    """One training image of the ``coords`` objective: ``rgb`` (H, W, 3) uint8, ``label`` (H, W) int64 class ids
+    (0 = background), ``target`` (H, W, 3) float32 coordinate features, ``valid`` (H, W) bool (pixels with a
+    target)."""
+
+    rgb: np.ndarray
+    label: np.ndarray
+    target: np.ndarray
+    valid: np.ndarray
+
+
+SampleSource = Callable[[int], CoordSample]
+
 
 @dataclass
 class TrainConfig:
@@ -43,6 +64,8 @@ class TrainConfig:
     seed: int = 0
     channels_last: bool = True
     loss: LossConfig = field(default_factory=LossConfig)
+    schedule: LRSchedule | None = None      # None: constant ``lr`` (this run's, also after a resume)
+    coord_beta: float = DEFAULT_COORD_BETA  # coords objective: smooth-L1 switch point
 
 
 def _pair_tensors(pair: TrainingPair, device: torch.device):
@@ -54,6 +77,8 @@ def _pair_tensors(pair: TrainingPair, device: torch.device):
 
 class DescriptorTrainer:
     """Holds the network and the optimiser; ``step()`` trains on the next ``pairs_per_step`` pairs."""
+
+    objective = "contrastive"
 
     def __init__(self, net: DescriptorNet, source: PairSource, config: TrainConfig = TrainConfig(), device: str = "cpu"):
         self.device = torch.device(device)
@@ -68,6 +93,15 @@ class DescriptorTrainer:
         self.step_count = 0
         self.history: list[dict] = []     # one dict of float loss terms per step
         self.cpu_seconds = 0.0            # process CPU time spent in step(), summed over resumes
+        self.validation: list[dict] = []  # validation records (step, cpu_seconds, metrics), kept over resumes
+        self.data_cpu_seconds = 0.0       # CPU time of data worker processes (source.cpu_seconds), over resumes
+
+    def _set_lr(self) -> float:
+        sched = self.config.schedule
+        lr = self.config.lr if sched is None else sched.lr_at(self.step_count)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
 
     def _loss_of(self, pair: TrainingPair, generator: torch.Generator) -> dict[str, torch.Tensor]:
         x, la, lb, uv_a, uv_b = _pair_tensors(pair, self.device)
@@ -92,6 +126,7 @@ class DescriptorTrainer:
             (terms["total"] / k).backward()
             for name, v in terms.items():
                 sums[name] = sums.get(name, 0.0) + float(v.detach()) / k
+        sums["lr"] = self._set_lr()
         self.optimizer.step()
         self.step_count += 1
         self.history.append(sums)
@@ -123,8 +158,13 @@ class DescriptorTrainer:
             "step": self.step_count,
             "history": self.history,
             "cpu_seconds": self.cpu_seconds,
+            "data_cpu_seconds": self.data_cpu_seconds,
             "seed": self.config.seed,
-            "extra": extra or {},
+            "objective": self.objective,
+            "schedule": None if self.config.schedule is None else self.config.schedule.to_dict(),
+            "validation": self.validation,
+            "torch_rng": torch.get_rng_state(),
+            "extra": {**(extra or {}), "objective": self.objective},
         }
 
     def save(self, path: str | Path, extra: dict | None = None) -> Path:
@@ -143,6 +183,13 @@ class DescriptorTrainer:
             raise ValueError(f"{path}: not an arc6d descriptor checkpoint")
         if dict(state["net_config"]) != dict(self.net.config):
             raise ValueError(f"{path}: network config {state['net_config']} differs from {self.net.config}")
+        saved_objective = state.get("objective", "contrastive")
+        if saved_objective != self.objective:
+            raise ValueError(f"{path}: trained with objective {saved_objective!r}, not {self.objective!r}")
+        mine = None if self.config.schedule is None else self.config.schedule.to_dict()
+        if state.get("schedule") is not None and mine is not None and state["schedule"] != mine:
+            raise ValueError(f"{path}: learning-rate schedule {state['schedule']} differs from this run's {mine} "
+                             "(resume with the same --lr, --steps, --warmup-steps)")
         self.net.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         for group in self.optimizer.param_groups:   # this run's lr / weight decay, not the checkpoint's
@@ -150,6 +197,66 @@ class DescriptorTrainer:
         self.step_count = int(state["step"])
         self.history = list(state["history"])
         self.cpu_seconds = float(state["cpu_seconds"])
+        self.validation = list(state.get("validation", []))
+        self.data_cpu_seconds = float(state.get("data_cpu_seconds", 0.0))
+        if "torch_rng" in state:
+            torch.set_rng_state(state["torch_rng"].cpu())
+
+
+class CoordinateTrainer(DescriptorTrainer):
+    """The ``coords`` objective: ``source(index) -> CoordSample``; ``step()`` trains on samples
+    ``step * pairs_per_step ... + pairs_per_step - 1`` as one batch (so resuming at a step replays the stream)."""
+
+    objective = "coords"
+
+    def __init__(self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(),
+                 device: str = "cpu"):
+        super().__init__(net, source, config, device)
+        self._worker_seen = 0.0
+
+    def batch(self, samples: list[CoordSample]):
+        """Network input (B, 3, H, W), target (B, 3, H, W), valid (B, H, W), label (B, H, W) on the device."""
+        x = uint8_to_input(np.stack([s.rgb for s in samples])).to(self.device)
+        if self.config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        target = torch.as_tensor(np.stack([s.target for s in samples]), device=self.device).permute(0, 3, 1, 2)
+        valid = torch.as_tensor(np.stack([s.valid for s in samples]), device=self.device)
+        label = torch.as_tensor(np.stack([s.label for s in samples]).astype(np.int64), device=self.device)
+        return x, target, valid, label
+
+    def step(self) -> dict[str, float]:
+        t0 = time.process_time()
+        self.net.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        k = self.config.pairs_per_step
+        samples = [self.source(self.step_count * k + j) for j in range(k)]
+        x, target, valid, label = self.batch(samples)
+        desc, seg = self.net(x)
+        terms = coordinate_training_loss(desc, seg, target, valid, label, self.config.loss.background_weight,
+                                         self.config.coord_beta)
+        terms["total"].backward()
+        sums = {name: float(v.detach()) for name, v in terms.items()}
+        sums["lr"] = self._set_lr()
+        self.optimizer.step()
+        self.step_count += 1
+        self.history.append(sums)
+        self.cpu_seconds += time.process_time() - t0
+        worker = getattr(self.source, "cpu_seconds", None)
+        if worker is not None:
+            self.data_cpu_seconds += worker - self._worker_seen
+            self._worker_seen = worker
+        return sums
+
+
+def checkpoint_objective(path: str | Path) -> str:
+    """The training objective recorded in a checkpoint (``contrastive`` for checkpoints from before it was)."""
+    state = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
+    objective = state.get("objective") or state.get("extra", {}).get("objective") or "contrastive"
+    if objective not in OBJECTIVES:
+        raise ValueError(f"{path}: unknown objective {objective!r}")
+    return objective
 
 
 def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = torch.float32) -> Path:
@@ -158,7 +265,8 @@ def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = t
     path.parent.mkdir(parents=True, exist_ok=True)
     model = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in trainer_state["model"].items()}
     out = {"format": CHECKPOINT_FORMAT, "net_config": trainer_state["net_config"], "model": model,
-           "step": trainer_state["step"], "extra": trainer_state.get("extra", {})}
+           "step": trainer_state["step"], "objective": trainer_state.get("objective", "contrastive"),
+           "extra": trainer_state.get("extra", {})}
     tmp = path.with_name(path.name + ".tmp")
     torch.save(out, tmp)
     os.replace(tmp, path)

@@ -1,0 +1,216 @@
+"""Data of the ``coords`` objective of ``bench train-descriptors``: an unbounded training stream and a
+validation set.
+
+- :class:`CoordinateSamples`: ``samples(index) -> CoordSample``: frame ``index`` of the seeded
+  :class:`bench.synth.stream.SceneStream`, its coordinate target rendered by the G-buffer at the GT poses
+  (:func:`refiner.abstraction.coords.render_coordinate_target`) and appearance augmentation
+  (:func:`refiner.abstraction.augment.augment_appearance`); a pure function of ``(seed, index)``.
+- :class:`Prefetcher`: the same samples made in order by one worker process beside the trainer.
+- :class:`CoordinateValidation`: dense coordinate error (mm), segmentation IoU and mask boundary error (px) of a
+  network on a ``bench synth`` dataset at its full resolution (640x480).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+from pathlib import Path
+
+import numpy as np
+
+STREAM_AUGMENT = 5        # rng stream of the augmentation draws (apart from bench.synth's streams 1-4)
+
+
+class CoordinateSamples:
+    """``samples(index) -> CoordSample`` at ``width`` x ``height``; ``augment=None`` turns augmentation off."""
+
+    def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
+                 augment="default", models_root: str | Path | None = None):
+        from refiner.abstraction.augment import AugmentConfig
+        from bench.synth.stream import SceneStream
+
+        self.seed = int(seed)
+        self.stream = SceneStream(seed, width, height, frames_per_scene, models_root)
+        self.augment = AugmentConfig() if augment == "default" else augment
+        self._renderer = None
+        self._coord_meshes: dict[int, object] = {}
+
+    def _coord_mesh(self, mesh):
+        from refiner.abstraction.coords import coordinate_features
+
+        key = id(mesh)
+        if key not in self._coord_meshes:     # render meshes are cached process-wide, so ids are stable
+            self._coord_meshes[key] = mesh.with_features(coordinate_features(mesh))
+        return self._coord_meshes[key]
+
+    def __call__(self, index: int):
+        from refiner.abstraction.augment import augment_appearance
+        from refiner.abstraction.coords import render_coordinate_target
+        from refiner.abstraction.training import CoordSample
+        from refiner.gbuffer import GBufferRenderer
+
+        frame = self.stream(index)
+        if self._renderer is None:
+            self._renderer = GBufferRenderer(self.stream.width, self.stream.height)
+        target, valid = render_coordinate_target(self._renderer, [self._coord_mesh(m) for m in frame.meshes],
+                                                 frame.T_cam_obj, frame.K, frame.inst)
+        label = frame.label
+        rgb = frame.rgb
+        if self.augment is not None:
+            rgb = augment_appearance(rgb, label, np.random.default_rng([self.seed, int(index), STREAM_AUGMENT]),
+                                     self.augment)
+        return CoordSample(rgb, label, target, valid)
+
+
+def _worker(factory, start: int, out_queue, stop_event) -> None:
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    import time
+
+    source = factory()
+    index = start
+    while not stop_event.is_set():
+        sample = source(index)
+        item = (index, sample, time.process_time())
+        while not stop_event.is_set():
+            try:
+                out_queue.put(item, timeout=0.5)
+                break
+            except queue.Full:
+                continue
+        index += 1
+
+
+class Prefetcher:
+    """``prefetcher(index)``: the sample ``factory()(index)``, made ahead in order by one spawned worker process.
+
+    Requests must come in increasing order from ``start`` (as the trainers make them); any other index restarts
+    the worker there. ``close()`` ends the worker. ``factory`` must be picklable (e.g. a functools.partial).
+    ``cpu_seconds``: CPU time the worker processes spent up to the last delivered sample.
+    """
+
+    def __init__(self, factory, start: int = 0, depth: int = 16):
+        self.factory, self.depth = factory, depth
+        self._ctx = mp.get_context("spawn")
+        self._proc = None
+        self.cpu_seconds = 0.0
+        self._worker_cpu = 0.0
+        self._start(start)
+
+    def _start(self, start: int) -> None:
+        self.close()
+        self._queue = self._ctx.Queue(maxsize=self.depth)
+        self._stop = self._ctx.Event()
+        self._proc = self._ctx.Process(target=_worker, args=(self.factory, start, self._queue, self._stop), daemon=True)
+        self._proc.start()
+        self._next = start
+        self._worker_cpu = 0.0
+
+    def __call__(self, index: int):
+        if index != self._next:
+            self._start(index)
+        while True:
+            try:
+                got, sample, worker_cpu = self._queue.get(timeout=5.0)
+                break
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise RuntimeError(f"training-data worker died (exit code {self._proc.exitcode})") from None
+        if got != index:
+            raise RuntimeError(f"training-data worker sent sample {got}, expected {index}")
+        self._next = index + 1
+        self.cpu_seconds += worker_cpu - self._worker_cpu
+        self._worker_cpu = worker_cpu
+        return sample
+
+    def close(self) -> None:
+        if self._proc is not None:
+            self._stop.set()
+            try:
+                while True:
+                    self._queue.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                pass
+            self._proc.join(timeout=10)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=5)
+            self._proc = None
+
+
+class CoordinateValidation:
+    """Validation of a network on the frames of a ``bench synth`` dataset (own seed), at the images' resolution.
+
+    ``evaluate(net, network_width_px)`` -> ``coord_error_mm_median`` (median over GT object pixels of the distance
+    between the decoded predicted and the true object coordinates; coords objective only, else None),
+    ``iou`` (mean over frames of the foreground-mask IoU), ``iou_class`` (mean over GT objects of the per-class
+    IoU) and ``boundary_px`` (mean over frames of the mean symmetric contour distance of the foreground masks).
+    """
+
+    def __init__(self, root: str | Path, limit: int | None = None):
+        from bench.datasets import YCBVideo
+        from refiner.abstraction.coords import coordinate_features
+        from refiner.abstraction.correspondence import labels_to_instances
+        from refiner.abstraction.coords import render_coordinate_target
+        from refiner.gbuffer import GBufferRenderer
+        from refiner.mesh import load_mesh
+
+        self.dataset = YCBVideo(root)
+        n = len(self.dataset) if limit is None else min(limit, len(self.dataset))
+        self.meshes: dict[int, object] = {}
+        self.frames = []
+        renderers: dict[tuple[int, int], object] = {}
+        for i in range(n):
+            frame = self.dataset.frame(i)
+            cids = [o.class_id for o in frame.objects]
+            for c in cids:
+                if c not in self.meshes:
+                    m = load_mesh(self.dataset.mesh_path(c))
+                    self.meshes[c] = m.with_features(coordinate_features(m))
+            label = frame.label().astype(np.int64)
+            h, w = label.shape
+            r = renderers.setdefault((w, h), GBufferRenderer(w, h))
+            inst = labels_to_instances(label, cids)
+            T = np.stack([o.T_cam_obj for o in frame.objects])
+            target, valid = render_coordinate_target(r, [self.meshes[c] for c in cids], T, frame.K, inst)
+            self.frames.append((frame.color(), label, target, valid))
+
+    def evaluate(self, net, network_width_px: int | None, coords: bool = True, device="cpu") -> dict:
+        import torch
+
+        from refiner.abstraction.coords import decode_coordinates
+        from refiner.abstraction.pipelines import predict_dense
+        from refiner.abstraction.quality import boundary_error_px, mask_iou
+
+        was_training = net.training
+        net.eval()
+        errors, ious, class_ious, boundaries = [], [], [], []
+        with torch.no_grad():
+            for rgb, label, target, valid in self.frames:
+                desc, seg = predict_dense(net, rgb, network_width_px, device)
+                pred_label = seg.argmax(dim=0).cpu().numpy()
+                ious.append(mask_iou(pred_label > 0, label > 0))
+                boundaries.append(boundary_error_px(pred_label > 0, label > 0))
+                for c in np.unique(label[label > 0]):
+                    class_ious.append(mask_iou(pred_label == c, label == c))
+                if coords:
+                    pred = desc.permute(1, 2, 0).cpu().numpy()
+                    for c in np.unique(label[valid]):
+                        sel = valid & (label == c)
+                        mesh = self.meshes[int(c)]
+                        d = decode_coordinates(pred[sel], mesh) - decode_coordinates(target[sel], mesh)
+                        errors.append(np.linalg.norm(d, axis=1))
+        net.train(was_training)
+        finite = [b for b in boundaries if np.isfinite(b)]
+        return {
+            "coord_error_mm_median": float(np.median(np.concatenate(errors)) * 1000.0) if errors else None,
+            "iou": float(np.mean(ious)), "iou_class": float(np.mean(class_ious)) if class_ious else float("nan"),
+            "boundary_px": float(np.mean(finite)) if finite else float("nan"),
+            "frames": len(self.frames),
+            "resolution": [int(self.frames[0][1].shape[1]), int(self.frames[0][1].shape[0])] if self.frames else None,
+        }
