@@ -25,12 +25,12 @@ class CoordinateSamples:
     """``samples(index) -> CoordSample`` at ``width`` x ``height``; ``augment=None`` turns augmentation off."""
 
     def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 augment="default", models_root: str | Path | None = None):
+                 augment="default", models_root: str | Path | None = None, antialias_prob: float = 1.0):
         from refiner.abstraction.augment import AugmentConfig
         from bench.synth.stream import SceneStream
 
         self.seed = int(seed)
-        self.stream = SceneStream(seed, width, height, frames_per_scene, models_root)
+        self.stream = SceneStream(seed, width, height, frames_per_scene, models_root, antialias_prob)
         self.augment = AugmentConfig() if augment == "default" else augment
         self._renderer = None
         self._coord_meshes: dict[int, object] = {}

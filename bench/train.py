@@ -80,8 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     parser.add_argument("--num-matches", type=int, default=1000, help="pixels sampled in A's masks per pair")
     parser.add_argument("--antialias-prob", type=float, default=1.0,
-                        help="probability that a synthetic B frame gets 4x MSAA (default 1; 0 makes pair generation ~2.3x "
-                             "faster on llvmpipe)")
+                        help="probability that a synthetic B frame (contrastive) or a stream frame (coords) gets 4x MSAA "
+                             "(default 1; 0 makes pair generation ~2.3x faster on llvmpipe)")
     parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
     parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",  # loss.NON_MATCH_SCOPES
                         # (not imported here: the loss module pulls torch into argument parsing)
@@ -162,9 +162,10 @@ def _coords_source(args: argparse.Namespace, width: int, height: int, start: int
     from bench.coord_data import CoordinateSamples, Prefetcher
 
     factory = functools.partial(CoordinateSamples, args.stream_seed, width, height, args.frames_per_scene,
-                                None if args.no_augment else "default")
+                                None if args.no_augment else "default", antialias_prob=args.antialias_prob)
     description = {"kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
                    "stream_seed": args.stream_seed, "frames_per_scene": args.frames_per_scene,
+                   "antialias_prob": args.antialias_prob,
                    "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
                    "data_workers": args.data_workers}
     if args.data_workers == 0:

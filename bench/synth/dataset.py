@@ -160,14 +160,15 @@ def _visible_camera(rng, n_frames, target, T_table_obj, K, width, height, tries=
     return path
 
 
-def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light: noise.LightSample, background):
+def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light: noise.LightSample, background,
+                 antialias: bool = True):
     """Render objects + table; returns ``(colour (H,W,3) uint8, depth_m (H,W) float32, label_inst (H,W) int32)``,
     ``label_inst`` i+1 = object i, 0 = table/background."""
     from refiner.render import render_rgb
 
     poses = np.concatenate([T_cam_obj, T_cam_table[None]], axis=0)
     out = render_rgb(list(meshes) + [table], poses, K, width, height, light=_light_spec(light), background=background,
-                     ambient=(light.ambient,) * 3)
+                     ambient=(light.ambient,) * 3, antialias=antialias)
     inst = np.where(out.inst == len(meshes) + 1, 0, out.inst).astype(np.int32)
     return out.color, out.depth, inst
 
@@ -189,13 +190,14 @@ class Scene:
     width: int
     height: int
 
-    def render(self, f: int, frame_rng: np.random.Generator, noise_rng: np.random.Generator):
+    def render(self, f: int, frame_rng: np.random.Generator, noise_rng: np.random.Generator, antialias: bool = True):
         """Frame ``f`` of the path: ``(T_cam_obj (N, 4, 4), colour (H, W, 3) uint8 with camera noise, depth_m (H, W),
-        inst (H, W) int32: i + 1 = object i, 0 = table/background)``; light from ``frame_rng``."""
+        inst (H, W) int32: i + 1 = object i, 0 = table/background)``; light from ``frame_rng``; ``antialias``: 4x
+        MSAA on the colour (the generator's datasets always have it)."""
         T_cam_obj = self.cams[f] @ self.layout.T_table_obj
         light = noise.sample_light(frame_rng, self.cams[f])
         colour, depth, inst = render_frame(self.meshes, self.table, T_cam_obj, self.cams[f], self.K, self.width,
-                                           self.height, light, self.background)
+                                           self.height, light, self.background, antialias)
         return T_cam_obj, noise.camera_noise(colour, noise_rng), depth, inst
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from .dataset import (STREAM_FRAME, STREAM_NOISE, STREAM_SCENE, YCBV_CLASSES, YCBV_K, _Models, _rng,
                       check_models_root, default_models_root, sample_scene)
 
+STREAM_ANTIALIAS = 6           # rng stream of the per-frame MSAA draw (bench.synth uses 1-4, augmentation 5)
 STREAM_SCENE_OFFSET = 1_000_000
 """Stream scenes use ids from here on in their seeds, apart from any ``bench synth`` scene id (<= 9999)."""
 
@@ -39,13 +40,15 @@ class StreamFrame:
 
 
 class SceneStream:
-    """``stream(index) -> StreamFrame`` at ``width`` x ``height`` (YCB-Video intrinsics scaled)."""
+    """``stream(index) -> StreamFrame`` at ``width`` x ``height`` (YCB-Video intrinsics scaled); a frame's colour
+    gets 4x MSAA with probability ``antialias_prob`` (without: ~2x faster on llvmpipe, hard edges)."""
 
     def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 models_root: str | Path | None = None):
+                 models_root: str | Path | None = None, antialias_prob: float = 1.0):
         if frames_per_scene < 1:
             raise ValueError(f"frames_per_scene must be >= 1, got {frames_per_scene}")
         self.seed, self.width, self.height, self.frames_per_scene = int(seed), int(width), int(height), int(frames_per_scene)
+        self.antialias_prob = float(antialias_prob)
         self.models_root = check_models_root(default_models_root() if models_root is None else Path(models_root))
         self.K = YCBV_K.copy()
         self.K[0] *= width / 640.0
@@ -68,6 +71,7 @@ class SceneStream:
         s, f = divmod(int(index), self.frames_per_scene)
         scene = self.scene(s)
         sid = STREAM_SCENE_OFFSET + s
+        antialias = bool(_rng(self.seed, sid, f + 1, STREAM_ANTIALIAS).uniform() < self.antialias_prob)
         T, rgb, _depth, inst = scene.render(f, _rng(self.seed, sid, f + 1, STREAM_FRAME),
-                                           _rng(self.seed, sid, f + 1, STREAM_NOISE))
+                                           _rng(self.seed, sid, f + 1, STREAM_NOISE), antialias)
         return StreamFrame(rgb, inst, np.asarray(scene.layout.class_ids, np.int64), T, self.K, list(scene.meshes))
