@@ -149,7 +149,8 @@ class CoordinateValidation:
     ``evaluate(net, network_width_px)`` -> ``coord_error_mm_median`` (median over GT object pixels of the distance
     between the decoded predicted and the true object coordinates; coords objective only, else None),
     ``iou`` (mean over frames of the foreground-mask IoU), ``iou_class`` (mean over GT objects of the per-class
-    IoU) and ``boundary_px`` (mean over frames of the mean symmetric contour distance of the foreground masks).
+    IoU) and ``boundary_px`` (mean over frames of the mean symmetric contour distance of the foreground masks;
+    frames without predicted foreground are counted in ``boundary_undefined_frames`` instead).
     """
 
     def __init__(self, root: str | Path, limit: int | None = None):
@@ -211,6 +212,7 @@ class CoordinateValidation:
             "coord_error_mm_median": float(np.median(np.concatenate(errors)) * 1000.0) if errors else None,
             "iou": float(np.mean(ious)), "iou_class": float(np.mean(class_ious)) if class_ious else float("nan"),
             "boundary_px": float(np.mean(finite)) if finite else float("nan"),
+            "boundary_undefined_frames": len(boundaries) - len(finite),   # no predicted (or no true) foreground
             "frames": len(self.frames),
             "resolution": [int(self.frames[0][1].shape[1]), int(self.frames[0][1].shape[0])] if self.frames else None,
         }

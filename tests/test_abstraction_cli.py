@@ -101,3 +101,17 @@ def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
     state = torch.load(out / "last.pt", weights_only=True)
     assert state["step"] >= 1 and len(state["history"]) == state["step"]
     assert not (out / "descriptor_net.pt").exists()          # no export / evaluation after a signal
+
+
+def test_objective_argument_errors_name_the_option(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    assert bench_main(["train-descriptors", "--out", out]) == 2                    # contrastive needs data
+    assert "--data-root" in capsys.readouterr().err
+    assert bench_main(["train-descriptors", "--objective", "coords", "--out", out, "--descriptor-dim", "8"]) == 2
+    assert "--descriptor-dim" in capsys.readouterr().err
+    assert bench_main(["train-descriptors", "--objective", "coords", "--out", out, "--steps", "10",
+                       "--warmup-steps", "10"]) == 2
+    assert "--warmup-steps" in capsys.readouterr().err
+    assert bench_main(["train-descriptors", "--objective", "coords", "--out", out,
+                       "--val-root", str(tmp_path / "nothing")]) == 2
+    assert "--val-root" in capsys.readouterr().err
