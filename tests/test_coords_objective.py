@@ -181,3 +181,13 @@ def test_objective_is_part_of_the_run_hash_and_picks_the_mesh_features(tmp_path)
             mesh = pipeline.mesh(cid)
             assert np.array_equal(mesh.features, coordinate_features(mesh))
     assert hashes["contrastive"] != hashes["coords"]
+
+
+def test_a_constant_lr_may_continue_a_cosine_checkpoint(tmp_path):
+    sample = _one_frame()
+    tr = _coord_trainer(lambda i: sample, LRSchedule("cosine", lr=1e-3, steps=4, warmup_steps=1))
+    tr.step()
+    ckpt = tr.save(tmp_path / "last.pt")
+    drop = _coord_trainer(lambda i: sample, LRSchedule("constant", lr=1e-5, steps=4, warmup_steps=0))
+    drop.load(ckpt)
+    assert drop.step()["lr"] == 1e-5 and drop.step_count == 2

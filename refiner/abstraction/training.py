@@ -187,7 +187,8 @@ class DescriptorTrainer:
         if saved_objective != self.objective:
             raise ValueError(f"{path}: trained with objective {saved_objective!r}, not {self.objective!r}")
         mine = None if self.config.schedule is None else self.config.schedule.to_dict()
-        if state.get("schedule") is not None and mine is not None and state["schedule"] != mine:
+        if state.get("schedule") is not None and mine is not None and mine["kind"] != "constant" \
+                and state["schedule"] != mine:       # a constant lr may replace any schedule (a manual lr drop)
             raise ValueError(f"{path}: learning-rate schedule {state['schedule']} differs from this run's {mine} "
                              "(resume with the same --lr, --steps, --warmup-steps)")
         self.net.load_state_dict(state["model"])
