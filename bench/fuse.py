@@ -122,10 +122,16 @@ def fuse(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(max(1, args.threads))
     dataset = YCBVideo(resolve_data_root(args.data_root))
+    from refiner.abstraction.training import checkpoint_objective
+
     try:
+        objective = checkpoint_objective(args.checkpoint)
         abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
     except ValueError as err:
         raise InputError(args.checkpoint, str(err), "--checkpoint") from None
+    if objective != "contrastive":
+        raise InputError(args.checkpoint, f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
+                         "regression target itself (bench run uses them directly)", "--checkpoint")
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "fused"
     sha = file_sha256(args.checkpoint)
     width = abstraction.network_width_px or 320

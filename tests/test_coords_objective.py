@@ -191,3 +191,14 @@ def test_a_constant_lr_may_continue_a_cosine_checkpoint(tmp_path):
     drop = _coord_trainer(lambda i: sample, LRSchedule("constant", lr=1e-5, steps=4, warmup_steps=0))
     drop.load(ckpt)
     assert drop.step()["lr"] == 1e-5 and drop.step_count == 2
+
+
+@pytest.mark.skipif(not YCBV.is_dir(), reason="needs ../shared/ycbv")
+def test_fuse_refuses_a_coords_checkpoint(tmp_path, capsys):
+    from bench.cli import main as bench_main
+
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    path = export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
+                           "objective": "coords"}, tmp_path / "descriptor_net.pt")
+    assert bench_main(["fuse", "--checkpoint", str(path), "--data-root", str(YCBV), "--views", "1"]) == 2
+    assert "needs no fusion" in capsys.readouterr().err
