@@ -155,9 +155,8 @@ class CoordinateValidation:
 
     def __init__(self, root: str | Path, limit: int | None = None):
         from bench.datasets import YCBVideo
-        from refiner.abstraction.coords import coordinate_features
+        from refiner.abstraction.coords import coordinate_features, render_coordinate_target
         from refiner.abstraction.correspondence import labels_to_instances
-        from refiner.abstraction.coords import render_coordinate_target
         from refiner.gbuffer import GBufferRenderer
         from refiner.mesh import load_mesh
 
