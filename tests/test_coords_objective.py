@@ -202,3 +202,16 @@ def test_fuse_refuses_a_coords_checkpoint(tmp_path, capsys):
                            "objective": "coords"}, tmp_path / "descriptor_net.pt")
     assert bench_main(["fuse", "--checkpoint", str(path), "--data-root", str(YCBV), "--views", "1"]) == 2
     assert "needs no fusion" in capsys.readouterr().err
+
+
+def test_mask_iou_and_boundary_error_on_known_masks():
+    from refiner.abstraction.quality import boundary_error_px, mask_iou
+
+    gt = np.zeros((60, 80), bool)
+    gt[10:40, 20:50] = True
+    assert mask_iou(gt, gt) == 1.0 and boundary_error_px(gt, gt) == 0.0
+    grown = np.zeros_like(gt)
+    grown[7:43, 17:53] = True                       # 3 px wider on every side
+    assert boundary_error_px(grown, gt) == pytest.approx(3.0, abs=0.3)
+    assert mask_iou(grown, gt) == pytest.approx(900 / 1296)
+    assert np.isnan(boundary_error_px(np.zeros_like(gt), gt))
