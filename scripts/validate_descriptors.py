@@ -27,9 +27,24 @@ def table_rows(path: Path) -> dict[str, dict[str, float]]:
         return {row["object"]: {k: float(v) for k, v in row.items() if k != "object"} for row in csv.DictReader(fh)}
 
 
-def refinement_gain(run_dir: Path) -> dict:
-    init, refined = table_rows(run_dir / "init" / "table.csv"), table_rows(run_dir / "refined" / "table.csv")
-    out = {}
+def refinement_gain(run_dir: Path, frames: int | None = None) -> dict:
+    """refined - init AUC (MEAN and ALL rows, ADD and ADD-S) of a finished run; with ``frames``, recomputed from
+    its instances on the first ``frames`` frames only (to compare runs of different lengths on equal frames)."""
+    if frames is None:
+        init, refined = table_rows(run_dir / "init" / "table.csv"), table_rows(run_dir / "refined" / "table.csv")
+    else:
+        import pandas as pd
+
+        from bench.runner.merge import read_run_info, tables
+
+        info = read_run_info(run_dir)
+        inst = pd.read_parquet(run_dir / "instances.parquet")
+        inst = inst[inst["index"] < frames]
+        t_init, t_ref = tables(inst, info["class_names"])
+        as_rows = lambda t: {r["object"]: {k: float(v) for k, v in r.items() if k != "object"}  # noqa: E731
+                             for r in t.to_dict("records")}
+        init, refined = as_rows(t_init), as_rows(t_ref)
+    out = {"frames": frames} if frames is not None else {}
     for row in ("MEAN", "ALL"):
         for metric in ("ADD", "ADD-S"):
             out[f"{row} {metric}"] = {"init": init[row][metric], "refined": refined[row][metric],
@@ -47,8 +62,19 @@ def main() -> int:
     ap.add_argument("--limit", type=int, default=None, help="first N frames only (bench run --limit)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-refine", action="store_true")
+    ap.add_argument("--gain-frames", type=int, default=None,
+                    help="only print the gains of existing runs under --out on their first N frames (no new runs)")
     args = ap.parse_args()
     presets = args.preset or ["paper", "arc6d"]
+    if args.gain_frames is not None:
+        for ckpt in args.checkpoint:
+            for preset in presets:
+                run_dir = args.out / f"{ckpt.parent.name}-{preset}"
+                gain = refinement_gain(run_dir, args.gain_frames)
+                print(f"{run_dir} ({args.gain_frames} frames): " + ", ".join(
+                    f"{k} {v['init']:.1f}->{v['refined']:.1f} ({v['gain']:+.1f})" for k, v in gain.items()
+                    if k != "frames"))
+        return 0
 
     import torch
 
