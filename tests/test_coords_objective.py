@@ -134,6 +134,10 @@ def test_resumed_training_equals_an_uninterrupted_one(tmp_path):
     other = _coord_trainer(source, LRSchedule("cosine", lr=1e-3, steps=8, warmup_steps=1))
     with pytest.raises(ValueError, match="schedule"):
         other.load(ckpt)
+    wider = _coord_trainer(source, sched)
+    wider.config.pairs_per_step = 2
+    with pytest.raises(ValueError, match="--batch"):
+        wider.load(ckpt)
 
 
 @pytest.mark.gl

@@ -159,6 +159,7 @@ class DescriptorTrainer:
             "history": self.history,
             "cpu_seconds": self.cpu_seconds,
             "data_cpu_seconds": self.data_cpu_seconds,
+            "pairs_per_step": self.config.pairs_per_step,
             "seed": self.config.seed,
             "objective": self.objective,
             "schedule": None if self.config.schedule is None else self.config.schedule.to_dict(),
@@ -186,6 +187,10 @@ class DescriptorTrainer:
         saved_objective = state.get("objective", "contrastive")
         if saved_objective != self.objective:
             raise ValueError(f"{path}: trained with objective {saved_objective!r}, not {self.objective!r}")
+        saved_batch = state.get("pairs_per_step")
+        if saved_batch is not None and int(saved_batch) != self.config.pairs_per_step:
+            raise ValueError(f"{path}: trained with {saved_batch} samples per step, not {self.config.pairs_per_step} "
+                             "(resume with the same --batch: the data stream position is step x batch)")
         mine = None if self.config.schedule is None else self.config.schedule.to_dict()
         if state.get("schedule") is not None and mine is not None and mine["kind"] != "constant" \
                 and state["schedule"] != mine:       # a constant lr may replace any schedule (a manual lr drop)
