@@ -4,8 +4,10 @@ dataset (``bench.datasets.YCBVideo``) + initialization (``bench.inits.load_init`
 + LightDR settings -> ``refine_frame(frame, estimates) -> list[ObjectResult]`` (one per GT object).
 
 Abstractions (``config.abstraction``):
-- ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated (fused) meshes
-  -> LightDR -> A_R every iteration.
+- ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated meshes
+  -> LightDR -> A_R every iteration. The mesh features follow the checkpoint's training objective: the fused
+  descriptors in ``<checkpoint dir>/fused`` (``contrastive``) or the regression target itself,
+  :func:`refiner.abstraction.coords.coordinate_features` (``coords``).
 - ``oracle``: A_O rendered from the feature-annotated meshes at the GT poses (a diagnostic, never the method).
 - ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0) — unless a depth weight
   is set (``--depth-weight W``): then the depth term alone refines the poses (the depth-only baseline).
@@ -64,6 +66,7 @@ class Pipeline:
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = load_init(config.init, self.dataset)
         self.checkpoint = None
+        self._objective = None          # the learned checkpoint's training objective (read on first use)
         if self.abstraction == "learned":
             ckpt = config.extra_value("checkpoint") or default_checkpoint()
             if ckpt is None or not Path(ckpt).is_file():
@@ -76,6 +79,18 @@ class Pipeline:
         self._meshes: dict[int, object] = {}
         self._renderers: dict[tuple[int, int], object] = {}
         self._network = None
+
+    @property
+    def objective(self) -> str | None:
+        """``contrastive`` or ``coords`` for the learned abstraction (from its checkpoint), else None."""
+        if self._objective is None and self.checkpoint is not None:
+            from refiner.abstraction.training import checkpoint_objective
+
+            try:
+                self._objective = checkpoint_objective(self.checkpoint)
+            except (ValueError, OSError, RuntimeError) as err:
+                raise InputError(self.checkpoint, str(err), "--checkpoint") from None
+        return self._objective
 
     # ---- provenance -------------------------------------------------------------------------------------
     def describe(self) -> dict:
@@ -90,6 +105,7 @@ class Pipeline:
         if self.checkpoint is not None:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)
+            d["objective"] = self.objective
         return d
 
     # ---- resources (lazy) -------------------------------------------------------------------------------
@@ -105,6 +121,10 @@ class Pipeline:
         return self._meshes[class_id]
 
     def _with_features(self, class_id: int, mesh):
+        if self.abstraction == "learned" and self.objective == "coords":
+            from refiner.abstraction.coords import coordinate_features
+
+            return mesh.with_features(coordinate_features(mesh))
         if self.abstraction == "learned":
             from refiner.abstraction import load_fused_features
 
@@ -137,7 +157,7 @@ class Pipeline:
             from bench.checkpoint import load_checkpoint_network
 
             load_checkpoint_network(self.checkpoint, "cpu")
-            if not self._fused_dir().is_dir():
+            if self.objective == "contrastive" and not self._fused_dir().is_dir():
                 raise InputError(self._fused_dir(), "no fused features beside the checkpoint (make them with "
                                  f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
         if self.abstraction == "learned" and len(self.dataset) and not self.dataset.frame(0).has_images():
