@@ -173,9 +173,15 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
               "on_error": on_error}
 
     n_frames = sum(len(s.positions) for s in jobs)
+    depth_weight = float((info["inputs"].get("pipeline") or {}).get("depth_weight", 0.0) or 0.0)
+    if config.abstraction == "learned":
+        what = "learned abstraction" + (f" + depth (weight {depth_weight:g})" if depth_weight else "")
+    elif config.abstraction == "none" and depth_weight:
+        what = f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g}; the depth-only baseline)"
+    else:
+        what = f"ABSTRACTION {config.abstraction.upper()} (diagnostic)"
     if not quiet:
-        print(f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; "
-              f"{'ABSTRACTION ' + config.abstraction.upper() + ' (diagnostic)' if config.abstraction != 'learned' else 'learned abstraction'}"
+        print(f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; {what}"
               f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
               f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}")
     bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
