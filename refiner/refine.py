@@ -32,8 +32,8 @@ import torch.nn.functional as F
 
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.geometry import scale_intrinsics
-from refiner.presets import DEFAULT_PRESET, REFINE_PRESETS
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
+from refiner.presets import DEFAULT_PRESET, REFINE_PRESETS
 from refiner.silhouette import fill_ring, instance_indicators, silhouette_potential
 
 TRANSLATION_FRAMES = ("ray", "camera", "object")
@@ -261,6 +261,7 @@ class _Level:
     union_mark: torch.Tensor
     psi: torch.Tensor | None = None   # (N, H*W) silhouette potential (refiner.silhouette), or None
     agree_flat: torch.Tensor | None = None   # (H*W,) bool observed mask eroded by feature_margin_px (agree)
+    depth: torch.Tensor | None = None        # (H, W) observed depth in metres at this level (depth term), or None
 
 
 def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
@@ -373,14 +374,14 @@ def refine_scene(
     T = np.array(T_init, dtype=np.float64).reshape(-1, 4, 4)
     N = len(T)
     levels = [_level(s, renderer, K, A_obs, obs_mask, obs_inst, config, N) for s in (config.coarse_to_fine or (1,))]
-    depths = [None] * len(levels)
     if config.depth_weight > 0:
         if depth_obs is None:
             raise ValueError("RefineConfig.depth_weight > 0 needs depth_obs, the observed depth (H, W) in metres")
         depth_full = as_depth_tensor(depth_obs, device)
         if tuple(depth_full.shape) != tuple(A_obs.shape[1:]):
             raise ValueError(f"depth_obs must be (H, W) = {tuple(A_obs.shape[1:])}, got {tuple(depth_full.shape)}")
-        depths = [downsample_depth(depth_full, lv.scale) for lv in levels]
+        for lv in levels:
+            lv.depth = downsample_depth(depth_full, lv.scale)
     elif D == 0:
         raise ValueError("A_obs has no channels and RefineConfig.depth_weight is 0: nothing to refine against")
     cache = np.zeros((N, 6))
@@ -392,8 +393,7 @@ def refine_scene(
     t_start = time.perf_counter()
 
     for it in range(config.iterations):
-        level_index = min(it * len(levels) // config.iterations, len(levels) - 1)
-        lv = levels[level_index]
+        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         H, W, K_l, A_obs_flat, obs_flat, union_mark = lv.height, lv.width, lv.K, lv.A_obs_flat, lv.obs_flat, lv.union_mark
         t0 = time.perf_counter()
         gbuf = lv.renderer.render(meshes, T, K_l)
@@ -449,8 +449,8 @@ def refine_scene(
             grad_image = torch.cat([grad_image, S], 0)
             dl = torch.cat([dl, dl_s], 1)
         grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_l, num_objects=N)
-        if depths[level_index] is not None:
-            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, depths[level_index], T, K_l,
+        if lv.depth is not None:
+            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, lv.depth, T, K_l,
                                                      weight=config.depth_weight, scale_m=config.depth_scale_m,
                                                      outlier_m=config.depth_outlier_m)
             loss += w_level * d_loss
