@@ -50,30 +50,14 @@ class PykdtreeIndex:
 
 def reference_evaluate(ds, init):
     """``bench.eval.evaluate`` as of ae421ea (no GT cache, one class after another, pykdtree)."""
-    import pandas as pd
 
     import metrics
-    from bench.eval import INSTANCE_COLUMNS, POSE_COLUMNS
+    from bench.eval import INSTANCE_COLUMNS, POSE_COLUMNS, collect_instances
     from refiner.geometry import rot_to_quat
 
-    keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
-    nan_T = np.full((4, 4), np.nan)
-    for i in range(len(ds)):
-        frame = ds.frame(i)
-        est = init.estimates(frame)
-        for obj in frame.objects:
-            keys.append(frame.key)
-            indices.append(frame.index)
-            class_ids.append(obj.class_id)
-            T_gt.append(obj.T_cam_obj)
-            T = est.get(obj.class_id)
-            T_est.append(nan_T if T is None else T)
-    cls = np.asarray(class_ids, dtype=np.int64)
-    T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
-    T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
-    table = pd.DataFrame({"key": pd.Series(keys, dtype=object), "index": np.asarray(indices, dtype=np.int64),
-                          "class_id": cls, "object": [ds.class_names[c - 1] for c in cls],
-                          "found": np.isfinite(T_est).all(axis=(1, 2))})
+    # Explicit keyframes: the per-frame reads of ae421ea, neither the GT cache nor the result-file cache.
+    table, T_gt, T_est = collect_instances(ds, init, range(len(ds)))
+    cls = table["class_id"].to_numpy()
     out = {k: np.full(len(cls), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
     for c in np.unique(cls):
         sel = np.flatnonzero(cls == c)
