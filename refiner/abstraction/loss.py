@@ -177,3 +177,32 @@ def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torc
     l_seg = F.cross_entropy(seg, label)
     total = l_coord + l_bg + l_seg
     return {"total": total, "coords": l_coord.detach(), "background": l_bg.detach(), "segmentation": l_seg.detach()}
+
+
+DEFAULT_BOUNDARY_WEIGHT = 4.0
+DEFAULT_BOUNDARY_PX = 2
+
+
+def boundary_band(label: torch.Tensor, radius_px: int = DEFAULT_BOUNDARY_PX) -> torch.Tensor:
+    """(B, H, W) bool: pixels within ``radius_px`` (square window) of a change of the class label ``label``
+    (B, H, W) long, i.e. the band around every object boundary (object-background and object-object)."""
+    x = label[:, None].float()
+    k = 2 * radius_px + 1
+    hi = F.max_pool2d(x, k, 1, radius_px)
+    lo = -F.max_pool2d(-x, k, 1, radius_px)
+    return (hi != lo)[:, 0]
+
+
+def segmentation_training_loss(seg: torch.Tensor, label: torch.Tensor,
+                               boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
+                               boundary_px: int = DEFAULT_BOUNDARY_PX) -> dict[str, torch.Tensor]:
+    """Loss of the ``segmentation`` objective: boundary-weighted cross-entropy of the logits ``seg`` (B, C, H, W)
+    against ``label`` (B, H, W) long class ids (0 = background). A pixel in the :func:`boundary_band` weighs
+    ``1 + boundary_weight``, any other pixel 1 (weighted mean). Returns 'total' (differentiable) and the detached
+    'segmentation' (plain mean cross-entropy) and 'boundary' (mean cross-entropy inside the band)."""
+    ce = F.cross_entropy(seg.float(), label, reduction="none")
+    band = boundary_band(label, boundary_px)
+    w = 1.0 + boundary_weight * band.to(ce.dtype)
+    total = (w * ce).sum() / w.sum()
+    in_band = ce[band].mean() if bool(band.any()) else ce.sum() * 0.0
+    return {"total": total, "segmentation": ce.mean().detach(), "boundary": in_band.detach()}

@@ -24,33 +24,59 @@ FUSED_SUFFIX = ".npz"
 class LearnedAbstraction:
     """Observed image -> A_O with a trained :class:`DescriptorNet` checkpoint.
 
-    ``__call__(rgb (H, W, 3) uint8) -> A_obs (D, H, W) float32 torch`` on ``device``; pixels the segmentation
-    head labels background are set to 0 when ``mask_background`` (the network is trained towards 0 there).
-    ``network_width_px``: the image is resized to this width (aspect kept) before the network and the outputs
-    are resized back (default: the checkpoint's training resolution, so objects appear at the trained scale).
+    ``predict(rgb (H, W, 3) uint8, classes) -> (A_obs (D, H, W) float32 torch, label (H, W) long)`` on ``device``.
+    The label map comes from the segmentation head of ``segmentation_checkpoint`` (a ``segmentation``-objective
+    network, :class:`refiner.abstraction.training.SegmentationTrainer`) when given, else from the descriptor
+    network's own head; its argmax runs over the background and ``classes`` only (the classes the initialization
+    reports present; None = all) and each class's mask is snapped to image edges by ``mask_refinement``
+    (:mod:`refiner.abstraction.segmentation`; None = the argmax as it is). Pixels labelled background are set to 0
+    in A_obs when ``mask_background`` (the network is trained towards 0 there).
+    ``network_width_px`` / ``segmentation_width_px``: the image is resized to this width (aspect kept) before the
+    descriptor / segmentation network and the outputs are resized back (default: the checkpoint's training width,
+    so objects appear at the trained scale).
     """
 
     def __init__(self, checkpoint_path: str | Path, device: str = "cpu", mask_background: bool = True,
-                 channels_last: bool = True, network_width_px: int | None = None):
+                 channels_last: bool = True, network_width_px: int | None = None,
+                 segmentation_checkpoint: str | Path | None = None, segmentation_width_px: int | None = None,
+                 mask_refinement=None):
         self.device = torch.device(device)
-        self.net = load_network(checkpoint_path, device)
-        trained = getattr(self.net, "checkpoint_extra", {}).get("resolution")
-        self.network_width_px = network_width_px or (int(trained[0]) if trained else None)
         self.channels_last = channels_last
-        if channels_last:
-            self.net = self.net.to(memory_format=torch.channels_last)
+        self.net, self.network_width_px = self._load(checkpoint_path, network_width_px)
+        self.seg_net, self.segmentation_width_px = (None, None)
+        if segmentation_checkpoint is not None:
+            self.seg_net, self.segmentation_width_px = self._load(segmentation_checkpoint, segmentation_width_px)
+        elif segmentation_width_px is not None:
+            raise ValueError("segmentation_width_px needs a segmentation_checkpoint")
         self.mask_background = mask_background
+        self.mask_refinement = mask_refinement
         self.checkpoint_path = Path(checkpoint_path)
+
+    def _load(self, path, width_px):
+        net = load_network(path, self.device)
+        trained = getattr(net, "checkpoint_extra", {}).get("resolution")
+        if self.channels_last:
+            net = net.to(memory_format=torch.channels_last)
+        return net, width_px or (int(trained[0]) if trained else None)
 
     @property
     def descriptor_dim(self) -> int:
         return self.net.descriptor_dim
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """rgb (H, W, 3) uint8 -> (A_obs (D, H, W) float32, label (H, W) long class ids, 0 = background)."""
+    def predict(self, rgb: np.ndarray, classes=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """rgb (H, W, 3) uint8 -> (A_obs (D, H, W) float32, label (H, W) long class ids, 0 = background);
+        ``classes``: the class ids that may appear (None = all)."""
+        from refiner.abstraction.segmentation import refine_label, restrict_to_classes
+
         desc, seg = predict_dense(self.net, rgb, self.network_width_px, self.device, self.channels_last)
-        label = seg.argmax(dim=0)
+        if self.seg_net is not None:
+            seg = predict_dense(self.seg_net, rgb, self.segmentation_width_px, self.device, self.channels_last)[1]
+        label = restrict_to_classes(seg, classes)
+        if self.mask_refinement is not None and self.mask_refinement.iterations:
+            present = [int(c) for c in (classes if classes is not None else torch.unique(label).tolist()) if int(c) > 0]
+            label = torch.as_tensor(refine_label(rgb, label.cpu().numpy(), present, self.mask_refinement),
+                                    device=desc.device)
         if self.mask_background:
             desc = desc * (label > 0)
         return desc, label

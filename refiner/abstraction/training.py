@@ -14,8 +14,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from refiner.abstraction.loss import (DEFAULT_COORD_BETA, LossConfig,
-                                     coordinate_training_loss, descriptor_training_loss)
+from refiner.abstraction.loss import (DEFAULT_BOUNDARY_PX, DEFAULT_BOUNDARY_WEIGHT, DEFAULT_COORD_BETA, LossConfig,
+                                     coordinate_training_loss, descriptor_training_loss, segmentation_training_loss)
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
@@ -35,7 +35,7 @@ class TrainingPair:
 
 PairSource = Callable[[int], TrainingPair]
 
-OBJECTIVES = ("contrastive", "coords")
+OBJECTIVES = ("contrastive", "coords", "segmentation")
 """``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
 ``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`)."""
 
@@ -240,6 +240,43 @@ class CoordinateTrainer(DescriptorTrainer):
         desc, seg = self.net(x)
         terms = coordinate_training_loss(desc, seg, target, valid, label, self.config.loss.background_weight,
                                          self.config.coord_beta)
+        terms["total"].backward()
+        sums = {name: float(v.detach()) for name, v in terms.items()}
+        sums["lr"] = self._set_lr()
+        self.optimizer.step()
+        self.step_count += 1
+        self.history.append(sums)
+        self.cpu_seconds += time.process_time() - t0
+        worker = getattr(self.source, "cpu_seconds", None)
+        if worker is not None:
+            self.data_cpu_seconds += worker - self._worker_seen
+            self._worker_seen = worker
+        return sums
+
+
+class SegmentationTrainer(CoordinateTrainer):
+    """The ``segmentation`` objective: the same sample stream as ``coords``, but only the segmentation head is
+    trained, by :func:`refiner.abstraction.loss.segmentation_training_loss` (boundary-weighted cross-entropy).
+    Its checkpoint gives the observed label map beside a descriptor checkpoint (``LearnedAbstraction(...,
+    segmentation_checkpoint=...)``); its descriptor channels are not used."""
+
+    objective = "segmentation"
+
+    def __init__(self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(),
+                 device: str = "cpu", boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
+                 boundary_px: int = DEFAULT_BOUNDARY_PX):
+        super().__init__(net, source, config, device)
+        self.boundary_weight, self.boundary_px = boundary_weight, boundary_px
+
+    def step(self) -> dict[str, float]:
+        t0 = time.process_time()
+        self.net.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        k = self.config.pairs_per_step
+        samples = [self.source(self.step_count * k + j) for j in range(k)]
+        x, _, _, label = self.batch(samples)
+        _, seg = self.net(x)
+        terms = segmentation_training_loss(seg, label, self.boundary_weight, self.boundary_px)
         terms["total"].backward()
         sums = {name: float(v.detach()) for name, v in terms.items()}
         sums["lr"] = self._set_lr()
