@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from bench.errors import InputError
+from bench.inits.from_gt import PERTURB_ROT_DEG, PERTURB_TRANS_M
 
 AXES = {
     # axis: (init spec template, per-instance column binned, x label)
@@ -32,8 +33,6 @@ AXES = {
 SMALL_BIN = 10
 """Bins with fewer instances than this are hatched and marked 'n < 10' in the plot (their AUC is noise)."""
 BASIN_COLUMNS = ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
-MAX_ROT_DEG = 45.0
-MAX_TRANS_M = 0.05
 
 
 @dataclass
@@ -49,14 +48,14 @@ def init_spec(axis: str, seed: int, strata: int = 0, sample: int = 0) -> str:
     it the ``sample``-th stratified draw."""
     if axis not in AXES:
         raise InputError(None, f"unknown axis {axis!r}; choose rot or trans", "--axis")
-    spec = AXES[axis][0].format(rot_deg=MAX_ROT_DEG, trans_m=MAX_TRANS_M, seed=seed)
+    spec = AXES[axis][0].format(rot_deg=PERTURB_ROT_DEG, trans_m=PERTURB_TRANS_M, seed=seed)
     return spec + (f",strata={strata},sample={sample}" if strata else "")
 
 
 def basin_edges(axis: str) -> np.ndarray:
     import metrics.basin as mb
 
-    return mb.bin_edges_rotation_deg(5.0, MAX_ROT_DEG) if axis == "rot" else mb.bin_edges_overlap_pct(10.0)
+    return mb.bin_edges_rotation_deg(5.0, PERTURB_ROT_DEG) if axis == "rot" else mb.bin_edges_overlap_pct(10.0)
 
 
 def tabulate(instances: pd.DataFrame, axis: str) -> pd.DataFrame:
@@ -122,16 +121,23 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     return paths
 
 
-def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | None = None,
-          samples_per_object: int = 1) -> BasinResult:
+def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, **run_kwargs) -> BasinResult:
     """Run the ``axis`` sweep with the runner into ``out/run_<axis>`` and tabulate/plot it in ``out``.
 
-    ``config_kwargs``: :class:`bench.runner.RunConfig` fields except ``init`` (set from the axis and
-    ``seed``); ``run_kwargs``: :func:`bench.runner.run` keywords (workers, executor, resume, ...).
-    ``samples_per_object`` K > 1: K runs ``out/run_<axis>_s<k>`` with perturbation sizes stratified over the
-    axis' bins, pooled into one table.
+    Args:
+        axis: ``"rot"`` or ``"trans"`` (:data:`AXES`).
+        out: output folder (created).
+        config: the :class:`bench.runner.RunConfig` of the method; its ``init`` is replaced by the axis'
+            perturbation (:func:`init_spec`, from ``config.seed``) and ``overlap`` set for the trans axis.
+        samples_per_object: K > 1: K runs ``out/run_<axis>_s<k>`` with perturbation sizes stratified over
+            the axis' bins, pooled into one table.
+        run_kwargs: :func:`bench.runner.run` keywords (workers, executor, resume, progress, quiet, ...).
+    Returns:
+        a :class:`BasinResult`: the table (:data:`BASIN_COLUMNS`, percent), pooled instances and paths.
     """
-    from bench.runner import RunConfig, run
+    import dataclasses
+
+    from bench.runner import run
     from bench.runner.merge import method_caption
     from bench.runner.shards import write_shard
     from bench.tables_io import write_table
@@ -140,14 +146,13 @@ def basin(axis: str, out: str | Path, config_kwargs: dict, run_kwargs: dict | No
         raise InputError(None, f"must be >= 1, got {samples_per_object}", "--samples-per-object")
     out = Path(out)
     # Only the translation axis bins by the silhouette overlap, so only it pays for the scoring renders.
-    config_kwargs = {**config_kwargs, "overlap": AXES[axis][1] == "overlap_init_pct"}
-    seed = config_kwargs.get("seed", 0)
+    overlap = AXES[axis][1] == "overlap_init_pct"
     strata = len(basin_edges(axis)) - 1 if samples_per_object > 1 else 0
     parts, infos = [], []
     for k in range(samples_per_object):
         run_dir = out / (f"run_{axis}" if samples_per_object == 1 else f"run_{axis}_s{k}")
-        config = RunConfig(init=init_spec(axis, seed, strata, k), **config_kwargs)
-        result = run(config, run_dir, **(run_kwargs or {}))
+        part = dataclasses.replace(config, init=init_spec(axis, config.seed, strata, k), overlap=overlap)
+        result = run(part, run_dir, **run_kwargs)
         if result.merged is None:
             raise InputError(run_dir, "run not complete (slices unfinished); cannot tabulate")
         parts.append(result.merged.instances.assign(sample=k))
@@ -182,11 +187,8 @@ def main(args) -> int:
     from bench.runner import config_from_args, execution_from_args
 
     config = config_from_args(args, init=init_spec(args.axis, args.seed))
-    kwargs = config.to_dict()
-    kwargs.pop("init")
-    kwargs["extra"] = tuple(sorted(kwargs["extra"].items()))
     out = Path(args.out) if args.out else Path("runs") / f"basin-{args.axis}"
-    res = basin(args.axis, out, kwargs, execution_from_args(args), samples_per_object=args.samples_per_object)
+    res = basin(args.axis, out, config, samples_per_object=args.samples_per_object, **execution_from_args(args))
     print(res.caption)
     print(res.table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -73,57 +72,6 @@ def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = Non
     return table, np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4), T_est_arr
 
 
-def score_poses(dataset, class_ids: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, trees: dict | None = None) -> dict[str, np.ndarray]:
-    """Errors of estimates ``T_est`` (M, 4, 4) (NaN = miss) against ``T_gt`` (M, 4, 4) for classes (M,):
-    ``{"add", "adds", "rot_err_deg", "trans_err_m"}`` arrays (M,), metres / degrees, ``inf`` for misses.
-    ``trees`` caches one ``metrics.model_tree`` per class id across calls (a dict filled in place)."""
-    import metrics
-
-    trees = {} if trees is None else trees
-    class_ids = np.asarray(class_ids, dtype=np.int64)
-    out = {k: np.full(len(class_ids), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
-    classes = [int(c) for c in np.unique(class_ids)]
-    for c in classes:                          # model reading stays on this thread (InputError, dataset cache)
-        dataset.model_points(c)
-
-    def score_class(c: int) -> None:
-        sel = np.flatnonzero(class_ids == c)
-        pts = dataset.model_points(c)
-        tree = trees.get(c)
-        if tree is None:
-            tree = trees[c] = metrics.model_tree(pts)
-        Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
-        Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
-        out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
-        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=tree)
-        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
-        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
-        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
-
-    # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
-    # use every core. Each class writes only its own rows: the result does not depend on the schedule.
-    classes.sort(key=lambda c: -int((class_ids == c).sum()))
-    threads = min(scoring_threads(), len(classes))
-    if threads <= 1:
-        for c in classes:
-            score_class(c)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(threads) as pool:
-            for future in [pool.submit(score_class, c) for c in classes]:
-                future.result()
-    return out
-
-
-def scoring_threads() -> int:
-    """Threads :func:`score_poses` uses: ``ARC6D_EVAL_THREADS``, else the CPU cores this process may use."""
-    env = os.environ.get("ARC6D_EVAL_THREADS")
-    if env:
-        return max(1, int(env))
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False) -> pd.DataFrame:
     """Per-instance errors of ``init`` on ``dataset`` (all keyframes, or the given positions/keys); see the
     module docstring for the columns."""
@@ -132,9 +80,10 @@ def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None, progre
 
 
 def _with_scores(dataset, table: pd.DataFrame, T_gt: np.ndarray, T_est: np.ndarray) -> pd.DataFrame:
+    from bench.scoring import score_instances
     from refiner.geometry import rot_to_quat
 
-    for name, values in score_poses(dataset, table["class_id"].to_numpy(), T_est, T_gt).items():
+    for name, values in score_instances(dataset, table["class_id"].to_numpy(), T_est, T_gt).items():
         table[name] = values
     poses = np.full((len(table), 7), np.nan)
     found = table["found"].to_numpy()

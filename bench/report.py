@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 
 from bench.errors import InputError
+from bench.tables_io import format_signed, format_value, latex_delta, latex_escape
 
-GAIN, LOSS = "green!50!black", "red"
 VALUE_KEYS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
 EXTRA_KEYS = ["ADD(-S)", "<2cm"]
 ALL_KEYS = VALUE_KEYS + [f"{p} {k}" for k in EXTRA_KEYS for p in ("init", "refined")]
@@ -64,6 +64,8 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
     """
     import metrics
 
+    from bench.scoring import auc_tables
+
     class_names = runs[0].info["class_names"]
     classes = sorted({int(c) for r in runs for c in r.instances["class_id"] if c > 0})
     labels = [r.label for r in runs]
@@ -73,11 +75,7 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
     for run, label in zip(runs, labels):
         if run.info["class_names"] != class_names:
             raise InputError(run.run_dir / "config.json", "runs use different class lists", "class_names")
-        rows = run.instances[run.instances["class_id"] > 0]
-        init = metrics.auc_table(pd.DataFrame({"class_id": rows["class_id"], "add": rows["add_init"],
-                                               "adds": rows["adds_init"]}), class_names, classes=classes)
-        ref = metrics.auc_table(pd.DataFrame({"class_id": rows["class_id"], "add": rows["add_refined"],
-                                              "adds": rows["adds_refined"]}), class_names, classes=classes)
+        init, ref = auc_tables(run.instances, class_names, classes=classes)
         delta = metrics.auc_table_delta(init, ref)
         for k in EXTRA_KEYS:                                   # ADD(-S) and <2cm, init and refined
             delta[f"init {k}"] = init[k].to_numpy()
@@ -85,18 +83,6 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
         part = delta.rename(columns={k: f"{label} | {k}" for k in ALL_KEYS})
         out = part if out is None else out.merge(part, on="object", sort=False)
     return out
-
-
-def _num(v: float) -> str:
-    return "--" if not np.isfinite(v) else f"{v:.1f}"
-
-
-def _signed(v: float) -> str:
-    return "--" if not np.isfinite(v) else f"{v:+.1f}"
-
-
-def _tex_escape(text: str) -> str:
-    return re.sub(r"([_&%$#{}])", r"\\\1", text).replace("<", "$<$").replace(">", "$>$")
 
 
 def _labels(table: pd.DataFrame) -> list[str]:
@@ -136,10 +122,10 @@ def table_one_markdown(table: pd.DataFrame) -> str:
         for lab, init in zip(labels, show_init):
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
             if init:
-                cells += [_num(g(k)) for k in INIT_KEYS]
-            cells += [f"{_num(g('refined ADD'))} ({_signed(g('delta ADD'))})",
-                      f"{_num(g('refined ADD-S'))} ({_signed(g('delta ADD-S'))})",
-                      _num(g("refined ADD(-S)")), _num(g("refined <2cm"))]
+                cells += [format_value(g(k)) for k in INIT_KEYS]
+            cells += [f"{format_value(g('refined ADD'))} ({format_signed(g('delta ADD'))})",
+                      f"{format_value(g('refined ADD-S'))} ({format_signed(g('delta ADD-S'))})",
+                      format_value(g("refined ADD(-S)")), format_value(g("refined <2cm"))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -151,19 +137,14 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
     labels = _labels(table)
     show_init = _init_shown(table, labels)
 
-    def delta(v: float) -> str:
-        if not np.isfinite(v):
-            return "--"
-        return rf"\textcolor{{{GAIN if v >= 0 else LOSS}}}{{{_signed(v)}}}"
-
     groups, rules, names, col = [], [], [], 2
     for lab, init in zip(labels, show_init):
         if init:
-            groups.append(rf"\multicolumn{{4}}{{c}}{{{_tex_escape(lab)} init}}")
+            groups.append(rf"\multicolumn{{4}}{{c}}{{{latex_escape(lab)} init}}")
             rules.append(rf"\cmidrule(lr){{{col}-{col + 3}}}")
             names.append(r"ADD & ADD-S & ADD(-S) & $<$2cm")
             col += 4
-        groups.append(rf"\multicolumn{{6}}{{c}}{{{_tex_escape(lab)} refined}}")
+        groups.append(rf"\multicolumn{{6}}{{c}}{{{latex_escape(lab)} refined}}")
         rules.append(rf"\cmidrule(lr){{{col}-{col + 5}}}")
         names.append(r"ADD & $\Delta$ & ADD-S & $\Delta$ & ADD(-S) & $<$2cm")
         col += 6
@@ -173,15 +154,15 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
     for _, row in table.iterrows():
         if row["object"] == "ALL":
             lines.append(r"\midrule")
-        cells = [_tex_escape(str(row["object"]))]
+        cells = [latex_escape(str(row["object"]))]
         for lab, init in zip(labels, show_init):
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
             if init:
-                cells += [_num(g(k)) for k in INIT_KEYS]
-            cells += [_num(g("refined ADD")), delta(g("delta ADD")), _num(g("refined ADD-S")), delta(g("delta ADD-S")),
-                      _num(g("refined ADD(-S)")), _num(g("refined <2cm"))]
+                cells += [format_value(g(k)) for k in INIT_KEYS]
+            cells += [format_value(g("refined ADD")), latex_delta(g("delta ADD")), format_value(g("refined ADD-S")),
+                      latex_delta(g("delta ADD-S")), format_value(g("refined ADD(-S)")), format_value(g("refined <2cm"))]
         lines.append(" & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{_tex_escape(caption)}}}", r"\end{table*}"]
+    lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{latex_escape(caption)}}}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
 
 

@@ -18,8 +18,6 @@ import pandas as pd
 SUMMARY_ROWS = ("ALL", "MEAN")
 SYNTHETIC_LABEL = "SYNTHETIC data"
 """How every output made on the embedded/generated synthetic benchmark names its data."""
-DELTA_VALUE_COLUMNS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
-DELTA_COLUMNS_SIGNED = ("delta ADD", "delta ADD-S")
 GAIN_COLOUR = "green!50!black"
 LOSS_COLOUR = "red"
 _LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
@@ -75,47 +73,9 @@ def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str 
     md = _md_caption(caption) + _markdown([str(c) for c in shown.columns], names, cells)
     if counts is not None:
         md += "\n" + COUNT_NOTE + "\n"
-    header = " & ".join(_latex_escape(str(c)) for c in shown.columns) + r" \\"
+    header = " & ".join(latex_escape(str(c)) for c in shown.columns) + r" \\"
     tex = _latex(names, cells, "l" + "r" * (len(shown.columns) - 1), [header], caption, label)
     return _write_all(table, Path(out_dir), stem, md, tex, caption)
-
-
-def write_delta_table(delta_table: pd.DataFrame, out_dir, stem: str = "table_delta", caption: str | None = None,
-                      label: str | None = None) -> dict[str, Path]:
-    """Write the paper's Table-I layout (from ``metrics.auc_table_delta``) as CSV, Markdown and LaTeX.
-
-    Deltas are signed (``+1.2``); in LaTeX gains are ``\\textcolor{green!50!black}{+1.2}`` and losses
-    ``\\textcolor{red}{-1.2}`` (the document needs ``booktabs`` and ``xcolor``).
-    """
-    _check_table(delta_table)
-    missing = [c for c in DELTA_VALUE_COLUMNS if c not in delta_table.columns]
-    if missing:
-        raise ValueError(f"delta table lacks column(s) {missing}")
-    names = [str(v) for v in delta_table.iloc[:, 0]]
-    md_cells, tex_cells = [], []
-    for i in range(len(delta_table)):
-        md_row, tex_row = [], []
-        for c in DELTA_VALUE_COLUMNS:
-            v = float(delta_table[c].iloc[i])
-            if c in DELTA_COLUMNS_SIGNED:
-                text = _fmt_signed(v)
-                md_row.append(text)
-                tex_row.append(_coloured(v, text))
-            else:
-                md_row.append(_fmt_float(v))
-                tex_row.append(_fmt_float(v))
-        md_cells.append(md_row)
-        tex_cells.append(tex_row)
-    md_header = ["object", "init ADD", "init ADD-S", "refined ADD", "Δ ADD", "refined ADD-S", "Δ ADD-S"]
-    md = _md_caption(caption) + _markdown(md_header, names, md_cells)
-    headers = [
-        r" & \multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined} \\",
-        r"\cmidrule(lr){2-3} \cmidrule(lr){4-7}",
-        r"Object & ADD & ADD-S & ADD & $\Delta$ & ADD-S & $\Delta$ \\",
-    ]
-    tex = _latex(names, tex_cells, "lrrrrrr", headers, caption, label)
-    return _write_all(delta_table[[delta_table.columns[0], *DELTA_VALUE_COLUMNS]], Path(out_dir), stem, md, tex,
-                      caption)
 
 
 def ensure_out_dir(path, field: str = "--out") -> Path:
@@ -191,19 +151,20 @@ def _latex(names, cells, colspec, header_lines, caption, label) -> str:
     for i, (name, row) in enumerate(zip(names, cells)):
         if name in SUMMARY_ROWS and i > 0 and names[i - 1] not in SUMMARY_ROWS:
             body.append(r"\midrule")
-        body.append(" & ".join([_latex_escape(name), *row]) + r" \\")
+        body.append(" & ".join([latex_escape(name), *row]) + r" \\")
     body += [r"\bottomrule", r"\end{tabular}"]
     if caption is None and label is None:
         return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(body) + "\n"
     wrapped = [r"\begin{table}", r"\centering"]
     if caption is not None:
-        wrapped.append(r"\caption{" + _latex_escape(caption) + "}")
+        wrapped.append(r"\caption{" + latex_escape(caption) + "}")
     if label is not None:
         wrapped.append(r"\label{" + label + "}")
     return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(wrapped + body + [r"\end{table}"]) + "\n"
 
 
-def _latex_escape(text: str) -> str:
+def latex_escape(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped (``_`` -> ``\\_``, ``<`` -> ``$<$``, ...)."""
     return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in text)
 
 
@@ -211,25 +172,31 @@ def _fmt_cell(value, column: pd.Series) -> str:
     if pd.api.types.is_integer_dtype(column):
         return str(int(value))
     if pd.api.types.is_numeric_dtype(column):
-        return _fmt_float(float(value))
+        return format_value(float(value))
     return str(value)
 
 
-def _fmt_float(v: float) -> str:
+def format_value(v: float) -> str:
+    """A table number with one decimal (``12.3``); ``--`` for NaN/inf; never ``-0.0``."""
     if not math.isfinite(v):
         return "--"
     text = f"{v:.1f}"
     return "0.0" if text == "-0.0" else text
 
 
-def _fmt_signed(v: float) -> str:
+def format_signed(v: float) -> str:
+    """A difference with its sign and one decimal (``+1.2``, ``-0.4``); ``0.0`` when it rounds to zero,
+    ``--`` for NaN/inf."""
     if not math.isfinite(v):
         return "--"
     text = f"{v:+.1f}"
     return "0.0" if text in ("+0.0", "-0.0") else text
 
 
-def _coloured(v: float, text: str) -> str:
+def latex_delta(v: float) -> str:
+    """:func:`format_signed` for LaTeX: a gain in :data:`GAIN_COLOUR`, a loss in :data:`LOSS_COLOUR`, a zero
+    (as printed) or a missing value uncoloured (needs ``xcolor``)."""
+    text = format_signed(v)
     if text in ("0.0", "--"):
         return text
     colour = GAIN_COLOUR if v > 0 else LOSS_COLOUR

@@ -96,7 +96,8 @@ def main() -> None:
 
     import metrics
     from bench.datasets import YCBVideo
-    from bench.eval import evaluate, scoring_threads
+    from bench.eval import evaluate
+    from bench.scoring import scoring_threads
     from bench.inits import load_init
 
     ds = YCBVideo(SHARED / "ycbv")

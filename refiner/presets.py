@@ -1,7 +1,7 @@
 """Named refinement settings: the one home of the presets (torch-free, so the CLI can list them cheaply).
 
 Each preset is a dict of :class:`refiner.refine.RefineConfig` field overrides; every preset keeps the paper's
-AdaGrad lr 1e-2, decay 0.99 and 50 iterations.
+AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
 
 - ``paper``: the paper's setting (AdaGrad on the object-frame δ in metres / radians, plain one-level loss over
   the union of the dilated masks).
@@ -27,3 +27,5 @@ REFINE_PRESETS: dict[str, dict] = {
 }
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
 DEFAULT_PRESET = "paper"
+DEFAULT_ITERATIONS = 50
+"""Refinement iterations per frame (the paper's): the default of ``RefineConfig``, ``RunConfig`` and every CLI."""

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.geometry import scale_intrinsics
 from refiner.lightdr import apply_delta, gbuffer_pixels, pose_gradient_from_pixels
-from refiner.presets import DEFAULT_PRESET, REFINE_PRESETS
+from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, REFINE_PRESETS
 from refiner.silhouette import fill_ring, instance_indicators, silhouette_potential
 
 TRANSLATION_FRAMES = ("ray", "camera", "object")
@@ -109,7 +109,7 @@ class RefineConfig:
     7 of 23 objects — three left 1.6–2.6 cm too far along the ray, the others at 1.2–2.6° or 3–6 mm.
     """
 
-    iterations: int = 50
+    iterations: int = DEFAULT_ITERATIONS
     lr: float = 1e-2
     lr_decay: float = 0.99
     eps: float = 1e-8

@@ -74,13 +74,15 @@ def parse_presets(text: str) -> dict[str, dict]:
 
 
 def main(argv=None) -> int:
+    from refiner.presets import DEFAULT_ITERATIONS
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-root", type=Path, required=True)
     ap.add_argument("--init", default="posecnn")
     ap.add_argument("--limit", type=int, default=12)
     ap.add_argument("--errors", default="none,erode:3,bleed:3,bleed:8")
     ap.add_argument("--presets", default="paper,arc6d,robust")
-    ap.add_argument("--iterations", type=int, default=50)
+    ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 

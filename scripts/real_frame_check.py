@@ -247,16 +247,16 @@ def _git_commit() -> str:
 
 
 def main(argv=None) -> int:
-    from bench.runner.config import DEFAULT_PRESET, REFINE_PRESETS
+    from bench.runner.config import REFINE_PRESETS, RunConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True, help="output folder (PNGs, errors.csv/.md, check.json)")
     p.add_argument("--init", default="perturbed:15,0.02,0", help="initialization spec (bench.inits)")
-    p.add_argument("--iterations", type=int, default=50)
+    p.add_argument("--iterations", type=int, default=RunConfig.iterations)
     p.add_argument("--abstraction", default="learned", choices=("learned", "oracle", "none"),
                    help="none: no abstract images; with --depth-weight the depth-only baseline")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference one)")
-    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=DEFAULT_PRESET, help="refinement preset")
+    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset, help="refinement preset")
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (default: the preset's; rgbd uses depth)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")

@@ -35,13 +35,14 @@ def refinement_gain(run_dir: Path, frames: int | None = None) -> dict:
     else:
         import pandas as pd
 
-        from bench.runner.merge import load_instances, read_run_info, tables
+        from bench.runner.merge import load_instances, read_run_info
+        from bench.scoring import auc_tables
 
         info = read_run_info(run_dir)
         merged = run_dir / "instances.parquet"          # else the finished shards of an unfinished run
         inst = pd.read_parquet(merged) if merged.is_file() else load_instances(run_dir, info, allow_partial=True)
         inst = inst[inst["index"] < frames]
-        t_init, t_ref = tables(inst, info["class_names"])
+        t_init, t_ref = auc_tables(inst, info["class_names"])
         as_rows = lambda t: {r["object"]: {k: float(v) for k, v in r.items() if k != "object"}  # noqa: E731
                              for r in t.to_dict("records")}
         init, refined = as_rows(t_init), as_rows(t_ref)

@@ -10,6 +10,7 @@ import torch
 
 from bench.basin import basin, init_spec, tabulate
 from bench.errors import InputError
+from bench.runner import RunConfig
 
 torch.set_num_threads(1)
 YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
@@ -19,7 +20,7 @@ def sweep(axis, tmp_path, n=3):
     keys = tmp_path / "keys.txt"
     keys.write_text("\n".join((YCBV / "image_sets" / "keyframe.txt").read_text().split()[:n]) + "\n")
     cfg = {"data_root": str(YCBV), "keyframes": str(keys), "abstraction": "none", "iterations": 0, "seed": 4}
-    return basin(axis, tmp_path / "out", cfg, {"workers": 1, "progress": False, "quiet": True})
+    return basin(axis, tmp_path / "out", RunConfig(init="gt", **cfg), workers=1, progress=False, quiet=True)
 
 
 def test_init_specs():
@@ -65,13 +66,14 @@ def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
     keys = tmp_path / "keys.txt"
     keys.write_text("\n".join((YCBV / "image_sets" / "keyframe.txt").read_text().split()[:2]) + "\n")
     cfg = {"data_root": str(YCBV), "keyframes": str(keys), "abstraction": "none", "iterations": 0, "seed": 1}
-    res = basin("rot", tmp_path / "out", cfg, {"workers": 1, "progress": False, "quiet": True}, samples_per_object=9)
+    res = basin("rot", tmp_path / "out", RunConfig(init="gt", **cfg), samples_per_object=9, workers=1,
+                progress=False, quiet=True)
     n_objects = len(res.instances) // 9
     assert n_objects > 0 and res.table["count"].tolist() == [n_objects] * 9
     assert sorted(res.instances["sample"].unique()) == list(range(9))
     assert "9 samples per object" in res.caption and (tmp_path / "out" / "run_rot_s8").is_dir()
     with pytest.raises(InputError, match="--samples-per-object"):
-        basin("rot", tmp_path / "x", cfg, {"workers": 1, "progress": False, "quiet": True}, samples_per_object=0)
+        basin("rot", tmp_path / "x", RunConfig(init="gt", **cfg), samples_per_object=0, workers=1, quiet=True)
 
 
 def test_small_bins_are_marked_and_init_is_plotted(tmp_path):

@@ -40,7 +40,8 @@ def test_table_one_side_by_side(two_runs):
     assert all_row[f"{lab} | delta ADD"] == pytest.approx(0.0)           # none: refined = init
     assert all_row["gt [none] | init ADD-S"] > 99.0                       # GT as init scores ~100
     tex = paths["tex"].read_text()
-    assert r"\toprule" in tex and r"\midrule" in tex and r"\textcolor{green!50!black}{+0.0}" in tex
+    assert r"\toprule" in tex and r"\midrule" in tex
+    assert "+0.0" not in tex and "-0.0" not in tex and " & 0.0 & " in tex   # a zero delta: plain, uncoloured
     assert "NO refinement" in paths["md"].read_text()
     assert paths[f"figure:{lab}"].stat().st_size > 10_000
 

@@ -50,7 +50,7 @@ def test_run_tables_basin_report_and_bop(data, tmp_path):
         table = res.run_dir / part / "table.csv"
         assert _marked(table.with_suffix(".md")) and _marked(provenance_path(table))
         assert _no_local_path(provenance_path(table), data)
-    b = basin("rot", tmp_path / "basin", cfg, {"workers": 1, "progress": False, "quiet": True})
+    b = basin("rot", tmp_path / "basin", RunConfig(init="gt", **cfg), workers=1, progress=False, quiet=True)
     assert _marked(b.paths["md"]) and _marked(b.paths["provenance"]) and SYNTHETIC_LABEL in b.caption
     assert b.paths["provenance"] == provenance_path(b.paths["csv"])
     paths = report([res.run_dir], tmp_path / "report", figure_frames=0)

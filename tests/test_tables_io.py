@@ -1,12 +1,12 @@
-"""Table writers: CSV read back at full precision, Markdown pipe table, booktabs LaTeX, coloured deltas."""
+"""Table writers: CSV read back at full precision, Markdown pipe table, booktabs LaTeX, coloured deltas (one formatting for every table)."""
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from bench.tables_io import write_delta_table, write_table
-from metrics import auc_table, auc_table_delta, basin_table
+from bench.tables_io import write_table
+from metrics import auc_table, basin_table
 
 NAMES = ["002_master_chef_can", "024_bowl"]
 
@@ -59,28 +59,19 @@ def test_integer_and_nan_cells(tmp_path):
     assert pd.read_csv(paths["csv"])["count"].tolist() == [2, 0]
 
 
-def test_delta_table_colours_signed_deltas(tmp_path, table):
-    refined = table.copy()
-    refined.loc[0, "ADD"] += 1.5
-    refined.loc[1, "ADD-S"] -= 2.0
-    d = auc_table_delta(table, refined)
-    paths = write_delta_table(d, tmp_path)
-    tex = paths["tex"].read_text()
-    assert r"\textcolor{green!50!black}{+1.5}" in tex
-    assert r"\textcolor{red}{-2.0}" in tex
-    assert r"\multicolumn{2}{c}{Initial} & \multicolumn{4}{c}{Refined}" in tex
-    assert r"\toprule" in tex and r"\bottomrule" in tex
-    md = paths["md"].read_text()
-    assert "| -2.0 |" in md and "| 0.0 |" in md
-    back = pd.read_csv(paths["csv"])
-    assert back.loc[0, "delta ADD"] == pytest.approx(1.5)
+def test_signed_deltas_are_coloured_and_zero_is_plain():
+    from bench.tables_io import format_signed, format_value, latex_delta
+
+    assert latex_delta(1.5) == r"\textcolor{green!50!black}{+1.5}"
+    assert latex_delta(-2.0) == r"\textcolor{red}{-2.0}"
+    assert latex_delta(0.04) == latex_delta(-0.04) == "0.0"          # rounds to zero: neither gain nor loss
+    assert latex_delta(float("nan")) == format_signed(float("inf")) == "--"
+    assert format_value(-0.04) == "0.0" and format_value(12.345) == "12.3"
 
 
 def test_bad_input(tmp_path, table):
     with pytest.raises(ValueError, match="label column"):
         write_table(table[["object"]], tmp_path)
-    with pytest.raises(ValueError, match="delta table lacks"):
-        write_delta_table(table, tmp_path)
     with pytest.raises(ValueError, match="stem"):
         write_table(table, tmp_path, stem="a/b")
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from bench.errors import InputError
 from bench.inits.base import InitSource, parse_options
 from bench.inits.bop import BOPResults, BOPRow, read_bop_csv, write_bop_csv
-from bench.inits.from_gt import GroundTruth, PerturbedGroundTruth
+from bench.inits.from_gt import PERTURB_ROT_DEG, PERTURB_TRANS_M, GroundTruth, PerturbedGroundTruth
 from bench.inits.per_keyframe import HeatmapsResults, PoseCNNResults, SimpleMatResults, write_heatmaps_csv
 
 __all__ = [
@@ -72,8 +72,8 @@ def _make_source(spec: str, dataset) -> InitSource:
         if len(values) > 3 or set(options) - {"strata", "sample"}:
             raise _spec_error(spec, "use perturbed[:ROT_DEG,TRANS_M[,SEED][,strata=N,sample=K]]")
         try:
-            rot = float(values[0]) if len(values) > 0 else 45.0
-            trans = float(values[1]) if len(values) > 1 else 0.05
+            rot = float(values[0]) if len(values) > 0 else PERTURB_ROT_DEG
+            trans = float(values[1]) if len(values) > 1 else PERTURB_TRANS_M
             seed = int(values[2]) if len(values) > 2 else 0
             strata, sample = int(options.get("strata", 0)), int(options.get("sample", 0))
         except ValueError:

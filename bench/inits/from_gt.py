@@ -22,6 +22,11 @@ class GroundTruth(InitSource):
         return {"name": self.name, "kind": "GroundTruth"}
 
 
+PERTURB_ROT_DEG = 45.0
+PERTURB_TRANS_M = 0.05
+"""The default (and the basin sweeps' largest) perturbation: ±45° about a random axis, ±5 cm per axis (metres)."""
+
+
 class PerturbedGroundTruth(InitSource):
     """GT rotated about a uniformly random axis (through the object origin, camera frame) by an angle uniform
     in ±``rot_deg`` and translated uniformly in ±``trans_m`` per axis (``refiner.geometry.perturb_pose``).
@@ -35,7 +40,7 @@ class PerturbedGroundTruth(InitSource):
     samples 0..N-1 of an object cover every stratum once (``bench basin --samples-per-object``).
     """
 
-    def __init__(self, rot_deg: float = 45.0, trans_m: float = 0.05, seed: int = 0, strata: int = 0,
+    def __init__(self, rot_deg: float = PERTURB_ROT_DEG, trans_m: float = PERTURB_TRANS_M, seed: int = 0, strata: int = 0,
                  sample: int = 0):
         self.rot_deg, self.trans_m, self.seed = float(rot_deg), float(trans_m), int(seed)
         self.strata, self.sample = int(strata), int(sample)

@@ -14,7 +14,7 @@ import os
 import sys
 
 from bench.errors import InputError
-from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, DEFAULT_PRESET, REFINE_PRESETS, RunConfig
+from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RunConfig
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
@@ -38,9 +38,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
-    p.add_argument("--iterations", type=int, default=50, help="refinement iterations per frame (default 50)")
-    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=DEFAULT_PRESET,
-                   help=f"refinement setting (default {DEFAULT_PRESET}; refiner.presets): paper (AdaGrad lr 1e-2 on "
+    p.add_argument("--iterations", type=int, default=RunConfig.iterations,
+                   help=f"refinement iterations per frame (default {RunConfig.iterations})")
+    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset,
+                   help=f"refinement setting (default {RunConfig.refine_preset}; refiner.presets): paper (AdaGrad lr 1e-2 on "
                         "the object-frame pose, plain loss), arc6d (AdaGrad on ray-frame translation and radius-unit "
                         "rotation, 5-level pyramid loss), robust (arc6d with the mask-robust loss: features where "
                         "the masks agree + a dead-zone silhouette term), rgbd (arc6d's optimiser plus the depth "
@@ -50,8 +51,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
                         "the preset's (rgbd: see README, others 0). With --abstraction none it refines with the "
                         "depth alone (the depth-only baseline)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--seed", type=int, default=0, help="seed of every RNG (per frame: seed and frame index)")
+    p.add_argument("--device", default=RunConfig.device, help="cpu or cuda")
+    p.add_argument("--seed", type=int, default=RunConfig.seed, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes, >= 1 (default: all cores; "
                                                              "1 = in this process)")
     p.add_argument("--executor", choices=("local", "ray"), default="local")

@@ -25,10 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from refiner.presets import DEFAULT_ITERATIONS  # torch-free
+
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
-CI_RUN = {"init": "perturbed:15,0.02,0", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0}
-RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": 50, "shard_size": 3, "seed": 0, "refine_preset": "rgbd"}
+CI_RUN = {"init": "perturbed:15,0.02,0", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0}
+RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0,
+             "refine_preset": "rgbd"}
 RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}
 """Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL."""
 TOLERANCE_AUC = 2.0

@@ -10,14 +10,14 @@ import hashlib
 import json
 import platform
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from bench.errors import InputError
 
+from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, PRESET_NAMES as REFINE_PRESETS  # torch-free
+
 ABSTRACTIONS = ("learned", "oracle", "none")
-from refiner.presets import DEFAULT_PRESET, PRESET_NAMES as REFINE_PRESETS  # torch-free
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
 CONFIG_FILE = "config.json"
 
@@ -33,6 +33,8 @@ class RunConfig:
     worker counts (:func:`bench.runner.shards.auto_shard_size`, recorded in ``config.json``'s plan; shards do not
     change the numbers). ``overlap`` fills ``overlap_init_pct`` (two silhouette renders per object, init and GT;
     NaN otherwise); the translation basin asks for it. ``extra`` holds pipeline-specific settings as sorted key/value pairs.
+
+    The field defaults are the only ones: the CLIs read them (``RunConfig.iterations`` etc.).
     """
 
     init: str
@@ -40,7 +42,7 @@ class RunConfig:
     keyframes: str | None = None
     limit: int | None = None
     abstraction: str = "learned"
-    iterations: int = 50
+    iterations: int = DEFAULT_ITERATIONS
     device: str = "cpu"
     shard_size: int | None = None
     seed: int = 0
@@ -132,6 +134,3 @@ def git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
 
-
-def python_command() -> str:
-    return " ".join([Path(sys.executable).name, *sys.argv])

@@ -14,6 +14,7 @@ from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE
 from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
+from bench.scoring import auc_tables
 from bench.tables_io import caption_spec, data_label
 
 INSTANCES_FILE = "instances.parquet"
@@ -100,18 +101,6 @@ def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial:
     return pd.concat(frames, ignore_index=True)[COLUMNS]
 
 
-def tables(instances: pd.DataFrame, class_names: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(init, refined) AUC tables from per-instance rows (rows without a GT object are left out)."""
-    import metrics
-
-    scored = instances[instances["class_id"] > 0]
-    init = pd.DataFrame({"class_id": scored["class_id"].astype(int), "add": scored["add_init"],
-                         "adds": scored["adds_init"]})
-    refined = pd.DataFrame({"class_id": scored["class_id"].astype(int), "add": scored["add_refined"],
-                            "adds": scored["adds_refined"]})
-    return metrics.auc_table(init, class_names), metrics.auc_table(refined, class_names)
-
-
 def write_tables(run_dir: Path, init_table: pd.DataFrame, refined_table: pd.DataFrame, info: dict,
                  instances: pd.DataFrame | None = None) -> None:
     """``RUN_DIR/{init,refined}/table.{csv,md,tex}`` (the ``bench eval`` format) and ``table.provenance.txt``
@@ -182,7 +171,7 @@ def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
         raise RunFailed(f"{run_dir}: no frame succeeded ({outcome['frames_failed']} of {outcome['frames']} "
                         f"failed; first error: {outcome['first_error']}); no tables written")
     class_names = info.get("class_names") or YCBVideo(info["config"]["data_root"]).class_names
-    init_table, refined_table = tables(instances, class_names)
+    init_table, refined_table = auc_tables(instances, class_names)
     write_tables(run_dir, init_table, refined_table, info, instances)
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")
               if k in info}

@@ -8,7 +8,6 @@ import importlib
 import os
 import random
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,23 +122,27 @@ def _flat(T) -> list[float]:
     return NAN_POSE if T is None else [float(v) for v in np.asarray(T, dtype=np.float64).reshape(16)]
 
 
-_MODEL_TREES: dict[tuple[str, int], object] = {}
-"""One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
+def _score(dataset, class_id: int, T_est, T_gt: np.ndarray) -> tuple[float, float]:
+    """(ADD, ADD-S) in metres of one estimate (None or non-finite = a miss: inf), by
+    :func:`bench.scoring.score_instances`."""
+    from bench.scoring import score_instances
+
+    T = np.full((4, 4), np.nan) if T_est is None else np.asarray(T_est, dtype=np.float64)
+    errors = score_instances(dataset, [class_id], T[None], T_gt[None])
+    return float(errors["add"][0]), float(errors["adds"][0])
 
 
-def _errors(dataset, class_id: int, T_est, T_gt) -> tuple[float, float]:
-    """(ADD, ADD-S) in metres; inf for a missing or non-finite estimate."""
-    import metrics
+def init_offset(T_init: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
+    """How far an init is from GT, the basin's axes (not a score): rotation angle in degrees and translation
+    distance in metres of two (4, 4) poses.
 
-    if T_est is None or not np.isfinite(T_est).all():
-        return float("inf"), float("inf")
-    pts = dataset.model_points(class_id)
-    key = (str(dataset.root), int(class_id))
-    if key not in _MODEL_TREES:
-        _MODEL_TREES[key] = metrics.model_tree(pts)
-    R, t = T_est[:3, :3], T_est[:3, 3]
-    Rg, tg = T_gt[:3, :3], T_gt[:3, 3]
-    return float(metrics.add(pts, R, t, Rg, tg)), float(metrics.adds(pts, R, t, Rg, tg, tree=_MODEL_TREES[key]))
+    Computed on the poses as given (views, not the per-class copies :func:`bench.scoring.score_instances`
+    makes): numpy's sums then round as they always did here, so runs keep their numbers bit for bit.
+    """
+    from refiner.geometry import rotation_angle_rad
+
+    return (float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3]))),
+            float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3])))
 
 
 def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> list[dict]:
@@ -152,8 +155,6 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
     A failing frame (bad file, exception, NaN pose) gives rows with status ``error`` and the reason; under
     ``on_error == "fail"`` it raises :class:`FrameFailed` instead.
     """
-    from refiner.geometry import rotation_angle_rad
-
     import metrics
 
     dataset = pipeline.dataset
@@ -190,11 +191,10 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         try:
             row = _row(key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters,
                        status, err)
-            row["add_init"], row["adds_init"] = _errors(dataset, cid, T_init, T_gt)
-            row["add_refined"], row["adds_refined"] = _errors(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
+            row["add_init"], row["adds_init"] = _score(dataset, cid, T_init, T_gt)
+            row["add_refined"], row["adds_refined"] = _score(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
             if T_init is not None and np.isfinite(T_init).all():
-                row["rot_init_deg"] = float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3])))
-                row["trans_init_m"] = float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3]))
+                row["rot_init_deg"], row["trans_init_m"] = init_offset(T_init, T_gt)
                 if config.overlap:                # two renders per object: only when asked (basin trans)
                     row["overlap_init_pct"] = float(metrics.mask_overlap_pct(
                         pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)))
@@ -245,7 +245,3 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
     path = shard_path(Path(run_dir), shard.index)
     write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop})
     return ShardOutcome(shard.index, len(shard.positions), int((df["status"] == STATUS_ERROR).sum()), str(path))
-
-
-def format_exception(exc: BaseException) -> str:
-    return "".join(traceback.format_exception_only(type(exc), exc)).strip()

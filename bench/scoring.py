@@ -1,0 +1,113 @@
+"""The one scoring stage: pose errors of estimates against ground truth, and the AUC tables of a run.
+
+``bench eval`` (an init alone) and the runner's worker (init and refined poses of a frame) both score through
+:func:`score_instances`; ``bench merge`` and ``bench report`` both build their init/refined tables through
+:func:`auc_tables`. Errors are in metres (ADD, ADD-S, translation) and degrees (rotation), ``inf`` for a miss;
+poses are (4, 4) object-to-camera in metres, NaN everywhere for a miss.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pandas as pd
+
+ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
+
+_MODEL_TREES: dict[tuple[str, int], object] = {}
+"""One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
+
+
+def model_tree(dataset, class_id: int):
+    """The cached nearest-neighbour index on ``dataset.model_points(class_id)`` (rebuilt if the points changed).
+
+    Args:
+        dataset: a :class:`bench.datasets.YCBVideo`-like object with ``root`` and ``model_points(class_id)``.
+        class_id: 1-based class id.
+    Returns:
+        a ``metrics.ModelTree`` on the class's (P, 3) model points (metres).
+    """
+    import metrics
+
+    pts = dataset.model_points(class_id)
+    key = (str(getattr(dataset, "root", id(dataset))), int(class_id))
+    tree = _MODEL_TREES.get(key)
+    if tree is None or tree.n != len(pts) or not np.array_equal(tree.data, pts):
+        tree = _MODEL_TREES[key] = metrics.model_tree(pts)
+    return tree
+
+
+def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
+    """Errors of estimated poses against ground truth, one class after another (threads across classes).
+
+    Args:
+        dataset: gives ``model_points(class_id)`` (P, 3) metres and ``root`` (the tree cache key).
+        class_ids: (M,) 1-based class ids.
+        T_est: (M, 4, 4) estimated object-to-camera poses, metres; a non-finite pose is a miss.
+        T_gt: (M, 4, 4) ground-truth poses, metres.
+    Returns:
+        ``{"add", "adds", "rot_err_deg", "trans_err_m"}``, each (M,) float64: ADD and ADD-S (metres), geodesic
+        rotation error (degrees) and translation error (metres); ``inf`` for misses.
+    """
+    import metrics
+
+    class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
+    T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
+    T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
+    out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
+    classes = [int(c) for c in np.unique(class_ids)]
+    trees = {c: model_tree(dataset, c) for c in classes}   # model reading stays on this thread (InputError)
+
+    def score_class(c: int) -> None:
+        sel = np.flatnonzero(class_ids == c)
+        pts = dataset.model_points(c)
+        Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
+        Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
+        out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
+        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=trees[c])
+        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
+        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
+        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
+
+    # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
+    # use every core. Each class writes only its own rows: the result does not depend on the schedule.
+    classes.sort(key=lambda c: -int((class_ids == c).sum()))
+    threads = min(scoring_threads(), len(classes))
+    if threads <= 1:
+        for c in classes:
+            score_class(c)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:
+            for future in [pool.submit(score_class, c) for c in classes]:
+                future.result()
+    return out
+
+
+def scoring_threads() -> int:
+    """Threads :func:`score_instances` uses: ``ARC6D_EVAL_THREADS``, else the CPU cores this process may use."""
+    env = os.environ.get("ARC6D_EVAL_THREADS")
+    if env:
+        return max(1, int(env))
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def auc_tables(instances: pd.DataFrame, class_names, classes=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The (init, refined) ``metrics.auc_table`` of a run's instance rows (rows without a GT object left out).
+
+    Args:
+        instances: a run's rows (:data:`bench.runner.worker.COLUMNS`): ``class_id`` (0 = unreadable frame),
+            ``add_init``, ``adds_init``, ``add_refined``, ``adds_refined`` (metres, inf = miss).
+        class_names: ``class_names[i]`` names class id ``i + 1``.
+        classes: optional class ids to list (default: those present), as ``metrics.auc_table``'s ``classes``.
+    Returns:
+        two tables (``object, ADD, ADD-S, ADD(-S), <2cm``, percent): init poses, refined poses.
+    """
+    import metrics
+
+    scored = instances[instances["class_id"] > 0]
+    class_id = scored["class_id"].astype(int)
+    return tuple(metrics.auc_table(pd.DataFrame({"class_id": class_id, "add": scored[f"add_{part}"],
+                                                 "adds": scored[f"adds_{part}"]}), class_names, classes=classes)
+                 for part in ("init", "refined"))
