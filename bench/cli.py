@@ -24,13 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _load(name: str):
-    module_name, _ = COMMANDS[name]
-    try:
-        return importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:  # a command whose module is not built yet
-        if exc.name == module_name:
-            return None
-        raise
+    return importlib.import_module(COMMANDS[name][0])
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
@@ -47,9 +41,6 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         # Only the selected command's module is imported (keeps `bench eval` light).
         if wanted is None or wanted == name:
             mod = _load(name)
-            if mod is None:
-                p.set_defaults(_missing=name)
-                continue
             adder = getattr(mod, f"add_{name.replace('-', '_')}_arguments", None) or mod.add_arguments
             adder(p)
             runner = getattr(mod, f"{name.replace('-', '_')}_main", None) or mod.main
@@ -67,9 +58,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    if getattr(args, "_missing", None):
-        print(f"bench {args._missing}: not built yet in this version of arc6d", file=sys.stderr)
-        return 3
     try:
         return int(args._main(args) or 0)
     except (InputError, MeshFileError) as err:

@@ -206,13 +206,8 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     """The command as a function (same arguments as the CLI); returns the training record."""
     _check_arguments(args)
     import torch
-    from tqdm import tqdm
 
-    from refiner.abstraction.loss import LossConfig
-    from refiner.abstraction.network import DescriptorNet
-    from refiner.abstraction.resnet import load_backbone_weights
-    from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, TrainConfig, export_weights
-    from data_manifests import file_sha256
+    from refiner.abstraction.training import export_weights
 
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError(None, "CUDA is not available in this torch build", "--device")
@@ -223,46 +218,9 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     width, height = args.resolution
     out = Path(args.out)
     last = out / LAST
-    dataset = None
-    if coords:
-        from bench.synth.dataset import YCBV_CLASSES
-
-        class_names = list(YCBV_CLASSES)
-    else:
-        from bench.datasets import YCBVideo
-
-        dataset = YCBVideo(args.data_root, args.keyframes)
-        if len(dataset) == 0:
-            raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
-        first = dataset.frame(0)
-        if not first.has_images():
-            raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-        class_names = list(dataset.class_names)
-    net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(class_names) + 1,
-                        depth=args.depth, width=args.width)
-    if args.backbone_weights is not None:
-        try:
-            load_backbone_weights(net.encoder, args.backbone_weights)
-        except (KeyError, ValueError, RuntimeError, OSError) as err:
-            raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
-    cfg = TrainConfig(lr=lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
-                      channels_last=args.device == "cpu", schedule=_schedule(args, lr),
-                      loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
-                                      non_match_scope=args.non_match_scope))
-    close_source = lambda: None  # noqa: E731
-    held = None
-    if coords:
-        trainer = CoordinateTrainer(net, None, cfg, device=args.device)
-    else:
-        from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
-
-        train_idx, held_idx = _split_frames(len(dataset))
-        pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
-                              antialias_prob=args.antialias_prob)
-        mesh_for = dataset_meshes(dataset)
-        source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
-        held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
-        trainer = DescriptorTrainer(net, source, cfg, device=args.device)
+    trainer, dataset, held, split = _build_trainer(args, coords, lr, width, height)
+    net, cfg = trainer.net, trainer.config
+    class_names = _class_names(dataset)
     out.mkdir(parents=True, exist_ok=True)
     if args.resume:
         if not last.is_file():
@@ -271,7 +229,7 @@ def train_descriptors(args: argparse.Namespace) -> dict:
             trainer.load(last)
         except ValueError as err:
             raise InputError(last, str(err), "--resume") from None
-    data_description = None
+    data_description, close_source = None, lambda: None
     if coords:
         trainer.source, data_description, close_source = _coords_source(
             args, width, height, start=trainer.step_count * args.batch)
@@ -298,6 +256,92 @@ def train_descriptors(args: argparse.Namespace) -> dict:
 
     extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
              "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
+
+    wall0 = _run_steps(args, trainer, coords, validate, extra, last, close_source)
+    final_validation = validate()
+    trainer.save(last, extra)
+    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
+    exported = export_weights(trainer.state(extra), out / EXPORTED)
+    record = _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
+                              exported, lr, width, height, wall0)
+    if record["command"] is None:
+        record["command"] = "train_descriptors(" + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items())
+                                                             if not k.startswith("_")) + ")"
+    (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
+    if quality is not None:
+        print(f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
+              f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)")
+    print(f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
+          f"wrote {exported} and {out / RECORD}")
+    return record
+
+
+def _class_names(dataset) -> list[str]:
+    """The classes the network segments: the dataset's, or (coords objective, no dataset) YCB-Video's 21."""
+    if dataset is not None:
+        return list(dataset.class_names)
+    from bench.synth.dataset import YCBV_CLASSES
+
+    return list(YCBV_CLASSES)
+
+
+def _build_trainer(args: argparse.Namespace, coords: bool, lr: float, width: int, height: int):
+    """The network and its trainer from the command's arguments.
+
+    Returns:
+        ``(trainer, dataset, held, split)``: a :class:`CoordinateTrainer` (coords; its source is set later) or a
+        :class:`DescriptorTrainer` on real-synthetic pairs; the training dataset (None for coords); the
+        held-out pair sampler (None for coords); ``(train_idx, held_idx)`` frame positions (None for coords).
+    """
+    from refiner.abstraction.loss import LossConfig
+    from refiner.abstraction.network import DescriptorNet
+    from refiner.abstraction.resnet import load_backbone_weights
+    from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, TrainConfig
+
+    dataset = None
+    if not coords:
+        from bench.datasets import YCBVideo
+
+        dataset = YCBVideo(args.data_root, args.keyframes)
+        if len(dataset) == 0:
+            raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
+        first = dataset.frame(0)
+        if not first.has_images():
+            raise InputError(first.color_path, "training needs colour, depth and label images", "color")
+    net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(_class_names(dataset)) + 1,
+                        depth=args.depth, width=args.width)
+    if args.backbone_weights is not None:
+        try:
+            load_backbone_weights(net.encoder, args.backbone_weights)
+        except (KeyError, ValueError, RuntimeError, OSError) as err:
+            raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
+    cfg = TrainConfig(lr=lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
+                      channels_last=args.device == "cpu", schedule=_schedule(args, lr),
+                      loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
+                                      non_match_scope=args.non_match_scope))
+    held = split = None
+    if coords:
+        trainer = CoordinateTrainer(net, None, cfg, device=args.device)
+    else:
+        from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
+
+        train_idx, held_idx = _split_frames(len(dataset))
+        pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
+                              antialias_prob=args.antialias_prob)
+        mesh_for = dataset_meshes(dataset)
+        source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
+        held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
+        trainer = DescriptorTrainer(net, source, cfg, device=args.device)
+        split = (train_idx, held_idx)
+    return trainer, dataset, held, split
+
+
+def _run_steps(args: argparse.Namespace, trainer, coords: bool, validate, extra: dict, last: Path,
+               close_source) -> float:
+    """Train until ``--steps`` (or ``--max-minutes``, or SIGTERM: then save and exit 128 + signal), saving
+    ``last`` every ``--save-every`` steps and every ``--save-every-minutes``; ``close_source()`` stops the
+    training stream's worker at the end. Returns the wall-clock start (``time.time()``)."""
+    from tqdm import tqdm
 
     stop_signal: list[int] = []           # SIGTERM: finish the current step, save last.pt, exit 128 + signal
     previous_handler = _catch_sigterm(stop_signal)
@@ -333,10 +377,17 @@ def train_descriptors(args: argparse.Namespace) -> dict:
             signal.signal(signal.SIGTERM, previous_handler)
     if stop_signal:
         raise SystemExit(128 + stop_signal[0])
-    final_validation = validate()
-    trainer.save(last, extra)
-    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
-    exported = export_weights(trainer.state(extra), out / EXPORTED)
+    return wall0
+
+
+def _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
+                     exported: Path, lr: float, width: int, height: int, wall0: float) -> dict:
+    """The ``training.json`` record of a finished (or stopped) training run."""
+    import torch
+
+    from data_manifests import file_sha256
+
+    train_idx, held_idx = split if split is not None else (None, None)
     recent = trainer.history[-50:]
     finished = trainer.step_count >= args.steps
     record = {
@@ -348,7 +399,7 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         "data_root": None if dataset is None else str(dataset.root),
         "data_generator": None if dataset is None else _synth_description(dataset.root),
         "training_stream": data_description,
-        "samples_seen": trainer.step_count * args.batch if coords else None,
+        "samples_seen": trainer.step_count * args.batch if args.objective == "coords" else None,
         "frames": None if dataset is None else {"train": len(train_idx), "held_out": len(held_idx),
                                                 "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}"},
         "network": dict(net.config),
@@ -374,15 +425,6 @@ def train_descriptors(args: argparse.Namespace) -> dict:
         "checkpoint": exported.name, "checkpoint_sha256": file_sha256(exported),
         "torch": torch.__version__, "python": platform.python_version(), "machine": platform.machine(),
     }
-    if record["command"] is None:
-        record["command"] = "train_descriptors(" + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items())
-                                                             if not k.startswith("_")) + ")"
-    (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
-    if quality is not None:
-        print(f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
-              f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)")
-    print(f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
-          f"wrote {exported} and {out / RECORD}")
     return record
 
 

@@ -7,7 +7,10 @@ Sub-modules, one concept each:
 - ``render``     RGB rendering (pyrender) of textured meshes with an OpenCV pinhole camera
 - ``gbuffer``    float G-buffer pass (instance id, depth, object coordinates, D-channel features)
 - ``lightdr``    screen-space pose gradients (occlusion test, 1-px mask dilation, pinhole chain rule)
-- ``refine``     scene-level joint pose refinement with AdaGrad (presets ``paper``, the default, and ``arc6d``)
+- ``refine``     scene-level joint pose refinement (``refine_scene``, ``RefineConfig``)
+- ``loss``       the masked image residual, its box pyramid and its gradient at LightDR's pixels
+- ``optim``      AdaGrad on per-object parameters (object / camera / ray-frame translation, radian / radius rotation)
+- ``presets``    the named refinement settings and the default iteration count (torch-free)
 - ``oracle``     features rendered at the ground-truth poses: a diagnostic and test fixture, never the method
 - ``abstraction`` learned dense descriptors (ResNet-34 + Light-Weight RefineNet), training, fusion onto meshes
 """

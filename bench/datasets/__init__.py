@@ -17,12 +17,6 @@ def resolve_data_root(path: str | Path | None) -> Path:
         if not root.is_dir():
             raise InputError(root, "data root is not a directory")
         return root
-    try:
-        from bench.synth import ensure_default_dataset
-    except ImportError as exc:  # module or function not built yet (a broken import inside bench.synth re-raises)
-        if exc.name not in ("bench.synth", None) and "ensure_default_dataset" not in str(exc):
-            raise
-        raise InputError(
-            None, "no --data-root given and the synthetic default dataset is not available in this build; pass --data-root"
-        ) from None
+    from bench.synth import ensure_default_dataset
+
     return Path(ensure_default_dataset())

@@ -287,36 +287,10 @@ def generate(
         draw = first + s                      # seeds every draw of the scene (unchanged by the folder id)
         sid = scene_id(split, s)
         scene = sample_scene(_rng(seed, draw, STREAM_SCENE), models, K, width, height, frames_per_scene)
-        lay, cams = scene.layout, scene.cams
-        names = [YCBV_CLASSES[int(c) - 1] for c in lay.class_ids]
+        names = [YCBV_CLASSES[int(c) - 1] for c in scene.layout.class_ids]
         for f in range(frames_per_scene):
-            frame_id = f + 1
-            key = f"{sid:04d}/{frame_id:06d}"
-            T_cam_obj, colour, depth, inst = scene.render(f, _rng(seed, draw, frame_id, STREAM_FRAME),
-                                                          _rng(seed, draw, frame_id, STREAM_NOISE))
-            label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
-            depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
-            base = f"data/{key}"
-            hashes[f"{base}-color.png"] = writer.write_png(out / f"{base}-color.png", colour)
-            hashes[f"{base}-depth.png"] = writer.write_png(out / f"{base}-depth.png", depth_u16)
-            hashes[f"{base}-label.png"] = writer.write_png(out / f"{base}-label.png", label)
-            centers = _project(K, T_cam_obj[:, :3, 3])
-            hashes[f"{base}-meta.mat"] = writer.write_mat(out / f"{base}-meta.mat", {
-                "cls_indexes": lay.class_ids.astype(np.uint8).reshape(-1, 1),
-                "poses": np.ascontiguousarray(np.moveaxis(T_cam_obj[:, :3, :], 0, 2)),
-                "intrinsic_matrix": K,
-                "factor_depth": np.array([[FACTOR_DEPTH]]),
-                "center": centers,
-            })
-            detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, draw, frame_id, STREAM_INIT))
-            rows = np.nonzero(detected)[0]
-            rois = np.array([[0, lay.class_ids[i], *_bbox(inst == i + 1, centers[i])] for i in rows], np.float64).reshape(-1, 6)
-            rel = f"results_PoseCNN_RSS2018/{len(keys):06d}.mat"
-            hashes[rel] = writer.write_mat(out / rel, {
-                "rois": rois,
-                "poses": _pose7(T_rgb[rows]),
-                "poses_icp": _pose7(T_icp[rows]),
-            })
+            key = f"{sid:04d}/{f + 1:06d}"
+            colour, label, depth_u16 = _write_frame(out, key, len(keys), scene, f, names, seed, draw, hashes)
             keys.append(key)
             if preview and len(sheet_frames) < 4 and (f == 0 or f == frames_per_scene // 2):
                 sheet_frames.append((key, colour, label, depth_u16.astype(np.float32) / FACTOR_DEPTH))
@@ -332,22 +306,63 @@ def generate(
         hashes["preview.png"] = writer.write_png(out / "preview.png",
                                                  contact_sheet(sheet_frames, list(YCBV_CLASSES), title),
                                                  text={"Description": title})
+    _write_manifest(out, params, models_root, K, first, hashes)
+    return out
+
+
+def _write_frame(out: Path, key: str, position: int, scene: Scene, f: int, names: list[str], seed: int, draw: int,
+                 hashes: dict[str, str]):
+    """Render frame ``f`` of ``scene`` and write its colour/depth/label PNGs, meta.mat and PoseCNN-like result
+    file (the ``position``-th keyframe), recording each file's SHA-256 in ``hashes``.
+
+    Returns:
+        ``(colour (H, W, 3) uint8, label (H, W) uint8 class ids, depth (H, W) uint16 in 1/FACTOR_DEPTH m)``.
+    """
+    from bench.datasets.ycbv_write import write_meta_mat
+
+    lay, K, frame_id = scene.layout, scene.K, f + 1
+    T_cam_obj, colour, depth, inst = scene.render(f, _rng(seed, draw, frame_id, STREAM_FRAME),
+                                                  _rng(seed, draw, frame_id, STREAM_NOISE))
+    label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
+    depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
+    base = f"data/{key}"
+    hashes[f"{base}-color.png"] = writer.write_png(out / f"{base}-color.png", colour)
+    hashes[f"{base}-depth.png"] = writer.write_png(out / f"{base}-depth.png", depth_u16)
+    hashes[f"{base}-label.png"] = writer.write_png(out / f"{base}-label.png", label)
+    centers = _project(K, T_cam_obj[:, :3, 3])
+    hashes[f"{base}-meta.mat"] = write_meta_mat(out / f"{base}-meta.mat", lay.class_ids, T_cam_obj, K, FACTOR_DEPTH,
+                                                writer=writer.write_mat, center=centers)
+    detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, draw, frame_id, STREAM_INIT))
+    rows = np.nonzero(detected)[0]
+    rois = np.array([[0, lay.class_ids[i], *_bbox(inst == i + 1, centers[i])] for i in rows], np.float64).reshape(-1, 6)
+    rel = f"results_PoseCNN_RSS2018/{position:06d}.mat"
+    hashes[rel] = writer.write_mat(out / rel, {
+        "rois": rois,
+        "poses": _pose7(T_rgb[rows]),
+        "poses_icp": _pose7(T_icp[rows]),
+    })
+    return colour, label, depth_u16
+
+
+def _write_manifest(out: Path, params: SynthParams, models_root: Path, K: np.ndarray, first: int,
+                    hashes: dict[str, str]) -> None:
+    """Write ``out/arc6d_synth.json``: the generator, its parameters, the init error model and every file's hash."""
     writer.write_json(out / "arc6d_synth.json", {
         "synthetic": True,
         "generator": "arc6d bench synth",
         "generator_version": GENERATOR_VERSION,
         "models_root": str(models_root),
-        "seed": seed,
+        "seed": params.seed,
         "parameters": {
-            "scenes": scenes, "frames_per_scene": frames_per_scene, "split": split, "width": width, "height": height,
-            "first_scene_id": scene_id(split, 0), "first_scene_draw": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
+            "scenes": params.scenes, "frames_per_scene": params.frames_per_scene, "split": params.split,
+            "width": params.width, "height": params.height, "first_scene_id": scene_id(params.split, 0),
+            "first_scene_draw": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
             "camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0],
             "intrinsic_matrix": K.tolist(), "factor_depth": FACTOR_DEPTH,
         },
         "init_error_model": {"poses": inits.POSECNN_RGB.describe(), "poses_icp": inits.POSECNN_ICP.describe()},
         "sha256": dict(sorted(hashes.items())),
     })
-    return out
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:

@@ -1,0 +1,38 @@
+"""The layering: ``refiner`` and ``metrics`` never import ``bench``, and ``metrics`` never imports torch.
+
+Each check runs in a fresh interpreter, so modules this test session already loaded do not hide an import.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _loaded_after(statement: str) -> set[str]:
+    code = f"import json, sys\n{statement}\nprint(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True,
+                         timeout=300)
+    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.parametrize("statement", ["import refiner", "import refiner.refine, refiner.loss, refiner.optim",
+                                       "import metrics"])
+def test_library_never_imports_bench(statement):
+    loaded = _loaded_after(statement)
+    assert not {m for m in loaded if m == "bench" or m.startswith("bench.")}
+
+
+def test_metrics_never_imports_torch():
+    loaded = _loaded_after("import metrics")
+    assert "metrics" in loaded and "torch" not in loaded
+
+
+def test_presets_and_run_config_stay_torch_free():
+    loaded = _loaded_after("import refiner.presets, bench.runner.config")
+    assert "torch" not in loaded
