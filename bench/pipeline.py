@@ -26,6 +26,11 @@ from bench.errors import InputError
 REPO = Path(__file__).resolve().parents[1]
 REFERENCE_CHECKPOINT_DIR = REPO / "results" / "descriptors"
 CHECKPOINT_NAME = "descriptor_net.pt"
+SEGMENTATION_CHECKPOINT_NAME = "segmentation_net.pt"   # beside the descriptor checkpoint: the observed label map
+MASK_REFINEMENTS = ("grabcut", "none")
+DEFAULT_MASK_REFINEMENT = "none"
+"""Learned abstraction: ``grabcut`` restricts the label map to the init's classes and snaps each mask to image
+edges (:mod:`refiner.abstraction.segmentation`); ``none`` keeps the network's plain argmax."""
 DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
 
 
@@ -54,6 +59,12 @@ def default_checkpoint() -> Path | None:
     return found[0] if found else None
 
 
+def default_segmentation_checkpoint(descriptor_checkpoint: Path) -> Path | None:
+    """The ``segmentation``-objective checkpoint shipped beside a descriptor checkpoint, None if there is none."""
+    path = Path(descriptor_checkpoint).parent / SEGMENTATION_CHECKPOINT_NAME
+    return path if path.is_file() else None
+
+
 class Pipeline:
     """Refines the estimates of one frame at a time (all objects of a frame jointly)."""
 
@@ -66,6 +77,8 @@ class Pipeline:
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = load_init(config.init, self.dataset)
         self.checkpoint = None
+        self.segmentation_checkpoint = None  # learned: the observed label map's network (None: the descriptor net's)
+        self.mask_refinement = "none"
         self._objective = None          # the learned checkpoint's training objective (read on first use)
         if self.abstraction == "learned":
             ckpt = config.extra_value("checkpoint") or default_checkpoint()
@@ -74,6 +87,16 @@ class Pipeline:
                                  "(train one with `bench train-descriptors`, or pass --abstraction oracle)",
                                  "--checkpoint")
             self.checkpoint = Path(ckpt)
+            seg = config.extra_value("segmentation_checkpoint")
+            self.segmentation_checkpoint = (None if seg == "none" else Path(seg) if seg is not None
+                                            else default_segmentation_checkpoint(self.checkpoint))
+            if self.segmentation_checkpoint is not None and not self.segmentation_checkpoint.is_file():
+                raise InputError(self.segmentation_checkpoint, "segmentation checkpoint not found",
+                                 "--segmentation-checkpoint")
+            self.mask_refinement = config.extra_value("mask_refinement", DEFAULT_MASK_REFINEMENT)
+            if self.mask_refinement not in MASK_REFINEMENTS:
+                raise InputError(None, f"choose one of {MASK_REFINEMENTS}, got {self.mask_refinement!r}",
+                                 "--mask-refinement")
         self.depth_weight = effective_depth_weight(config)
         self.refines = self.abstraction != "none" or self.depth_weight > 0
         self._meshes: dict[int, object] = {}
@@ -106,7 +129,20 @@ class Pipeline:
             d["checkpoint"] = str(self.checkpoint)
             d["checkpoint_sha256"] = file_sha256(self.checkpoint)
             d["objective"] = self.objective
+            if self.segmentation_checkpoint is not None or self.mask_refinement != "none":
+                d["segmentation"] = self._segmentation_settings()   # absent: the network's own argmax
         return d
+
+    def _segmentation_settings(self) -> dict:
+        """How the learned abstraction makes its observed label map (part of the run hash)."""
+        from data_manifests import file_sha256
+        from refiner.abstraction.segmentation import MaskRefinement
+
+        seg = self.segmentation_checkpoint
+        return {"checkpoint": None if seg is None else str(seg),
+                "checkpoint_sha256": None if seg is None else file_sha256(seg),
+                "classes": "the initialization's" if self.mask_refinement == "grabcut" else "all",
+                "mask_refinement": MaskRefinement().describe() if self.mask_refinement == "grabcut" else None}
 
     # ---- resources (lazy) -------------------------------------------------------------------------------
     def mesh(self, class_id: int):
@@ -199,9 +235,10 @@ class Pipeline:
                 out.append(ObjectResult(c, np.asarray(T0, dtype=np.float64), refined[c], iterations, "ok"))
         return out
 
-    def observe(self, frame, w: int, h: int):
+    def observe(self, frame, w: int, h: int, classes=None):
         """(A_obs (D, H, W) torch, observed class-id label (H, W) long torch, 0 = background, or None) of the
-        frame; ``none``: no channels (D = 0, the depth term alone) and no label."""
+        frame; ``none``: no channels (D = 0, the depth term alone) and no label. ``classes``: the class ids the
+        initialization reports present (the learned label map is restricted to them; None = all)."""
         if self.abstraction == "none":
             import torch
 
@@ -217,19 +254,23 @@ class Pipeline:
                 T_gt, frame.K, return_inst=True)
             class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
             return A_obs, class_of[inst]
-        return self.predict(frame)
+        return self.predict(frame, classes)
 
-    def predict(self, frame):
-        """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long)."""
+    def predict(self, frame, classes=None):
+        """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long), the
+        label restricted to ``classes`` (None = all) and refined per ``mask_refinement``."""
         if self.abstraction != "learned":
             raise ValueError(f"predict() needs the learned abstraction, not {self.abstraction!r}")
         if self._network is None:
             from refiner.abstraction import LearnedAbstraction
+            from refiner.abstraction.segmentation import MaskRefinement
 
-            self._network = LearnedAbstraction(self.checkpoint, device=self.config.device)
+            self._network = LearnedAbstraction(
+                self.checkpoint, device=self.config.device, segmentation_checkpoint=self.segmentation_checkpoint,
+                mask_refinement=MaskRefinement() if self.mask_refinement == "grabcut" else None)
         if not frame.has_images():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
-        return self._network.predict(frame.color())
+        return self._network.predict(frame.color(), classes if self.mask_refinement == "grabcut" else None)
 
     def render_abstract(self, frame, class_ids: list[int], T_cam_obj: np.ndarray) -> np.ndarray | None:
         """(H, W, D) float32 abstract image A_R of the objects at ``T_cam_obj`` (N, 4, 4); None for ``none``."""
@@ -244,7 +285,7 @@ class Pipeline:
         from refiner.refine import RefineConfig, refine_scene
 
         w, h = self.image_size(frame)
-        A_obs, label = self.observe(frame, w, h)
+        A_obs, label = self.observe(frame, w, h, present)
         obs_mask = obs_inst = None
         if label is not None:
             label = label.cpu().numpy()

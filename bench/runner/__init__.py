@@ -38,6 +38,12 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)")
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
                                                       "checkpoint under results/descriptors/)")
+    p.add_argument("--segmentation-checkpoint", default=None, metavar="PATH|none",
+                   help="learned abstraction: network of the observed label map (default: segmentation_net.pt "
+                        "beside the checkpoint, if shipped; none: the descriptor network's own head)")
+    p.add_argument("--mask-refinement", choices=("grabcut", "none"), default=None,
+                   help="learned abstraction: snap each object's mask to image edges with GrabCut (default) or "
+                        "use the network's argmax as it is (none)")
     p.add_argument("--iterations", type=int, default=RunConfig.iterations,
                    help=f"refinement iterations per frame (default {RunConfig.iterations})")
     p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset,
@@ -86,6 +92,11 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
+    seg = getattr(args, "segmentation_checkpoint", None)
+    if seg is not None:
+        extra["segmentation_checkpoint"] = seg if seg == "none" else os.path.abspath(seg)
+    if getattr(args, "mask_refinement", None) is not None:
+        extra["mask_refinement"] = args.mask_refinement
     if getattr(args, "depth_weight", None) is not None:
         if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
             raise InputError(None, f"must be a finite number >= 0, got {args.depth_weight}", "--depth-weight")
