@@ -3,7 +3,7 @@
 dataset (``bench.datasets.YCBVideo``) + initialization (``bench.inits.load_init``) + meshes + abstraction
 + LightDR settings -> ``refine_frame(frame, estimates) -> list[ObjectResult]`` (one per GT object).
 
-Abstractions (``config.abstraction``):
+Abstractions (``config.abstraction``; the classes of :mod:`bench.abstractions`):
 - ``learned``: the method. Observed image -> network -> A_O once per frame; feature-annotated meshes
   -> LightDR -> A_R every iteration. The mesh features follow the checkpoint's training objective: the fused
   descriptors in ``<checkpoint dir>/fused`` (``contrastive``) or the regression target itself,
@@ -66,111 +66,63 @@ def default_segmentation_checkpoint(descriptor_checkpoint: Path) -> Path | None:
 
 
 class Pipeline:
-    """Refines the estimates of one frame at a time (all objects of a frame jointly)."""
+    """Refines the estimates of one frame at a time (all objects of a frame jointly).
+
+    ``abstraction`` is a :class:`bench.abstractions.Abstraction` (built by
+    :func:`bench.abstractions.make_abstraction` from the config); the pipeline delegates to it.
+    """
 
     def __init__(self, config):
+        from bench.abstractions import make_abstraction
         from bench.datasets import YCBVideo
         from bench.inits import load_init
 
         self.config = config
-        self.abstraction = config.abstraction
         self.dataset = YCBVideo(config.data_root, config.keyframes)
         self.init = load_init(config.init, self.dataset)
-        self.checkpoint = None
-        self.segmentation_checkpoint = None  # learned: the observed label map's network (None: the descriptor net's)
-        self.mask_refinement = "none"
-        self._objective = None          # the learned checkpoint's training objective (read on first use)
-        if self.abstraction == "learned":
-            ckpt = config.extra_value("checkpoint") or default_checkpoint()
-            if ckpt is None or not Path(ckpt).is_file():
-                raise InputError(ckpt or REFERENCE_CHECKPOINT_DIR, "learned-abstraction checkpoint not found "
-                                 "(train one with `bench train-descriptors`, or pass --abstraction oracle)",
-                                 "--checkpoint")
-            self.checkpoint = Path(ckpt)
-            seg = config.extra_value("segmentation_checkpoint")
-            self.segmentation_checkpoint = (None if seg == "none" else Path(seg) if seg is not None
-                                            else default_segmentation_checkpoint(self.checkpoint))
-            if self.segmentation_checkpoint is not None and not self.segmentation_checkpoint.is_file():
-                raise InputError(self.segmentation_checkpoint, "segmentation checkpoint not found",
-                                 "--segmentation-checkpoint")
-            self.mask_refinement = config.extra_value("mask_refinement", DEFAULT_MASK_REFINEMENT)
-            if self.mask_refinement not in MASK_REFINEMENTS:
-                raise InputError(None, f"choose one of {MASK_REFINEMENTS}, got {self.mask_refinement!r}",
-                                 "--mask-refinement")
+        self.abstraction = make_abstraction(config, self.dataset)
         self.depth_weight = effective_depth_weight(config)
-        self.refines = self.abstraction != "none" or self.depth_weight > 0
+        self.refines = self.abstraction.refines or self.depth_weight > 0
         self._meshes: dict[int, object] = {}
         self._renderers: dict[tuple[int, int], object] = {}
-        self._network = None
+
+    # ---- the learned abstraction's settings (None / "none" for the others) -----------------------------
+    @property
+    def checkpoint(self) -> Path | None:
+        return getattr(self.abstraction, "checkpoint", None)
+
+    @property
+    def segmentation_checkpoint(self) -> Path | None:
+        """The observed label map's network (None: the descriptor net's own head)."""
+        return getattr(self.abstraction, "segmentation_checkpoint", None)
+
+    @property
+    def mask_refinement(self) -> str:
+        return getattr(self.abstraction, "mask_refinement", "none")
 
     @property
     def objective(self) -> str | None:
         """``contrastive`` or ``coords`` for the learned abstraction (from its checkpoint), else None."""
-        if self._objective is None and self.checkpoint is not None:
-            from refiner.abstraction.training import checkpoint_objective
-
-            try:
-                self._objective = checkpoint_objective(self.checkpoint)
-            except (ValueError, OSError, RuntimeError) as err:
-                raise InputError(self.checkpoint, str(err), "--checkpoint") from None
-        return self._objective
+        return getattr(self.abstraction, "objective", None)
 
     # ---- provenance -------------------------------------------------------------------------------------
     def describe(self) -> dict:
         """Abstraction, checkpoint hash, LightDR settings (written into run headers)."""
-        from data_manifests import file_sha256
-
-        d = {"abstraction": self.abstraction, "iterations": self.config.iterations, "device": self.config.device,
-             "refines": self.refines,
-             "refine_preset": self.config.refine_preset}
+        d = {"abstraction": self.abstraction.name, "iterations": self.config.iterations,
+             "device": self.config.device, "refines": self.refines, "refine_preset": self.config.refine_preset}
         if self.depth_weight > 0:  # only then: RGB-only runs keep their hashes
             d["depth_weight"] = self.depth_weight
-        if self.checkpoint is not None:
-            d["checkpoint"] = str(self.checkpoint)
-            d["checkpoint_sha256"] = file_sha256(self.checkpoint)
-            d["objective"] = self.objective
-            if self.segmentation_checkpoint is not None or self.mask_refinement != "none":
-                d["segmentation"] = self._segmentation_settings()   # absent: the network's own argmax
+        d.update(self.abstraction.describe())
         return d
-
-    def _segmentation_settings(self) -> dict:
-        """How the learned abstraction makes its observed label map (part of the run hash)."""
-        from data_manifests import file_sha256
-        from refiner.abstraction.segmentation import MaskRefinement
-
-        seg = self.segmentation_checkpoint
-        return {"checkpoint": None if seg is None else str(seg),
-                "checkpoint_sha256": None if seg is None else file_sha256(seg),
-                "classes": "the initialization's" if self.mask_refinement == "grabcut" else "all",
-                "mask_refinement": MaskRefinement().describe() if self.mask_refinement == "grabcut" else None}
 
     # ---- resources (lazy) -------------------------------------------------------------------------------
     def mesh(self, class_id: int):
-        """The (feature-annotated where the abstraction needs features) mesh of a class, cached."""
+        """The mesh of a class as the abstraction annotates it (features where it needs them), cached."""
         if class_id not in self._meshes:
             from refiner.mesh import load_mesh
 
-            mesh = load_mesh(self.dataset.mesh_path(class_id))
-            if self.abstraction != "none":
-                mesh = self._with_features(class_id, mesh)
-            self._meshes[class_id] = mesh
+            self._meshes[class_id] = self.abstraction.annotate(class_id, load_mesh(self.dataset.mesh_path(class_id)))
         return self._meshes[class_id]
-
-    def _with_features(self, class_id: int, mesh):
-        if self.abstraction == "learned" and self.objective == "coords":
-            from refiner.abstraction.coords import coordinate_features
-
-            return mesh.with_features(coordinate_features(mesh))
-        if self.abstraction == "learned":
-            from refiner.abstraction import load_fused_features
-
-            return mesh.with_features(load_fused_features(self._fused_dir())[self.dataset.class_names[class_id - 1]])
-        from refiner.oracle import oracle_features
-
-        return mesh.with_features(oracle_features(mesh))
-
-    def _fused_dir(self) -> Path:
-        return self.checkpoint.parent / "fused"
 
     def renderer(self, width: int, height: int):
         key = (int(width), int(height))
@@ -187,19 +139,9 @@ class Pipeline:
         return DEFAULT_IMAGE_SIZE
 
     def check_inputs(self) -> None:
-        """Fail before any work when the dataset cannot feed this abstraction (e.g. no colour images), or the
-        learned abstraction's checkpoint does not load or has no fused features beside it."""
-        if self.abstraction == "learned":
-            from bench.checkpoint import load_checkpoint_network
-
-            load_checkpoint_network(self.checkpoint, "cpu")
-            if self.objective == "contrastive" and not self._fused_dir().is_dir():
-                raise InputError(self._fused_dir(), "no fused features beside the checkpoint (make them with "
-                                 f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
-        if self.abstraction == "learned" and len(self.dataset) and not self.dataset.frame(0).has_images():
-            raise InputError(self.dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
-                             "and this dataset has none (evaluation-only data): use `bench eval` to score the "
-                             "initialization, or --abstraction oracle|none")
+        """Fail before any work when the dataset cannot feed the abstraction (e.g. no colour images, or the
+        learned checkpoint does not load or has no fused features beside it) or the depth term."""
+        self.abstraction.check_inputs(self.dataset)
         if self.depth_weight > 0 and len(self.dataset):
             self.check_depth(self.dataset.frame(0))
 
@@ -239,42 +181,19 @@ class Pipeline:
         """(A_obs (D, H, W) torch, observed class-id label (H, W) long torch, 0 = background, or None) of the
         frame; ``none``: no channels (D = 0, the depth term alone) and no label. ``classes``: the class ids the
         initialization reports present (the learned label map is restricted to them; None = all)."""
-        if self.abstraction == "none":
-            import torch
-
-            return torch.zeros((0, h, w), dtype=torch.float32, device=self.config.device), None
-        if self.abstraction == "oracle":
-            import torch
-
-            from refiner.oracle import OracleAbstraction
-
-            meshes = [self.mesh(o.class_id) for o in frame.objects]   # every GT object is in the image
-            T_gt = np.stack([o.T_cam_obj for o in frame.objects])
-            A_obs, inst = OracleAbstraction(self.renderer(w, h), meshes, self.config.device).observe(
-                T_gt, frame.K, return_inst=True)
-            class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
-            return A_obs, class_of[inst]
-        return self.predict(frame, classes)
+        return self.abstraction.observe(frame, w, h, self.renderer, self.mesh, classes)
 
     def predict(self, frame, classes=None):
         """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long), the
         label restricted to ``classes`` (None = all) and refined per ``mask_refinement``."""
-        if self.abstraction != "learned":
-            raise ValueError(f"predict() needs the learned abstraction, not {self.abstraction!r}")
-        if self._network is None:
-            from refiner.abstraction import LearnedAbstraction
-            from refiner.abstraction.segmentation import MaskRefinement
-
-            self._network = LearnedAbstraction(
-                self.checkpoint, device=self.config.device, segmentation_checkpoint=self.segmentation_checkpoint,
-                mask_refinement=MaskRefinement() if self.mask_refinement == "grabcut" else None)
-        if not frame.has_images():
-            raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
-        return self._network.predict(frame.color(), classes if self.mask_refinement == "grabcut" else None)
+        predict = getattr(self.abstraction, "predict", None)
+        if predict is None:
+            raise ValueError(f"predict() needs the learned abstraction, not {self.abstraction.name!r}")
+        return predict(frame, classes)
 
     def render_abstract(self, frame, class_ids: list[int], T_cam_obj: np.ndarray) -> np.ndarray | None:
         """(H, W, D) float32 abstract image A_R of the objects at ``T_cam_obj`` (N, 4, 4); None for ``none``."""
-        if self.abstraction == "none" or not class_ids:
+        if not self.abstraction.has_features or not class_ids:
             return None
         w, h = self.image_size(frame)
         return self.renderer(w, h).render([self.mesh(c) for c in class_ids], np.asarray(T_cam_obj), frame.K).feat

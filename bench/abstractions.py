@@ -1,0 +1,221 @@
+"""The abstraction of a run (``RunConfig.abstraction``) as an object: what the meshes carry, and what a frame
+is observed as. :func:`make_abstraction` builds one; :class:`bench.pipeline.Pipeline` holds it and delegates.
+
+One interface (:class:`Abstraction`):
+- ``annotate(class_id, mesh) -> mesh``: the mesh with the features LightDR renders into A_R;
+- ``observe(frame, w, h, renderer_for, mesh_of, classes) -> (A_obs (D, H, W) torch float32, label (H, W)
+  torch long or None)``: the observed abstract image and class-id label map (0 = background);
+- ``describe() -> dict``: its entries of :meth:`bench.pipeline.Pipeline.describe` (part of the run hash);
+- ``check_inputs(dataset)``: fail before any work when the dataset or checkpoint cannot feed it;
+- ``name`` (the ``RunConfig.abstraction`` string), ``refines`` (does it move poses without a depth term),
+  ``has_features`` (do the meshes carry features, i.e. has A_R channels).
+
+Kinds:
+- :class:`LearnedFeatures` (``learned``, the method): image -> network -> A_O; mesh features by the
+  checkpoint's objective (fused descriptors in ``<checkpoint dir>/fused`` for ``contrastive``,
+  :func:`refiner.abstraction.coords.coordinate_features` for ``coords``).
+- :class:`GroundTruthFeatures` (``oracle``, a diagnostic): A_O rendered from the annotated meshes at GT poses.
+- :class:`NoAbstraction` (``none``): no channels and no label (the depth term alone, or no refinement).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError
+
+
+class Abstraction:
+    """The interface; see the module docstring."""
+
+    name = ""
+    refines = True
+    has_features = True
+
+    def __init__(self, device: str = "cpu"):
+        self.device = device
+
+    def annotate(self, class_id: int, mesh):
+        """The mesh of ``class_id`` as LightDR renders it for this abstraction."""
+        return mesh
+
+    def observe(self, frame, w: int, h: int, renderer_for, mesh_of, classes=None):
+        """(A_obs (D, H, W) torch, class-id label (H, W) long torch or None) of ``frame`` at ``w`` x ``h``.
+
+        Args:
+            renderer_for: ``(w, h) -> GBufferRenderer`` (built on demand).
+            mesh_of: ``class_id -> annotated mesh`` (cached by the caller).
+            classes: the class ids the initialization reports present (None = all).
+        """
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        """Entries this abstraction adds to the pipeline's description (none by default)."""
+        return {}
+
+    def check_inputs(self, dataset) -> None:
+        """Raise :class:`InputError` when ``dataset`` cannot feed this abstraction (nothing to check here)."""
+
+
+class NoAbstraction(Abstraction):
+    """``none``: no features, D = 0, no label map; poses move only under a depth term."""
+
+    name = "none"
+    refines = False
+    has_features = False
+
+    def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
+        import torch
+
+        return torch.zeros((0, h, w), dtype=torch.float32, device=self.device), None
+
+
+class GroundTruthFeatures(Abstraction):
+    """``oracle``: meshes with :func:`refiner.oracle.oracle_features`; A_O and the label rendered at GT."""
+
+    name = "oracle"
+
+    def annotate(self, class_id, mesh):
+        from refiner.oracle import oracle_features
+
+        return mesh.with_features(oracle_features(mesh))
+
+    def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
+        import torch
+
+        from refiner.oracle import OracleAbstraction
+
+        meshes = [mesh_of(o.class_id) for o in frame.objects]   # every GT object is in the image
+        T_gt = np.stack([o.T_cam_obj for o in frame.objects])
+        A_obs, inst = OracleAbstraction(renderer_for(w, h), meshes, self.device).observe(
+            T_gt, frame.K, return_inst=True)
+        class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
+        return A_obs, class_of[inst]
+
+
+class LearnedFeatures(Abstraction):
+    """``learned``: the descriptor network's A_O (and label map), mesh features by the checkpoint's objective.
+
+    Args:
+        checkpoint: the descriptor checkpoint (``descriptor_net.pt``).
+        class_names: the dataset's class names (index ``class_id - 1``; keys of the fused features).
+        segmentation_checkpoint: the observed label map's network (None: the descriptor net's own head).
+        mask_refinement: ``grabcut`` (label map restricted to the init's classes, snapped to edges) or ``none``.
+    """
+
+    name = "learned"
+
+    def __init__(self, checkpoint: Path, class_names, device: str = "cpu", segmentation_checkpoint=None,
+                 mask_refinement: str = "none"):
+        super().__init__(device)
+        self.checkpoint = Path(checkpoint)
+        self.class_names = list(class_names)
+        self.segmentation_checkpoint = segmentation_checkpoint
+        self.mask_refinement = mask_refinement
+        self._objective = None
+        self._network = None
+
+    @property
+    def objective(self) -> str:
+        """``contrastive`` or ``coords``, read from the checkpoint on first use."""
+        if self._objective is None:
+            from refiner.abstraction.training import checkpoint_objective
+
+            try:
+                self._objective = checkpoint_objective(self.checkpoint)
+            except (ValueError, OSError, RuntimeError) as err:
+                raise InputError(self.checkpoint, str(err), "--checkpoint") from None
+        return self._objective
+
+    @property
+    def fused_dir(self) -> Path:
+        return self.checkpoint.parent / "fused"
+
+    def annotate(self, class_id, mesh):
+        if self.objective == "coords":
+            from refiner.abstraction.coords import coordinate_features
+
+            return mesh.with_features(coordinate_features(mesh))
+        from refiner.abstraction import load_fused_features
+
+        return mesh.with_features(load_fused_features(self.fused_dir)[self.class_names[class_id - 1]])
+
+    def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
+        return self.predict(frame, classes)
+
+    def predict(self, frame, classes=None):
+        """(A_obs (D, H, W) torch, predicted class-id label (H, W) long torch), the label restricted to
+        ``classes`` (None = all) and refined per ``mask_refinement``; the network is built on first use."""
+        if self._network is None:
+            from refiner.abstraction import LearnedAbstraction
+            from refiner.abstraction.segmentation import MaskRefinement
+
+            self._network = LearnedAbstraction(
+                self.checkpoint, device=self.device, segmentation_checkpoint=self.segmentation_checkpoint,
+                mask_refinement=MaskRefinement() if self.mask_refinement == "grabcut" else None)
+        if not frame.has_images():
+            raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
+        return self._network.predict(frame.color(), classes if self.mask_refinement == "grabcut" else None)
+
+    def describe(self) -> dict:
+        from data_manifests import file_sha256
+
+        d = {"checkpoint": str(self.checkpoint), "checkpoint_sha256": file_sha256(self.checkpoint),
+             "objective": self.objective}
+        if self.segmentation_checkpoint is not None or self.mask_refinement != "none":
+            d["segmentation"] = self._segmentation_settings()   # absent: the network's own argmax
+        return d
+
+    def _segmentation_settings(self) -> dict:
+        """How the observed label map is made (part of the run hash)."""
+        from data_manifests import file_sha256
+        from refiner.abstraction.segmentation import MaskRefinement
+
+        seg = self.segmentation_checkpoint
+        return {"checkpoint": None if seg is None else str(seg),
+                "checkpoint_sha256": None if seg is None else file_sha256(seg),
+                "classes": "the initialization's" if self.mask_refinement == "grabcut" else "all",
+                "mask_refinement": MaskRefinement().describe() if self.mask_refinement == "grabcut" else None}
+
+    def check_inputs(self, dataset) -> None:
+        """The checkpoint loads, a contrastive one has ``fused/`` beside it, and the frames have colour images."""
+        from bench.checkpoint import load_checkpoint_network
+
+        load_checkpoint_network(self.checkpoint, "cpu")
+        if self.objective == "contrastive" and not self.fused_dir.is_dir():
+            raise InputError(self.fused_dir, "no fused features beside the checkpoint (make them with "
+                             f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
+        if len(dataset) and not dataset.frame(0).has_images():
+            raise InputError(dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
+                             "and this dataset has none (evaluation-only data): use `bench eval` to score the "
+                             "initialization, or --abstraction oracle|none")
+
+
+def make_abstraction(config, dataset) -> Abstraction:
+    """The abstraction ``config.abstraction`` names (a :class:`bench.runner.RunConfig`), its learned settings
+    read from ``config.extra`` (``checkpoint``, ``segmentation_checkpoint``, ``mask_refinement``) with the
+    defaults of :mod:`bench.pipeline`; ``dataset`` gives the class names. Raises :class:`InputError` for a
+    missing checkpoint or an unknown mask refinement."""
+    if config.abstraction == "none":
+        return NoAbstraction(config.device)
+    if config.abstraction == "oracle":
+        return GroundTruthFeatures(config.device)
+    return _learned(config, dataset)
+
+
+def _learned(config, dataset) -> LearnedFeatures:
+    from bench import pipeline as p
+
+    ckpt = config.extra_value("checkpoint") or p.default_checkpoint()
+    if ckpt is None or not Path(ckpt).is_file():
+        raise InputError(ckpt or p.REFERENCE_CHECKPOINT_DIR, "learned-abstraction checkpoint not found "
+                         "(train one with `bench train-descriptors`, or pass --abstraction oracle)", "--checkpoint")
+    seg = config.extra_value("segmentation_checkpoint")
+    seg = None if seg == "none" else Path(seg) if seg is not None else p.default_segmentation_checkpoint(ckpt)
+    if seg is not None and not seg.is_file():
+        raise InputError(seg, "segmentation checkpoint not found", "--segmentation-checkpoint")
+    refinement = config.extra_value("mask_refinement", p.DEFAULT_MASK_REFINEMENT)
+    if refinement not in p.MASK_REFINEMENTS:
+        raise InputError(None, f"choose one of {p.MASK_REFINEMENTS}, got {refinement!r}", "--mask-refinement")
+    return LearnedFeatures(Path(ckpt), dataset.class_names, config.device, seg, refinement)
