@@ -10,29 +10,55 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from bench.errors import InputError
+from refiner import training_defaults as hp
+
+
+@dataclass
+class FuseConfig:
+    """What ``bench fuse`` is given: one field per option, its default the CLI's."""
+
+    checkpoint: Path
+    data_root: Path | None = None      # None: the embedded synthetic benchmark
+    out: Path | None = None            # None: CHECKPOINT_DIR/fused
+    classes: str | None = None         # comma-separated class names or ids; None: all
+    views: int = hp.FUSION_VIEWS
+    frame_views: int = 0
+    voxels: int = hp.FUSION_VOXELS
+    seed: int = 0
+    threads: int = 2
+    device: str = "cpu"
+    no_figure: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "FuseConfig":
+        """The config of parsed CLI arguments (other attributes of ``args`` are ignored)."""
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of :class:`FuseConfig`, with its defaults."""
+    d = FuseConfig
     parser.add_argument("--checkpoint", required=True, type=Path, help="descriptor network checkpoint (.pt)")
-    parser.add_argument("--data-root", type=Path, default=None,
+    parser.add_argument("--data-root", type=Path, default=d.data_root,
                         help="YCB-Video-layout dataset whose models (and generated textures) are fused "
                              "(default: the embedded synthetic benchmark)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default CHECKPOINT_DIR/fused)")
-    parser.add_argument("--classes", default=None, help="comma-separated class names or ids (default all)")
-    parser.add_argument("--views", type=int, default=50, help="rendered views per object (default 50)")
-    parser.add_argument("--frame-views", type=int, default=0, metavar="N",
+    parser.add_argument("--out", type=Path, default=d.out, help="output folder (default CHECKPOINT_DIR/fused)")
+    parser.add_argument("--classes", default=d.classes, help="comma-separated class names or ids (default all)")
+    parser.add_argument("--views", type=int, default=d.views, help=f"rendered views per object (default {d.views})")
+    parser.add_argument("--frame-views", type=int, default=d.frame_views, metavar="N",
                         help="also fuse the descriptors of the first N annotated frames of --data-root (their "
-                             "images, depth and GT poses) with the rendered views (default 0: rendered views only, "
-                             "as in the paper)")
-    parser.add_argument("--voxels", type=int, default=5000, help="target occupied voxels (default 5000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the view poses, light and backgrounds")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+                             f"images, depth and GT poses) with the rendered views (default {d.frame_views}: rendered "
+                             "views only, as in the paper)")
+    parser.add_argument("--voxels", type=int, default=d.voxels, help=f"target occupied voxels (default {d.voxels})")
+    parser.add_argument("--seed", type=int, default=d.seed, help="seed of the view poses, light and backgrounds")
+    parser.add_argument("--threads", type=int, default=d.threads, help=f"torch CPU threads (default {d.threads})")
+    parser.add_argument("--device", default=d.device, choices=["cpu", "cuda"])
     parser.add_argument("--no-figure", action="store_true", help="skip OUT/fused_meshes.png")
 
 
@@ -115,8 +141,12 @@ def _frame_points(describe, dataset, num_frames: int, class_ids: set[int]) -> di
     return {c: (np.concatenate([p for p, _ in v]), np.concatenate([f for _, f in v])) for c, v in per_class.items()}
 
 
-def fuse(args: argparse.Namespace) -> dict:
-    """The command as a function; returns the fusion record written to ``OUT/fusion.json``."""
+def fuse(args: FuseConfig) -> dict:
+    """The command as a function: ``args`` holds the CLI's options (:meth:`FuseConfig.from_args`).
+
+    Returns:
+        the fusion record written to ``OUT/fusion.json``.
+    """
     if not Path(args.checkpoint).is_file():
         raise InputError(args.checkpoint, "checkpoint not found", "--checkpoint")
     if args.views < 0 or args.voxels < 10 or args.frame_views < 0 or args.views + args.frame_views < 1:
@@ -190,5 +220,5 @@ def fuse(args: argparse.Namespace) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    fuse(args)
+    fuse(FuseConfig.from_args(args))
     return 0

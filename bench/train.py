@@ -21,11 +21,13 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from bench.errors import InputError
+from refiner import training_defaults as hp
 
 HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
@@ -45,57 +47,132 @@ def parse_resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+@dataclass
+class TrainOptions:
+    """What ``bench train-descriptors`` is given: one field per option (``--non-matches`` -> ``non_matches``), its
+    default the CLI's. The hyperparameter defaults come from :mod:`refiner.training_defaults`; ``lr`` None is the
+    objective's (:func:`refiner.training_defaults.default_lr`), ``warmup_steps`` None is
+    ``WARMUP_FRACTION`` of ``steps``."""
+
+    out: Path
+    objective: str = "contrastive"          # training.OBJECTIVES less "segmentation" (scripts/train_segmentation.py)
+    data_root: Path | None = None
+    stream_seed: int = DEFAULT_STREAM_SEED
+    frames_per_scene: int = 8
+    no_augment: bool = False
+    data_workers: int = 1
+    schedule: str = hp.DEFAULT_SCHEDULE
+    warmup_steps: int | None = None
+    val_root: Path | None = None
+    val_frames: int | None = None
+    save_every_minutes: float = 5.0
+    keyframes: Path | None = None
+    steps: int = 1000
+    batch: int = hp.PAIRS_PER_STEP
+    lr: float | None = None
+    weight_decay: float = hp.WEIGHT_DECAY
+    width: int = 64
+    depth: int = 34
+    descriptor_dim: int = 3
+    resolution: tuple[int, int] = (320, 240)
+    num_matches: int = hp.NUM_MATCHES
+    antialias_prob: float = hp.ANTIALIAS_PROB
+    non_matches: int = hp.NON_MATCHES_PER_MATCH
+    non_match_scope: str = hp.DEFAULT_NON_MATCH_SCOPE
+    margin: float = hp.MARGIN
+    seed: int = 0
+    backbone_weights: Path | None = None
+    device: str = "cpu"
+    threads: int = 2
+    max_minutes: float | None = None
+    save_every: int = 100
+    eval_pairs: int = 20
+    resume: bool = False
+    no_progress: bool = False
+
+    @classmethod
+    def from_args(cls, args: TrainOptions) -> "TrainOptions":
+        """The options of parsed CLI arguments (other attributes of ``args`` are ignored)."""
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+    def effective_lr(self) -> float:
+        return self.lr if self.lr is not None else hp.default_lr(self.objective)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--objective", choices=("contrastive", "coords"), default="contrastive",  # training.OBJECTIVES
+    """The options of :class:`TrainOptions`, with its defaults."""
+    _add_data_arguments(parser)
+    _add_optimiser_arguments(parser)
+    _add_run_arguments(parser)
+
+
+def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    d = TrainOptions
+    parser.add_argument("--objective", choices=("contrastive", "coords"), default=d.objective,  # training.OBJECTIVES
                         help="contrastive: the paper's pixel-wise contrastive pairs + bench fuse (default); coords: "
                              "regress normalised object coordinates on an unbounded synthetic stream (D = 3)")
-    parser.add_argument("--data-root", type=Path, default=None,
+    parser.add_argument("--data-root", type=Path, default=d.data_root,
                         help="YCB-Video-layout dataset with images (contrastive objective; required there)")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
-    parser.add_argument("--stream-seed", type=int, default=DEFAULT_STREAM_SEED,
-                        help=f"coords objective: seed of the training stream (default {DEFAULT_STREAM_SEED}; use >= 1000)")
-    parser.add_argument("--frames-per-scene", type=int, default=8,
-                        help="coords objective: stream frames per sampled scene (default 8)")
+    parser.add_argument("--stream-seed", type=int, default=d.stream_seed,
+                        help=f"coords objective: seed of the training stream (default {d.stream_seed}; use >= 1000)")
+    parser.add_argument("--frames-per-scene", type=int, default=d.frames_per_scene,
+                        help=f"coords objective: stream frames per sampled scene (default {d.frames_per_scene})")
     parser.add_argument("--no-augment", action="store_true", help="coords objective: no appearance augmentation")
-    parser.add_argument("--data-workers", type=int, default=1, choices=[0, 1],
-                        help="coords objective: processes that render the stream beside the trainer (default 1)")
-    parser.add_argument("--schedule", choices=("cosine", "constant"), default="cosine",  # schedule.SCHEDULES
-                        help="learning rate: linear warm-up then cosine decay over --steps (default), or constant")
-    parser.add_argument("--warmup-steps", type=int, default=None, help="warm-up steps (default 5%% of --steps)")
-    parser.add_argument("--val-root", type=Path, default=None,
+    parser.add_argument("--data-workers", type=int, default=d.data_workers, choices=[0, 1],
+                        help=f"coords objective: processes that render the stream beside the trainer (default "
+                             f"{d.data_workers})")
+    parser.add_argument("--val-root", type=Path, default=d.val_root,
                         help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
                              "boundary error are logged at every timed checkpoint and at the end")
-    parser.add_argument("--val-frames", type=int, default=None, help="use only the first N validation frames")
-    parser.add_argument("--save-every-minutes", type=float, default=5.0,
-                        help="also checkpoint (and validate) every this many minutes of wall time (default 5)")
-    parser.add_argument("--keyframes", type=Path, default=None, help="frame list (default image_sets/keyframe.txt)")
-    parser.add_argument("--steps", type=int, default=1000, help="optimiser steps in total (default 1000)")
-    parser.add_argument("--batch", type=int, default=1, help="pairs per step (default 1, as in the paper)")
-    parser.add_argument("--lr", type=float, default=None,
-                        help="Adam (peak) learning rate (default 1e-4 contrastive, 1e-3 coords)")
-    parser.add_argument("--weight-decay", type=float, default=1e-4, help="Adam weight decay (default 1e-4)")
-    parser.add_argument("--width", type=int, default=64, help="ResNet base width (64 = standard; 16 = small)")
-    parser.add_argument("--depth", type=int, default=34, choices=[18, 34], help="ResNet depth (default 34)")
-    parser.add_argument("--descriptor-dim", type=int, default=3, help="descriptor channels D (default 3)")
-    parser.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
-    parser.add_argument("--num-matches", type=int, default=1000, help="pixels sampled in A's masks per pair")
-    parser.add_argument("--antialias-prob", type=float, default=1.0,
-                        help="probability that a synthetic B frame (contrastive) or a stream frame (coords) gets 4x MSAA "
-                             "(default 1; 0 makes pair generation ~2.3x faster on llvmpipe)")
-    parser.add_argument("--non-matches", type=int, default=150, help="non-matches per match (default 150)")
-    parser.add_argument("--non-match-scope", choices=("scene", "object"), default="scene",  # loss.NON_MATCH_SCOPES
-                        # (not imported here: the loss module pulls torch into argument parsing)
+    parser.add_argument("--val-frames", type=int, default=d.val_frames, help="use only the first N validation frames")
+    parser.add_argument("--keyframes", type=Path, default=d.keyframes, help="frame list (default image_sets/keyframe.txt)")
+    parser.add_argument("--resolution", type=parse_resolution, default=d.resolution,
+                        help="WIDTHxHEIGHT (default {}x{})".format(*d.resolution))
+    parser.add_argument("--num-matches", type=int, default=d.num_matches, help="pixels sampled in A's masks per pair")
+    parser.add_argument("--antialias-prob", type=float, default=d.antialias_prob,
+                        help=f"probability that a synthetic B frame (contrastive) or a stream frame (coords) gets 4x "
+                             f"MSAA (default {d.antialias_prob:g}; 0 makes pair generation ~2.3x faster on llvmpipe)")
+
+
+def _add_optimiser_arguments(parser: argparse.ArgumentParser) -> None:
+    d = TrainOptions
+    parser.add_argument("--schedule", choices=hp.SCHEDULES, default=d.schedule,
+                        help="learning rate: linear warm-up then cosine decay over --steps (default), or constant")
+    parser.add_argument("--warmup-steps", type=int, default=d.warmup_steps,
+                        help=f"warm-up steps (default {hp.WARMUP_FRACTION:.0%}% of --steps)")
+    parser.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps in total (default {d.steps})")
+    parser.add_argument("--batch", type=int, default=d.batch, help=f"pairs per step (default {d.batch}, as in the paper)")
+    parser.add_argument("--lr", type=float, default=d.lr, help="Adam (peak) learning rate (default " + ", ".join(
+        f"{v:g} {k}" for k, v in hp.LR_BY_OBJECTIVE.items()) + ")")
+    parser.add_argument("--weight-decay", type=float, default=d.weight_decay,
+                        help=f"Adam weight decay (default {d.weight_decay:g})")
+    parser.add_argument("--width", type=int, default=d.width, help="ResNet base width (64 = standard; 16 = small)")
+    parser.add_argument("--depth", type=int, default=d.depth, choices=[18, 34], help=f"ResNet depth (default {d.depth})")
+    parser.add_argument("--descriptor-dim", type=int, default=d.descriptor_dim,
+                        help=f"descriptor channels D (default {d.descriptor_dim})")
+    parser.add_argument("--non-matches", type=int, default=d.non_matches,
+                        help=f"non-matches per match (default {d.non_matches})")
+    parser.add_argument("--non-match-scope", choices=hp.NON_MATCH_SCOPES, default=d.non_match_scope,
                         help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
                              "the match's own object (object)")
-    parser.add_argument("--margin", type=float, default=0.5, help="contrastive margin M (default 0.5)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the pairs, initial weights and sampling")
-    parser.add_argument("--backbone-weights", type=Path, default=None, help="torchvision ResNet state dict")
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device (default cpu)")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    parser.add_argument("--max-minutes", type=float, default=None,
+    parser.add_argument("--margin", type=float, default=d.margin, help=f"contrastive margin M (default {d.margin:g})")
+    parser.add_argument("--seed", type=int, default=d.seed, help="seed of the pairs, initial weights and sampling")
+    parser.add_argument("--backbone-weights", type=Path, default=d.backbone_weights, help="torchvision ResNet state dict")
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    d = TrainOptions
+    parser.add_argument("--save-every-minutes", type=float, default=d.save_every_minutes,
+                        help=f"also checkpoint (and validate) every this many minutes of wall time (default "
+                             f"{d.save_every_minutes:g})")
+    parser.add_argument("--device", default=d.device, choices=["cpu", "cuda"], help="torch device (default cpu)")
+    parser.add_argument("--threads", type=int, default=d.threads, help=f"torch CPU threads (default {d.threads})")
+    parser.add_argument("--max-minutes", type=float, default=d.max_minutes,
                         help="stop (and save, evaluate, export) after this much wall time in this run")
-    parser.add_argument("--save-every", type=int, default=100, help="checkpoint every N steps (default 100)")
-    parser.add_argument("--eval-pairs", type=int, default=20, help="held-out pairs for the quality figure")
+    parser.add_argument("--save-every", type=int, default=d.save_every,
+                        help=f"checkpoint every N steps (default {d.save_every})")
+    parser.add_argument("--eval-pairs", type=int, default=d.eval_pairs, help="held-out pairs for the quality figure")
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/last.pt exactly (weights, optimiser, RNG, step, schedule, stream "
                              "position); the schedule's --lr/--steps/--warmup-steps must match")
@@ -129,7 +206,7 @@ def _catch_sigterm(stop_signal: list[int]):
     return signal.signal(signal.SIGTERM, lambda signum, _frame: stop_signal.append(signum))
 
 
-def _check_arguments(args: argparse.Namespace) -> None:
+def _check_arguments(args: TrainOptions) -> None:
     if args.steps < 1:
         raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
     if not 0.0 <= args.antialias_prob <= 1.0:
@@ -148,14 +225,14 @@ def _check_arguments(args: argparse.Namespace) -> None:
                          "(make one with `bench synth --out DIR --seed S`)", "--val-root")
 
 
-def _schedule(args: argparse.Namespace, lr: float):
+def _schedule(args: TrainOptions, lr: float):
     from refiner.abstraction.schedule import LRSchedule
 
-    warmup = args.warmup_steps if args.warmup_steps is not None else round(0.05 * args.steps)
+    warmup = args.warmup_steps if args.warmup_steps is not None else round(hp.WARMUP_FRACTION * args.steps)
     return LRSchedule(kind=args.schedule, lr=lr, steps=args.steps, warmup_steps=warmup)
 
 
-def _coords_source(args: argparse.Namespace, width: int, height: int, start: int):
+def _coords_source(args: TrainOptions, width: int, height: int, start: int):
     """(source(index) -> CoordSample, description, close()) of the coords objective's stream."""
     import functools
 
@@ -202,8 +279,12 @@ def write_validation_curve(validation: list[dict], path: Path) -> Path | None:
     return path
 
 
-def train_descriptors(args: argparse.Namespace) -> dict:
-    """The command as a function (same arguments as the CLI); returns the training record."""
+def train_descriptors(args: TrainOptions) -> dict:
+    """The command as a function: ``args`` holds the CLI's options (:meth:`TrainOptions.from_args`).
+
+    Returns:
+        the training record (also written to ``OUT/training.json``).
+    """
     _check_arguments(args)
     import torch
 
@@ -214,7 +295,7 @@ def train_descriptors(args: argparse.Namespace) -> dict:
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
     coords = args.objective == "coords"
-    lr = args.lr if args.lr is not None else (1e-3 if coords else 1e-4)
+    lr = args.effective_lr()
     width, height = args.resolution
     out = Path(args.out)
     last = out / LAST
@@ -285,7 +366,7 @@ def _class_names(dataset) -> list[str]:
     return list(YCBV_CLASSES)
 
 
-def _build_trainer(args: argparse.Namespace, coords: bool, lr: float, width: int, height: int):
+def _build_trainer(args: TrainOptions, coords: bool, lr: float, width: int, height: int):
     """The network and its trainer from the command's arguments.
 
     Returns:
@@ -336,7 +417,7 @@ def _build_trainer(args: argparse.Namespace, coords: bool, lr: float, width: int
     return trainer, dataset, held, split
 
 
-def _run_steps(args: argparse.Namespace, trainer, coords: bool, validate, extra: dict, last: Path,
+def _run_steps(args: TrainOptions, trainer, coords: bool, validate, extra: dict, last: Path,
                close_source) -> float:
     """Train until ``--steps`` (or ``--max-minutes``, or SIGTERM: then save and exit 128 + signal), saving
     ``last`` every ``--save-every`` steps and every ``--save-every-minutes``; ``close_source()`` stops the
@@ -429,5 +510,5 @@ def _training_record(args, trainer, cfg, net, dataset, split, data_description, 
 
 
 def main(args: argparse.Namespace) -> int:
-    record = train_descriptors(args)
+    record = train_descriptors(TrainOptions.from_args(args))
     return 0 if math.isfinite(record["final_loss_mean_last_50"]["total"]) else 1

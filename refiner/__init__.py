@@ -11,6 +11,7 @@ Sub-modules, one concept each:
 - ``loss``       the masked image residual, its box pyramid and its gradient at LightDR's pixels
 - ``optim``      AdaGrad on per-object parameters (object / camera / ray-frame translation, radian / radius rotation)
 - ``presets``    the named refinement settings and the default iteration count (torch-free)
+- ``training_defaults`` the training hyperparameters' defaults of ``abstraction`` and its CLI (torch-free)
 - ``oracle``     features rendered at the ground-truth poses: a diagnostic and test fixture, never the method
 - ``abstraction`` learned dense descriptors (ResNet-34 + Light-Weight RefineNet), training, fusion onto meshes
 """

@@ -115,3 +115,45 @@ def test_objective_argument_errors_name_the_option(tmp_path, capsys):
     assert bench_main(["train-descriptors", "--objective", "coords", "--out", out,
                        "--val-root", str(tmp_path / "nothing")]) == 2
     assert "--val-root" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command, options", [("train-descriptors", "TrainOptions"), ("fuse", "FuseConfig")])
+def test_cli_defaults_are_the_config_dataclass_defaults(command, options, tmp_path):
+    """Every option of the command is a field of its config dataclass, and parsing no options gives the
+    dataclass's defaults (one home per default)."""
+    import argparse
+    import dataclasses
+    import importlib
+
+    module = importlib.import_module("bench.train" if command == "train-descriptors" else "bench.fuse")
+    cls = getattr(module, options)
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    required = ["--out", str(tmp_path)] if command == "train-descriptors" else ["--checkpoint", str(tmp_path)]
+    args = parser.parse_args(required)
+    assert set(vars(args)) == {f.name for f in dataclasses.fields(cls)}
+    first = dataclasses.fields(cls)[0].name
+    assert cls.from_args(args) == cls(**{first: tmp_path})
+
+
+def test_training_defaults_have_one_home():
+    """The library's configs and the CLI read the same torch-free defaults."""
+    from bench.fuse import FuseConfig
+    from bench.train import TrainOptions
+    from refiner import training_defaults as hp
+    from refiner.abstraction.fusion import DEFAULT_NUM_VOXELS
+    from refiner.abstraction.loss import LossConfig
+    from refiner.abstraction.pairs import PairConfig
+    from refiner.abstraction.training import TrainConfig
+
+    t, loss, pairs = TrainConfig(), LossConfig(), PairConfig()
+    assert (t.lr, t.weight_decay, t.pairs_per_step) == (hp.default_lr("contrastive"), hp.WEIGHT_DECAY,
+                                                        hp.PAIRS_PER_STEP)
+    opts = TrainOptions(out="o")
+    assert (opts.margin, opts.non_matches, opts.non_match_scope) == (
+        loss.margin, loss.non_matches_per_match, loss.non_match_scope)
+    assert (opts.num_matches, opts.antialias_prob, opts.batch) == (pairs.num_matches, pairs.antialias_prob,
+                                                                   t.pairs_per_step)
+    assert opts.effective_lr() == 1e-4 and TrainOptions(out="o", objective="coords").effective_lr() == 1e-3
+    assert TrainOptions(out="o", lr=3e-4).effective_lr() == 3e-4
+    assert FuseConfig(checkpoint="c").voxels == DEFAULT_NUM_VOXELS == 5000

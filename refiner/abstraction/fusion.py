@@ -10,8 +10,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from refiner.geometry import basis_with_z
+from refiner.training_defaults import FUSION_VIEWS, FUSION_VOXELS
 
-DEFAULT_NUM_VOXELS = 5000
+DEFAULT_NUM_VOXELS = FUSION_VOXELS
 DEFAULT_NEIGHBOURS = 4
 
 
@@ -140,7 +141,7 @@ def fuse_object(
     width: int,
     height: int,
     rng: np.random.Generator,
-    num_views: int = 50,
+    num_views: int = FUSION_VIEWS,
     num_voxels: int = DEFAULT_NUM_VOXELS,
     distance_range_m: tuple[float, float] = (0.45, 0.9),
     render=None,

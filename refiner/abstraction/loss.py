@@ -11,9 +11,10 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-DEFAULT_MARGIN = 0.5
-DEFAULT_BACKGROUND_WEIGHT = 0.1
-DEFAULT_NON_MATCHES_PER_MATCH = 150
+from refiner.training_defaults import BACKGROUND_WEIGHT as DEFAULT_BACKGROUND_WEIGHT
+from refiner.training_defaults import DEFAULT_NON_MATCH_SCOPE, NON_MATCH_SCOPES
+from refiner.training_defaults import MARGIN as DEFAULT_MARGIN
+from refiner.training_defaults import NON_MATCHES_PER_MATCH as DEFAULT_NON_MATCHES_PER_MATCH
 
 
 @dataclass(frozen=True)
@@ -22,14 +23,12 @@ class LossConfig:
     background_weight: float = DEFAULT_BACKGROUND_WEIGHT
     non_matches_per_match: int = DEFAULT_NON_MATCHES_PER_MATCH
     non_match_min_distance_px: float = 3.0   # a non-match closer than this to the true match is dropped
-    non_match_scope: str = "scene"           # "scene": anywhere on B's objects; "object": on the match's own object
+    non_match_scope: str = DEFAULT_NON_MATCH_SCOPE   # "scene": anywhere on B's objects; "object": its own object
 
     def __post_init__(self):
         if self.non_match_scope not in NON_MATCH_SCOPES:
             raise ValueError(f"non_match_scope must be one of {NON_MATCH_SCOPES}, got {self.non_match_scope!r}")
 
-
-NON_MATCH_SCOPES = ("scene", "object")
 
 
 def gather_descriptors(desc: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:

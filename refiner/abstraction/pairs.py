@@ -19,6 +19,7 @@ import numpy as np
 from refiner.abstraction.correspondence import backproject, find_correspondences, labels_to_instances
 from refiner.abstraction.training import TrainingPair
 from refiner.geometry import random_rotation, scale_intrinsics
+from refiner.training_defaults import ANTIALIAS_PROB, NUM_MATCHES
 
 
 @dataclass(frozen=True)
@@ -28,9 +29,9 @@ class PairConfig:
     same_orientation_prob: float = 0.5
     depth_range_m: tuple[float, float] = (0.5, 1.3)
     border_frac: float = 0.1            # object origins land at least this fraction away from the image edge
-    num_matches: int = 1000             # pixels sampled in A's masks (matches are those visible in B)
+    num_matches: int = NUM_MATCHES      # pixels sampled in A's masks (matches are those visible in B)
     depth_tolerance_m: float = 0.01
-    antialias_prob: float = 1.0         # B is rendered with 4x MSAA with this probability (off: ~3.5x faster)
+    antialias_prob: float = ANTIALIAS_PROB   # B is rendered with 4x MSAA with this probability (off: ~3.5x faster)
 
 
 def random_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-SCHEDULES = ("cosine", "constant")
+from refiner.training_defaults import DEFAULT_SCHEDULE, SCHEDULES
 
 
 @dataclass(frozen=True)
@@ -13,7 +13,7 @@ class LRSchedule:
     """``cosine``: linear warm-up from 0 over ``warmup_steps``, then cosine from ``lr`` down to
     ``lr * final_fraction`` at ``steps``; ``constant``: ``lr`` at every step."""
 
-    kind: str = "cosine"
+    kind: str = DEFAULT_SCHEDULE
     lr: float = 1e-3
     steps: int = 1000
     warmup_steps: int = 200

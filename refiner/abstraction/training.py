@@ -19,6 +19,7 @@ from refiner.abstraction.loss import (DEFAULT_BOUNDARY_PX, DEFAULT_BOUNDARY_WEIG
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
+from refiner.training_defaults import LR_BY_OBJECTIVE, PAIRS_PER_STEP, WEIGHT_DECAY
 
 CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
@@ -57,10 +58,12 @@ SampleSource = Callable[[int], CoordSample]
 
 @dataclass
 class TrainConfig:
-    lr: float = 1e-4
+    """The trainers' hyperparameters; the defaults live in :mod:`refiner.training_defaults` (also the CLI's)."""
+
+    lr: float = LR_BY_OBJECTIVE["contrastive"]
     betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 1e-4
-    pairs_per_step: int = 1
+    weight_decay: float = WEIGHT_DECAY
+    pairs_per_step: int = PAIRS_PER_STEP
     seed: int = 0
     channels_last: bool = True
     loss: LossConfig = field(default_factory=LossConfig)

@@ -1,0 +1,32 @@
+"""The training hyperparameters' defaults: their one home (torch-free, so ``bench train-descriptors`` builds its
+arguments without importing torch). :class:`refiner.abstraction.training.TrainConfig`,
+:class:`refiner.abstraction.loss.LossConfig`, :class:`refiner.abstraction.pairs.PairConfig`,
+:class:`refiner.abstraction.schedule.LRSchedule`, :func:`refiner.abstraction.fusion.fuse_object`,
+``bench.train.TrainOptions`` and ``bench.fuse.FuseConfig`` read them from here.
+"""
+from __future__ import annotations
+
+LR_BY_OBJECTIVE: dict[str, float] = {"contrastive": 1e-4, "coords": 1e-3}
+"""Adam (peak) learning rate per training objective (``TrainConfig.lr`` is the contrastive one)."""
+WEIGHT_DECAY = 1e-4
+PAIRS_PER_STEP = 1                 # pairs (contrastive) or stream frames (coords) per optimiser step, as in the paper
+WARMUP_FRACTION = 0.05             # linear warm-up over this fraction of the steps (when not given)
+SCHEDULES = ("cosine", "constant")
+DEFAULT_SCHEDULE = "cosine"
+
+MARGIN = 0.5                       # contrastive margin M
+BACKGROUND_WEIGHT = 0.1            # lambda of the background term
+NON_MATCHES_PER_MATCH = 150
+NON_MATCH_SCOPES = ("scene", "object")
+DEFAULT_NON_MATCH_SCOPE = "scene"  # "scene": anywhere on B's objects; "object": on the match's own object
+
+NUM_MATCHES = 1000                 # pixels sampled in A's masks per pair (matches are those visible in B)
+ANTIALIAS_PROB = 1.0               # a synthetic frame gets 4x MSAA with this probability (off: ~3.5x faster)
+
+FUSION_VIEWS = 50                  # bench fuse: rendered views per object (the paper's)
+FUSION_VOXELS = 5000               # bench fuse: target occupied voxels of the fused point cloud
+
+
+def default_lr(objective: str) -> float:
+    """The default learning rate of ``objective`` (``contrastive`` or ``coords``)."""
+    return LR_BY_OBJECTIVE[objective]
