@@ -28,9 +28,10 @@ REFERENCE_CHECKPOINT_DIR = REPO / "results" / "descriptors"
 CHECKPOINT_NAME = "descriptor_net.pt"
 SEGMENTATION_CHECKPOINT_NAME = "segmentation_net.pt"   # beside the descriptor checkpoint: the observed label map
 MASK_REFINEMENTS = ("grabcut", "none")
-DEFAULT_MASK_REFINEMENT = "none"
-"""Learned abstraction: ``grabcut`` restricts the label map to the init's classes and snaps each mask to image
-edges (:mod:`refiner.abstraction.segmentation`); ``none`` keeps the network's plain argmax."""
+DEFAULT_MASK_REFINEMENT = "grabcut"
+"""Learned abstraction: ``grabcut`` (default) restricts the label map to the init's classes and snaps each mask to
+image edges (:mod:`refiner.abstraction.segmentation`); ``none`` keeps the network's plain argmax. Chosen on the
+validation sets of ``results/descriptors/README.md``."""
 DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
 
 

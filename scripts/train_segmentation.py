@@ -5,7 +5,7 @@ objective (``bench.coord_data.CoordinateSamples``, appearance augmentation on), 
 checkpoint's weights (``--init-weights``), boundary-weighted cross-entropy, warm-up + cosine learning rate,
 exact resume (``--resume``: weights, optimiser, RNG, step; the stream is a function of the step), ``--max-minutes``.
 Writes ``OUT/last.pt`` (training state), ``OUT/segmentation_net.pt`` (inference checkpoint) and
-``OUT/training.json`` (command, CPU seconds, validation log) at every save. Example::
+``OUT/training.json`` (command, CPU seconds, validation log) and ``OUT/validation.png`` at every save. Example::
 
     LP_NUM_THREADS=1 python3 scripts/train_segmentation.py --out train_seg \
         --init-weights results/descriptors/descriptor_net.pt --steps 4000 --val-root /tmp/val31 --max-minutes 100
@@ -47,6 +47,7 @@ def main() -> int:
     import torch
 
     from bench.coord_data import CoordinateSamples, CoordinateValidation, Prefetcher
+    from bench.train import write_validation_curve
     from refiner.abstraction.schedule import LRSchedule
     from refiner.abstraction.training import SegmentationTrainer, TrainConfig, export_weights, load_network
 
@@ -80,6 +81,7 @@ def main() -> int:
             print(f"validation at step {trainer.step_count}: IoU {m['iou']:.3f}, class IoU {m['iou_class']:.3f}, "
                   f"boundary {m['boundary_px']:.2f} px", file=sys.stderr, flush=True)
         trainer.save(last, extra)
+        write_validation_curve(trainer.validation, out / "validation.png")
         export_weights(trainer.state(extra), out / "segmentation_net.pt")
         recent = trainer.history[-100:]
         record = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "step": trainer.step_count,

@@ -1,6 +1,8 @@
 """The observed label map: class restriction, GrabCut boundary refinement, the segmentation objective."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -121,3 +123,22 @@ def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoin
     assert torch.equal(both[0], raw * (both[1] > 0))
     restricted = LearnedAbstraction(paths[0], segmentation_checkpoint=paths[1]).predict(rgb, classes=[2])[1]
     assert set(restricted.unique().tolist()) <= {0, 2}
+
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
+
+
+@pytest.mark.skipif(not (REAL / "000002-label.png").is_file(), reason="needs the two real frames of ../shared/ycbv_public")
+def test_grabcut_masks_do_not_depend_on_what_was_segmented_before():
+    """GrabCut's k-means draws from OpenCV's RNG: unseeded, a frame's mask changed with the frames segmented before
+    it in the same process (6 pixels here), so a run's numbers depended on its shards."""
+    def load(name):
+        rgb = cv2.imread(str(REAL / f"{name}-color.png"))[..., ::-1].copy()
+        label = cv2.imread(str(REAL / f"{name}-label.png"), cv2.IMREAD_UNCHANGED).astype(np.int64)
+        return rgb, label, [int(c) for c in np.unique(label) if c > 0]
+
+    rgb, label, classes = load("000001")
+    noisy = cv2.dilate(label.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(np.int64)
+    first = refine_label(rgb, noisy, classes)
+    refine_label(*load("000002"))
+    assert np.array_equal(refine_label(rgb, noisy, classes), first)

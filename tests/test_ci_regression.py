@@ -1,5 +1,6 @@
-"""CI regression: the DEFAULT method on 12 frames of the embedded synthetic benchmark stays within the stated
-tolerance of results/ci_baseline.json and above the initialization (regenerate: python -m bench.runner.ci)."""
+"""CI regression: the DEFAULT method on the main job's first 12 frames (PoseCNN-like init, embedded synthetic
+benchmark) stays within the stated tolerance of results/ci_baseline.json and keeps its gain over the init
+(regenerate: python -m bench.runner.ci)."""
 from __future__ import annotations
 
 import json
@@ -30,8 +31,10 @@ def test_ci_regression(tmp_path):
         assert got["init"][name] == pytest.approx(want, abs=1e-3), name
     for name, want in baseline["scores"]["refined"].items():
         assert abs(got["refined"][name] - want) <= tol, f"refined {name}: {got['refined'][name]:.2f} vs baseline {want:.2f} ± {tol}"
-    for name in ("ADD MEAN", "ADD-S MEAN"):
-        assert got["refined"][name] > got["init"][name], name
+    for metric, gain in baseline["min_gain"].items():
+        for row in ("MEAN", "ALL"):
+            name = f"{metric} {row}"
+            assert got["refined"][name] - got["init"][name] >= gain, (name, got["refined"][name], got["init"][name])
     assert (merged.instances["status"] != "error").all()
 
 

@@ -360,7 +360,7 @@ def test_presets_module_is_the_one_home_and_torch_free():
     import refiner.presets as presets
     from bench.runner.config import DEFAULT_PRESET, REFINE_PRESETS
 
-    assert REFINE_PRESETS == tuple(presets.REFINE_PRESETS) and DEFAULT_PRESET == presets.DEFAULT_PRESET == "paper"
+    assert REFINE_PRESETS == tuple(presets.REFINE_PRESETS) and DEFAULT_PRESET == presets.DEFAULT_PRESET == "robust"
     tree = ast.parse(Path(presets.__file__).read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}

@@ -217,9 +217,9 @@ def test_refine_preset_is_part_of_the_config_hash():
     from refiner.refine import REFINE_PRESETS as LIBRARY_PRESETS
 
     assert set(REFINE_PRESETS) == set(LIBRARY_PRESETS)
-    paper = RunConfig(init="gt", data_root="/d")
+    default = RunConfig(init="gt", data_root="/d")
     arc6d = RunConfig(init="gt", data_root="/d", refine_preset="arc6d")
-    assert paper.refine_preset == "paper" and config_hash(paper) != config_hash(arc6d)
+    assert default.refine_preset == "robust" and config_hash(default) != config_hash(arc6d)
     with pytest.raises(InputError, match="--refine-preset"):
         RunConfig(init="gt", data_root="/d", refine_preset="fast")
 

@@ -1,11 +1,10 @@
 """The CI regression run and its baseline ``results/ci_baseline.json``.
 
-The run: ``bench run --init perturbed:15,0.02,0 --limit 12`` on the embedded synthetic benchmark with the
-DEFAULT method (the learned abstraction once its reference checkpoint exists, else the oracle, said in the
-baseline), 50 iterations, seed 0. The init is GT perturbed by up to 15° / 2 cm (inside the paper's basin of
-attraction), so "refined above init" is a property the method must keep; the PoseCNN-like synthetic init
-(median 29° rotation error, gross outliers) is a benchmark result, not a CI invariant. The regression test re-runs it and requires every refined AUC (ADD / ADD-S, ALL and
-MEAN) within ``tolerance_auc`` points of the baseline, and refined above init (MEAN ADD and ADD-S).
+The run: ``bench run --init posecnn --limit 12`` (the main job on its first 12 frames) on the embedded synthetic
+benchmark with the DEFAULT method (the learned abstraction once its reference checkpoint exists, else the oracle,
+said in the baseline; the default preset and label map), 50 iterations, seed 0. The regression test re-runs it
+and requires every refined AUC (ADD / ADD-S, ALL and MEAN) within ``tolerance_auc`` points of the baseline and
+refined − init at least ``RGB_MIN_GAIN`` on MEAN and ALL, so CI fails when the main job's gain is lost.
 
 A second run guards the RGB-D method's gain on the main job's init (``RGBD_RUN``: ``bench run --init posecnn
 --limit 12 --refine-preset rgbd``): its refined AUCs stay within ``tolerance_auc`` of the baseline's
@@ -29,9 +28,13 @@ from refiner.presets import DEFAULT_ITERATIONS  # torch-free
 
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
-CI_RUN = {"init": "perturbed:15,0.02,0", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0}
+CI_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0}
 RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0,
              "refine_preset": "rgbd"}
+RGB_MIN_GAIN = {"ADD": 2.0, "ADD-S": -1.0}
+"""Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: about half the baseline's
+ADD gain (+4.3 MEAN, +4.1 ALL); its ADD-S gain is about zero (+0.5 MEAN, −0.04 ALL), so ADD-S may not fall more
+than 1 point below the init."""
 RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}
 """Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL."""
 TOLERANCE_AUC = 2.0
@@ -78,11 +81,12 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         rgbd_config, rgbd_merged, rgbd_seconds = ci_run(Path(tmp) / "rgbd", workers, run_spec=RGBD_RUN)
     baseline = {
         "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
-                "it and requires each refined score within tolerance_auc of these and refined > init (MEAN)",
+                "it and requires each refined score within tolerance_auc of these and refined - init >= min_gain "
+                "on MEAN and ALL",
         "command": f"python -m bench.runner.ci --out {Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path} --workers {workers}",
         "equivalent_bench_run": f"bench run --init {CI_RUN['init']} --limit {CI_RUN['limit']} --iterations "
                                 f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
-                                f"--abstraction {config.abstraction}",
+                                f"--abstraction {config.abstraction} --refine-preset {config.refine_preset}",
         "abstraction": config.abstraction,
         "abstraction_is_method": config.abstraction == "learned",
         "dataset": "embedded synthetic default (bench.synth.ensure_default_dataset), first 12 keyframes",
@@ -90,6 +94,7 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         "keyframes_sha256": merged.info["inputs"]["keyframes_sha256"],
         "config": {k: v for k, v in config.to_dict().items() if k != "data_root"},
         "tolerance_auc": TOLERANCE_AUC,
+        "min_gain": RGB_MIN_GAIN,
         "scores": scores(merged),
         "instances": int(len(merged.instances)),
         "rgbd_posecnn": {

@@ -78,7 +78,8 @@ def refine_object_mask(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefineme
     if not far.any():
         return mask.copy()
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
-    try:
+    cv2.setRNGSeed(0)   # GrabCut's k-means draws from OpenCV's per-thread RNG: seed it, so a mask does not
+    try:                # depend on what this process segmented before (runs stay identical across shards)
         cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), trimap, None, bgd, fgd, settings.iterations,
                     cv2.GC_INIT_WITH_MASK)
     except cv2.error:   # degenerate colour models (e.g. a flat image): keep the network's mask
