@@ -26,6 +26,11 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
         raise
 
 
+def default_cache_dir() -> Path:
+    """``$ARC6D_CACHE`` or ``~/.cache/arc6d`` (the caches of :func:`save_npz_cache` files live under it)."""
+    return Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
+
+
 def save_npz_cache(path: str | Path, arrays: dict) -> None:
     """Write a cache ``.npz`` atomically; a folder that cannot be written only costs speed (no error)."""
     import numpy as np

@@ -7,7 +7,10 @@ poses are (4, 4) object-to-camera in metres, NaN everywhere for a miss.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,13 +20,19 @@ ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
 _MODEL_TREES: dict[tuple[str, int], object] = {}
 """One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
 
+TREE_CACHE_VERSION = b"arc6d-tree-cache-1"
 
-def model_tree(dataset, class_id: int):
+
+def model_tree(dataset, class_id: int, grid: bool = False):
     """The cached nearest-neighbour index on ``dataset.model_points(class_id)`` (rebuilt if the points changed).
 
     Args:
         dataset: a :class:`bench.datasets.YCBVideo`-like object with ``root`` and ``model_points(class_id)``.
         class_id: 1-based class id.
+        grid: also have the index's grid (for many queries, as a full evaluation makes): it is read from
+            ``<cache>/trees/<sha256>.npz`` (``$ARC6D_CACHE`` or ``~/.cache/arc6d``; named by a hash of the
+            points and the grid parameters) or built and written there; the distances are the same bit for bit
+            with or without it.
     Returns:
         a ``metrics.ModelTree`` on the class's (P, 3) model points (metres).
     """
@@ -33,7 +42,38 @@ def model_tree(dataset, class_id: int):
     key = (str(getattr(dataset, "root", id(dataset))), int(class_id))
     tree = _MODEL_TREES.get(key)
     if tree is None or tree.n != len(pts) or not np.array_equal(tree.data, pts):
-        tree = _MODEL_TREES[key] = metrics.model_tree(pts)
+        tree = _MODEL_TREES[key] = _cached_tree(pts) if grid else metrics.model_tree(pts)
+    if grid and not tree.has_grid:
+        tree = _MODEL_TREES[key] = _cached_tree(pts)
+    return tree
+
+
+def _tree_cache_path(pts: np.ndarray) -> Path:
+    from bench.atomic import default_cache_dir
+    from metrics import nearest
+
+    params = [nearest.CELL_SPACINGS, nearest.REACH, nearest.MAX_CELLS_PER_AXIS, nearest.BOUND_MARGIN]
+    h = hashlib.sha256(TREE_CACHE_VERSION)
+    h.update(np.asarray(params, dtype=np.float64).tobytes() + np.asarray(pts.shape, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(pts, dtype=np.float64).tobytes())
+    return default_cache_dir() / "trees" / f"{h.hexdigest()}.npz"
+
+
+def _cached_tree(pts: np.ndarray):
+    """A ``metrics.ModelTree`` with its grid on ``pts``: from its cache file when it reads back, else built and
+    written there (an unreadable or inconsistent file is rebuilt; an unwritable folder costs only time)."""
+    from bench.atomic import save_npz_cache
+    from metrics.pose_error import ModelTree
+
+    path = _tree_cache_path(pts)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return ModelTree.from_state(pts, {k: z[k] for k in z.files})
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        pass
+    tree = ModelTree(pts)
+    tree.build_grid()
+    save_npz_cache(path, tree.state())
     return tree
 
 
@@ -56,7 +96,12 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
     T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
     out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
     classes = [int(c) for c in np.unique(class_ids)]
-    trees = {c: model_tree(dataset, c) for c in classes}   # model reading stays on this thread (InputError)
+    # Model reading stays on this thread (InputError); a class with many query points gets its grid (cached).
+    from metrics.pose_error import GRID_MIN_QUERIES
+
+    counts = {c: int((class_ids == c).sum()) for c in classes}
+    trees = {c: model_tree(dataset, c, grid=counts[c] * len(dataset.model_points(c)) >= GRID_MIN_QUERIES)
+             for c in classes}
 
     def score_class(c: int) -> None:
         sel = np.flatnonzero(class_ids == c)
@@ -71,7 +116,7 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
 
     # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
     # use every core. Each class writes only its own rows: the result does not depend on the schedule.
-    classes.sort(key=lambda c: -int((class_ids == c).sum()))
+    classes.sort(key=lambda c: -counts[c])
     threads = min(scoring_threads(), len(classes))
     if threads <= 1:
         for c in classes:

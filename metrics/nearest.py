@@ -68,6 +68,32 @@ class PointGrid:
                              True, self._cand, BOUND_MARGIN)
         k.sort_lists(self._start, self._cand)
 
+    STATE_FIELDS = ("reach", "cell", "origin", "dims", "start", "cand")
+    """The arrays :meth:`state` returns and :meth:`from_state` takes (everything but the points)."""
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The built grid as arrays (:data:`STATE_FIELDS`), e.g. to keep it in a file; :meth:`from_state` on
+        the same points gives a grid that answers bit for bit like this one."""
+        return {"reach": np.float64(self.reach), "cell": np.float64(self.cell), "origin": self.origin,
+                "dims": self.dims, "start": self._start, "cand": self._cand}
+
+    @classmethod
+    def from_state(cls, pts: np.ndarray, state: dict) -> "PointGrid":
+        """The grid of :meth:`state` on ``pts`` (the same points it was built on), without building it again;
+        ``ValueError`` when the arrays do not fit together."""
+        grid = cls.__new__(cls)
+        grid.data = np.ascontiguousarray(pts, dtype=np.float64)
+        grid._tree = KDTree(grid.data)
+        grid.reach, grid.cell = float(state["reach"]), float(state["cell"])
+        grid.origin = np.asarray(state["origin"], dtype=np.float64)
+        grid.dims = np.asarray(state["dims"], dtype=np.int64)
+        grid._start = np.ascontiguousarray(state["start"], dtype=np.int64)
+        grid._cand = np.ascontiguousarray(state["cand"], dtype=np.float64)
+        if (grid.origin.shape != (3,) or grid.dims.shape != (3,) or len(grid._start) != int(np.prod(grid.dims)) + 1
+                or grid._cand.shape != (int(grid._start[-1]), 4) or np.any(np.diff(grid._start) < 0)):
+            raise ValueError("inconsistent PointGrid state")
+        return grid
+
     def nearest_distance(self, query: np.ndarray) -> np.ndarray:
         """Distance (metres) from each query point ``(Q, 3)`` to its nearest point, shape ``(Q,)``."""
         query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)

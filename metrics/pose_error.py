@@ -10,7 +10,6 @@ import threading
 
 import numpy as np
 from pykdtree.kdtree import KDTree
-from scipy.spatial import cKDTree
 
 from metrics.nearest import PointGrid
 
@@ -34,24 +33,57 @@ class ModelTree:
     consecutive queries touch the same cells (same result). Safe to share between threads.
     """
 
-    def __init__(self, pts: np.ndarray):
+    def __init__(self, pts: np.ndarray, query_order: np.ndarray | None = None, grid: PointGrid | None = None):
         self.data = _check_points(pts)
         self.n = len(self.data)
         self._tree = KDTree(self.data)
-        self._grid: PointGrid | None = None
+        self._grid = grid
         self._lock = threading.Lock()
         # A spatially coherent order of the model points (leaf order of a scipy KD-tree); the ADD-S mean over
         # points does not depend on it.
-        self.query_order = cKDTree(self.data).indices
+        if query_order is None:
+            from scipy.spatial import cKDTree   # only here: importing scipy.spatial costs a few tenths of a second
+
+            query_order = cKDTree(self.data).indices
+        self.query_order = np.asarray(query_order, dtype=np.int64)
         self.restore_order = np.argsort(self.query_order)
+        if len(self.query_order) != self.n or not np.array_equal(self.query_order[self.restore_order],
+                                                                 np.arange(self.n)):
+            raise ValueError("query_order must be a permutation of the point indices")
+
+    @property
+    def has_grid(self) -> bool:
+        """Whether the grid is built (then every query uses it)."""
+        return self._grid is not None
+
+    def build_grid(self) -> PointGrid:
+        """The grid of this model (built now unless it exists), so that every later query uses it."""
+        with self._lock:
+            if self._grid is None:
+                self._grid = PointGrid(self.data)
+        return self._grid
+
+    def state(self) -> dict[str, np.ndarray]:
+        """What :meth:`from_state` needs to restore this index without building it again: ``query_order`` and,
+        once built, the grid's arrays (``grid_<name>``, :meth:`PointGrid.state`)."""
+        out = {"query_order": self.query_order}
+        if self._grid is not None:
+            out.update({f"grid_{k}": v for k, v in self._grid.state().items()})
+        return out
+
+    @classmethod
+    def from_state(cls, pts: np.ndarray, state: dict) -> "ModelTree":
+        """The index of :meth:`state` on ``pts`` (the points it was built on): same answers, bit for bit."""
+        grid = None
+        if "grid_cand" in state:
+            grid = PointGrid.from_state(pts, {k: state[f"grid_{k}"] for k in PointGrid.STATE_FIELDS})
+        return cls(pts, query_order=state["query_order"], grid=grid)
 
     def nearest_distance(self, query: np.ndarray) -> np.ndarray:
         """Distance (metres) from each query point ``(Q, 3)`` to its nearest model point, shape ``(Q,)``."""
         query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
         if self._grid is None and len(query) >= GRID_MIN_QUERIES:
-            with self._lock:
-                if self._grid is None:
-                    self._grid = PointGrid(self.data)
+            self.build_grid()
         if self._grid is None:
             dist, _ = self._tree.query(query, k=1)
             return dist
@@ -131,6 +163,8 @@ def adds_naive(pts: np.ndarray, R_est: np.ndarray, t_est: np.ndarray, R_gt: np.n
     R_est, t_est, R_gt, t_gt, batch = _broadcast_poses(R_est, t_est, R_gt, t_gt)
     ok = _finite_estimates(R_est, t_est)
     out = np.full(len(R_est), np.inf)
+    from scipy.spatial import cKDTree
+
     for n in np.flatnonzero(ok):
         est_posed = pts @ R_est[n].T + t_est[n]
         gt_posed = pts @ R_gt[n].T + t_gt[n]

@@ -36,3 +36,12 @@ def test_metrics_never_imports_torch():
 def test_presets_and_run_config_stay_torch_free():
     loaded = _loaded_after("import refiner.presets, bench.runner.config")
     assert "torch" not in loaded
+
+
+def test_eval_command_path_stays_light():
+    """``bench eval`` start-up: its modules (parser, readers, caches, scoring) load neither torch nor trimesh
+    (via ``bench.synth``), matplotlib nor scipy.spatial (a few tenths of a second each)."""
+    loaded = _loaded_after("import bench.cli; bench.cli.build_parser(['eval']); import bench.datasets.gt_cache, "
+                           "bench.inits.result_cache, bench.scoring, bench.tables_io, metrics")
+    heavy = {"torch", "trimesh", "matplotlib", "scipy.spatial", "bench.synth", "refiner.render", "pyrender"}
+    assert "bench.eval" in loaded and not heavy & loaded

@@ -64,6 +64,28 @@ def test_model_tree_is_cached_per_root_and_rebuilt_when_points_change():
     assert model_tree(ds, 1) is not old and np.array_equal(model_tree(ds, 1).data, ds.points[1])
 
 
+def test_grid_tree_is_written_to_the_cache_and_read_back_bit_for_bit(tmp_path, monkeypatch):
+    import bench.scoring as scoring
+    from metrics.pose_error import ModelTree
+
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path))
+    ds = Models("models-grid")
+    built = model_tree(ds, 1, grid=True)
+    assert built.has_grid and len(list((tmp_path / "trees").glob("*.npz"))) == 1
+    scoring._MODEL_TREES.clear()
+    read = model_tree(ds, 1, grid=True)                     # from the file this time
+    assert read is not built and read.has_grid
+    query = np.random.default_rng(2).normal(size=(5000, 3)) * 0.06
+    plain = ModelTree(ds.model_points(1))
+    expected = plain.nearest_distance(query)                # KD-tree path
+    assert read.nearest_distance(query).tobytes() == expected.tobytes()
+    assert np.array_equal(read.query_order, plain.query_order)
+    for path in (tmp_path / "trees").glob("*.npz"):
+        path.write_bytes(b"damaged")                         # an unreadable cache is rebuilt, never trusted
+    scoring._MODEL_TREES.clear()
+    assert model_tree(ds, 1, grid=True).nearest_distance(query).tobytes() == expected.tobytes()
+
+
 def test_auc_tables_init_and_refined_leave_out_unreadable_frames():
     names = ["a", "b"]
     inst = pd.DataFrame({"class_id": [1, 2, 0], "add_init": [0.05, 0.2, np.inf], "adds_init": [0.01, 0.2, np.inf],

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import save_npz_cache
+from bench.atomic import default_cache_dir, save_npz_cache
 
 from bench.datasets.ycbv import Frame, GTObject
 
@@ -25,8 +25,6 @@ FORMAT_VERSION = b"arc6d-gt-cache-1"
 
 def cache_path(dataset) -> Path | None:
     """Where the cache of ``dataset``'s keyframe list lives, or None when a ``meta.mat`` cannot be read."""
-    from bench.synth import default_cache_dir
-
     h = hashlib.sha256(FORMAT_VERSION)
     for part in (str(Path(dataset.root).resolve()), "\n".join(dataset.keys)):
         h.update(len(part).to_bytes(8, "little") + part.encode("utf-8"))

@@ -16,15 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import save_npz_cache
+from bench.atomic import default_cache_dir, save_npz_cache
 
 FORMAT_VERSION = b"arc6d-init-cache-1"
 
 
 def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list[np.ndarray | None]]]:
     """Parsed contents of the existing result files ``paths`` of ``source``, via the cache."""
-    from bench.synth import default_cache_dir
-
     h = hashlib.sha256(FORMAT_VERSION)
     params = json.dumps({"kind": type(source).__name__, **source.read_parameters()}, sort_keys=True)
     h.update(len(params).to_bytes(8, "little") + params.encode())

@@ -8,9 +8,9 @@ from __future__ import annotations
 import argparse
 import fcntl
 import json
-import os
 from pathlib import Path
 
+from bench.atomic import default_cache_dir  # noqa: F401  (its home is the light bench.atomic)
 from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
@@ -47,11 +47,6 @@ def main(args: argparse.Namespace) -> int:
     if args.preview:
         print(f"preview: {out / 'preview.png'}")
     return 0
-
-
-def default_cache_dir() -> Path:
-    """``$ARC6D_CACHE`` or ``~/.cache/arc6d``."""
-    return Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
 
 
 def _is_current(root: Path) -> bool:
