@@ -6,12 +6,13 @@ implementation against the reference (the implementation of ae421ea), measured i
 - now: ``bench.eval.evaluate`` (columnar GT and result-file caches, grid nearest neighbours, classes on
   threads), first with empty caches (it writes them, in a fresh ``ARC6D_CACHE``), then with the caches warm;
 - the ``bench eval`` command itself (a fresh process: imports, evaluation, tables and parquet written), with
-  the caches warm: the figure the README's target (<= 5 s) is about.
+  the caches warm (GT, result files, model grids): the figure the README's target (<= 5 s) is about; run
+  ``--command-repeat`` times, printed against the target with the ratio.
 
 Every variant's per-instance table must be identical to the reference's, bit for bit (checked, printed).
 Threads: ``ARC6D_EVAL_THREADS`` (default: all cores); ``OMP_NUM_THREADS`` for pykdtree (default: all cores).
 
-    python benchmarks/bm_eval.py [--repeat 2]
+    python benchmarks/bm_eval.py [--repeat 2] [--command-repeat 3]
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 POSECNN_ICP = SHARED / "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/posecnn"
+TARGET_S = 5.0
+"""Issue 12's target for the `bench eval` command (wall seconds, caches warm)."""
 
 
 class PykdtreeIndex:
@@ -88,6 +91,7 @@ def timed(fn):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=1, help="alternate reference / now this many times")
+    parser.add_argument("--command-repeat", type=int, default=3, help="runs of the `bench eval` command (best counts)")
     args = parser.parse_args()
     # No torch here: the evaluation does not use it, and torch.set_num_threads() would also cap the OpenMP
     # threads of pykdtree (same libgomp).
@@ -132,6 +136,20 @@ def main() -> None:
     print(f"ratio reference / now (caches warm), best of {args.repeat}: "
           f"{min(ref_walls) / min(now_walls):.2f}x wall, {min(ref_cpus) / min(now_cpus):.2f}x CPU")
 
+    walls = []
+    for r in range(args.command_repeat):
+        wall, load = command_wall()
+        walls.append(wall)
+        print(f"`bench eval` command, caches warm, run {r + 1}: {wall:.2f} s wall (load average {load:.1f})")
+    best = min(walls)
+    print(f"`bench eval` command, best of {len(walls)}: {best:.2f} s wall against the target {TARGET_S:g} s: "
+          f"{best / TARGET_S:.2f}x the target ({'met' if best <= TARGET_S else 'NOT met'}); median "
+          f"{float(np.median(walls)):.2f} s; load average now {os.getloadavg()[0]:.1f}")
+
+
+def command_wall() -> tuple[float, float]:
+    """Wall seconds of one ``bench eval`` command (a fresh process; caches as this process left them) and the
+    load average when it ended."""
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "bench.cli", "eval", "--data-root", str(SHARED / "ycbv"),
                "--init", f"simple:{POSECNN_ICP}", "--out", out]
@@ -141,9 +159,7 @@ def main() -> None:
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             raise SystemExit(f"bench eval failed: {proc.stderr.strip()}")
-    print(f"`bench eval` command, caches warm: {wall:.2f} s wall (target <= 5 s); load average now "
-          f"{os.getloadavg()[0]:.1f}")
-
+    return wall, os.getloadavg()[0]
 
 if __name__ == "__main__":
     main()

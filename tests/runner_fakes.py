@@ -46,6 +46,15 @@ class FakePipeline:
         self.thread_sensitive = bool(config.extra_value("thread_sensitive"))
         # seconds per frame, to give the kill test time (an environment knob: not part of the results)
         self.sleep_s = float(os.environ.get("ARC6D_FAKE_SLEEP_S", "0"))
+        # a folder where each process notes its builds and frames (an environment knob: not part of the results)
+        self.trace = os.environ.get("ARC6D_FAKE_TRACE_DIR")
+        self._note("build")
+
+    def _note(self, what: str) -> None:
+        if self.trace:
+            os.makedirs(self.trace, exist_ok=True)
+            with open(os.path.join(self.trace, f"{what}-{os.getpid()}"), "a", encoding="utf-8") as fh:
+                fh.write("x\n")
 
     def describe(self):
         return {"abstraction": self.config.abstraction, "fake": True}
@@ -53,6 +62,7 @@ class FakePipeline:
     def refine_frame(self, frame, estimates):
         import time
 
+        self._note("frames")
         if self.sleep_s:
             time.sleep(self.sleep_s)
         if self.broken:

@@ -6,6 +6,7 @@ alone; the real pipeline is covered by tests/test_pipeline.py and tests/test_ci_
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +191,19 @@ def test_local_process_pool_matches_inprocess(tmp_path):
     assert same_results(serial, pooled)
     assert not same_results(serial, quiet_run(fake_config(keyframe_list(tmp_path, 4), shard_size=1, seed=1),
                                               tmp_path / "seed1").merged.instances)
+
+
+def test_two_workers_are_this_process_and_one_spawned_worker_each_building_once(tmp_path, monkeypatch):
+    trace = tmp_path / "trace"
+    monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))
+    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "0.3")
+    cfg = fake_config(keyframe_list(tmp_path, 6), shard_size=1)
+    res = quiet_run(cfg, tmp_path / "pool", workers=2)
+    assert res.shards_run == 6 and res.merged is not None
+    frames = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("frames-*")}
+    builds = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("build-*")}
+    assert str(os.getpid()) in frames and len(frames) == 2 and sum(frames.values()) == 6   # both refined
+    assert builds == {pid: 1 for pid in frames}      # the worker's pipeline, built at its start, is used
 
 
 def test_cli_exit_status_and_summary(tmp_path, capsys):

@@ -6,12 +6,13 @@ worker itself, so finished shards survive whatever happens to the parent. Each r
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import multiprocessing as mp
 import os
 import queue as queue_mod
 import threading
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from typing import Callable
 
 from bench.errors import InputError
@@ -32,57 +33,114 @@ def run_inprocess(jobs: list[Shard], common: dict, tick: Tick) -> tuple[list[Sha
     return outcomes, None
 
 
-def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int) -> tuple[list[ShardOutcome], str | None]:
-    """Run shards on ``workers`` spawned processes (one torch thread and one GL context each).
+class LocalPool:
+    """``size`` spawned worker processes (one torch thread and one GL context each), started at once.
 
-    Workers die with this process (``PR_SET_PDEATHSIG``) and are killed when this call is interrupted (Ctrl-C,
-    SIGTERM, an unexpected error); shards they finished stay on disk. No manager process: progress comes back
-    on a queue handed to each worker when it starts.
+    Given the run's ``config_dict``, each worker builds the pipeline as soon as it starts
+    (:func:`bench.runner.worker.prebuild_pipeline`), while the parent still builds its own and plans the run.
+    Workers die with this process (``PR_SET_PDEATHSIG``); :meth:`kill` stops them now. No manager process:
+    progress comes back on :attr:`ticks`, a queue handed to each worker when it starts.
     """
-    ctx = mp.get_context("spawn")
+
+    def __init__(self, size: int, config_dict: dict | None = None):
+        ctx = mp.get_context("spawn")
+        self.size = size
+        self.ticks = ctx.Queue()
+        self.executor = ProcessPoolExecutor(max_workers=size, mp_context=ctx, initializer=init_worker_process,
+                                            initargs=(os.getpid(), self.ticks, config_dict))
+        self.closed = False
+        for _ in range(size):            # processes start on demand: one no-op task each starts them now
+            self.executor.submit(int)
+
+    def kill(self) -> None:
+        """Cancel queued shards and SIGKILL the workers (their unfinished shards are not written)."""
+        if not self.closed:
+            self.closed = True
+            _kill_workers(self.executor)
+            self.ticks.close()
+
+    def close(self) -> None:
+        """Shut down after the work is done (waits for the workers to exit)."""
+        if not self.closed:
+            self.closed = True
+            self.executor.shutdown(wait=True)
+            self.ticks.close()
+
+
+def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool,
+                   parent_works: bool = False) -> tuple[list[ShardOutcome], str | None]:
+    """Run shards on a :class:`LocalPool` (or on ``workers`` processes started here) and, with
+    ``parent_works``, in this process too (its pipeline registered with :func:`worker.set_pipeline`).
+
+    Shards are handed out one at a time from one queue, in order, to whoever is free (this process takes the
+    first), so a worker that starts late or a slow shard delays the run by at most one shard. Under
+    ``--on-error fail`` nobody takes a new shard after the first failure; the running ones finish and are kept.
+    Workers are killed when this call is interrupted (Ctrl-C, SIGTERM, an unexpected error).
+    """
+    pool = workers if isinstance(workers, LocalPool) else LocalPool(workers)
+    todo, lock = collections.deque(jobs), threading.Lock()
     outcomes: list[ShardOutcome] = []
-    failure = None
-    ticks = ctx.Queue()
+    failures: list[str] = []
+    errors: list[BaseException] = []
+
+    def take():
+        with lock:
+            return todo.popleft() if todo and not failures and not errors else None
+
+    def locked_tick(n):
+        with lock:
+            tick(n)
+
+    def run_one(shard, submit):
+        try:
+            outcomes.append(submit(shard))
+        except FrameFailed as exc:
+            failures.append(str(exc))
+
+    def feed():
+        try:
+            while (shard := take()) is not None:
+                run_one(shard, lambda s: pool.executor.submit(run_shard, shard=s, **common).result())
+        except BaseException as exc:    # noqa: BLE001  (re-raised in the main thread)
+            errors.append(exc)
+
+    first = take() if parent_works else None
     stop = threading.Event()
-
-    def drain():
-        while not stop.is_set():
-            try:
-                tick(ticks.get(timeout=0.2))
-            except queue_mod.Empty:
-                continue
-            except (EOFError, OSError, ValueError):
-                return
-
-    drainer = threading.Thread(target=drain, daemon=True)
-    drainer.start()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker_process,
-                               initargs=(os.getpid(), ticks))
+    drainer = threading.Thread(target=_drain, args=(pool.ticks, locked_tick, stop), daemon=True)
+    feeders = [threading.Thread(target=feed, daemon=True) for _ in range(pool.size)]
     try:
-        pending = {pool.submit(run_shard, shard=s, **common) for s in jobs}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-            for fut in done:
-                exc = fut.exception()
-                if exc is None:
-                    outcomes.append(fut.result())
-                elif isinstance(exc, FrameFailed):
-                    failure = failure or str(exc)
-                else:
-                    raise exc
-            if failure:  # stop handing out new shards; the ones running finish and are kept
-                for fut in pending:
-                    fut.cancel()
+        drainer.start()
+        for thread in feeders:
+            thread.start()
+        shard = first
+        while shard is not None:
+            run_one(shard, lambda s: run_shard(shard=s, progress=locked_tick, **common))
+            shard = take()
+        for thread in feeders:
+            while thread.is_alive():
+                thread.join(timeout=0.2)
+        if errors:
+            raise errors[0]
     except BaseException:
-        _kill_workers(pool)
+        stop.set()
+        pool.kill()
         raise
     else:
-        pool.shutdown(wait=True)
-    finally:
         stop.set()
         drainer.join(timeout=2)
-        ticks.close()
-    return outcomes, failure
+        pool.close()
+    return outcomes, (failures[0] if failures else None)
+
+
+def _drain(ticks, tick: Tick, stop: threading.Event) -> None:
+    """Pass the workers' progress ticks on to ``tick`` until ``stop`` is set or the queue is closed."""
+    while not stop.is_set():
+        try:
+            tick(ticks.get(timeout=0.2))
+        except queue_mod.Empty:
+            continue
+        except (EOFError, OSError, ValueError):
+            return
 
 
 def _kill_workers(pool: ProcessPoolExecutor) -> None:

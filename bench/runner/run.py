@@ -1,6 +1,7 @@
 """``run(config, out, ...)``: refine an initialization on a dataset in resumable shards and merge the results."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -13,7 +14,7 @@ from tqdm import tqdm
 
 from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, config_hash, text_sha256, versions
-from bench.runner.executors import run_inprocess, run_local_pool, run_ray
+from bench.runner.executors import LocalPool, run_inprocess, run_local_pool, run_ray
 from bench.runner.lock import run_lock
 from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
 from bench.runner.shards import (auto_shard_size, finished_shards, plan_shards, read_rows, remove_leftovers,
@@ -149,18 +150,40 @@ def run(
     workers = workers or os.cpu_count() or 1
 
     check_device(config.device)
-    pipeline = load_factory(config.pipeline)(config)
-    if hasattr(pipeline, "check_inputs"):
-        pipeline.check_inputs()
-    # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
-    info = _run_info(config, pipeline, workers if part is None else 1)
-    with run_lock(run_dir, part):   # also checks that --out can be written, before any work
-        return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error,
-                           progress, quiet)
+    # Local workers start now and build their pipelines while this process builds its own (it is one of them).
+    pool = LocalPool(workers - 1, config.to_dict()) if executor == "local" and workers > 1 else None
+    try:
+        with _render_threads(1 if pool is not None else None):
+            pipeline = load_factory(config.pipeline)(config)
+        if hasattr(pipeline, "check_inputs"):
+            pipeline.check_inputs()
+        # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
+        info = _run_info(config, pipeline, workers if part is None else 1)
+        with run_lock(run_dir, part):   # also checks that --out can be written, before any work
+            return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume,
+                               on_error, progress, quiet, pool)
+    finally:
+        if pool is not None:
+            pool.kill()                 # workers left unused (nothing to run, an error); no-op after a clean close
+
+
+@contextlib.contextmanager
+def _render_threads(n: int | None):
+    """Build the parent's pipeline (its GL context) with ``LP_NUM_THREADS=n`` unless the caller set it: when
+    it works beside pool workers, each process renders on one thread (Mesa llvmpipe reads it once, when the
+    context's screen is made). ``None``: leave it alone."""
+    if n is None or "LP_NUM_THREADS" in os.environ:
+        yield
+        return
+    os.environ["LP_NUM_THREADS"] = str(n)
+    try:
+        yield
+    finally:
+        os.environ.pop("LP_NUM_THREADS", None)
 
 
 def _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error, progress,
-                quiet) -> RunResult:
+                quiet, pool=None) -> RunResult:
     info = _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
     all_shards = plan_shards(info["plan"]["n_frames"], info["plan"]["shard_size"])
@@ -190,12 +213,12 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
             failure = None
         elif executor == "ray":
             _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
-        elif workers == 1 or len(jobs) == 1:
+        elif workers == 1 or len(jobs) == 1 or pool is None:
             set_pipeline(run_hash, pipeline)
             _, failure = run_inprocess(jobs, common, bar.update)
-        else:
-            del pipeline  # the parent's copy is not needed; each worker builds its own
-            _, failure = run_local_pool(jobs, common, bar.update, min(workers, len(jobs)))
+        else:   # this process is one of the workers, with the pipeline it built for the header
+            set_pipeline(run_hash, pipeline)
+            _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:
         bar.close()
     if failure:

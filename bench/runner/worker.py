@@ -42,12 +42,34 @@ def load_factory(spec: str):
     return getattr(importlib.import_module(module_name), func or "build_pipeline")
 
 
+# A pipeline a pool worker built as soon as it started, before the run hash was known: (config dict, pipeline).
+_PREBUILT: list[tuple[dict, object]] = []
+
+
 def get_pipeline(config: RunConfig, run_hash: str):
-    """The process's pipeline for this run (built on first use; each process owns its own GL context)."""
+    """The process's pipeline for this run (built on first use, or the one :func:`prebuild_pipeline` built for
+    the same config; each process owns its own GL context)."""
     if run_hash not in _PIPELINES:
         _PIPELINES.clear()
-        _PIPELINES[run_hash] = load_factory(config.pipeline)(config)
+        prebuilt = _PREBUILT.pop() if _PREBUILT else None
+        if prebuilt is not None and prebuilt[0] == config.to_dict():
+            _PIPELINES[run_hash] = prebuilt[1]
+        else:
+            _PIPELINES[run_hash] = load_factory(config.pipeline)(config)
     return _PIPELINES[run_hash]
+
+
+def prebuild_pipeline(config_dict: dict) -> None:
+    """Build the pipeline of ``config_dict`` now, for the first :func:`get_pipeline` of a run with that config
+    (a pool worker does this while the parent still prepares the run). A failure is not reported here: the
+    first shard builds again and records the error as usual."""
+    _PREBUILT.clear()
+    try:
+        config = RunConfig.from_dict(config_dict)
+        with frame_threads():
+            _PREBUILT.append((config.to_dict(), load_factory(config.pipeline)(config)))
+    except Exception:   # noqa: BLE001  (reported by the shard that builds it again)
+        _PREBUILT.clear()
 
 
 def set_pipeline(run_hash: str, pipeline) -> None:
@@ -63,12 +85,13 @@ count, so a frame's numbers are the same with ``--workers 1`` (in-process) and w
 _PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
 
 
-def init_worker_process(parent_pid: int | None = None, progress=None) -> None:
+def init_worker_process(parent_pid: int | None = None, progress=None, config_dict: dict | None = None) -> None:
     """Initializer of worker processes: one torch thread and one software-rasteriser thread each (the workers
     are the parallelism; Mesa llvmpipe would otherwise start one render thread per core in every worker).
 
     With ``parent_pid`` (local pool) the worker dies with that parent (:func:`processes.die_with_parent`) and
-    ignores Ctrl-C (the parent stops it); ``progress`` is a queue told once per finished frame."""
+    ignores Ctrl-C (the parent stops it); ``progress`` is a queue told once per finished frame; with
+    ``config_dict`` it builds that run's pipeline at once (:func:`prebuild_pipeline`)."""
     global _PROGRESS
     if parent_pid is not None:
         import signal
@@ -87,6 +110,8 @@ def init_worker_process(parent_pid: int | None = None, progress=None) -> None:
         torch.set_num_threads(FRAME_TORCH_THREADS)
     except ImportError:
         pass
+    if config_dict is not None:
+        prebuild_pipeline(config_dict)
 
 
 @contextlib.contextmanager
