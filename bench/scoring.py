@@ -68,13 +68,42 @@ def _cached_tree(pts: np.ndarray):
     path = _tree_cache_path(pts)
     try:
         with np.load(path, allow_pickle=False) as z:
-            return ModelTree.from_state(pts, {k: z[k] for k in z.files})
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            return ModelTree.from_state(pts, _unpack_state({k: z[k] for k in z.files}, pts))
+    except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile):
         pass
     tree = ModelTree(pts)
     tree.build_grid()
-    save_npz_cache(path, tree.state())
+    save_npz_cache(path, _pack_state(tree.state(), pts))
     return tree
+
+
+def _pack_state(state: dict, pts: np.ndarray) -> dict:
+    """A tree state for its file: the grid's candidate rows ``(x, y, z, lb2)`` stored as the index of the model
+    point they copy plus ``lb2`` (12 instead of 32 bytes a row) when every row is a point's exact bits."""
+    cand = state.get("grid_cand")
+    if cand is None or len(pts) >= 2**31:
+        return state
+    rows = np.ascontiguousarray(pts, dtype=np.float64).view(np.dtype((np.void, 24))).ravel()
+    order = np.argsort(rows, kind="stable")
+    xyz = np.ascontiguousarray(cand[:, :3]).view(np.dtype((np.void, 24))).ravel()
+    index = order[np.minimum(np.searchsorted(rows[order], xyz), len(pts) - 1)].astype(np.int32)
+    if not (rows[index] == xyz).all():
+        return state
+    packed = {k: v for k, v in state.items() if k != "grid_cand"}
+    return {**packed, "grid_cand_index": index, "grid_cand_lb2": np.ascontiguousarray(cand[:, 3])}
+
+
+def _unpack_state(state: dict, pts: np.ndarray) -> dict:
+    """The inverse of :func:`_pack_state` (``IndexError``/``ValueError`` for a file that does not fit)."""
+    if "grid_cand_index" not in state:
+        return state
+    index, lb2 = state.pop("grid_cand_index"), state.pop("grid_cand_lb2")
+    if index.shape != lb2.shape or index.ndim != 1 or (len(index) and index.min() < 0):
+        raise ValueError("inconsistent packed candidate rows")
+    cand = np.empty((len(index), 4))
+    cand[:, :3] = np.asarray(pts, dtype=np.float64)[index]
+    cand[:, 3] = lb2
+    return {**state, "grid_cand": cand}
 
 
 def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
@@ -96,20 +125,21 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
     T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
     out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
     classes = [int(c) for c in np.unique(class_ids)]
-    # Model reading stays on this thread (InputError); a class with many query points gets its grid (cached).
+    # Model reading stays on this thread (InputError); a class with many query points gets its grid, read from
+    # its cache file by the class's own task.
     from metrics.pose_error import GRID_MIN_QUERIES
 
     counts = {c: int((class_ids == c).sum()) for c in classes}
-    trees = {c: model_tree(dataset, c, grid=counts[c] * len(dataset.model_points(c)) >= GRID_MIN_QUERIES)
-             for c in classes}
+    points = {c: dataset.model_points(c) for c in classes}
 
     def score_class(c: int) -> None:
         sel = np.flatnonzero(class_ids == c)
-        pts = dataset.model_points(c)
+        pts = points[c]
+        tree = model_tree(dataset, c, grid=counts[c] * len(pts) >= GRID_MIN_QUERIES)
         Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
         Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
         out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
-        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=trees[c])
+        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=tree)
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
         out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
         out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])

@@ -72,6 +72,8 @@ def test_grid_tree_is_written_to_the_cache_and_read_back_bit_for_bit(tmp_path, m
     ds = Models("models-grid")
     built = model_tree(ds, 1, grid=True)
     assert built.has_grid and len(list((tmp_path / "trees").glob("*.npz"))) == 1
+    with np.load(next((tmp_path / "trees").glob("*.npz"))) as z:     # candidate rows as point indices
+        assert "grid_cand_index" in z.files and "grid_cand" not in z.files
     scoring._MODEL_TREES.clear()
     read = model_tree(ds, 1, grid=True)                     # from the file this time
     assert read is not built and read.has_grid
