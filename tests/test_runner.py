@@ -196,14 +196,27 @@ def test_local_process_pool_matches_inprocess(tmp_path):
 def test_two_workers_are_this_process_and_one_spawned_worker_each_building_once(tmp_path, monkeypatch):
     trace = tmp_path / "trace"
     monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))
-    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "0.3")
-    cfg = fake_config(keyframe_list(tmp_path, 6), shard_size=1)
+    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "0.8")       # 8 s alone: time for the worker to start
+    cfg = fake_config(keyframe_list(tmp_path, 10), shard_size=1)
     res = quiet_run(cfg, tmp_path / "pool", workers=2)
-    assert res.shards_run == 6 and res.merged is not None
+    assert res.shards_run == 10 and res.merged is not None
     frames = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("frames-*")}
     builds = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("build-*")}
-    assert str(os.getpid()) in frames and len(frames) == 2 and sum(frames.values()) == 6   # both refined
+    assert str(os.getpid()) in frames and len(frames) == 2 and sum(frames.values()) == 10  # both refined
     assert builds == {pid: 1 for pid in frames}      # the worker's pipeline, built at its start, is used
+
+
+def test_a_run_the_parent_finishes_alone_does_not_wait_for_a_starting_worker(tmp_path, monkeypatch):
+    import time
+
+    monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(tmp_path / "trace"))
+    cfg = fake_config(keyframe_list(tmp_path, 2), shard_size=1)
+    t0 = time.perf_counter()
+    res = quiet_run(cfg, tmp_path / "pool", workers=2)
+    assert res.shards_run == 2 and res.merged is not None
+    frames = {p.name.split("-")[1] for p in (tmp_path / "trace").glob("frames-*")}
+    if frames == {str(os.getpid())}:                  # the usual case: done before the worker was ready
+        assert time.perf_counter() - t0 < 30
 
 
 def test_cli_exit_status_and_summary(tmp_path, capsys):

@@ -12,7 +12,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import threading
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
 from typing import Callable
 
 from bench.errors import InputError
@@ -49,8 +49,8 @@ class LocalPool:
         self.executor = ProcessPoolExecutor(max_workers=size, mp_context=ctx, initializer=init_worker_process,
                                             initargs=(os.getpid(), self.ticks, config_dict))
         self.closed = False
-        for _ in range(size):            # processes start on demand: one no-op task each starts them now
-            self.executor.submit(int)
+        # Processes start on demand: one no-op task each starts them now; it is done once a worker is ready.
+        self.ready = [self.executor.submit(int) for _ in range(size)]
 
     def kill(self) -> None:
         """Cancel queued shards and SIGKILL the workers (their unfinished shards are not written)."""
@@ -60,7 +60,9 @@ class LocalPool:
             self.ticks.close()
 
     def close(self) -> None:
-        """Shut down after the work is done (waits for the workers to exit)."""
+        """Shut down after the work is done: wait for the workers to exit, or kill those still starting."""
+        if not all(f.done() for f in self.ready):
+            self.kill()
         if not self.closed:
             self.closed = True
             self.executor.shutdown(wait=True)
@@ -73,7 +75,8 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
     ``parent_works``, in this process too (its pipeline registered with :func:`worker.set_pipeline`).
 
     Shards are handed out one at a time from one queue, in order, to whoever is free (this process takes the
-    first), so a worker that starts late or a slow shard delays the run by at most one shard. Under
+    first; a worker once it has started), so a worker that starts late or a slow shard delays the run by at
+    most one shard, and a run this process finishes alone does not wait for a worker still starting. Under
     ``--on-error fail`` nobody takes a new shard after the first failure; the running ones finish and are kept.
     Workers are killed when this call is interrupted (Ctrl-C, SIGTERM, an unexpected error).
     """
@@ -87,6 +90,10 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         with lock:
             return todo.popleft() if todo and not failures and not errors else None
 
+    def left():
+        with lock:
+            return bool(todo) and not failures and not errors
+
     def locked_tick(n):
         with lock:
             tick(n)
@@ -97,8 +104,12 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         except FrameFailed as exc:
             failures.append(str(exc))
 
-    def feed():
+    def feed(ready):
         try:
+            while not ready.done():     # a worker still starting takes no shard: whoever is free may run it
+                if not left():
+                    return
+                wait([ready], timeout=0.2)
             while (shard := take()) is not None:
                 run_one(shard, lambda s: pool.executor.submit(run_shard, shard=s, **common).result())
         except BaseException as exc:    # noqa: BLE001  (re-raised in the main thread)
@@ -107,7 +118,7 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
     first = take() if parent_works else None
     stop = threading.Event()
     drainer = threading.Thread(target=_drain, args=(pool.ticks, locked_tick, stop), daemon=True)
-    feeders = [threading.Thread(target=feed, daemon=True) for _ in range(pool.size)]
+    feeders = [threading.Thread(target=feed, args=(ready,), daemon=True) for ready in pool.ready]
     try:
         drainer.start()
         for thread in feeders:
