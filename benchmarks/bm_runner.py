@@ -10,6 +10,7 @@ user waits for: imports, pipeline start-up, refinement, scoring, shard writes an
 average is sampled every 5 s during each run and printed (other processes share the cores).
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
+                                   [--workers 1,2] [--repo DIR] [--in-process]
 """
 from __future__ import annotations
 
@@ -46,18 +47,22 @@ def main(argv=None) -> int:
     p.add_argument("--in-process", action="store_true",
                    help="call bench.runner.run() in this process instead of a fresh `bench run` process per run "
                         "(then torch is imported once, and this process's GL context is made by the first run)")
+    p.add_argument("--workers", default="1,2", help="worker counts to alternate (default 1,2)")
+    p.add_argument("--repo", type=Path, default=REPO,
+                   help="checkout whose `bench run` is timed (default this one; e.g. an export of an older commit)")
     args = p.parse_args(argv)
+    counts = [int(w) for w in args.workers.split(",")]
     from bench.runner import default_abstraction
 
     abstraction = args.abstraction or default_abstraction()
     print(f"bm_runner: {args.frames} frames, {args.iterations} iterations, abstraction {abstraction}, "
           f"init {args.init}, shard size {args.shard_size or 'auto'}, {os.cpu_count()} cores, "
-          f"{'in this process' if args.in_process else 'a fresh `bench run` process per run'}, "
+          f"{'in this process' if args.in_process else f'a fresh `bench run` process of {args.repo} per run'}, "
           f"load average {os.getloadavg()[0]:.1f} (other processes share these cores)")
-    rates: dict[int, list[float]] = {1: [], 2: []}
+    rates: dict[int, list[float]] = {w: [] for w in counts}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeat):                 # interleaved: 1, 2, 1, 2, ... workers
-            for workers in (1, 2):
+            for workers in counts:
                 loads, stop = [], threading.Event()
                 sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
                 sampler.start()
@@ -74,10 +79,12 @@ def main(argv=None) -> int:
                       f"frames/min ({plan['n_shards']} shards of {plan['shard_size']}); load average during the "
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
-            print(f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x", flush=True)
-    print(f"  speedup 2 vs 1 workers, best rates of {args.repeat}: {max(rates[2]) / max(rates[1]):.2f}x (target "
-          f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of them "
-          "and the spawned one builds its pipeline meanwhile; with 1, Mesa llvmpipe renders on every core)")
+            if {1, 2} <= set(counts):
+                print(f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x", flush=True)
+    if {1, 2} <= set(counts):
+        print(f"  speedup 2 vs 1 workers, best rates of {args.repeat}: {max(rates[2]) / max(rates[1]):.2f}x (target "
+              f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of "
+              "them and the spawned one builds its pipeline meanwhile; with 1, Mesa llvmpipe renders on every core)")
     return 0
 
 
@@ -87,8 +94,8 @@ def _run_command(args, abstraction: str, workers: int, out: Path) -> None:
            "--out", str(out), "--no-progress"]
     if args.shard_size:
         cmd += ["--shard-size", str(args.shard_size)]
-    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=REPO)
+    env = {**os.environ, "PYTHONPATH": str(args.repo)}
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=args.repo)
     if proc.returncode != 0:
         raise SystemExit(f"bench run --workers {workers} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
 
