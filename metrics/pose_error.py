@@ -105,7 +105,8 @@ def add(pts: np.ndarray, R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray,
     ok = _finite_estimates(R_est, t_est)
     for sl in _chunks(len(dR), len(pts)):
         m = ok[sl]
-        diff = pts @ dR[sl][m].transpose(0, 2, 1) + dt[sl][m][:, None, :]
+        diff = pts @ dR[sl][m].transpose(0, 2, 1)
+        diff += dt[sl][m][:, None, :]                            # in place: the same sums, one buffer less
         out[np.flatnonzero(m) + sl.start] = np.sqrt(np.einsum("npi,npi->np", diff, diff)).mean(axis=-1)
     return out.reshape(batch)
 
@@ -140,12 +141,13 @@ def adds(
     R_rel = np.einsum("nji,njk->nik", R_est, R_gt)              # R_est^T R_gt
     t_rel = np.einsum("nji,nj->ni", R_est, t_gt - t_est)        # R_est^T (t_gt - t_est)
     out = np.full(len(R_rel), np.inf)
+    ordered = pts[tree.query_order]
     for sl in _chunks(len(R_rel), len(pts)):
         idx = np.flatnonzero(ok[sl]) + sl.start
         if len(idx) == 0:
             continue
-        ordered = pts[tree.query_order]
-        query = ordered @ R_rel[idx].transpose(0, 2, 1) + t_rel[idx][:, None, :]
+        query = ordered @ R_rel[idx].transpose(0, 2, 1)
+        query += t_rel[idx][:, None, :]
         dist = tree.nearest_distance(query.reshape(-1, 3)).reshape(len(idx), len(pts))
         # Back to the file's point order before averaging, so the sum is rounded exactly like the toolbox's.
         out[idx] = dist[:, tree.restore_order].mean(axis=-1)
