@@ -67,10 +67,10 @@ def test_plan_and_slices():
 
 
 def test_auto_shard_size_balances_the_workers():
-    # the 24-frame default on 2 workers: 4 shards of 6 (was 3 shards of 8: one worker did two)
-    assert auto_shard_size(24, 2) == 6 and len(plan_shards(24, auto_shard_size(24, 2))) == 4
+    # the 24-frame default on 2 workers: 6 shards of 4, handed to whichever worker is free (was 3 of 8, then 4 of 6)
+    assert auto_shard_size(24, 2) == 4 and len(plan_shards(24, auto_shard_size(24, 2))) == 6
     assert len(plan_shards(3, auto_shard_size(3, 2))) == 3              # --limit 3 reaches both workers
-    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 3 and auto_shard_size(0, 4) == 1
+    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 2 and auto_shard_size(0, 4) == 1
 
 
 def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
@@ -78,12 +78,12 @@ def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
     cfg = fake_config(keys, shard_size=None)
     out = tmp_path / "run"
     first = quiet_run(cfg, out, workers=2)
-    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
-    shard_path(out, 2).unlink()
-    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 3 frames per shard
-    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 2, 3)
+    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 1, "n_shards": 5}
+    shard_path(out, 4).unlink()
+    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 2 frames per shard
+    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 4, 5)
     assert same_results(first.merged.instances, again.merged.instances)
-    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 2
+    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 3
 
 
 def test_run_writes_shards_tables_and_instances(tmp_path):

@@ -40,13 +40,15 @@ class Shard:
 MAX_AUTO_SHARD_SIZE = 8
 """Largest shard :func:`auto_shard_size` picks (a shard is the unit of resume: an interrupt loses at most one)."""
 
-SHARDS_PER_WORKER = 2
-"""Shards per worker that :func:`auto_shard_size` aims at, so a slow frame delays one worker by at most a shard."""
+SHARDS_PER_WORKER = 3
+"""Shards per worker that :func:`auto_shard_size` aims at: shards go to whichever worker is free, so smaller
+shards even out frames of unequal cost and a worker that starts later (a slow frame delays one worker by at
+most a shard)."""
 
 
 def auto_shard_size(n_frames: int, workers: int) -> int:
     """Frames per shard when ``--shard-size`` is not given: about ``SHARDS_PER_WORKER`` shards per worker (so
-    every worker gets work; 24 frames on 2 workers make 4 shards of 6), at most ``MAX_AUTO_SHARD_SIZE``."""
+    every worker gets work; 24 frames on 2 workers make 6 shards of 4), at most ``MAX_AUTO_SHARD_SIZE``."""
     per_shard = -(-max(n_frames, 1) // (SHARDS_PER_WORKER * max(workers, 1)))
     return max(1, min(MAX_AUTO_SHARD_SIZE, per_shard))
 
