@@ -60,13 +60,13 @@ class LocalPool:
             self.ticks.close()
 
     def close(self) -> None:
-        """Shut down after the work is done: wait for the workers to exit, or kill those still starting."""
+        """Shut down after the work is done: wait for the workers to exit, or kill those still starting.
+        :attr:`ticks` stays open for the ticks still in it (:meth:`kill` closes it)."""
         if not all(f.done() for f in self.ready):
             self.kill()
         if not self.closed:
             self.closed = True
             self.executor.shutdown(wait=True)
-            self.ticks.close()
 
 
 def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool,
@@ -137,19 +137,22 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         pool.kill()
         raise
     else:
+        pool.close()                    # the workers have exited: every tick they sent is in the queue
         stop.set()
         drainer.join(timeout=2)
-        pool.close()
+        pool.ticks.close()
     return outcomes, (failures[0] if failures else None)
 
 
 def _drain(ticks, tick: Tick, stop: threading.Event) -> None:
-    """Pass the workers' progress ticks on to ``tick`` until ``stop`` is set or the queue is closed."""
-    while not stop.is_set():
+    """Pass the workers' progress ticks on to ``tick`` until ``stop`` is set (then those left in the queue) or
+    the queue is closed."""
+    while True:
         try:
-            tick(ticks.get(timeout=0.2))
+            tick(ticks.get(timeout=0.05) if stop.is_set() else ticks.get(timeout=0.2))
         except queue_mod.Empty:
-            continue
+            if stop.is_set():
+                return
         except (EOFError, OSError, ValueError):
             return
 
