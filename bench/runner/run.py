@@ -153,8 +153,7 @@ def run(
     # Local workers start now and build their pipelines while this process builds its own (it is one of them).
     pool = LocalPool(workers - 1, config.to_dict()) if executor == "local" and workers > 1 else None
     try:
-        with _render_threads(1 if pool is not None else None):
-            pipeline = load_factory(config.pipeline)(config)
+        pipeline = load_factory(config.pipeline)(config)
         if hasattr(pipeline, "check_inputs"):
             pipeline.check_inputs()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
@@ -169,9 +168,9 @@ def run(
 
 @contextlib.contextmanager
 def _render_threads(n: int | None):
-    """Build the parent's pipeline (its GL context) with ``LP_NUM_THREADS=n`` unless the caller set it: when
-    it works beside pool workers, each process renders on one thread (Mesa llvmpipe reads it once, when the
-    context's screen is made). ``None``: leave it alone."""
+    """Run the block with ``LP_NUM_THREADS=n`` unless the caller set it: while this process works beside pool
+    workers, each process renders on one thread (Mesa llvmpipe reads it once, when the process's GL context,
+    made at its first frame, gets its screen). ``None``: leave it alone."""
     if n is None or "LP_NUM_THREADS" in os.environ:
         yield
         return
@@ -218,7 +217,8 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
             _, failure = run_inprocess(jobs, common, bar.update)
         else:   # this process is one of the workers, with the pipeline it built for the header
             set_pipeline(run_hash, pipeline)
-            _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
+            with _render_threads(1):
+                _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:
         bar.close()
     if failure:
