@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -112,6 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``bench eval``: write table.{csv,md,tex}, instances.parquet, config.json under ``--out``; print the table."""
+    _one_openmp_thread_per_scoring_thread()
     import metrics
     from bench.datasets import YCBVideo, resolve_data_root
     from bench.inits import load_init
@@ -148,6 +150,16 @@ def main(args: argparse.Namespace) -> int:
     print(COUNT_NOTE)
     print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
     return 0
+
+
+def _one_openmp_thread_per_scoring_thread() -> None:
+    """The scoring threads are the parallelism: pykdtree's OpenMP queries (its own libgomp, which reads
+    ``OMP_NUM_THREADS`` when it loads) then run on one thread each unless the caller set it (measured: the
+    command about 5 % faster on 2 cores)."""
+    from bench.scoring import scoring_threads
+
+    if scoring_threads() > 1 and "pykdtree.kdtree" not in sys.modules:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | None = None) -> str:
