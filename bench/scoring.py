@@ -7,7 +7,10 @@ poses are (4, 4) object-to-camera in metres, NaN everywhere for a miss.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,13 +20,19 @@ ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
 _MODEL_TREES: dict[tuple[str, int], object] = {}
 """One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
 
+TREE_CACHE_VERSION = b"arc6d-tree-cache-1"
 
-def model_tree(dataset, class_id: int):
+
+def model_tree(dataset, class_id: int, grid: bool = False):
     """The cached nearest-neighbour index on ``dataset.model_points(class_id)`` (rebuilt if the points changed).
 
     Args:
         dataset: a :class:`bench.datasets.YCBVideo`-like object with ``root`` and ``model_points(class_id)``.
         class_id: 1-based class id.
+        grid: also have the index's grid (for many queries, as a full evaluation makes): it is read from
+            ``<cache>/trees/<sha256>.npz`` (``$ARC6D_CACHE`` or ``~/.cache/arc6d``; named by a hash of the
+            points and the grid parameters) or built and written there; the distances are the same bit for bit
+            with or without it.
     Returns:
         a ``metrics.ModelTree`` on the class's (P, 3) model points (metres).
     """
@@ -33,8 +42,68 @@ def model_tree(dataset, class_id: int):
     key = (str(getattr(dataset, "root", id(dataset))), int(class_id))
     tree = _MODEL_TREES.get(key)
     if tree is None or tree.n != len(pts) or not np.array_equal(tree.data, pts):
-        tree = _MODEL_TREES[key] = metrics.model_tree(pts)
+        tree = _MODEL_TREES[key] = _cached_tree(pts) if grid else metrics.model_tree(pts)
+    if grid and not tree.has_grid:
+        tree = _MODEL_TREES[key] = _cached_tree(pts)
     return tree
+
+
+def _tree_cache_path(pts: np.ndarray) -> Path:
+    from bench.atomic import default_cache_dir
+    from metrics import nearest
+
+    params = [nearest.CELL_SPACINGS, nearest.REACH, nearest.MAX_CELLS_PER_AXIS, nearest.BOUND_MARGIN]
+    h = hashlib.sha256(TREE_CACHE_VERSION)
+    h.update(np.asarray(params, dtype=np.float64).tobytes() + np.asarray(pts.shape, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(pts, dtype=np.float64).tobytes())
+    return default_cache_dir() / "trees" / f"{h.hexdigest()}.npz"
+
+
+def _cached_tree(pts: np.ndarray):
+    """A ``metrics.ModelTree`` with its grid on ``pts``: from its cache file when it reads back, else built and
+    written there (an unreadable or inconsistent file is rebuilt; an unwritable folder costs only time)."""
+    from bench.atomic import save_npz_cache
+    from metrics.pose_error import ModelTree
+
+    path = _tree_cache_path(pts)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return ModelTree.from_state(pts, _unpack_state({k: z[k] for k in z.files}, pts))
+    except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile):
+        pass
+    tree = ModelTree(pts)
+    tree.build_grid()
+    save_npz_cache(path, _pack_state(tree.state(), pts))
+    return tree
+
+
+def _pack_state(state: dict, pts: np.ndarray) -> dict:
+    """A tree state for its file: the grid's candidate rows ``(x, y, z, lb2)`` stored as the index of the model
+    point they copy plus ``lb2`` (12 instead of 32 bytes a row) when every row is a point's exact bits."""
+    cand = state.get("grid_cand")
+    if cand is None or len(pts) >= 2**31:
+        return state
+    rows = np.ascontiguousarray(pts, dtype=np.float64).view(np.dtype((np.void, 24))).ravel()
+    order = np.argsort(rows, kind="stable")
+    xyz = np.ascontiguousarray(cand[:, :3]).view(np.dtype((np.void, 24))).ravel()
+    index = order[np.minimum(np.searchsorted(rows[order], xyz), len(pts) - 1)].astype(np.int32)
+    if not (rows[index] == xyz).all():
+        return state
+    packed = {k: v for k, v in state.items() if k != "grid_cand"}
+    return {**packed, "grid_cand_index": index, "grid_cand_lb2": np.ascontiguousarray(cand[:, 3])}
+
+
+def _unpack_state(state: dict, pts: np.ndarray) -> dict:
+    """The inverse of :func:`_pack_state` (``IndexError``/``ValueError`` for a file that does not fit)."""
+    if "grid_cand_index" not in state:
+        return state
+    index, lb2 = state.pop("grid_cand_index"), state.pop("grid_cand_lb2")
+    if index.shape != lb2.shape or index.ndim != 1 or (len(index) and index.min() < 0):
+        raise ValueError("inconsistent packed candidate rows")
+    cand = np.empty((len(index), 4))
+    cand[:, :3] = np.asarray(pts, dtype=np.float64)[index]
+    cand[:, 3] = lb2
+    return {**state, "grid_cand": cand}
 
 
 def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
@@ -56,22 +125,28 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
     T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
     out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
     classes = [int(c) for c in np.unique(class_ids)]
-    trees = {c: model_tree(dataset, c) for c in classes}   # model reading stays on this thread (InputError)
+    # Model reading stays on this thread (InputError); a class with many query points gets its grid, read from
+    # its cache file by the class's own task.
+    from metrics.pose_error import GRID_MIN_QUERIES
+
+    counts = {c: int((class_ids == c).sum()) for c in classes}
+    points = {c: dataset.model_points(c) for c in classes}
 
     def score_class(c: int) -> None:
         sel = np.flatnonzero(class_ids == c)
-        pts = dataset.model_points(c)
+        pts = points[c]
+        tree = model_tree(dataset, c, grid=counts[c] * len(pts) >= GRID_MIN_QUERIES)
         Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
         Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
         out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
-        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=trees[c])
+        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=tree)
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
         out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
         out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
 
     # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
     # use every core. Each class writes only its own rows: the result does not depend on the schedule.
-    classes.sort(key=lambda c: -int((class_ids == c).sum()))
+    classes.sort(key=lambda c: -counts[c])
     threads = min(scoring_threads(), len(classes))
     if threads <= 1:
         for c in classes:

@@ -6,6 +6,7 @@ alone; the real pipeline is covered by tests/test_pipeline.py and tests/test_ci_
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -66,10 +67,10 @@ def test_plan_and_slices():
 
 
 def test_auto_shard_size_balances_the_workers():
-    # the 24-frame default on 2 workers: 4 shards of 6 (was 3 shards of 8: one worker did two)
-    assert auto_shard_size(24, 2) == 6 and len(plan_shards(24, auto_shard_size(24, 2))) == 4
+    # the 24-frame default on 2 workers: 6 shards of 4, handed to whichever worker is free (was 3 of 8, then 4 of 6)
+    assert auto_shard_size(24, 2) == 4 and len(plan_shards(24, auto_shard_size(24, 2))) == 6
     assert len(plan_shards(3, auto_shard_size(3, 2))) == 3              # --limit 3 reaches both workers
-    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 3 and auto_shard_size(0, 4) == 1
+    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 2 and auto_shard_size(0, 4) == 1
 
 
 def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
@@ -77,12 +78,12 @@ def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
     cfg = fake_config(keys, shard_size=None)
     out = tmp_path / "run"
     first = quiet_run(cfg, out, workers=2)
-    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 2, "n_shards": 3}
-    shard_path(out, 2).unlink()
-    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 3 frames per shard
-    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 2, 3)
+    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 1, "n_shards": 5}
+    shard_path(out, 4).unlink()
+    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 2 frames per shard
+    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 4, 5)
     assert same_results(first.merged.instances, again.merged.instances)
-    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 2
+    assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 3
 
 
 def test_run_writes_shards_tables_and_instances(tmp_path):
@@ -190,6 +191,32 @@ def test_local_process_pool_matches_inprocess(tmp_path):
     assert same_results(serial, pooled)
     assert not same_results(serial, quiet_run(fake_config(keyframe_list(tmp_path, 4), shard_size=1, seed=1),
                                               tmp_path / "seed1").merged.instances)
+
+
+def test_two_workers_are_this_process_and_one_spawned_worker_each_building_once(tmp_path, monkeypatch):
+    trace = tmp_path / "trace"
+    monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))
+    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "0.8")       # 8 s alone: time for the worker to start
+    cfg = fake_config(keyframe_list(tmp_path, 10), shard_size=1)
+    res = quiet_run(cfg, tmp_path / "pool", workers=2)
+    assert res.shards_run == 10 and res.merged is not None
+    frames = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("frames-*")}
+    builds = {p.name.split("-")[1]: len(p.read_text().split()) for p in trace.glob("build-*")}
+    assert str(os.getpid()) in frames and len(frames) == 2 and sum(frames.values()) == 10  # both refined
+    assert builds == {pid: 1 for pid in frames}      # the worker's pipeline, built at its start, is used
+
+
+def test_a_run_the_parent_finishes_alone_does_not_wait_for_a_starting_worker(tmp_path, monkeypatch):
+    import time
+
+    monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(tmp_path / "trace"))
+    cfg = fake_config(keyframe_list(tmp_path, 2), shard_size=1)
+    t0 = time.perf_counter()
+    res = quiet_run(cfg, tmp_path / "pool", workers=2)
+    assert res.shards_run == 2 and res.merged is not None
+    frames = {p.name.split("-")[1] for p in (tmp_path / "trace").glob("frames-*")}
+    if frames == {str(os.getpid())}:                  # the usual case: done before the worker was ready
+        assert time.perf_counter() - t0 < 30
 
 
 def test_cli_exit_status_and_summary(tmp_path, capsys):
