@@ -19,15 +19,22 @@ def _config(path, keys, **extra):
                      extra=tuple(sorted({"checkpoint": str(path), **extra}.items())))
 
 
+def _checkpoint_and_keys(tmp_path, objective: str):
+    """A tiny descriptor checkpoint ``tmp_path/d/descriptor_net.pt`` of ``objective``, a one-keyframe list, and
+    the checkpoint state (to export more objectives beside it)."""
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
+    path = export_weights({**state, "objective": objective}, tmp_path / "d" / "descriptor_net.pt")
+    keys = tmp_path / "keys.txt"
+    keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
+    return path, keys, state
+
+
 def test_segmentation_settings_are_part_of_the_run_hash(tmp_path):
     from bench.pipeline import build_pipeline
     from bench.runner.run import _run_info
 
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
-    state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
-    path = export_weights({**state, "objective": "coords"}, tmp_path / "d" / "descriptor_net.pt")
-    keys = tmp_path / "keys.txt"
-    keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
+    path, keys, state = _checkpoint_and_keys(tmp_path, "coords")
     hashes = set()
     plain = build_pipeline(_config(path, keys, mask_refinement="none"))
     assert "segmentation" not in plain.describe()      # the network's own argmax: the hash of earlier runs
@@ -50,11 +57,7 @@ def test_a_missing_segmentation_checkpoint_or_unknown_refinement_is_an_input_err
     from bench.errors import InputError
     from bench.pipeline import build_pipeline
 
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
-    state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
-    path = export_weights({**state, "objective": "contrastive"}, tmp_path / "d" / "descriptor_net.pt")
-    keys = tmp_path / "keys.txt"
-    keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
+    path, keys, _ = _checkpoint_and_keys(tmp_path, "contrastive")
     with pytest.raises(InputError, match="segmentation checkpoint not found"):
         build_pipeline(_config(path, keys, segmentation_checkpoint=str(tmp_path / "nope.pt")))
     with pytest.raises(InputError, match="choose one of"):

@@ -233,16 +233,19 @@ class CoordinateTrainer(DescriptorTrainer):
         label = torch.as_tensor(np.stack([s.label for s in samples]).astype(np.int64), device=self.device)
         return x, target, valid, label
 
+    def loss_terms(self, x, target, valid, label) -> dict[str, torch.Tensor]:
+        """The objective's loss terms of one batch (see :meth:`batch`); 'total' is differentiable."""
+        desc, seg = self.net(x)
+        return coordinate_training_loss(desc, seg, target, valid, label, self.config.loss.background_weight,
+                                        self.config.coord_beta)
+
     def step(self) -> dict[str, float]:
         t0 = time.process_time()
         self.net.train()
         self.optimizer.zero_grad(set_to_none=True)
         k = self.config.pairs_per_step
         samples = [self.source(self.step_count * k + j) for j in range(k)]
-        x, target, valid, label = self.batch(samples)
-        desc, seg = self.net(x)
-        terms = coordinate_training_loss(desc, seg, target, valid, label, self.config.loss.background_weight,
-                                         self.config.coord_beta)
+        terms = self.loss_terms(*self.batch(samples))
         terms["total"].backward()
         sums = {name: float(v.detach()) for name, v in terms.items()}
         sums["lr"] = self._set_lr()
@@ -271,27 +274,9 @@ class SegmentationTrainer(CoordinateTrainer):
         super().__init__(net, source, config, device)
         self.boundary_weight, self.boundary_px = boundary_weight, boundary_px
 
-    def step(self) -> dict[str, float]:
-        t0 = time.process_time()
-        self.net.train()
-        self.optimizer.zero_grad(set_to_none=True)
-        k = self.config.pairs_per_step
-        samples = [self.source(self.step_count * k + j) for j in range(k)]
-        x, _, _, label = self.batch(samples)
+    def loss_terms(self, x, target, valid, label) -> dict[str, torch.Tensor]:
         _, seg = self.net(x)
-        terms = segmentation_training_loss(seg, label, self.boundary_weight, self.boundary_px)
-        terms["total"].backward()
-        sums = {name: float(v.detach()) for name, v in terms.items()}
-        sums["lr"] = self._set_lr()
-        self.optimizer.step()
-        self.step_count += 1
-        self.history.append(sums)
-        self.cpu_seconds += time.process_time() - t0
-        worker = getattr(self.source, "cpu_seconds", None)
-        if worker is not None:
-            self.data_cpu_seconds += worker - self._worker_seen
-            self._worker_seen = worker
-        return sums
+        return segmentation_training_loss(seg, label, self.boundary_weight, self.boundary_px)
 
 
 def checkpoint_objective(path: str | Path) -> str:
