@@ -114,6 +114,7 @@ class LearnedFeatures(Abstraction):
         self.segmentation_checkpoint = segmentation_checkpoint
         self.mask_refinement = mask_refinement
         self._objective = None
+        self._mask_settings = None   # refiner.abstraction.segmentation.MaskRefinement for "grabcut" (on first use)
         self._network = None
 
     @property
@@ -144,19 +145,27 @@ class LearnedFeatures(Abstraction):
     def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
         return self.predict(frame, classes)
 
+    @property
+    def mask_settings(self):
+        """The GrabCut settings of ``mask_refinement="grabcut"``, None for ``none`` (the plain argmax)."""
+        if self._mask_settings is None and self.mask_refinement == "grabcut":
+            from refiner.abstraction.segmentation import MaskRefinement
+
+            self._mask_settings = MaskRefinement()
+        return self._mask_settings
+
     def predict(self, frame, classes=None):
         """(A_obs (D, H, W) torch, predicted class-id label (H, W) long torch), the label restricted to
         ``classes`` (None = all) and refined per ``mask_refinement``; the network is built on first use."""
         if self._network is None:
             from refiner.abstraction import LearnedAbstraction
-            from refiner.abstraction.segmentation import MaskRefinement
 
-            self._network = LearnedAbstraction(
-                self.checkpoint, device=self.device, segmentation_checkpoint=self.segmentation_checkpoint,
-                mask_refinement=MaskRefinement() if self.mask_refinement == "grabcut" else None)
+            self._network = LearnedAbstraction(self.checkpoint, device=self.device,
+                                               segmentation_checkpoint=self.segmentation_checkpoint,
+                                               mask_refinement=self.mask_settings)
         if not frame.has_images():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
-        return self._network.predict(frame.color(), classes if self.mask_refinement == "grabcut" else None)
+        return self._network.predict(frame.color(), classes if self.mask_settings is not None else None)
 
     def describe(self) -> dict:
         from data_manifests import file_sha256
@@ -170,13 +179,12 @@ class LearnedFeatures(Abstraction):
     def _segmentation_settings(self) -> dict:
         """How the observed label map is made (part of the run hash)."""
         from data_manifests import file_sha256
-        from refiner.abstraction.segmentation import MaskRefinement
 
-        seg = self.segmentation_checkpoint
+        seg, mask = self.segmentation_checkpoint, self.mask_settings
         return {"checkpoint": None if seg is None else str(seg),
                 "checkpoint_sha256": None if seg is None else file_sha256(seg),
-                "classes": "the initialization's" if self.mask_refinement == "grabcut" else "all",
-                "mask_refinement": MaskRefinement().describe() if self.mask_refinement == "grabcut" else None}
+                "classes": "the initialization's" if mask is not None else "all",
+                "mask_refinement": None if mask is None else mask.describe()}
 
     def check_inputs(self, dataset) -> None:
         """The checkpoint loads, a contrastive one has ``fused/`` beside it, and the frames have colour images."""
