@@ -4,6 +4,8 @@ AdaGrad as in the authors' code with the paper's exponential decay: per paramete
 (:func:`optimiser_basis`; B depends on ``RefineConfig.translation_frame`` / ``rotation_unit``),
 ``g = Bᵀ dL/dδ; cache += g²; step = lr·decay^t · g / (√cache + eps); T ← apply_delta(T, −B·step)``. The state
 persists across iterations; δ is re-zeroed after each update (each step linearises around the current pose).
+With ``RefineConfig.adagrad_state="block"`` the cache is shared by each object's three translation parameters and
+by its three rotation parameters (``cache_t += |g_t|²``), so a step keeps the gradient's direction within a block.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ class AdaGrad:
         self.config = config
         self.radius_m = np.asarray(radius_m, dtype=np.float64)
         self.cache = np.zeros((len(self.radius_m), 6))
+        self.block = config.adagrad_state == "block"
 
     def step(self, T_cam_obj: np.ndarray, grad: np.ndarray, iteration: int) -> np.ndarray:
         """One update.
@@ -38,7 +41,11 @@ class AdaGrad:
         """
         basis = optimiser_basis(T_cam_obj, self.config, self.radius_m)  # (N, 6, 6): θ -> object-frame δ
         g_opt = np.einsum("nij,ni->nj", basis, grad)  # dL/dθ = Bᵀ dL/dδ
-        self.cache += g_opt * g_opt
+        if self.block:  # one accumulator per object for its translation and one for its rotation
+            sq = g_opt * g_opt
+            self.cache += np.repeat(np.stack([sq[:, :3].sum(1), sq[:, 3:].sum(1)], axis=1), 3, axis=1)
+        else:
+            self.cache += g_opt * g_opt
         lr_t = self.config.lr * self.config.lr_decay**iteration
         step = lr_t * g_opt / (np.sqrt(self.cache) + self.config.eps)
         return apply_delta(T_cam_obj, -np.einsum("nij,nj->ni", basis, step))

@@ -7,13 +7,16 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
   the union of the dilated masks).
 - ``arc6d``: AdaGrad's state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (a much
   larger basin with accurate features; a mask a few pixels off breaks it).
-- ``robust`` (the default): ``arc6d`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared
-  only where the rendered and observed masks agree and 2 px inside the observed mask, plus the dead-zone
-  silhouette region term (4-px dead zone). Its settings were chosen on a validation set (``bench synth --seed 17``,
-  6 frames, oracle features with 3-px mask errors; ``results/mask_error_curve/``). It is the default because, with
-  the shipped segmentation network and GrabCut masks, it was the only preset whose refinement gain on the
-  validation sets (seeds 11, 17, 31; 60 frames, PoseCNN-like init) was positive on both ADD and ADD-S
-  (``results/descriptors/README.md``).
+- ``robust``: ``arc6d`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared only where the
+  rendered and observed masks agree and 2 px inside the observed mask, plus the dead-zone silhouette region term
+  (4-px dead zone). Its settings were chosen on a validation set (``bench synth --seed 17``, 6 frames, oracle
+  features with 3-px mask errors; ``results/mask_error_curve/``).
+- ``rgb`` (the default): ``robust`` with block AdaGrad (``adagrad_state="block"``: one accumulator for an object's
+  translation and one for its rotation, so a step keeps the gradient's direction; per parameter, the weakly
+  observed depth along the viewing ray took steps as large as the well observed lateral shift, and drifted by
+  1.6 cm from exact translations). Chosen on the validation sets (seeds 11, 17, 31; 60 frames, PoseCNN-like init
+  and the rotation basin), with the shipped segmentation network and GrabCut masks
+  (``results/descriptors/README.md``); never on synth-mini.
 - ``rgbd``: ``arc6d``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
   costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
   --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini): README
@@ -28,7 +31,8 @@ REFINE_PRESETS: dict[str, dict] = {
                "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
     "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
 }
+REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block"}
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
-DEFAULT_PRESET = "robust"
+DEFAULT_PRESET = "rgb"
 DEFAULT_ITERATIONS = 50
 """Refinement iterations per frame (the paper's): the default of ``RefineConfig``, ``RunConfig`` and every CLI."""

@@ -30,6 +30,7 @@ from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, REFINE_PRESETS
 TRANSLATION_FRAMES = ("ray", "camera", "object")
 FEATURE_REGIONS = ("union", "agree")
 ROTATION_UNITS = ("radius", "radian")
+ADAGRAD_STATES = ("parameter", "block")
 
 AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]]
 """``(gbuf) -> (image (C,H,W), A_R (D,H,W), backward)``, ``backward(dL_dA_R (D,H,W)) -> dL_dimage (C,H,W)``."""
@@ -44,6 +45,10 @@ class RefineConfig:
     per-parameter state (:func:`refiner.optim.optimiser_basis`): ``translation_frame`` ``"object"`` (default,
     metres in the object frame), ``"camera"`` or ``"ray"`` (:func:`refiner.optim.ray_frame`);
     ``rotation_unit`` ``"radian"`` (default) or ``"radius"`` (arc length in metres at the object's radius).
+    ``adagrad_state`` ``"parameter"`` (default, the paper's: one accumulator per parameter, so every parameter
+    steps by about ``lr`` whatever its gradient's size) or ``"block"`` (one accumulator per object for its three
+    translation parameters and one for its three rotation parameters: the step keeps the gradient's direction
+    within each block, so a weakly constrained direction, such as depth from an RGB image, moves little).
     ``coarse_to_fine``: downsampling factors sharing the iterations (default ``()``: full resolution).
 
     Loss (:mod:`refiner.loss`): ``loss_pyramid`` box-pyramid levels of the masked residual (default 1, the
@@ -66,6 +71,7 @@ class RefineConfig:
     occlusion_test: bool = True
     translation_frame: str = "object"
     rotation_unit: str = "radian"
+    adagrad_state: str = "parameter"
     coarse_to_fine: tuple[int, ...] = ()
     loss_pyramid: int = 1
     feature_region: str = "union"
@@ -89,6 +95,8 @@ class RefineConfig:
         if not (self.silhouette_band_px >= 0 and self.silhouette_ramp_px > 0):
             raise ValueError("RefineConfig.silhouette_band_px must be >= 0 and silhouette_ramp_px > 0, got "
                              f"{self.silhouette_band_px!r}, {self.silhouette_ramp_px!r}")
+        if self.adagrad_state not in ADAGRAD_STATES:
+            raise ValueError(f"RefineConfig.adagrad_state must be one of {ADAGRAD_STATES}, got {self.adagrad_state!r}")
         if self.translation_frame not in TRANSLATION_FRAMES:
             raise ValueError(f"RefineConfig.translation_frame must be one of {TRANSLATION_FRAMES}, "
                              f"got {self.translation_frame!r}")

@@ -64,3 +64,20 @@ def test_adagrad_first_step_moves_each_parameter_by_lr_against_the_gradient():
     assert np.allclose(opt.cache[0], [9, 0, 0, 0, 0, 0]) and np.allclose(opt.cache[1, 2], 0.25)
     T2 = opt.step(T1, np.zeros((2, 6)), 1)                           # zero gradient: no motion
     assert np.allclose(T2, T1)
+
+
+def test_block_adagrad_keeps_the_gradient_direction_within_translation_and_rotation():
+    T = np.eye(4)[None].copy()
+    T[0, 2, 3] = 1.0
+    g = np.array([[3.0, 0.0, 0.3, 0.0, 0.0, 0.0]])      # z's gradient is 10x weaker than x's
+    per_param = AdaGrad(RefineConfig(), np.ones(1)).step(T, g, 0)
+    block = AdaGrad(RefineConfig(adagrad_state="block"), np.ones(1))
+    T1 = block.step(T, g, 0)
+    # per parameter, z moves as far as x (the weak gradient's noise becomes a full step); per block, 10x less
+    assert per_param[0, 0, 3] == pytest.approx(-1e-2) and per_param[0, 2, 3] == pytest.approx(1.0 - 1e-2)
+    norm = np.hypot(3.0, 0.3)
+    assert T1[0, 0, 3] == pytest.approx(-1e-2 * 3.0 / norm) and T1[0, 2, 3] == pytest.approx(1.0 - 1e-2 * 0.3 / norm)
+    assert np.allclose(T1[0, :3, :3], np.eye(3))                      # no rotation gradient: no rotation
+    assert np.allclose(block.cache[0], [9.09] * 3 + [0.0] * 3)
+    with pytest.raises(ValueError, match="adagrad_state"):
+        RefineConfig(adagrad_state="blocks")

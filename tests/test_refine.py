@@ -2,6 +2,8 @@
 convergence on the GT oracle with real YCB meshes."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -348,6 +350,8 @@ def test_refine_presets():
         "agree", 2, 1.0, 4.0)
     assert (robust.translation_frame, robust.loss_pyramid, robust.depth_weight) == ("ray", 5, 0.0)
     assert RefineConfig.preset("rgbd").depth_weight > 0
+    rgb = RefineConfig.preset("rgb")
+    assert rgb == dataclasses.replace(robust, adagrad_state="block") and robust.adagrad_state == "parameter"
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")
 
@@ -360,7 +364,7 @@ def test_presets_module_is_the_one_home_and_torch_free():
     import refiner.presets as presets
     from bench.runner.config import DEFAULT_PRESET, REFINE_PRESETS
 
-    assert REFINE_PRESETS == tuple(presets.REFINE_PRESETS) and DEFAULT_PRESET == presets.DEFAULT_PRESET == "robust"
+    assert REFINE_PRESETS == tuple(presets.REFINE_PRESETS) and DEFAULT_PRESET == presets.DEFAULT_PRESET == "rgb"
     tree = ast.parse(Path(presets.__file__).read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
@@ -394,6 +398,32 @@ def test_robust_preset_survives_an_eroded_mask(ycb_scene):
     # measured: robust 0.80 / 0.08 / 0.12° and 5.8 / 0.9 / 1.2 mm; arc6d 4.2 / 3.5 / 0.08° and 23 / 24 / 32 mm
     assert (rot_r < 2.0).all() and (trans_r < 0.01).all(), (rot_r, trans_r)
     assert trans_a.max() > 2 * trans_r.max() and rot_a.max() > 2 * rot_r.max(), (rot_a, trans_a)
+
+
+@pytest.mark.gl
+def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
+    """Rotation-only perturbation (10°, translation exact) against a slightly wrong observation (masks eroded by
+    1 px, feature noise σ 0.2): per-parameter AdaGrad (robust) gives the weakly observed depth steps as large as
+    the lateral ones and it drifts; block AdaGrad (rgb) keeps the gradient's direction and the depth stays."""
+    import cv2
+
+    renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    keep = torch.as_tensor(cv2.erode(mask.numpy().astype(np.uint8), kernel).astype(bool))
+    A_bad = (A_obs + 0.2 * torch.randn(A_obs.shape, generator=torch.Generator().manual_seed(0))) * keep
+    obs_inst = np.where(keep.numpy(), renderer.render(meshes, T_gt, Kc).inst, 0)
+    T0 = T_gt.copy()
+    rng = np.random.default_rng(7)
+    for i in range(len(T0)):
+        T0[i, :3, :3] = axis_angle_to_rot(rng.normal(size=3), np.deg2rad(10.0)) @ T0[i, :3, :3]
+    depth_err, rot_err = {}, {}
+    for name in ("robust", "rgb"):
+        res = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name), obs_mask=keep, obs_inst=obs_inst)
+        depth_err[name] = np.abs(res.poses[:, 2, 3] - T_gt[:, 2, 3])
+        rot_err[name] = _errors(res.poses, T_gt)[0]
+    # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.2 / 0.6 / 1.0 mm; rotations 0.8-2.1° for both
+    assert depth_err["rgb"].max() < 0.002 and depth_err["robust"].max() > 3 * depth_err["rgb"].max(), depth_err
+    assert (rot_err["rgb"] < 2.5).all(), rot_err
 
 
 def test_robust_loss_needs_its_observations():

@@ -196,7 +196,7 @@ def test_local_process_pool_matches_inprocess(tmp_path):
 def test_two_workers_are_this_process_and_one_spawned_worker_each_building_once(tmp_path, monkeypatch):
     trace = tmp_path / "trace"
     monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))
-    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "0.8")       # 8 s alone: time for the worker to start
+    monkeypatch.setenv("ARC6D_FAKE_SLEEP_S", "1.5")       # 15 s alone: time for the worker to start on a loaded machine
     cfg = fake_config(keyframe_list(tmp_path, 10), shard_size=1)
     res = quiet_run(cfg, tmp_path / "pool", workers=2)
     assert res.shards_run == 10 and res.merged is not None
@@ -246,7 +246,7 @@ def test_refine_preset_is_part_of_the_config_hash():
     assert set(REFINE_PRESETS) == set(LIBRARY_PRESETS)
     default = RunConfig(init="gt", data_root="/d")
     arc6d = RunConfig(init="gt", data_root="/d", refine_preset="arc6d")
-    assert default.refine_preset == "robust" and config_hash(default) != config_hash(arc6d)
+    assert default.refine_preset == "rgb" and config_hash(default) != config_hash(arc6d)
     with pytest.raises(InputError, match="--refine-preset"):
         RunConfig(init="gt", data_root="/d", refine_preset="fast")
 

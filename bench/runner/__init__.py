@@ -52,8 +52,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"refinement setting (default {RunConfig.refine_preset}; refiner.presets): paper (AdaGrad lr 1e-2 on "
                         "the object-frame pose, plain loss), arc6d (AdaGrad on ray-frame translation and radius-unit "
                         "rotation, 5-level pyramid loss), robust (arc6d with the mask-robust loss: features where "
-                        "the masks agree + a dead-zone silhouette term), rgbd (arc6d's optimiser plus the depth "
-                        "term, see --depth-weight)")
+                        "the masks agree + a dead-zone silhouette term), rgb (robust with block AdaGrad: each step "
+                        "keeps the gradient's direction within translation and within rotation, so the weakly "
+                        "observed depth drifts less), rgbd (arc6d's optimiser plus the depth term, see "
+                        "--depth-weight)")
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
