@@ -5,9 +5,13 @@ YCB-Video-layout dataset with images (``--data-root``, e.g. ``bench synth --spli
 the mesh features come from ``bench fuse``. ``--objective coords``: dense regression of normalised object
 coordinates (:mod:`refiner.abstraction.coords`) on an unbounded seeded stream of synthetic frames
 (:mod:`bench.coord_data`), rendered by one worker process beside the trainer; the mesh features are the target
-itself. Writes ``OUT/last.pt`` (resumable training state, atomic), ``OUT/descriptor_net.pt`` (inference weights
-for :class:`refiner.abstraction.LearnedAbstraction`, with the objective), ``OUT/training.json`` and, with
-``--val-root``, ``OUT/validation.png``.
+itself. ``--objective segmentation``: fine-tune a trained network (``--init-weights``, weights only) for its
+segmentation head's boundary-weighted cross-entropy (:class:`refiner.abstraction.training.SegmentationTrainer`)
+on the same kind of stream (own default seed); its export is the observed label map's network
+(``LearnedAbstraction(..., segmentation_checkpoint=OUT/segmentation_net.pt)``). Writes ``OUT/last.pt``
+(resumable training state, atomic), ``OUT/descriptor_net.pt`` (``OUT/segmentation_net.pt`` for segmentation;
+inference weights for :class:`refiner.abstraction.LearnedAbstraction`, with the objective),
+``OUT/training.json`` and, with ``--val-root``, ``OUT/validation.png``.
 """
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ import argparse
 import json
 import math
 import os
+import pickle
 import platform
 import shlex
 import signal
@@ -32,9 +37,16 @@ from refiner import training_defaults as hp
 HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
 EXPORTED = "descriptor_net.pt"
+EXPORTED_SEGMENTATION = "segmentation_net.pt"   # the name bench run looks for beside descriptor_net.pt
 RECORD = "training.json"
 CURVE = "validation.png"
-DEFAULT_STREAM_SEED = 1000     # coords objective: training-stream seeds start here (bench synth sets use lower ones)
+OBJECTIVES = ("contrastive", "coords", "segmentation")      # refiner.abstraction.training.OBJECTIVES (torch-free)
+STREAM_OBJECTIVES = ("coords", "segmentation")             # trained on the synthetic stream bench.coord_data
+
+
+def exported_name(objective: str) -> str:
+    """File name of the inference checkpoint that ``objective``'s training writes in ``OUT``."""
+    return EXPORTED_SEGMENTATION if objective == "segmentation" else EXPORTED
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -51,13 +63,16 @@ def parse_resolution(text: str) -> tuple[int, int]:
 class TrainOptions:
     """What ``bench train-descriptors`` is given: one field per option (``--non-matches`` -> ``non_matches``), its
     default the CLI's. The hyperparameter defaults come from :mod:`refiner.training_defaults`; ``lr`` None is the
-    objective's (:func:`refiner.training_defaults.default_lr`), ``warmup_steps`` None is
-    ``WARMUP_FRACTION`` of ``steps``."""
+    objective's (:func:`refiner.training_defaults.default_lr`), ``stream_seed`` None the objective's
+    (:func:`refiner.training_defaults.default_stream_seed`), ``warmup_steps`` None is ``WARMUP_FRACTION`` of
+    ``steps``."""
 
     out: Path
-    objective: str = "contrastive"          # training.OBJECTIVES less "segmentation" (scripts/train_segmentation.py)
+    objective: str = "contrastive"          # OBJECTIVES: contrastive, coords, segmentation
     data_root: Path | None = None
-    stream_seed: int = DEFAULT_STREAM_SEED
+    init_weights: Path | None = None        # segmentation: the network to fine-tune (required there)
+    boundary_weight: float = hp.BOUNDARY_WEIGHT
+    stream_seed: int | None = None
     frames_per_scene: int = 8
     no_augment: bool = False
     data_workers: int = 1
@@ -98,6 +113,10 @@ class TrainOptions:
     def effective_lr(self) -> float:
         return self.lr if self.lr is not None else hp.default_lr(self.objective)
 
+    def effective_stream_seed(self) -> int | None:
+        """The training stream's seed (None for the contrastive objective, which has no stream)."""
+        return self.stream_seed if self.stream_seed is not None else hp.default_stream_seed(self.objective)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of :class:`TrainOptions`, with its defaults."""
@@ -108,19 +127,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
     d = TrainOptions
-    parser.add_argument("--objective", choices=("contrastive", "coords"), default=d.objective,  # training.OBJECTIVES
+    parser.add_argument("--objective", choices=OBJECTIVES, default=d.objective,
                         help="contrastive: the paper's pixel-wise contrastive pairs + bench fuse (default); coords: "
-                             "regress normalised object coordinates on an unbounded synthetic stream (D = 3)")
+                             "regress normalised object coordinates on an unbounded synthetic stream (D = 3); "
+                             "segmentation: fine-tune --init-weights for the observed label map (boundary-weighted "
+                             "cross-entropy on the same kind of stream; writes OUT/segmentation_net.pt)")
     parser.add_argument("--data-root", type=Path, default=d.data_root,
                         help="YCB-Video-layout dataset with images (contrastive objective; required there)")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
+    parser.add_argument("--init-weights", type=Path, default=d.init_weights, metavar="CKPT",
+                        help="segmentation objective (required there): start from this descriptor checkpoint's "
+                             "network, weights only (an exported *_net.pt or a training last.pt; its architecture "
+                             "replaces --width/--depth/--descriptor-dim)")
+    parser.add_argument("--boundary-weight", type=float, default=d.boundary_weight,
+                        help=f"segmentation objective: a pixel within {hp.BOUNDARY_PX} px of a label change weighs "
+                             f"1 + this in the cross-entropy (default {d.boundary_weight:g})")
     parser.add_argument("--stream-seed", type=int, default=d.stream_seed,
-                        help=f"coords objective: seed of the training stream (default {d.stream_seed}; use >= 1000)")
+                        help="coords / segmentation objectives: seed of the training stream (default " + ", ".join(
+                            f"{v} {k}" for k, v in hp.STREAM_SEED_BY_OBJECTIVE.items()) + "; use >= 1000)")
     parser.add_argument("--frames-per-scene", type=int, default=d.frames_per_scene,
-                        help=f"coords objective: stream frames per sampled scene (default {d.frames_per_scene})")
-    parser.add_argument("--no-augment", action="store_true", help="coords objective: no appearance augmentation")
+                        help=f"coords / segmentation: stream frames per sampled scene (default {d.frames_per_scene})")
+    parser.add_argument("--no-augment", action="store_true",
+                        help="coords / segmentation: no appearance augmentation")
     parser.add_argument("--data-workers", type=int, default=d.data_workers, choices=[0, 1],
-                        help=f"coords objective: processes that render the stream beside the trainer (default "
+                        help=f"coords / segmentation: processes that render the stream beside the trainer (default "
                              f"{d.data_workers})")
     parser.add_argument("--val-root", type=Path, default=d.val_root,
                         help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
@@ -131,7 +161,8 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
                         help="WIDTHxHEIGHT (default {}x{})".format(*d.resolution))
     parser.add_argument("--num-matches", type=int, default=d.num_matches, help="pixels sampled in A's masks per pair")
     parser.add_argument("--antialias-prob", type=float, default=d.antialias_prob,
-                        help=f"probability that a synthetic B frame (contrastive) or a stream frame (coords) gets 4x "
+                        help=f"probability that a synthetic B frame (contrastive) or a stream frame (coords, "
+                             f"segmentation) gets 4x "
                              f"MSAA (default {d.antialias_prob:g}; 0 makes pair generation ~2.3x faster on llvmpipe)")
 
 
@@ -158,7 +189,8 @@ def _add_optimiser_arguments(parser: argparse.ArgumentParser) -> None:
                              "the match's own object (object)")
     parser.add_argument("--margin", type=float, default=d.margin, help=f"contrastive margin M (default {d.margin:g})")
     parser.add_argument("--seed", type=int, default=d.seed, help="seed of the pairs, initial weights and sampling")
-    parser.add_argument("--backbone-weights", type=Path, default=d.backbone_weights, help="torchvision ResNet state dict")
+    parser.add_argument("--backbone-weights", type=Path, default=d.backbone_weights,
+                        help="torchvision ResNet state dict (not with --objective segmentation: see --init-weights)")
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -216,6 +248,20 @@ def _check_arguments(args: TrainOptions) -> None:
     if args.objective == "coords" and args.descriptor_dim != 3:
         raise InputError(None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}",
                          "--descriptor-dim")
+    if args.objective == "segmentation":
+        if args.init_weights is None:
+            raise InputError(None, "the segmentation objective fine-tunes a trained network: give a descriptor "
+                             "checkpoint (e.g. results/descriptors/descriptor_net.pt)", "--init-weights")
+        if not Path(args.init_weights).is_file():
+            raise InputError(args.init_weights, "checkpoint not found", "--init-weights")
+        if args.backbone_weights is not None:
+            raise InputError(args.backbone_weights, "the segmentation objective starts from --init-weights",
+                             "--backbone-weights")
+        if not args.boundary_weight >= 0.0:
+            raise InputError(None, f"must be >= 0, got {args.boundary_weight}", "--boundary-weight")
+    elif args.init_weights is not None:
+        raise InputError(args.init_weights, "only the segmentation objective starts from a checkpoint",
+                         "--init-weights")
     if args.frames_per_scene < 1:
         raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
     if args.warmup_steps is not None and not 0 <= args.warmup_steps < args.steps:
@@ -233,15 +279,17 @@ def _schedule(args: TrainOptions, lr: float):
 
 
 def _coords_source(args: TrainOptions, width: int, height: int, start: int):
-    """(source(index) -> CoordSample, description, close()) of the coords objective's stream."""
+    """(source(index) -> CoordSample, description, close()) of the stream objectives' (coords, segmentation)
+    training stream, positioned at sample ``start`` (= step x batch on a resume)."""
     import functools
 
     from bench.coord_data import CoordinateSamples, Prefetcher
 
-    factory = functools.partial(CoordinateSamples, args.stream_seed, width, height, args.frames_per_scene,
+    seed = args.effective_stream_seed()
+    factory = functools.partial(CoordinateSamples, seed, width, height, args.frames_per_scene,
                                 None if args.no_augment else "default", antialias_prob=args.antialias_prob)
     description = {"kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
-                   "stream_seed": args.stream_seed, "frames_per_scene": args.frames_per_scene,
+                   "stream_seed": seed, "frames_per_scene": args.frames_per_scene,
                    "antialias_prob": args.antialias_prob,
                    "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
                    "data_workers": args.data_workers}
@@ -252,7 +300,8 @@ def _coords_source(args: TrainOptions, width: int, height: int, start: int):
 
 
 def write_validation_curve(validation: list[dict], path: Path) -> Path | None:
-    """PNG of the validation records (coordinate error mm, IoU, boundary px) against the step; None if empty."""
+    """PNG of the validation records (coordinate error mm, foreground IoU, class IoU, boundary px) against the
+    step, one panel per figure that any record has; None if ``validation`` is empty."""
     if not validation:
         return None
     import matplotlib
@@ -262,7 +311,7 @@ def write_validation_curve(validation: list[dict], path: Path) -> Path | None:
 
     steps = [v["step"] for v in validation]
     panels = [("coord_error_mm_median", "median coordinate error (mm)"), ("iou", "foreground IoU"),
-              ("boundary_px", "mask boundary error (px, 640x480)")]
+              ("iou_class", "class IoU (mean over objects)"), ("boundary_px", "mask boundary error (px, 640x480)")]
     panels = [p for p in panels if any(v.get(p[0]) is not None for v in validation)]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.3))
     for ax, (key, title) in zip(np.atleast_1d(axes), panels):
@@ -295,11 +344,12 @@ def train_descriptors(args: TrainOptions) -> dict:
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
     coords = args.objective == "coords"
+    stream = args.objective in STREAM_OBJECTIVES
     lr = args.effective_lr()
     width, height = args.resolution
     out = Path(args.out)
     last = out / LAST
-    trainer, dataset, held, split = _build_trainer(args, coords, lr, width, height)
+    trainer, dataset, held, split = _build_trainer(args, lr, width, height)
     net, cfg = trainer.net, trainer.config
     class_names = _class_names(dataset)
     out.mkdir(parents=True, exist_ok=True)
@@ -310,10 +360,6 @@ def train_descriptors(args: TrainOptions) -> dict:
             trainer.load(last)
         except ValueError as err:
             raise InputError(last, str(err), "--resume") from None
-    data_description, close_source = None, lambda: None
-    if coords:
-        trainer.source, data_description, close_source = _coords_source(
-            args, width, height, start=trainer.step_count * args.batch)
     validation = None
     if args.val_root is not None:
         from bench.coord_data import CoordinateValidation
@@ -331,18 +377,29 @@ def train_descriptors(args: TrainOptions) -> dict:
         trainer.validation.append(entry)
         err = entry["coord_error_mm_median"]
         print(f"validation at step {trainer.step_count}: " + (f"coord error {err:.1f} mm, " if err is not None else "")
-              + f"IoU {entry['iou']:.3f}, boundary {entry['boundary_px']:.2f} px", file=sys.stderr)
+              + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, boundary {entry['boundary_px']:.2f} px",
+              file=sys.stderr)
         write_validation_curve(trainer.validation, out / CURVE)
         return entry
 
-    extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
-             "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
+    if args.objective == "segmentation":    # the fields of the shipped results/descriptors/segmentation_net.pt
+        extra = {"resolution": [width, height], "objective": args.objective, "init_weights": str(args.init_weights),
+                 "stream_seed": args.effective_stream_seed()}
+        if trainer.step_count == 0:
+            validate()                        # the warm start's figures: the curve's first point
+    else:
+        extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
+                 "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
+    data_description, close_source = None, lambda: None
+    if stream:      # started last: _run_steps stops its worker process however it ends
+        trainer.source, data_description, close_source = _coords_source(
+            args, width, height, start=trainer.step_count * args.batch)
 
-    wall0 = _run_steps(args, trainer, coords, validate, extra, last, close_source)
+    wall0 = _run_steps(args, trainer, validate, extra, last, close_source)
     final_validation = validate()
     trainer.save(last, extra)
     quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
-    exported = export_weights(trainer.state(extra), out / EXPORTED)
+    exported = export_weights(trainer.state(extra), out / exported_name(args.objective))
     record = _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
                               exported, lr, width, height, wall0)
     if record["command"] is None:
@@ -358,7 +415,7 @@ def train_descriptors(args: TrainOptions) -> dict:
 
 
 def _class_names(dataset) -> list[str]:
-    """The classes the network segments: the dataset's, or (coords objective, no dataset) YCB-Video's 21."""
+    """The classes the network segments: the dataset's, or (stream objectives, no dataset) YCB-Video's 21."""
     if dataset is not None:
         return list(dataset.class_names)
     from bench.synth.dataset import YCBV_CLASSES
@@ -366,21 +423,44 @@ def _class_names(dataset) -> list[str]:
     return list(YCBV_CLASSES)
 
 
-def _build_trainer(args: TrainOptions, coords: bool, lr: float, width: int, height: int):
+def _init_network(path: Path):
+    """The network of the checkpoint ``path`` (``--init-weights``: an inference export or a training state;
+    weights only, float32, train mode); InputError naming ``--init-weights`` when it is not a descriptor
+    checkpoint of the YCB-Video classes (the stream's labels)."""
+    from bench.synth.dataset import YCBV_CLASSES
+    from refiner.abstraction.training import load_network
+
+    try:
+        net = load_network(path)
+    except (OSError, EOFError, RuntimeError, ValueError, KeyError, TypeError, pickle.UnpicklingError) as err:
+        reason = " ".join(str(err).split())          # one line (torch's unpickling errors span several)
+        reason = reason if len(reason) <= 200 else reason[:197] + "..."
+        raise InputError(path, f"not a usable descriptor checkpoint ({type(err).__name__}: {reason})",
+                         "--init-weights") from None
+    classes = int(net.config["num_classes"])
+    if classes != len(YCBV_CLASSES) + 1:
+        raise InputError(path, f"segments {classes} classes; the training stream has the {len(YCBV_CLASSES)} "
+                         "YCB-Video classes + background", "--init-weights")
+    return net.train()
+
+
+def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
     """The network and its trainer from the command's arguments.
 
     Returns:
-        ``(trainer, dataset, held, split)``: a :class:`CoordinateTrainer` (coords; its source is set later) or a
-        :class:`DescriptorTrainer` on real-synthetic pairs; the training dataset (None for coords); the
-        held-out pair sampler (None for coords); ``(train_idx, held_idx)`` frame positions (None for coords).
+        ``(trainer, dataset, held, split)``: a :class:`CoordinateTrainer` (coords) or a
+        :class:`SegmentationTrainer` on ``--init-weights``' network (segmentation; for both the stream source
+        is set later), or a :class:`DescriptorTrainer` on real-synthetic pairs (contrastive); the training
+        dataset, the held-out pair sampler and the ``(train_idx, held_idx)`` frame positions (all three None for
+        the stream objectives).
     """
     from refiner.abstraction.loss import LossConfig
     from refiner.abstraction.network import DescriptorNet
     from refiner.abstraction.resnet import load_backbone_weights
-    from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, TrainConfig
+    from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, SegmentationTrainer, TrainConfig
 
     dataset = None
-    if not coords:
+    if args.objective == "contrastive":
         from bench.datasets import YCBVideo
 
         dataset = YCBVideo(args.data_root, args.keyframes)
@@ -389,8 +469,11 @@ def _build_trainer(args: TrainOptions, coords: bool, lr: float, width: int, heig
         first = dataset.frame(0)
         if not first.has_images():
             raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-    net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(_class_names(dataset)) + 1,
-                        depth=args.depth, width=args.width)
+    if args.objective == "segmentation":
+        net = _init_network(args.init_weights)
+    else:
+        net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(_class_names(dataset)) + 1,
+                            depth=args.depth, width=args.width)
     if args.backbone_weights is not None:
         try:
             load_backbone_weights(net.encoder, args.backbone_weights)
@@ -401,8 +484,10 @@ def _build_trainer(args: TrainOptions, coords: bool, lr: float, width: int, heig
                       loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
                                       non_match_scope=args.non_match_scope))
     held = split = None
-    if coords:
+    if args.objective == "coords":
         trainer = CoordinateTrainer(net, None, cfg, device=args.device)
+    elif args.objective == "segmentation":
+        trainer = SegmentationTrainer(net, None, cfg, device=args.device, boundary_weight=args.boundary_weight)
     else:
         from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
 
@@ -417,8 +502,12 @@ def _build_trainer(args: TrainOptions, coords: bool, lr: float, width: int, heig
     return trainer, dataset, held, split
 
 
-def _run_steps(args: TrainOptions, trainer, coords: bool, validate, extra: dict, last: Path,
-               close_source) -> float:
+SHOWN_TERMS = {"contrastive": ("match", "non_match"), "coords": ("coords", "segmentation"),
+               "segmentation": ("segmentation", "boundary")}
+"""Loss terms shown in the progress bar beside the mean total, per objective."""
+
+
+def _run_steps(args: TrainOptions, trainer, validate, extra: dict, last: Path, close_source) -> float:
     """Train until ``--steps`` (or ``--max-minutes``, or SIGTERM: then save and exit 128 + signal), saving
     ``last`` every ``--save-every`` steps and every ``--save-every-minutes``; ``close_source()`` stops the
     training stream's worker at the end. Returns the wall-clock start (``time.time()``)."""
@@ -441,7 +530,7 @@ def _run_steps(args: TrainOptions, trainer, coords: bool, validate, extra: dict,
             terms = trainer.step()
             bar.update(1)
             recent = trainer.history[-50:]
-            shown = ("coords", "segmentation") if coords else ("match", "non_match")
+            shown = SHOWN_TERMS[trainer.objective]
             bar.set_postfix(loss=f"{sum(h['total'] for h in recent) / len(recent):.3f}",
                             **{k: f"{terms[k]:.3f}" for k in shown}, lr=f"{terms['lr']:.1e}")
             timed = args.save_every_minutes is not None and time.time() - last_save > 60.0 * args.save_every_minutes
@@ -480,7 +569,10 @@ def _training_record(args, trainer, cfg, net, dataset, split, data_description, 
         "data_root": None if dataset is None else str(dataset.root),
         "data_generator": None if dataset is None else _synth_description(dataset.root),
         "training_stream": data_description,
-        "samples_seen": trainer.step_count * args.batch if args.objective == "coords" else None,
+        "samples_seen": trainer.step_count * args.batch if args.objective in STREAM_OBJECTIVES else None,
+        "init_weights": None if args.init_weights is None else {
+            "path": str(args.init_weights), "sha256": file_sha256(Path(args.init_weights))},
+        "boundary_weight": args.boundary_weight if args.objective == "segmentation" else None,
         "frames": None if dataset is None else {"train": len(train_idx), "held_out": len(held_idx),
                                                 "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}"},
         "network": dict(net.config),

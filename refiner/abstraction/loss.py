@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from refiner.training_defaults import BACKGROUND_WEIGHT as DEFAULT_BACKGROUND_WEIGHT
+from refiner.training_defaults import BOUNDARY_PX, BOUNDARY_WEIGHT
 from refiner.training_defaults import DEFAULT_NON_MATCH_SCOPE, NON_MATCH_SCOPES
 from refiner.training_defaults import MARGIN as DEFAULT_MARGIN
 from refiner.training_defaults import NON_MATCHES_PER_MATCH as DEFAULT_NON_MATCHES_PER_MATCH
@@ -178,8 +179,8 @@ def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torc
     return {"total": total, "coords": l_coord.detach(), "background": l_bg.detach(), "segmentation": l_seg.detach()}
 
 
-DEFAULT_BOUNDARY_WEIGHT = 4.0
-DEFAULT_BOUNDARY_PX = 2
+DEFAULT_BOUNDARY_WEIGHT = BOUNDARY_WEIGHT    # defaults of the segmentation objective (one home: refiner.training_defaults)
+DEFAULT_BOUNDARY_PX = BOUNDARY_PX
 
 
 def boundary_band(label: torch.Tensor, radius_px: int = DEFAULT_BOUNDARY_PX) -> torch.Tensor:

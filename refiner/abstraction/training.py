@@ -38,7 +38,8 @@ PairSource = Callable[[int], TrainingPair]
 
 OBJECTIVES = ("contrastive", "coords", "segmentation")
 """``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
-``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`)."""
+``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`);
+``segmentation``: boundary-weighted cross-entropy of the segmentation head (:class:`SegmentationTrainer`)."""
 
 
 @dataclass
