@@ -32,12 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError
+from bench.pipeline import SEGMENTATION_CHECKPOINT_NAME
 from refiner import training_defaults as hp
 
 HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
 EXPORTED = "descriptor_net.pt"
-EXPORTED_SEGMENTATION = "segmentation_net.pt"   # the name bench run looks for beside descriptor_net.pt
+EXPORTED_SEGMENTATION = SEGMENTATION_CHECKPOINT_NAME    # segmentation_net.pt: bench run finds it beside descriptor_net.pt
 RECORD = "training.json"
 CURVE = "validation.png"
 OBJECTIVES = ("contrastive", "coords", "segmentation")      # refiner.abstraction.training.OBJECTIVES (torch-free)
@@ -432,11 +433,14 @@ def _init_network(path: Path):
 
     try:
         net = load_network(path)
-    except (OSError, EOFError, RuntimeError, ValueError, KeyError, TypeError, pickle.UnpicklingError) as err:
-        reason = " ".join(str(err).split())          # one line (torch's unpickling errors span several)
-        reason = reason if len(reason) <= 200 else reason[:197] + "..."
-        raise InputError(path, f"not a usable descriptor checkpoint ({type(err).__name__}: {reason})",
+    except ValueError as err:                         # a torch file, but not a descriptor checkpoint
+        raise InputError(path, f"not a usable descriptor checkpoint ({str(err).removeprefix(f'{path}: ')})",
                          "--init-weights") from None
+    except (OSError, EOFError, RuntimeError, KeyError, TypeError, pickle.UnpicklingError) as err:
+        reason = " ".join(str(err).split())          # one line (torch's unpickling errors span several)
+        reason = reason if len(reason) <= 160 else reason[:157] + "..."
+        raise InputError(path, f"not a usable descriptor checkpoint: torch cannot read it ({type(err).__name__}: "
+                         f"{reason})", "--init-weights") from None
     classes = int(net.config["num_classes"])
     if classes != len(YCBV_CLASSES) + 1:
         raise InputError(path, f"segments {classes} classes; the training stream has the {len(YCBV_CLASSES)} "

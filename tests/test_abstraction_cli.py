@@ -157,3 +157,91 @@ def test_training_defaults_have_one_home():
     assert opts.effective_lr() == 1e-4 and TrainOptions(out="o", objective="coords").effective_lr() == 1e-3
     assert TrainOptions(out="o", lr=3e-4).effective_lr() == 3e-4
     assert FuseConfig(checkpoint="c").voxels == DEFAULT_NUM_VOXELS == 5000
+
+
+def test_segmentation_objective_defaults_have_one_home():
+    """The segmentation objective's defaults (script-era values) come from refiner.training_defaults, and the
+    CLI's objective list is the library's."""
+    import inspect
+
+    from bench import pipeline, train
+    from refiner import training_defaults as hp
+    from refiner.abstraction import loss, training
+
+    seg = train.TrainOptions(out="o", objective="segmentation")
+    assert seg.effective_lr() == hp.default_lr("segmentation") == 3e-4
+    assert seg.boundary_weight == hp.BOUNDARY_WEIGHT == loss.DEFAULT_BOUNDARY_WEIGHT == 4.0
+    defaults = inspect.signature(training.SegmentationTrainer).parameters
+    assert (defaults["boundary_weight"].default, defaults["boundary_px"].default) == (4.0, hp.BOUNDARY_PX)
+    assert seg.effective_stream_seed() == 2000 and train.TrainOptions(out="o", objective="coords",
+                                                                       ).effective_stream_seed() == 1000
+    assert train.TrainOptions(out="o").effective_stream_seed() is None
+    assert train.TrainOptions(out="o", objective="segmentation", stream_seed=7).effective_stream_seed() == 7
+    assert train.OBJECTIVES == training.OBJECTIVES
+    assert train.exported_name("segmentation") == pipeline.SEGMENTATION_CHECKPOINT_NAME == "segmentation_net.pt"
+    assert train.exported_name("coords") == train.exported_name("contrastive") == "descriptor_net.pt"
+
+
+def _export_net(path, num_classes=22, seed=3, as_training_state=False):
+    """A small network saved as an inference export, or (``as_training_state``) as a trainer's last.pt."""
+    import torch
+
+    from refiner.abstraction.network import DescriptorNet
+    from refiner.abstraction.training import CoordinateTrainer, export_weights
+
+    torch.manual_seed(seed)
+    net = DescriptorNet(descriptor_dim=3, num_classes=num_classes, depth=18, width=8)
+    if as_training_state:
+        return CoordinateTrainer(net, None).save(path)
+    return export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
+                           "objective": "coords"}, path)
+
+
+@pytest.mark.parametrize("as_training_state", [False, True], ids=["export", "last.pt"])
+def test_init_weights_are_the_segmentation_trainers_weights_at_step_0(tmp_path, as_training_state):
+    """--init-weights gives the network (its architecture, not --width/--depth) and exactly its weights."""
+    import torch
+
+    from bench.train import TrainOptions, _build_trainer
+
+    init = _export_net(tmp_path / "init.pt", as_training_state=as_training_state)
+    opts = TrainOptions(out=tmp_path / "o", objective="segmentation", init_weights=init, width=64, depth=34)
+    trainer, dataset, held, split = _build_trainer(opts, opts.effective_lr(), 64, 48)
+    assert type(trainer).__name__ == "SegmentationTrainer" and trainer.step_count == 0
+    assert (dataset, held, split) == (None, None, None) and trainer.boundary_weight == 4.0
+    saved = torch.load(init, weights_only=True)
+    assert dict(trainer.net.config) == saved["net_config"] and trainer.net.config["width"] == 8
+    mine = trainer.net.state_dict()
+    assert set(mine) == set(saved["model"])
+    for k, v in saved["model"].items():
+        assert torch.equal(mine[k].float(), v.float()), k
+    opts.init_weights = _export_net(tmp_path / "other.pt", seed=4)          # another file, other weights
+    again = _build_trainer(opts, opts.effective_lr(), 64, 48)[0].net.state_dict()
+    assert any(not torch.equal(again[k], mine[k]) for k in mine if mine[k].is_floating_point())
+
+def test_bad_init_weights_are_a_one_line_error_naming_the_flag(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    seg = ["train-descriptors", "--objective", "segmentation", "--out", out, "--steps", "2"]
+    garbage = tmp_path / "notes.pt"
+    garbage.write_text("not a checkpoint\n")
+    import torch
+
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other_format.pt")
+    cases = [
+        (seg, "--init-weights"),                                                              # missing
+        (seg + ["--init-weights", str(tmp_path / "nothing.pt")], "checkpoint not found"),
+        (seg + ["--init-weights", str(garbage)], "torch cannot read it"),
+        (seg + ["--init-weights", str(tmp_path / "other_format.pt")], "not an arc6d descriptor checkpoint"),
+        (seg + ["--init-weights", str(_export_net(tmp_path / "c4.pt", num_classes=4))], "segments 4 classes"),
+        (["train-descriptors", "--objective", "coords", "--out", out, "--init-weights",
+          str(_export_net(tmp_path / "c22.pt"))], "only the segmentation objective"),
+        (seg + ["--init-weights", str(tmp_path / "c22.pt"), "--boundary-weight", "-1"], "--boundary-weight"),
+    ]
+    for argv, expected in cases:
+        assert bench_main(argv) == 2, argv
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0], err
+        flag = "--boundary-weight" if "--boundary-weight" in argv else "--init-weights"
+        assert f"field '{flag}'" in lines[0] and lines[0].startswith("bench train-descriptors: error: "), err
+    assert not (tmp_path / "o" / "last.pt").exists()

@@ -142,3 +142,103 @@ def test_grabcut_masks_do_not_depend_on_what_was_segmented_before():
     first = refine_label(rgb, noisy, classes)
     refine_label(*load("000002"))
     assert np.array_equal(refine_label(rgb, noisy, classes), first)
+
+
+# ---- bench train-descriptors --objective segmentation ---------------------------------------------------------
+MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "models"
+SHIPPED = Path(__file__).resolve().parents[1] / "results" / "descriptors" / "segmentation_net.pt"
+needs_models = pytest.mark.skipif(not MODELS.is_dir(), reason="needs ../shared/ycbv/models")  # the stream's
+
+
+def _init_checkpoint(tmp_path: Path, seed: int = 5) -> Path:
+    """A small YCB-Video-class network (22 classes) exported as a coords checkpoint: the warm start."""
+    torch.manual_seed(seed)
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)   # width 4 trips a torch 2.13 CPU bug
+    return export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
+                           "objective": "coords"}, tmp_path / f"init{seed}.pt")
+
+
+def _train_segmentation(out: Path, init: Path, *more: str) -> int:
+    from bench.cli import main as bench_main
+
+    return bench_main(["train-descriptors", "--objective", "segmentation", "--out", str(out), "--init-weights",
+                       str(init), "--steps", "4", "--batch", "2", "--warmup-steps", "1", "--resolution", "64x48",
+                       "--frames-per-scene", "2", "--threads", "1", "--data-workers", "0", "--no-progress", *more])
+
+
+@pytest.mark.gl
+@needs_models
+def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_one(tmp_path):
+    """4 steps: OUT/segmentation_net.pt has the shipped checkpoint's format and extra fields, LearnedAbstraction
+    takes its label map from it, and the record / curve hold the segmentation validation (from step 0)."""
+    import json
+
+    from bench.synth import ensure_default_dataset
+    from refiner.abstraction.training import checkpoint_objective, load_network
+
+    init, out = _init_checkpoint(tmp_path), tmp_path / "seg"
+    assert _train_segmentation(out, init, "--val-root", str(ensure_default_dataset()), "--val-frames", "1") == 0
+    path = out / "segmentation_net.pt"
+    assert path.is_file() and not (out / "descriptor_net.pt").exists()
+    assert checkpoint_objective(path) == "segmentation"
+    state = torch.load(path, weights_only=True)
+    assert state["extra"] == {"resolution": [64, 48], "objective": "segmentation", "init_weights": str(init),
+                              "stream_seed": 2000} and state["step"] == 4
+    if SHIPPED.is_file():
+        shipped = torch.load(SHIPPED, weights_only=True)
+        assert sorted(state) == sorted(shipped) and sorted(state["extra"]) == sorted(shipped["extra"])
+        assert (state["format"], state["objective"]) == (shipped["format"], shipped["objective"])
+    start = torch.load(init, weights_only=True)["model"]
+    assert any(not torch.equal(v, start[k]) for k, v in state["model"].items())      # it trained
+
+    abstraction = LearnedAbstraction(init, segmentation_checkpoint=path)
+    assert abstraction.segmentation_width_px == 64                                   # the training width
+    for k, v in load_network(path).state_dict().items():
+        assert torch.equal(abstraction.seg_net.state_dict()[k].float(), v), k
+    rgb = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    label = abstraction.predict(rgb)[1]
+    assert torch.equal(label, LearnedAbstraction(path).predict(rgb)[1])              # the label map is its own
+
+    record = json.loads((out / "training.json").read_text())
+    assert (record["objective"], record["status"], record["samples_seen"]) == ("segmentation", "finished", 8)
+    assert record["checkpoint"] == "segmentation_net.pt" and record["boundary_weight"] == 4.0
+    assert record["init_weights"]["path"] == str(init) and record["lr"] == 3e-4
+    assert record["training_stream"]["stream_seed"] == 2000
+    assert [v["step"] for v in record["validation"]] == [0, 4]                       # the warm start, the end
+    for v in record["validation"]:
+        assert 0.0 <= v["iou"] <= 1.0 and 0.0 <= v["iou_class"] <= 1.0 and v["coord_error_mm_median"] is None
+        assert "boundary_px" in v and v["frames"] == 1
+    assert record["validation_curve"] == "validation.png" and (out / "validation.png").stat().st_size > 1000
+
+
+@pytest.mark.gl
+@needs_models
+def test_cli_segmentation_run_stopped_by_sigterm_and_resumed_equals_an_uninterrupted_one(tmp_path, monkeypatch):
+    """SIGTERM after step 2 of 4 (last.pt saved, exit 143), then --resume: the same weights as 4 straight steps."""
+    import os
+    import signal
+
+    init = _init_checkpoint(tmp_path)
+    assert _train_segmentation(tmp_path / "full", init) == 0
+    step = SegmentationTrainer.step
+
+    def step_then_sigterm(self):
+        terms = step(self)
+        if self.step_count == 2:
+            os.kill(os.getpid(), signal.SIGTERM)     # caught by bench train-descriptors: it stops after this step
+        return terms
+
+    monkeypatch.setattr(SegmentationTrainer, "step", step_then_sigterm)
+    with pytest.raises(SystemExit) as stopped:
+        _train_segmentation(tmp_path / "part", init)
+    assert stopped.value.code == 143
+    assert torch.load(tmp_path / "part" / "last.pt", weights_only=True)["step"] == 2
+    assert not (tmp_path / "part" / "segmentation_net.pt").exists()
+    monkeypatch.setattr(SegmentationTrainer, "step", step)
+    assert _train_segmentation(tmp_path / "part", init, "--resume") == 0
+    full, resumed = (torch.load(tmp_path / d / "last.pt", weights_only=True) for d in ("full", "part"))
+    assert resumed["step"] == full["step"] == 4
+    assert [h["lr"] for h in resumed["history"]] == [h["lr"] for h in full["history"]]
+    assert [h["total"] for h in resumed["history"]] == [h["total"] for h in full["history"]]
+    for k, v in full["model"].items():
+        assert torch.equal(v, resumed["model"][k]), k
