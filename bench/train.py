@@ -246,6 +246,9 @@ def _check_arguments(args: TrainOptions) -> None:
         raise InputError(None, f"must be a probability in [0, 1], got {args.antialias_prob}", "--antialias-prob")
     if args.objective == "contrastive" and args.data_root is None:
         raise InputError(None, "the contrastive objective trains on a dataset with images", "--data-root")
+    if args.width < hp.MIN_WIDTH:
+        raise InputError(None, f"must be at least {hp.MIN_WIDTH}, got {args.width} (narrower networks crash torch's "
+                         "oneDNN backward on some CPUs)", "--width")
     if args.objective == "coords" and args.descriptor_dim != 3:
         raise InputError(None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}",
                          "--descriptor-dim")

@@ -43,3 +43,8 @@ def default_lr(objective: str) -> float:
 def default_stream_seed(objective: str) -> int | None:
     """The default training-stream seed of ``objective`` (None for ``contrastive``, which trains on a dataset)."""
     return STREAM_SEED_BY_OBJECTIVE.get(objective)
+
+MIN_WIDTH = 8
+"""Narrowest base width (channels) :class:`refiner.abstraction.network.DescriptorNet` accepts: with widths 2, 4 and 6
+a training step on the CPU aborted the process ("double free or corruption", torch 2.13.0 CPU build, oneDNN on an
+AMD EPYC with AVX2; gone with ``torch.backends.mkldnn.enabled = False``); 8, 12 and 16 trained cleanly."""

@@ -37,6 +37,9 @@ def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
                        "--steps", "0"]) == 2
     capsys.readouterr()
     assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
+                       "--width", "4"]) == 2
+    assert "--width" in capsys.readouterr().err
+    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
                        "--antialias-prob", "1.5"]) == 2
     assert "--antialias-prob" in capsys.readouterr().err
 
@@ -77,7 +80,7 @@ def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
     root = ensure_default_dataset()
     out = tmp_path / "ckpt"
     cmd = [sys.executable, "-m", "bench.cli", "train-descriptors", "--data-root", str(root), "--out", str(out),
-           "--steps", "100000", "--save-every", "100000", "--resolution", "64x48", "--width", "4", "--depth", "18",
+           "--steps", "100000", "--save-every", "100000", "--resolution", "64x48", "--width", "8", "--depth", "18",
            "--num-matches", "50", "--non-matches", "5", "--eval-pairs", "1", "--threads", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "LP_NUM_THREADS": "1"})

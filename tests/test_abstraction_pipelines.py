@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 @pytest.fixture
 def checkpoint(tmp_path):
     torch.manual_seed(0)
-    net = DescriptorNet(descriptor_dim=3, num_classes=3, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=3, depth=18, width=8)
     path = tmp_path / "net.pt"
     torch.save({"format": CHECKPOINT_FORMAT, "net_config": net.config, "model": net.state_dict(), "step": 0}, path)
     return path

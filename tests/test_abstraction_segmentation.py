@@ -111,7 +111,7 @@ def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoin
     paths = []
     for seed in (0, 1):
         torch.manual_seed(seed)
-        net = DescriptorNet(descriptor_dim=3, num_classes=4, depth=18, width=4)
+        net = DescriptorNet(descriptor_dim=3, num_classes=4, depth=18, width=8)
         state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
         paths.append(export_weights({**state, "objective": "segmentation" if seed else "contrastive"},
                                     tmp_path / f"net{seed}.pt"))

@@ -43,7 +43,7 @@ def toy_pair(index: int) -> TrainingPair:
 
 def _trainer(seed=0):
     torch.manual_seed(seed)
-    net = DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=8)
     cfg = TrainConfig(seed=seed, loss=LossConfig(non_matches_per_match=20))
     return DescriptorTrainer(net, toy_pair, cfg)
 
@@ -79,7 +79,7 @@ def test_resume_uses_this_runs_learning_rate(tmp_path):
     tr.step()
     ckpt = tr.save(tmp_path / "ckpt.pt")
     torch.manual_seed(0)
-    net = DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=8)
     resumed = DescriptorTrainer(net, toy_pair, TrainConfig(lr=3e-5, seed=0, loss=LossConfig(non_matches_per_match=20)))
     resumed.load(ckpt)
     assert [g["lr"] for g in resumed.optimizer.param_groups] == [3e-5]
@@ -110,3 +110,11 @@ def test_match_accuracy_on_known_fields():
     assert m == 3 and frac == 1.0
     frac, _ = match_accuracy(desc, desc, uv, uv + torch.tensor([6, 0]))  # truth 6 px away -> miss
     assert frac == 0.0
+
+
+def test_networks_narrower_than_the_minimum_are_refused():
+    from refiner.training_defaults import MIN_WIDTH
+
+    with pytest.raises(ValueError, match="width must be >= 8"):
+        DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=MIN_WIDTH - 4)
+    assert DescriptorNet(descriptor_dim=3, num_classes=2, depth=18, width=MIN_WIDTH).config["width"] == MIN_WIDTH

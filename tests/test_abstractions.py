@@ -21,7 +21,7 @@ CLASSES = SimpleNamespace(class_names=["002_master_chef_can", "003_cracker_box"]
 
 
 def _checkpoint(tmp_path, objective: str) -> Path:
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)
     state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}, "objective": objective}
     return export_weights(state, tmp_path / objective / "descriptor_net.pt")
 

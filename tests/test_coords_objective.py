@@ -150,7 +150,7 @@ def test_cli_stream_worker_gives_the_same_training(tmp_path):
     for workers in ("0", "1"):
         out = tmp_path / f"w{workers}"
         assert bench_main(["train-descriptors", "--objective", "coords", "--out", str(out), "--steps", "2",
-                           "--batch", "2", "--width", "4", "--depth", "18", "--resolution", "64x48",
+                           "--batch", "2", "--width", "8", "--depth", "18", "--resolution", "64x48",
                            "--frames-per-scene", "2", "--threads", "1", "--no-progress",
                            "--data-workers", workers]) == 0
         outs.append(torch.load(out / "descriptor_net.pt", weights_only=True))
@@ -168,7 +168,7 @@ def test_objective_is_part_of_the_run_hash_and_picks_the_mesh_features(tmp_path)
     from bench.runner import RunConfig
     from bench.runner.run import _run_info
 
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)
     state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
     keys = tmp_path / "keys.txt"
     keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
@@ -201,7 +201,7 @@ def test_a_constant_lr_may_continue_a_cosine_checkpoint(tmp_path):
 def test_fuse_refuses_a_coords_checkpoint(tmp_path, capsys):
     from bench.cli import main as bench_main
 
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)
     path = export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
                            "objective": "coords"}, tmp_path / "descriptor_net.pt")
     assert bench_main(["fuse", "--checkpoint", str(path), "--data-root", str(YCBV), "--views", "1"]) == 2

@@ -22,7 +22,7 @@ def _config(path, keys, **extra):
 def _checkpoint_and_keys(tmp_path, objective: str):
     """A tiny descriptor checkpoint ``tmp_path/d/descriptor_net.pt`` of ``objective``, a one-keyframe list, and
     the checkpoint state (to export more objectives beside it)."""
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=4)
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)
     state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
     path = export_weights({**state, "objective": objective}, tmp_path / "d" / "descriptor_net.pt")
     keys = tmp_path / "keys.txt"

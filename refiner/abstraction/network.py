@@ -9,6 +9,7 @@ from torch import nn
 
 from refiner.abstraction.refinenet import LightWeightRefineNet
 from refiner.abstraction.resnet import ResNetEncoder
+from refiner.training_defaults import MIN_WIDTH
 
 # ImageNet normalisation (the backbone weights expect it).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -23,6 +24,9 @@ class DescriptorNet(nn.Module):
     """
 
     def __init__(self, descriptor_dim: int = 3, num_classes: int = 22, depth: int = 34, width: int = 64):
+        if width < MIN_WIDTH:
+            raise ValueError(f"DescriptorNet width must be >= {MIN_WIDTH}, got {width}: narrower networks corrupt "
+                             "memory in torch 2.13's oneDNN convolution backward on AVX2 CPUs (seen: width 2, 4, 6)")
         super().__init__()
         self.config = dict(descriptor_dim=descriptor_dim, num_classes=num_classes, depth=depth, width=width)
         self.descriptor_dim = descriptor_dim
