@@ -14,9 +14,9 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
 - ``rgb`` (the default): ``robust`` with block AdaGrad (``adagrad_state="block"``: one accumulator for an object's
   translation and one for its rotation, so a step keeps the gradient's direction; per parameter, the weakly
   observed depth along the viewing ray took steps as large as the well observed lateral shift, and drifted by
-  1.6 cm from exact translations). Chosen on the validation sets (seeds 11, 17, 31; 60 frames, PoseCNN-like init
-  and the rotation basin), with the shipped segmentation network and GrabCut masks
-  (``results/descriptors/README.md``); never on synth-mini.
+  1.6 cm from exact translations) and a 2-px silhouette dead zone. Chosen on the validation sets (seeds 11, 17, 31;
+  72 frames, PoseCNN-like init, and the rotation basin on seeds 11 and 31), with the shipped segmentation network
+  and GrabCut masks (``results/descriptors/README.md``); never on synth-mini or the reported seeds.
 - ``rgbd``: ``arc6d``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
   costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
   --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini): README
@@ -31,7 +31,7 @@ REFINE_PRESETS: dict[str, dict] = {
                "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
     "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
 }
-REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block"}
+REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block", "silhouette_band_px": 2.0}
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
 DEFAULT_PRESET = "rgb"
 DEFAULT_ITERATIONS = 50

@@ -351,7 +351,7 @@ def test_refine_presets():
     assert (robust.translation_frame, robust.loss_pyramid, robust.depth_weight) == ("ray", 5, 0.0)
     assert RefineConfig.preset("rgbd").depth_weight > 0
     rgb = RefineConfig.preset("rgb")
-    assert rgb == dataclasses.replace(robust, adagrad_state="block") and robust.adagrad_state == "parameter"
+    assert rgb == dataclasses.replace(robust, adagrad_state="block", silhouette_band_px=2.0) and robust.adagrad_state == "parameter"
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")
 
@@ -421,7 +421,7 @@ def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
         res = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name), obs_mask=keep, obs_inst=obs_inst)
         depth_err[name] = np.abs(res.poses[:, 2, 3] - T_gt[:, 2, 3])
         rot_err[name] = _errors(res.poses, T_gt)[0]
-    # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.2 / 0.6 / 1.0 mm; rotations 0.8-2.1° for both
+    # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.0 / 0.7 / 1.5 mm; rotations 0.8-2.1° (robust), 0.5-1.1° (rgb)
     assert depth_err["rgb"].max() < 0.002 and depth_err["robust"].max() > 3 * depth_err["rgb"].max(), depth_err
     assert (rot_err["rgb"] < 2.5).all(), rot_err
 
