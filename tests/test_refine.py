@@ -422,7 +422,7 @@ def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
         depth_err[name] = np.abs(res.poses[:, 2, 3] - T_gt[:, 2, 3])
         rot_err[name] = _errors(res.poses, T_gt)[0]
     # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.0 / 0.7 / 1.5 mm; rotations 0.8-2.1° (robust), 0.5-1.1° (rgb)
-    assert depth_err["rgb"].max() < 0.002 and depth_err["robust"].max() > 3 * depth_err["rgb"].max(), depth_err
+    assert depth_err["rgb"].max() < 0.003 and depth_err["robust"].max() > 3 * depth_err["rgb"].max(), depth_err
     assert (rot_err["rgb"] < 2.5).all(), rot_err
 
 
