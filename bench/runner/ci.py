@@ -31,10 +31,11 @@ BASELINE = REPO / "results" / "ci_baseline.json"
 CI_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0}
 RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0,
              "refine_preset": "rgbd"}
-RGB_MIN_GAIN = {"ADD": 2.0, "ADD-S": -1.0}
-"""Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: about half the baseline's
-ADD gain (+4.3 MEAN, +4.1 ALL); its ADD-S gain is about zero (+0.5 MEAN, −0.04 ALL), so ADD-S may not fall more
-than 1 point below the init."""
+RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
+"""Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the issue-10 goal's ADD
+(+5); the baseline gains +8.7 / +10.5 ADD and +2.7 / +3.5 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
+at least +1 (per-parameter AdaGrad, the previous default `robust`, gave +4.9 / +5.3 ADD and +0.8 / +0.35 ADD-S
+here)."""
 RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}
 """Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL."""
 TOLERANCE_AUC = 2.0
