@@ -223,7 +223,7 @@ class Pipeline:
         result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
                               obs_mask=obs_mask, obs_inst=obs_inst, depth_obs=depth)
         poses = np.asarray(result.poses, dtype=np.float64)
-        return {c: poses[i] for i, c in enumerate(present)}, self.config.iterations
+        return {c: poses[i] for i, c in enumerate(present)}, result.iterations   # the updates done
 
 
 def effective_depth_weight(config) -> float:

@@ -165,8 +165,10 @@ class GBufferRenderer:
     """Renders :class:`GBuffer` images of ``width`` x ``height`` pixels with the process-wide moderngl context.
 
     Meshes are uploaded on first use (cached per Mesh object across renderers); each render only changes
-    the pose uniforms.
+    the pose uniforms. ``render(..., region=...)`` renders a pixel rectangle only (``supports_region``).
     """
+
+    supports_region = True
 
     def __init__(self, width: int, height: int):
         self.width, self.height = int(width), int(height)
@@ -185,8 +187,18 @@ class GBufferRenderer:
             entry = self._fbos[D] = (self._ctx.framebuffer(colors, depth), colors)
         return entry[0]
 
-    def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray) -> GBuffer:
-        """Render ``meshes`` at poses ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3)."""
+    def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray,
+               region: tuple[int, int, int, int] | None = None, cull_back_faces: bool = False) -> GBuffer:
+        """Render ``meshes`` at poses ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3).
+
+        ``region``: optional ``(x0, y0, w, h)`` pixel rectangle inside the ``width`` x ``height`` image; only
+        it is rasterised (GL scissor on the full-image viewport and projection, so every pixel is bit for bit
+        the full render's) and read back, and the G-buffer is (h, w): image pixels ``[y0:y0+h, x0:x0+w]``.
+        ``cull_back_faces``: skip the triangles facing away from the camera (counter-clockwise faces seen
+        from outside are front faces, the OBJ convention). For closed, outward-oriented meshes seen from
+        outside the nearest surface is always a front face, so the image is the same at about half the
+        rasterisation; an open or inconsistently oriented mesh shows holes.
+        """
         T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
         if len(T) != len(meshes):
             raise ValueError(f"{len(meshes)} meshes but {len(T)} poses")
@@ -198,14 +210,27 @@ class GBufferRenderer:
             raise ValueError(f"feature dimension {D} exceeds MAX_FEATURE_DIM = {MAX_FEATURE_DIM}")
         comps = [4] + packed_target_components(D)
         P = opencv_projection(K, self.width, self.height)
-        H, W = self.height, self.width
+        if region is None:
+            region = (0, 0, self.width, self.height)
+        x0, y0, W, H = (int(v) for v in region)
+        if not (0 <= x0 and 0 <= y0 and W > 0 and H > 0 and x0 + W <= self.width and y0 + H <= self.height):
+            raise ValueError(f"region {tuple(region)} is not a non-empty rectangle inside the "
+                             f"{self.width} x {self.height} image")
+        full = (x0, y0, W, H) == (0, 0, self.width, self.height)
+        box = (x0, y0, W, H)   # GL window row v = image row v (see opencv_projection): no flip
         with self._ctx as ctx:
             self._cache.release_dead()
             fbo = self._framebuffer(D)
             fbo.use()
             ctx.disable(ctx.CULL_FACE | ctx.BLEND)
             ctx.enable(ctx.DEPTH_TEST)
-            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            if cull_back_faces:
+                # image row v is GL window row v (a mirrored y axis): CCW object faces arrive clockwise
+                ctx.front_face = "cw"
+                ctx.cull_face = "back"
+                ctx.enable(ctx.CULL_FACE)
+            fbo.scissor = None if full else box
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=None if full else box)
             prog = self._cache.program(D)
             for i, (mesh, T_i) in enumerate(zip(meshes, T)):
                 vao = self._cache.vao(mesh, D)
@@ -213,8 +238,12 @@ class GBufferRenderer:
                 prog["u_zrow"].write(T_i[2].astype(np.float32).tobytes())
                 prog["u_inst"].value = float(i + 1)
                 vao.render()
-            reads = [np.frombuffer(fbo.read(components=c, attachment=a, dtype="f4"), np.float32).reshape(H, W, c)
-                     for a, c in enumerate(comps)]
+            reads = [np.frombuffer(fbo.read(viewport=box, components=c, attachment=a, dtype="f4"),
+                                   np.float32).reshape(H, W, c) for a, c in enumerate(comps)]
+            fbo.scissor = None
+            if cull_back_faces:
+                ctx.disable(ctx.CULL_FACE)
+                ctx.front_face = "ccw"
         xyz_z = reads[0]
         packed = reads[1] if len(reads) == 2 else np.concatenate(reads[1:], axis=2)
         inst = np.rint(packed[..., 0]).astype(np.int32)

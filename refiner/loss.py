@@ -33,6 +33,27 @@ class Targets:
     psi: torch.Tensor | None = None   # (N, H*W) silhouette potential (refiner.silhouette), or None
     agree_flat: torch.Tensor | None = None   # (H*W,) bool observed mask eroded by feature_margin_px (agree)
 
+    def crop(self, x0: int, y0: int, w: int, h: int) -> "Targets":
+        """The same observation restricted to the pixel rectangle ``[y0:y0+h, x0:x0+w]`` (copies, h*w pixels).
+
+        :func:`value_and_grad` on the crop equals the full-image result when every pixel that enters the loss
+        or LightDR's central differences lies in it (:func:`refiner.refine.crop_box`); the loss pyramid also
+        needs ``x0`` and ``y0`` to be multiples of its coarsest block.
+        """
+        H, W = self.height, self.width
+
+        def cut(flat):   # (H*W, ...) -> (h*w, ...)
+            if flat is None:
+                return None
+            rest = flat.shape[1:]
+            return flat.reshape(H, W, *rest)[y0:y0 + h, x0:x0 + w].reshape(h * w, *rest)
+
+        psi = None if self.psi is None else \
+            self.psi.reshape(-1, H, W)[:, y0:y0 + h, x0:x0 + w].reshape(self.psi.shape[0], h * w)
+        return Targets(self.scale, h, w, cut(self.A_obs_flat), cut(self.obs_flat),
+                       torch.zeros(h * w, dtype=torch.bool, device=self.union_mark.device), psi,
+                       cut(self.agree_flat))
+
 
 def observation_targets(scale: int, A_obs: torch.Tensor, obs_mask, obs_inst=None, config=None,
                         num_objects: int = 0) -> Targets:

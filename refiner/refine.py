@@ -14,6 +14,7 @@ feature region with a silhouette term, or a depth term (:mod:`refiner.depth`).
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -21,6 +22,7 @@ import numpy as np
 import torch
 
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
+from refiner.gbuffer import NEAR_M
 from refiner.geometry import scale_intrinsics
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels
 from refiner.loss import Targets, observation_targets, pyramid_loss, value_and_grad  # noqa: F401 (re-exported)
@@ -53,6 +55,20 @@ class RefineConfig:
     ``depth_weight`` (0 = off; needs ``depth_obs``), ``depth_scale_m``, ``depth_outlier_m`` (metres,
     :mod:`refiner.depth`).
 
+    Speed: ``crop`` (default True) renders and differentiates only the region of interest of every iteration
+    (:func:`crop_box`: the projected bounds of the meshes at the current poses, the observed mask, LightDR's
+    margins, aligned to the loss pyramid's coarsest block); the result is the full-frame one (same pixels,
+    same sums), ``crop=False`` is the full-frame path. It applies to the default abstract render only (a
+    render-abstraction variant, ``abstract_render``, may look at the whole image), with a renderer that
+    renders a region (``supports_region``, :class:`refiner.gbuffer.GBufferRenderer`) and meshes with
+    ``vertices``. ``cull_back_faces`` (default False) skips the back faces in the G-buffer render
+    (:meth:`refiner.gbuffer.GBufferRenderer.render`; about a third less render time; not exact: at depth-buffer
+    ties near silhouettes a back face can win, about 2e-5 of the object pixels differ by < 0.5 mm on the
+    validation frames). ``early_stop`` (default
+    False) ends the refinement once, for ``stop_patience`` consecutive iterations, no object's update moved
+    it by more than ``stop_translation_m`` (metres) and ``stop_rotation_deg`` (degrees);
+    ``RefineResult.iterations`` records the updates done.
+
     Diagnostics: ``record_history`` keeps every iteration's poses; ``occlusion_test=False`` switches LightDR's
     occlusion edge handling off. The measurements behind the presets and these choices are in
     ``results/refine_config_experiments.md``.
@@ -77,6 +93,12 @@ class RefineConfig:
     depth_weight: float = 0.0
     depth_scale_m: float = DEPTH_SCALE_M
     depth_outlier_m: float = DEPTH_OUTLIER_M
+    crop: bool = True
+    cull_back_faces: bool = False
+    early_stop: bool = False
+    stop_translation_m: float = 1e-4
+    stop_rotation_deg: float = 0.01
+    stop_patience: int = 3
 
     def __post_init__(self):
         if self.feature_region not in FEATURE_REGIONS:
@@ -102,6 +124,10 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.depth_weight must be finite and >= 0, got {self.depth_weight!r}")
         if not (self.depth_scale_m > 0 and self.depth_outlier_m > 0):
             raise ValueError("RefineConfig.depth_scale_m and depth_outlier_m must be > 0 (metres)")
+        if not (self.stop_translation_m >= 0 and self.stop_rotation_deg >= 0):
+            raise ValueError("RefineConfig.stop_translation_m and stop_rotation_deg must be >= 0")
+        if int(self.stop_patience) != self.stop_patience or self.stop_patience < 1:
+            raise ValueError(f"RefineConfig.stop_patience must be an integer >= 1, got {self.stop_patience!r}")
 
     @classmethod
     def preset(cls, name: str = DEFAULT_PRESET, **overrides) -> "RefineConfig":
@@ -126,7 +152,9 @@ class RefineResult:
     pose_history: ``iterations + 1`` poses (N, 4, 4) (initial, then after each update) or None;
     best_iteration: argmin of ``loss``; best_poses: the poses rendered at that iteration (diagnostic);
     seconds: wall time; timings: seconds spent in ``render`` (G-buffer + abstraction), ``gradient``
-    (loss + LightDR backward) and ``update`` (AdaGrad + re-orthonormalisation), summed over iterations.
+    (loss + LightDR backward) and ``update`` (AdaGrad + re-orthonormalisation), summed over iterations;
+    iterations: the updates done (``config.iterations`` unless ``early_stop`` ended earlier);
+    crop_fraction: mean over the iterations of the rendered area / the image area (1.0 without ``crop``).
     """
 
     poses: np.ndarray
@@ -136,6 +164,8 @@ class RefineResult:
     best_poses: np.ndarray
     seconds: float
     timings: dict[str, float] = field(default_factory=dict)
+    iterations: int = 0
+    crop_fraction: float = 1.0
 
 
 def _sync(device: torch.device) -> None:
@@ -157,21 +187,115 @@ def _default_abstract_render(gbuf, device, D: int):
 
 @dataclass
 class _Level:
-    """One resolution of a coarse-to-fine schedule: renderer and intrinsics at 1/scale, the loss's targets and
-    (depth term) the observed depth (H, W) in metres."""
+    """One resolution of a coarse-to-fine schedule: renderer and intrinsics at 1/scale, the loss's targets,
+    (depth term) the observed depth (H, W) in metres, and the bounding box ``(x0, y0, x1, y1)`` (pixels,
+    exclusive ends) of the observed pixels the loss compares whatever the render (None: none)."""
 
     renderer: object
     K: np.ndarray
     targets: Targets
     depth: torch.Tensor | None = None
+    obs_box: tuple[int, int, int, int] | None = None
 
 
 def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
     targets = observation_targets(scale, A_obs, obs_mask, obs_inst, config, num_objects)
+    obs_box = None
+    if targets.obs_flat is not None and (config is None or config.feature_region == "union"):
+        ys, xs = torch.nonzero(targets.obs_flat.reshape(targets.height, targets.width), as_tuple=True)
+        if len(ys):
+            obs_box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
     if scale == 1:
-        return _Level(renderer, np.asarray(K, dtype=np.float64), targets)
+        return _Level(renderer, np.asarray(K, dtype=np.float64), targets, obs_box=obs_box)
     H, W = A_obs.shape[1:]
-    return _Level(type(renderer)(W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets)  # s×s averaged
+    return _Level(type(renderer)(W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets,  # s×s averaged
+                  obs_box=obs_box)
+
+
+CROP_MARGIN_PX = 2
+"""Pixels around every rendered object pixel that the iteration reads: LightDR's 1-px dilation ring and the
+central differences at the ring (one more pixel); :func:`refiner.silhouette.fill_ring`'s 3×3 window is inside."""
+
+_HULLS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def hull_points(mesh) -> np.ndarray:
+    """(K, 3) float64 object-frame vertices (metres) of ``mesh``'s convex hull (all vertices if qhull fails),
+    cached per Mesh object: every rendered pixel of the mesh projects inside their projected bounds."""
+    pts = _HULLS.get(mesh)
+    if pts is None:
+        V = np.asarray(mesh.vertices, dtype=np.float64)
+        try:
+            from scipy.spatial import ConvexHull
+
+            pts = V[ConvexHull(V).vertices]
+        except Exception:   # flat or degenerate meshes (qhull refuses): the vertices themselves bound it
+            pts = V
+        _HULLS[mesh] = pts
+    return pts
+
+
+def crop_box(hulls: list[np.ndarray], T: np.ndarray, K: np.ndarray, width: int, height: int,
+             obs_box: tuple[int, int, int, int] | None = None, align: int = 1,
+             margin: int = CROP_MARGIN_PX) -> tuple[int, int, int, int] | None:
+    """The region of interest ``(x0, y0, w, h)`` (pixels) of one iteration, or None for the whole image.
+
+    hulls: per object (K_i, 3) object-frame points bounding the mesh (:func:`hull_points`); T (N, 4, 4)
+    object-to-camera poses (metres); K (3, 3) the level's intrinsics; width, height: the level's image size;
+    obs_box: ``(x0, y0, x1, y1)`` (exclusive ends) of observed pixels the loss compares, or None; align: the
+    loss pyramid's coarsest block (the origin is rounded down to a multiple of it, the far side up);
+    margin: pixels kept around every pixel an object can cover (:data:`CROP_MARGIN_PX`).
+
+    A pixel (x, y) is rendered only when its centre lies in a projected triangle, hence between the
+    hull's projected extremes; one more pixel absorbs the GPU's float32 rounding. None when a hull point is
+    not in front of the near plane (its projection bounds nothing) or the box covers the whole image.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    lo, hi = np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
+    for pts, T_i in zip(hulls, np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)):
+        Xc = pts @ T_i[:3, :3].T + T_i[:3, 3]
+        if not (Xc[:, 2] > NEAR_M).all():
+            return None
+        uv = (Xc @ K.T)[:, :2] / Xc[:, 2:3]
+        lo, hi = np.minimum(lo, uv.min(0)), np.maximum(hi, uv.max(0))
+    pad = 1 + margin
+    x0, y0 = np.floor(lo) - pad
+    x1, y1 = np.ceil(hi) + pad + 1   # exclusive
+    if obs_box is not None:
+        x0, y0 = min(x0, obs_box[0]), min(y0, obs_box[1])
+        x1, y1 = max(x1, obs_box[2]), max(y1, obs_box[3])
+    x0, y0 = max(int(x0), 0) // align * align, max(int(y0), 0) // align * align
+    x1 = min(-(-int(min(x1, width)) // align) * align, width)
+    y1 = min(-(-int(min(y1, height)) // align) * align, height)
+    if x1 <= x0 or y1 <= y0 or (x0, y0, x1, y1) == (0, 0, width, height):
+        return None
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def crop_holds(inst: np.ndarray, box: tuple[int, int, int, int], width: int, height: int,
+               margin: int = CROP_MARGIN_PX) -> bool:
+    """True when the cropped render ``inst`` (h, w) of ``box`` = (x0, y0, w, h) has no object pixel within
+    ``margin`` pixels of a crop side that is not an image side (the check behind :func:`crop_box`)."""
+    x0, y0, w, h = box
+    m = np.asarray(inst) > 0
+    sides = []
+    if y0 > 0:
+        sides.append(m[:margin])
+    if y0 + h < height:
+        sides.append(m[h - margin:])
+    if x0 > 0:
+        sides.append(m[:, :margin])
+    if x0 + w < width:
+        sides.append(m[:, w - margin:])
+    return not any(s.any() for s in sides)
+
+
+def _step_sizes(T_old: np.ndarray, T_new: np.ndarray) -> tuple[float, float]:
+    """Largest translation (metres) and rotation (degrees) between two pose sets (N, 4, 4)."""
+    dt = float(np.linalg.norm(T_new[:, :3, 3] - T_old[:, :3, 3], axis=1).max())
+    R = np.einsum("nji,njk->nik", T_old[:, :3, :3], T_new[:, :3, :3])
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return dt, float(np.degrees(np.arccos(cos)).max())
 
 
 def refine_scene(
@@ -210,12 +334,31 @@ def refine_scene(
     history = [T.copy()] if config.record_history else None
     best_loss, best_it, best_T = np.inf, 0, T.copy()
     timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
+    cropping = (config.crop and abstract_render is None and getattr(renderer, "supports_region", False)
+                and all(hasattr(m, "vertices") for m in meshes))
+    hulls = [hull_points(m) for m in meshes] if cropping else None
+    align = 2 ** (config.loss_pyramid - 1)
+    render_kw = {"cull_back_faces": True} if config.cull_back_faces else {}
+    area, still, done = 0.0, 0, 0
     t_start = time.perf_counter()
 
     for it in range(config.iterations):
         lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         t0 = time.perf_counter()
-        gbuf = lv.renderer.render(meshes, T, lv.K)
+        H, W = lv.targets.height, lv.targets.width
+        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
+        gbuf = lv.renderer.render(meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
+        if box is not None and not crop_holds(gbuf.inst, box, W, H):   # never expected: the bound is conservative
+            box, gbuf = None, lv.renderer.render(meshes, T, lv.K, **render_kw)
+        targets, K_it, depth = lv.targets, lv.K, lv.depth
+        if box is not None:   # the crop's pixel (0, 0) is the image's (x0, y0)
+            x0, y0, w, h = box
+            targets = lv.targets.crop(x0, y0, w, h)
+            K_it = lv.K.copy()
+            K_it[0, 2] -= x0
+            K_it[1, 2] -= y0
+            depth = None if lv.depth is None else lv.depth[y0:y0 + h, x0:x0 + w]
+        area += 1.0 if box is None else box[2] * box[3] / (W * H)
         if abstract_render is None:
             image, A_R, backward = _default_abstract_render(gbuf, device, A_obs.shape[0])
         else:
@@ -224,11 +367,11 @@ def refine_scene(
         t1 = time.perf_counter()
 
         pixels = gbuffer_pixels(gbuf, device, config.occlusion_test)
-        loss, grad_image, dl = value_and_grad(lv.targets, gbuf.inst, pixels, image, A_R, backward, config, N)
-        grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, lv.K, num_objects=N)
-        if lv.depth is not None:
+        loss, grad_image, dl = value_and_grad(targets, gbuf.inst, pixels, image, A_R, backward, config, N)
+        grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_it, num_objects=N)
+        if depth is not None:
             w_level = float(lv.targets.scale**2)  # a pixel of level s stands for s² full-resolution pixels
-            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, lv.depth, T, lv.K,
+            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, depth, T, K_it,
                                                      weight=config.depth_weight, scale_m=config.depth_scale_m,
                                                      outlier_m=config.depth_outlier_m)
             loss += w_level * d_loss
@@ -239,16 +382,23 @@ def refine_scene(
         losses.append(loss)
         if loss < best_loss:
             best_loss, best_it, best_T = loss, it, T.copy()
-        T = optimiser.step(T, g, it)
+        T_prev, T = T, optimiser.step(T, g, it)
+        done = it + 1
         if history is not None:
             history.append(T.copy())
         t3 = time.perf_counter()
         timings["render"] += t1 - t0
         timings["gradient"] += t2 - t1
         timings["update"] += t3 - t2
+        if config.early_stop and lv is levels[-1]:
+            dt, dr = _step_sizes(T_prev, T)
+            still = still + 1 if (dt < config.stop_translation_m and dr < config.stop_rotation_deg) else 0
+            if still >= config.stop_patience:
+                break
 
     return RefineResult(poses=T, loss=losses, pose_history=history, best_iteration=best_it, best_poses=best_T,
-                        seconds=time.perf_counter() - t_start, timings=timings)
+                        seconds=time.perf_counter() - t_start, timings=timings, iterations=done,
+                        crop_fraction=area / done if done else 1.0)
 
 
 def _checked_inputs(meshes, T_init, A_obs, config: RefineConfig, obs_mask, obs_inst):
