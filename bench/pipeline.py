@@ -200,9 +200,21 @@ class Pipeline:
         return self.renderer(w, h).render([self.mesh(c) for c in class_ids], np.asarray(T_cam_obj), frame.K).feat
 
     def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
+        from refiner.refine import refine_scene
+
+        args, kwargs = self.refine_inputs(frame, present, estimates)
+        result = refine_scene(*args, **kwargs)
+        poses = np.asarray(result.poses, dtype=np.float64)
+        return {c: poses[i] for i, c in enumerate(present)}, result.iterations   # the updates done
+
+    def refine_inputs(self, frame, present: list[int], estimates: dict) -> tuple[tuple, dict]:
+        """``(args, kwargs)`` of :func:`refiner.refine.refine_scene` for the objects ``present`` (class ids with an
+        estimate) of ``frame``: renderer, meshes, T_init (N, 4, 4), K, A_obs, the run's RefineConfig, and
+        ``obs_mask`` / ``obs_inst`` / ``depth_obs`` (None where the abstraction or the preset has none). The
+        observation is made here (the abstraction's per-frame work)."""
         import torch
 
-        from refiner.refine import RefineConfig, refine_scene
+        from refiner.refine import RefineConfig
 
         w, h = self.image_size(frame)
         A_obs, label = self.observe(frame, w, h, present)
@@ -220,10 +232,8 @@ class Pipeline:
         if self.depth_weight > 0:
             self.check_depth(frame)
             depth = frame.depth_m()
-        result = refine_scene(self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg,
-                              obs_mask=obs_mask, obs_inst=obs_inst, depth_obs=depth)
-        poses = np.asarray(result.poses, dtype=np.float64)
-        return {c: poses[i] for i, c in enumerate(present)}, result.iterations   # the updates done
+        return ((self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg),
+                {"obs_mask": obs_mask, "obs_inst": obs_inst, "depth_obs": depth})
 
 
 def effective_depth_weight(config) -> float:

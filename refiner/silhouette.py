@@ -44,15 +44,43 @@ def silhouette_potential(obs_inst: np.ndarray, num_objects: int, band_px: float,
     return out
 
 
+WINDOW_3X3: tuple[tuple[int, int], ...] = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+"""The 3×3 window in raster order, the order in which :func:`fill_ring` sums it."""
+
+
 def fill_ring(A_R: torch.Tensor, inst: torch.Tensor) -> torch.Tensor:
     """``A_R`` (D, H, W) with every background pixel next to an object replaced by the mean of its in-mask
     3×3 neighbours (``inst`` (H, W) int, 0 = background): central differences of the result at mask pixels
-    follow the feature field instead of the step to the background's 0."""
-    m = (inst > 0).to(A_R.dtype)[None, None]
-    num = F.avg_pool2d(A_R[None] * m, 3, stride=1, padding=1)[0]
-    den = F.avg_pool2d(m, 3, stride=1, padding=1)[0]
-    filled = num / den.clamp(min=1e-6)
-    return torch.where(m[0] > 0, A_R, torch.where(den > 0, filled, A_R))
+    follow the feature field instead of the step to the background's 0.
+
+    Only the ring pixels (background with an object pixel in the 3×3 window) change; their value is
+    ``(Σ A·m / 9) / (Σ m / 9)`` summed over the window in raster order (:data:`WINDOW_3X3`; outside the
+    image counts as background), the arithmetic of ``avg_pool2d(A·m) / avg_pool2d(m)``, computed at the
+    ring pixels only. Returns a new (D, H, W) tensor."""
+    D, H, W = A_R.shape
+    m = inst > 0
+    mp = F.pad(m, (1, 1, 1, 1))
+    near = torch.zeros_like(m)
+    for dy, dx in WINDOW_3X3:
+        near |= mp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+    ring = torch.nonzero((near & ~m).reshape(-1)).squeeze(1)
+    out = A_R.clone(memory_format=torch.contiguous_format)
+    if len(ring) == 0 or D == 0:
+        return out
+    y, x = ring // W, ring % W
+    A_flat = out.reshape(D, H * W)   # a view of out; the ring pixels read as background (weight 0) below
+    m_flat = m.reshape(-1)
+    num = torch.zeros((D, len(ring)), dtype=A_R.dtype, device=A_R.device)
+    cnt = torch.zeros(len(ring), dtype=A_R.dtype, device=A_R.device)
+    for dy, dx in WINDOW_3X3:
+        yy, xx = y + dy, x + dx
+        inside = (yy >= 0) & (yy < H) & (xx >= 0) & (xx < W)
+        q = (yy.clamp(0, H - 1) * W + xx.clamp(0, W - 1))
+        w = (m_flat[q] & inside).to(A_R.dtype)
+        num += A_flat[:, q] * w
+        cnt += w
+    A_flat[:, ring] = (num / 9) / (cnt / 9).clamp(min=1e-6)
+    return out
 
 
 def instance_indicators(inst: torch.Tensor, num_objects: int, dtype=torch.float32) -> torch.Tensor:

@@ -64,6 +64,22 @@ def test_image_gradients_central_difference_in_pixels():
     assert torch.allclose(gx[1, :, 1:-1], 2.0 * x[:, 1:-1])  # central difference of x² is exactly 2x
 
 
+def test_sparse_image_gradients_same_bits_in_both_memory_layouts():
+    """Channels-first images (a torch.cat of images) gather per channel plane, channels-last ones per row:
+    the same values as the dense central differences, bit for bit."""
+    from refiner.lightdr import sparse_image_gradients
+
+    g = torch.Generator().manual_seed(1)
+    hwc = torch.randn(7, 9, 5, generator=g)
+    pix = torch.tensor([0, 8, 9, 30, 62, 54, 40])
+    gx, gy = image_gradients(hwc.permute(2, 0, 1))
+    dense = (gx.reshape(5, -1)[:, pix].T, gy.reshape(5, -1)[:, pix].T)
+    for img in (hwc.permute(2, 0, 1), hwc.permute(2, 0, 1).contiguous()):
+        sx, sy = sparse_image_gradients(img, pix)
+        assert sx.shape == (7, 5) and sx.is_contiguous()
+        assert torch.equal(sx, dense[0]) and torch.equal(sy, dense[1])
+
+
 # ---------------------------------------------------------------- occlusion test and dilation
 def _two_boxes():
     """Object 1 (depth 1.0) left of object 2 (depth 0.5, closer), touching; 5×6 image."""

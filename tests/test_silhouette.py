@@ -30,6 +30,31 @@ def test_potential_of_an_unobserved_object_is_zero():
     assert np.any(psi[0] != 0) and np.all(psi[1] == 0)
 
 
+def _fill_ring_dense(A_R, inst):
+    """fill_ring as a dense 3×3 box filter: avg_pool2d(A·m) / avg_pool2d(m) on the background ring."""
+    m = (inst > 0).to(A_R.dtype)[None, None]
+    num = torch.nn.functional.avg_pool2d(A_R[None] * m, 3, stride=1, padding=1)[0]
+    den = torch.nn.functional.avg_pool2d(m, 3, stride=1, padding=1)[0]
+    return torch.where(m[0] > 0, A_R, torch.where(den > 0, num / den.clamp(min=1e-6), A_R))
+
+
+def test_fill_ring_equals_the_dense_box_filter_bit_for_bit():
+    """The ring-only computation sums like avg_pool2d: equal bits, for both memory layouts and with objects
+    cut by the image border."""
+    g = torch.Generator().manual_seed(0)
+    inst = torch.zeros(60, 90, dtype=torch.int32)
+    inst[5:40, 0:30] = 1
+    inst[20:60, 40:85] = 2
+    inst[0:4, 86:90] = 3
+    inst[torch.rand(60, 90, generator=g) < 0.05] = 0
+    hwc = torch.randn(60, 90, 3, generator=g) * (inst > 0)[..., None]
+    for A in (hwc.permute(2, 0, 1), hwc.permute(2, 0, 1).contiguous()):
+        out = fill_ring(A, inst)
+        assert torch.equal(out, _fill_ring_dense(A, inst))
+        assert out.data_ptr() != A.data_ptr()
+    assert torch.equal(fill_ring(hwc[..., :0].permute(2, 0, 1), inst), hwc[..., :0].permute(2, 0, 1))
+
+
 def test_fill_ring_removes_the_step_to_the_background():
     inst = torch.as_tensor(_disc())
     ramp = torch.linspace(0.2, 1.0, 41)[None, None, :].expand(1, 41, 41).clone()
