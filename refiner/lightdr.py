@@ -205,27 +205,24 @@ def _channels_last(image: torch.Tensor) -> torch.Tensor:
     return image.permute(1, 2, 0).reshape(H * W, C)
 
 
-def gather_pixels(image: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
-    """``image`` (C, H, W) at flat pixel indices ``pix`` (P,) -> (P, C) contiguous, whatever the memory layout:
-    a channels-last image gathers rows, a channels-first one (e.g. a ``torch.cat`` of images) gathers along
-    each channel's contiguous plane (a row gather there would stride by H*W per channel)."""
-    C, H, W = image.shape
-    flat = _channels_last(image)
-    if flat.is_contiguous() or C == 1:
-        return flat.index_select(0, pix)
-    return image.reshape(C, H * W).index_select(1, pix).T.contiguous()
-
-
 def sparse_image_gradients(image: torch.Tensor, pix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`image_gradients` evaluated only at flat pixel indices ``pix`` (P,) -> (gx, gy), each (P, C)."""
+    """:func:`image_gradients` evaluated only at flat pixel indices ``pix`` (P,) -> (gx, gy), each (P, C)
+    contiguous. A channels-last image gathers rows; a channels-first one (e.g. a ``torch.cat`` of images)
+    differences each channel's contiguous plane (a row gather there would stride by H*W per channel)."""
     C, H, W = image.shape
     x = pix % W
     left = pix - (x > 0).to(pix.dtype)
     right = pix + (x < W - 1).to(pix.dtype)
     up = torch.where(pix >= W, pix - W, pix)
     down = torch.where(pix < (H - 1) * W, pix + W, pix)
-    gx = 0.5 * (gather_pixels(image, right) - gather_pixels(image, left))
-    gy = 0.5 * (gather_pixels(image, down) - gather_pixels(image, up))
+    flat = _channels_last(image)
+    if flat.is_contiguous() or C == 1:
+        gx = 0.5 * (flat.index_select(0, right) - flat.index_select(0, left))
+        gy = 0.5 * (flat.index_select(0, down) - flat.index_select(0, up))
+        return gx, gy
+    planes = image.reshape(C, H * W)   # channels-first: differences per plane, one transpose each
+    gx = (0.5 * (planes.index_select(1, right) - planes.index_select(1, left))).T.contiguous()
+    gy = (0.5 * (planes.index_select(1, down) - planes.index_select(1, up))).T.contiguous()
     return gx, gy
 
 
