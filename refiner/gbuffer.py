@@ -103,6 +103,36 @@ def _shader_sources(D: int) -> tuple[str, str]:
     return "\n".join(vs), "\n".join(fs)
 
 
+_CLOSED: "weakref.WeakKeyDictionary[Mesh, bool]" = weakref.WeakKeyDictionary()
+WELD_M = 1e-6
+"""Vertices closer than this (metres, per coordinate grid) are one point for :func:`closed_outward` (textured
+OBJs repeat a vertex at every UV seam)."""
+
+
+def closed_outward(mesh: Mesh) -> bool:
+    """True when ``mesh``, its vertices welded on a :data:`WELD_M` grid, is closed and consistently oriented
+    (every directed edge's reverse is an edge of another face) with a positive signed volume (counter-clockwise
+    faces seen from outside): then, seen from outside, the nearest surface is a front face, and back-face
+    culling may be used for it. Cached per Mesh object."""
+    known = _CLOSED.get(mesh)
+    if known is not None:
+        return known
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    ok = False
+    if len(mesh.faces) and len(V):
+        _, weld = np.unique(np.round(V / WELD_M).astype(np.int64), axis=0, return_inverse=True)
+        F = weld.reshape(-1)[np.asarray(mesh.faces, dtype=np.int64)]
+        F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]   # seams collapse nothing else
+        n = int(F.max()) + 1 if len(F) else 0
+        edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        closed = len(F) > 0 and bool(np.isin(edges[:, 1] * n + edges[:, 0], edges[:, 0] * n + edges[:, 1]).all())
+        P = V[np.asarray(mesh.faces, dtype=np.int64)]
+        volume = float(np.einsum("ij,ij->i", P[:, 0], np.cross(P[:, 1], P[:, 2])).sum()) / 6.0
+        ok = closed and volume > 0
+    _CLOSED[mesh] = ok
+    return ok
+
+
 class _GPUMeshCache:
     """Vertex/index buffers uploaded once per (Mesh object, feature dim D); released when the Mesh dies."""
 
@@ -195,9 +225,10 @@ class GBufferRenderer:
         it is rasterised (GL scissor on the full-image viewport and projection, so every pixel is bit for bit
         the full render's) and read back, and the G-buffer is (h, w): image pixels ``[y0:y0+h, x0:x0+w]``.
         ``cull_back_faces``: skip the triangles facing away from the camera (counter-clockwise faces seen
-        from outside are front faces, the OBJ convention). For closed, outward-oriented meshes seen from
-        outside the nearest surface is always a front face, so the image is the same at about half the
-        rasterisation; an open or inconsistently oriented mesh shows holes.
+        from outside are front faces, the OBJ convention) for the meshes that are closed and outward-oriented
+        (:func:`closed_outward`; the others are drawn whole). Seen from outside, such a mesh's nearest surface
+        is a front face, so the image is the same up to depth-buffer ties near silhouettes (a back face
+        within the 24-bit depth precision can win there) at about half the rasterisation.
         """
         T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
         if len(T) != len(meshes):
@@ -228,12 +259,13 @@ class GBufferRenderer:
                 # image row v is GL window row v (a mirrored y axis): CCW object faces arrive clockwise
                 ctx.front_face = "cw"
                 ctx.cull_face = "back"
-                ctx.enable(ctx.CULL_FACE)
             fbo.scissor = None if full else box
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=None if full else box)
             prog = self._cache.program(D)
             for i, (mesh, T_i) in enumerate(zip(meshes, T)):
                 vao = self._cache.vao(mesh, D)
+                if cull_back_faces:
+                    (ctx.enable if closed_outward(mesh) else ctx.disable)(ctx.CULL_FACE)
                 prog["u_mvp"].write((P @ T_i).astype(np.float32).T.tobytes())
                 prog["u_zrow"].write(T_i[2].astype(np.float32).tobytes())
                 prog["u_inst"].value = float(i + 1)

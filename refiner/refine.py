@@ -61,10 +61,10 @@ class RefineConfig:
     same sums), ``crop=False`` is the full-frame path. It applies to the default abstract render only (a
     render-abstraction variant, ``abstract_render``, may look at the whole image), with a renderer that
     renders a region (``supports_region``, :class:`refiner.gbuffer.GBufferRenderer`) and meshes with
-    ``vertices``. ``cull_back_faces`` (default False) skips the back faces in the G-buffer render
-    (:meth:`refiner.gbuffer.GBufferRenderer.render`; about a third less render time; not exact: at depth-buffer
-    ties near silhouettes a back face can win, about 2e-5 of the object pixels differ by < 0.5 mm on the
-    validation frames). ``early_stop`` (default
+    ``vertices``. ``cull_back_faces`` (default False) skips the back faces of closed, outward-oriented meshes
+    in the G-buffer render (:meth:`refiner.gbuffer.GBufferRenderer.render`, :func:`refiner.gbuffer.closed_outward`;
+    about a third less render time; not exact: at depth-buffer ties near silhouettes a back face can win, about
+    3e-5 of the object pixels differ, by < 0.5 mm, on the validation frames). ``early_stop`` (default
     False) ends the refinement once, for ``stop_patience`` consecutive iterations, no object's update moved
     it by more than ``stop_translation_m`` (metres) and ``stop_rotation_deg`` (degrees);
     ``RefineResult.iterations`` records the updates done.

@@ -228,3 +228,39 @@ def test_projection_matrix_maps_principal_point_and_clip_planes():
         np.testing.assert_allclose((ndc[0] + 1) * W / 2, K[0, 2] + 0.5)
         np.testing.assert_allclose((ndc[1] + 1) * H / 2, K[1, 2] + 0.5)
         np.testing.assert_allclose(ndc[2], ndc_z)
+
+
+def cube_mesh(half: float = 0.03, flip: bool = False) -> Mesh:
+    """A closed cube, faces counter-clockwise seen from outside (``flip``: inside-out)."""
+    v = np.array([[x, y, z] for x in (-half, half) for y in (-half, half) for z in (-half, half)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    f = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return Mesh("cube", v, f[:, ::-1] if flip else f)
+
+
+def test_closed_outward_meshes(meshes):
+    from refiner.gbuffer import closed_outward
+
+    assert closed_outward(cube_mesh()) and not closed_outward(cube_mesh(flip=True))
+    assert not closed_outward(plane_mesh(0.05, 0.05))              # open
+    assert all(closed_outward(m) for m in meshes)                   # YCB models once their UV seams are welded
+
+
+def test_back_face_culling_keeps_the_image(renderer, meshes):
+    """Culled render of the YCB scene: same instance map; object coordinates equal but at a few depth-buffer
+    ties near silhouettes. Open meshes are drawn whole whichever side faces the camera."""
+    T = scene_poses()
+    full, culled = renderer.render(meshes, T, K), renderer.render(meshes, T, K, cull_back_faces=True)
+    assert np.array_equal(culled.inst, full.inst)
+    differ = (culled.xyz_obj != full.xyz_obj).any(-1)
+    assert differ.sum() <= 1e-3 * (full.inst > 0).sum()
+    assert np.abs(culled.xyz_obj - full.xyz_obj).max() < 1e-3      # metres
+    plane = plane_mesh(0.04, 0.03)
+    for angle in (0.0, np.pi):   # the plane's back, then its front towards the camera
+        T_p = make_T(axis_angle_to_rot(np.array([0.0, 1.0, 0.0]), angle), np.array([0.0, 0.0, 1.0]))[None]
+        culled = renderer.render([plane], T_p, K, cull_back_faces=True).inst
+        assert (culled > 0).sum() > 1000 and np.array_equal(culled, renderer.render([plane], T_p, K).inst)
+    cube = cube_mesh()
+    front = make_T(axis_angle_to_rot(np.array([1.0, 1.0, 0.0]) / np.sqrt(2), 0.6), np.array([0.0, 0.0, 0.5]))[None]
+    assert np.array_equal(renderer.render([cube], front, K, cull_back_faces=True).inst,
+                          renderer.render([cube], front, K).inst)
