@@ -5,16 +5,16 @@ generated on first use), PoseCNN-like init (``--init posecnn``), ``--abstraction
 process, torch and llvmpipe on one thread each (``--workers 1``). Per frame = what ``Pipeline.refine_frame``
 does: the observation (the oracle render) plus ``refine_scene``; the refine part alone is printed too.
 
-Variants, interleaved frame by frame in every round (A/B in the same process):
+Variants, interleaved frame by frame in every round (each frame runs every variant, the order rotating):
 
 - ``full``: today's code with ``RefineConfig(crop=False)``, the full-frame path (every iteration renders,
   compares and differentiates the whole 640×480 image);
 - ``default``: today's defaults (``crop=True``: only each iteration's region of interest);
 - ``cull`` (``--cull``): the default plus ``cull_back_faces=True`` (opt-in, not exact);
-- earlier commits (``--refs``, default ``ae421ea`` and ``78fea83``): an export of each (``git archive``) run in a
-  subprocess on the same frames, once per round before the in-process variants, for the presets it has
-  (``ae421ea``, the issue's baseline, has no ``robust``); its pipeline's own ``refine_frame`` is timed per
-  frame (start-up and one warm-up frame excluded). ``78fea83`` is the code before this work (its robust
+- earlier commits (``--refs``, default ``ae421ea`` and ``78fea83``): an export of each (``git archive``) in a
+  subprocess started once per preset it has (``ae421ea``, the issue's baseline, has no ``robust``) and asked
+  frame by frame, in turn with the in-process variants; its pipeline's own ``refine_frame`` is timed (start-up
+  and one warm-up frame excluded). ``78fea83`` is the code before this work (its robust
   gradient still made dense passes); ``--no-refs`` skips them (the ``full`` path then stands in).
 
 For every variant: median ms per frame over the frames and rounds (process time is not used: the subprocess
@@ -65,13 +65,15 @@ def timed(*a, **k):
     spent.append(res.seconds)
     return res
 rr.refine_scene = timed
-frames = [(p.dataset.frame(i), None) for i in positions]
-frames = [(f, p.init.estimates(f)) for f, _ in frames]
-p.refine_frame(*frames[0])   # warm-up: GL context, meshes, shaders
-for pos, (f, est) in zip(positions, frames):
+frames = {pos: p.dataset.frame(pos) for pos in positions}
+estimates = {pos: p.init.estimates(f) for pos, f in frames.items()}
+p.refine_frame(frames[positions[0]], estimates[positions[0]])   # warm-up: GL context, meshes, shaders
+print("ready", flush=True)
+for line in sys.stdin:   # one position per line, answered by one JSON line
+    pos = int(line)
     spent.clear()
     t0 = time.perf_counter()
-    res = p.refine_frame(f, est)
+    res = p.refine_frame(frames[pos], estimates[pos])
     dt = time.perf_counter() - t0
     print(json.dumps({"position": pos, "seconds": dt, "refine_seconds": sum(spent),
                       "poses": {str(r.class_id): None if r.T_refined is None else np.asarray(r.T_refined).tolist()
@@ -99,15 +101,30 @@ def presets_of(repo: Path) -> set[str]:
     return set(out.split())
 
 
-def run_baseline(repo: Path, root: Path, preset: str, positions: list[int]) -> dict[int, dict]:
-    """Per position: ``{"seconds", "refine_seconds", "poses": {class_id: (4, 4) or None}}`` from the export."""
-    env = {**os.environ, "PYTHONPATH": str(repo), "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", BASELINE_DRIVER, str(root), preset, ",".join(map(str, positions))],
-                         cwd=repo, env=env, check=True, capture_output=True, text=True).stdout
-    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
-    return {r["position"]: {"seconds": r["seconds"], "refine_seconds": r["refine_seconds"],
-                            "poses": {int(c): None if T is None else np.asarray(T) for c, T in r["poses"].items()}}
-            for r in rows}
+class Reference:
+    """An exported commit's pipeline in a subprocess, started once (imports, GL, one warm-up frame), then asked
+    frame by frame, so that its frames interleave with the in-process variants'."""
+
+    def __init__(self, repo: Path, root: Path, preset: str, positions: list[int]):
+        env = {**os.environ, "PYTHONPATH": str(repo), "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen([sys.executable, "-c", BASELINE_DRIVER, str(root), preset,
+                                      ",".join(map(str, positions))], cwd=repo, env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        while self.proc.stdout.readline().strip() != "ready":
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the {repo.name} driver exited with status {self.proc.returncode}")
+
+    def frame(self, position: int) -> dict:
+        """``{"seconds", "refine_seconds", "poses": {class_id: (4, 4) or None}}`` of one frame."""
+        self.proc.stdin.write(f"{position}\n")
+        self.proc.stdin.flush()
+        row = json.loads(self.proc.stdout.readline())
+        return {"seconds": row["seconds"], "refine_seconds": row["refine_seconds"],
+                "poses": {int(c): None if T is None else np.asarray(T) for c, T in row["poses"].items()}}
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
 
 
 def time_frame(pipeline, frame, estimates, transform) -> dict:
@@ -195,21 +212,19 @@ def main() -> None:
         refine_secs = {v: [] for v in names}
         poses = {v: {} for v in names}
         crop = []
+        drivers = {r: Reference(path, root, preset, [p for p, _ in frames]) for r, path in run_refs.items()}
         for rnd in range(args.rounds):
-            for ref, path in run_refs.items():
-                for p, row in run_baseline(path, root, preset, [p for p, _ in frames]).items():
-                    secs[ref].append(row["seconds"])
-                    refine_secs[ref].append(row["refine_seconds"])
-                    poses[ref][p] = row["poses"]
             for k, (p, f) in enumerate(frames):
-                order = list(variants) if (k + rnd) % 2 == 0 else list(variants)[::-1]   # A/B, then B/A
-                for v in order:
-                    r = time_frame(pipeline, f, estimates[p], variants[v])
+                shift = (k + rnd) % len(names)   # every variant takes every place in the order in turn
+                for v in names[shift:] + names[:shift]:
+                    r = drivers[v].frame(p) if v in drivers else time_frame(pipeline, f, estimates[p], variants[v])
                     secs[v].append(r["seconds"])
                     refine_secs[v].append(r["refine_seconds"])
                     poses[v][p] = r["poses"]
                     if v == "default":
                         crop.append(r["crop_fraction"])
+        for d in drivers.values():
+            d.close()
         init_auc = aucs(pipeline.dataset, frames, {p: estimates[p] for p, _ in frames})
         med = {v: 1000 * statistics.median(secs[v]) for v in names}
         print(f"\n[preset {preset}] {len(frames)} frames x {args.rounds} rounds, 640x480, oracle, posecnn init, "
