@@ -103,6 +103,36 @@ def _shader_sources(D: int) -> tuple[str, str]:
     return "\n".join(vs), "\n".join(fs)
 
 
+_CLOSED: "weakref.WeakKeyDictionary[Mesh, bool]" = weakref.WeakKeyDictionary()
+WELD_M = 1e-6
+"""Vertices closer than this (metres, per coordinate grid) are one point for :func:`closed_outward` (textured
+OBJs repeat a vertex at every UV seam)."""
+
+
+def closed_outward(mesh: Mesh) -> bool:
+    """True when ``mesh``, its vertices welded on a :data:`WELD_M` grid, is closed and consistently oriented
+    (every directed edge's reverse is an edge of another face) with a positive signed volume (counter-clockwise
+    faces seen from outside): then, seen from outside, the nearest surface is a front face, and back-face
+    culling may be used for it. Cached per Mesh object."""
+    known = _CLOSED.get(mesh)
+    if known is not None:
+        return known
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    ok = False
+    if len(mesh.faces) and len(V):
+        _, weld = np.unique(np.round(V / WELD_M).astype(np.int64), axis=0, return_inverse=True)
+        F = weld.reshape(-1)[np.asarray(mesh.faces, dtype=np.int64)]
+        F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]   # seams collapse nothing else
+        n = int(F.max()) + 1 if len(F) else 0
+        edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        closed = len(F) > 0 and bool(np.isin(edges[:, 1] * n + edges[:, 0], edges[:, 0] * n + edges[:, 1]).all())
+        P = V[np.asarray(mesh.faces, dtype=np.int64)]
+        volume = float(np.einsum("ij,ij->i", P[:, 0], np.cross(P[:, 1], P[:, 2])).sum()) / 6.0
+        ok = closed and volume > 0
+    _CLOSED[mesh] = ok
+    return ok
+
+
 class _GPUMeshCache:
     """Vertex/index buffers uploaded once per (Mesh object, feature dim D); released when the Mesh dies."""
 
@@ -165,8 +195,10 @@ class GBufferRenderer:
     """Renders :class:`GBuffer` images of ``width`` x ``height`` pixels with the process-wide moderngl context.
 
     Meshes are uploaded on first use (cached per Mesh object across renderers); each render only changes
-    the pose uniforms.
+    the pose uniforms. ``render(..., region=...)`` renders a pixel rectangle only (``supports_region``).
     """
+
+    supports_region = True
 
     def __init__(self, width: int, height: int):
         self.width, self.height = int(width), int(height)
@@ -185,8 +217,19 @@ class GBufferRenderer:
             entry = self._fbos[D] = (self._ctx.framebuffer(colors, depth), colors)
         return entry[0]
 
-    def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray) -> GBuffer:
-        """Render ``meshes`` at poses ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3)."""
+    def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray,
+               region: tuple[int, int, int, int] | None = None, cull_back_faces: bool = False) -> GBuffer:
+        """Render ``meshes`` at poses ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3).
+
+        ``region``: optional ``(x0, y0, w, h)`` pixel rectangle inside the ``width`` x ``height`` image; only
+        it is rasterised (GL scissor on the full-image viewport and projection, so every pixel is bit for bit
+        the full render's) and read back, and the G-buffer is (h, w): image pixels ``[y0:y0+h, x0:x0+w]``.
+        ``cull_back_faces``: skip the triangles facing away from the camera (counter-clockwise faces seen
+        from outside are front faces, the OBJ convention) for the meshes that are closed and outward-oriented
+        (:func:`closed_outward`; the others are drawn whole). Seen from outside, such a mesh's nearest surface
+        is a front face, so the image is the same up to depth-buffer ties near silhouettes (a back face
+        within the 24-bit depth precision can win there) at about half the rasterisation.
+        """
         T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
         if len(T) != len(meshes):
             raise ValueError(f"{len(meshes)} meshes but {len(T)} poses")
@@ -198,23 +241,41 @@ class GBufferRenderer:
             raise ValueError(f"feature dimension {D} exceeds MAX_FEATURE_DIM = {MAX_FEATURE_DIM}")
         comps = [4] + packed_target_components(D)
         P = opencv_projection(K, self.width, self.height)
-        H, W = self.height, self.width
+        if region is None:
+            region = (0, 0, self.width, self.height)
+        x0, y0, W, H = (int(v) for v in region)
+        if not (0 <= x0 and 0 <= y0 and W > 0 and H > 0 and x0 + W <= self.width and y0 + H <= self.height):
+            raise ValueError(f"region {tuple(region)} is not a non-empty rectangle inside the "
+                             f"{self.width} x {self.height} image")
+        full = (x0, y0, W, H) == (0, 0, self.width, self.height)
+        box = (x0, y0, W, H)   # GL window row v = image row v (see opencv_projection): no flip
         with self._ctx as ctx:
             self._cache.release_dead()
             fbo = self._framebuffer(D)
             fbo.use()
             ctx.disable(ctx.CULL_FACE | ctx.BLEND)
             ctx.enable(ctx.DEPTH_TEST)
-            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            if cull_back_faces:
+                # image row v is GL window row v (a mirrored y axis): CCW object faces arrive clockwise
+                ctx.front_face = "cw"
+                ctx.cull_face = "back"
+            fbo.scissor = None if full else box
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=None if full else box)
             prog = self._cache.program(D)
             for i, (mesh, T_i) in enumerate(zip(meshes, T)):
                 vao = self._cache.vao(mesh, D)
+                if cull_back_faces:
+                    (ctx.enable if closed_outward(mesh) else ctx.disable)(ctx.CULL_FACE)
                 prog["u_mvp"].write((P @ T_i).astype(np.float32).T.tobytes())
                 prog["u_zrow"].write(T_i[2].astype(np.float32).tobytes())
                 prog["u_inst"].value = float(i + 1)
                 vao.render()
-            reads = [np.frombuffer(fbo.read(components=c, attachment=a, dtype="f4"), np.float32).reshape(H, W, c)
-                     for a, c in enumerate(comps)]
+            reads = [np.frombuffer(fbo.read(viewport=box, components=c, attachment=a, dtype="f4"),
+                                   np.float32).reshape(H, W, c) for a, c in enumerate(comps)]
+            fbo.scissor = None
+            if cull_back_faces:
+                ctx.disable(ctx.CULL_FACE)
+                ctx.front_face = "ccw"
         xyz_z = reads[0]
         packed = reads[1] if len(reads) == 2 else np.concatenate(reads[1:], axis=2)
         inst = np.rint(packed[..., 0]).astype(np.int32)
