@@ -144,7 +144,7 @@ def test_crp_is_sum_of_pooled_convolutions():
     assert torch.allclose(crp(x), x + p1 + p2 + p3 + p4, atol=1e-6)
 
 
-@pytest.mark.parametrize("depth,width", [(18, 4), (34, 4)])
+@pytest.mark.parametrize("depth,width", [(18, 8), (34, 8)])
 def test_output_shapes_at_input_resolution(depth, width):
     net = DescriptorNet(descriptor_dim=3, num_classes=5, depth=depth, width=width).eval()
     with torch.no_grad():
