@@ -71,3 +71,23 @@ class RaycastRenderer:
 
     def render(self, meshes, T_cam_obj, K) -> GBuffer:
         return raycast(meshes, np.asarray(T_cam_obj), np.asarray(K), self.width, self.height)
+
+
+def two_spheres(K: np.ndarray):
+    """Two feature-textured spheres (4 and 5 cm) at 0.6-0.7 m, raycast at 160x120 with intrinsics ``K``, and an
+    init 3-4 mm / 3-4° off: ``(renderer, shapes, T_gt (2,4,4), T0 (2,4,4), A_obs (3,120,160) torch)``."""
+    import torch
+
+    from refiner.geometry import axis_angle_to_rot, make_T
+    from refiner.lightdr import apply_delta
+
+    r1, r2 = 0.04, 0.05
+    shapes = [Shape("sphere", r1, lambda X: 0.6 + 0.4 * X / r1),
+              Shape("sphere", r2, lambda X: 0.6 + 0.4 * np.stack([X[..., 1], X[..., 0], X[..., 2]], -1) / r2)]
+    T_gt = np.stack([make_T(axis_angle_to_rot([0, 1, 0], 0.3), [-0.01, 0, 0.6]),
+                     make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.05, 0.01, 0.7])])
+    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.003, 0.05, -0.04, 0.06],
+                                     [-0.003, 0.004, -0.004, -0.05, 0.05, 0.04]]))
+    renderer = RaycastRenderer(160, 120)
+    A_obs = torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1).contiguous()
+    return renderer, shapes, T_gt, T0, A_obs

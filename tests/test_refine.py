@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightdr_scenes import RaycastRenderer, Shape
+from lightdr_scenes import RaycastRenderer, Shape, two_spheres
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
 from refiner.refine import RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene
@@ -21,16 +21,7 @@ AUTHORS = dict(translation_frame="object", rotation_unit="radian", loss_pyramid=
 
 
 def _spheres():
-    r1, r2 = 0.04, 0.05
-    shapes = [Shape("sphere", r1, lambda X: 0.6 + 0.4 * X / r1),
-              Shape("sphere", r2, lambda X: 0.6 + 0.4 * np.stack([X[..., 1], X[..., 0], X[..., 2]], -1) / r2)]
-    T_gt = np.stack([make_T(axis_angle_to_rot([0, 1, 0], 0.3), [-0.01, 0, 0.6]),
-                     make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.05, 0.01, 0.7])])
-    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.003, 0.05, -0.04, 0.06],
-                                     [-0.003, 0.004, -0.004, -0.05, 0.05, 0.04]]))
-    renderer = RaycastRenderer(160, 120)
-    A_obs = torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1).contiguous()
-    return renderer, shapes, T_gt, T0, A_obs
+    return two_spheres(K)
 
 
 def _masked_loss(g, A_obs_hwc):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from lightdr_scenes import RaycastRenderer, Shape
-from refiner.geometry import axis_angle_to_rot, make_T, random_rotation
+from lightdr_scenes import two_spheres
+from refiner.geometry import make_T, random_rotation
 from refiner.lightdr import apply_delta
 from refiner.refine import CROP_MARGIN_PX, RefineConfig, crop_box, crop_holds, refine_scene
 
@@ -55,15 +55,7 @@ def test_crop_holds_only_checks_inner_sides():
 
 # ---------------------------------------------------------------- early stop (no GL)
 def _spheres():
-    r1, r2 = 0.04, 0.05
-    shapes = [Shape("sphere", r1, lambda X: 0.6 + 0.4 * X / r1),
-              Shape("sphere", r2, lambda X: 0.6 + 0.4 * np.stack([X[..., 1], X[..., 0], X[..., 2]], -1) / r2)]
-    T_gt = np.stack([make_T(axis_angle_to_rot([0, 1, 0], 0.3), [-0.01, 0, 0.6]),
-                     make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.05, 0.01, 0.7])])
-    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.003, 0.05, -0.04, 0.06],
-                                     [-0.003, 0.004, -0.004, -0.05, 0.05, 0.04]]))
-    renderer = RaycastRenderer(160, 120)
-    A_obs = torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1).contiguous()
+    renderer, shapes, _, T0, A_obs = two_spheres(K)
     return renderer, shapes, T0, A_obs
 
 
