@@ -91,3 +91,28 @@ def two_spheres(K: np.ndarray):
     renderer = RaycastRenderer(160, 120)
     A_obs = torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1).contiguous()
     return renderer, shapes, T_gt, T0, A_obs
+
+
+def ycb_oracle_scene(models_root, seed: int, positions):
+    """Mustard bottle, tomato soup can and cracker box (the real YCB meshes with oracle features) at the camera-frame
+    ``positions`` (3 x 3, metres) with rotations drawn from ``seed``, for a 320x240 G-buffer renderer (the test is
+    skipped where headless GL is missing): ``(renderer, meshes, Kc (3,3), T_gt (3,4,4), OracleAbstraction)``."""
+    import pytest
+
+    from refiner.geometry import make_T, random_rotation
+    from refiner.gl import GLUnavailableError
+    from refiner.mesh import load_mesh
+    from refiner.oracle import OracleAbstraction, with_oracle_features
+
+    try:
+        from refiner.gbuffer import GBufferRenderer
+
+        renderer = GBufferRenderer(320, 240)
+    except GLUnavailableError as err:  # pragma: no cover - depends on the machine
+        pytest.skip(f"no headless GL: {err}")
+    names = ["006_mustard_bottle", "005_tomato_soup_can", "003_cracker_box"]
+    meshes = with_oracle_features([load_mesh(models_root / n / "textured.obj") for n in names])
+    Kc = np.array([[533.0, 0, 159.5], [0, 533.0, 119.5], [0, 0, 1]])
+    rng = np.random.default_rng(seed)
+    T_gt = np.stack([make_T(random_rotation(rng), p) for p in positions])
+    return renderer, meshes, Kc, T_gt, OracleAbstraction(renderer, meshes)

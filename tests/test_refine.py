@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightdr_scenes import RaycastRenderer, Shape, two_spheres
+from lightdr_scenes import RaycastRenderer, Shape, two_spheres, ycb_oracle_scene
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
 from refiner.refine import RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene
@@ -245,23 +245,9 @@ def test_bad_inputs_are_rejected():
 def ycb_scene(ycbv_root):
     """Three YCB objects (mustard bottle, soup can, cracker box; the can partly hides the bottle) at
     0.65–0.85 m, 320×240, seeded GT rotations; oracle features."""
-    from refiner.gl import GLUnavailableError
-    from refiner.mesh import load_mesh
-    from refiner.oracle import OracleAbstraction, with_oracle_features
-
-    try:
-        from refiner.gbuffer import GBufferRenderer
-
-        renderer = GBufferRenderer(320, 240)
-    except GLUnavailableError as err:  # pragma: no cover - depends on the machine
-        pytest.skip(f"no headless GL: {err}")
-    names = ["006_mustard_bottle", "005_tomato_soup_can", "003_cracker_box"]
-    meshes = with_oracle_features([load_mesh(ycbv_root / "models" / n / "textured.obj") for n in names])
-    Kc = np.array([[533.0, 0, 159.5], [0, 533.0, 119.5], [0, 0, 1]])
-    rng = np.random.default_rng(SCENE_SEED)
-    T_gt = np.stack([make_T(random_rotation(rng), p)
-                     for p in ([-0.09, 0.0, 0.75], [0.0, 0.02, 0.65], [0.1, -0.01, 0.85])])
-    A_obs, mask = OracleAbstraction(renderer, meshes).observe(T_gt, Kc, return_mask=True)
+    renderer, meshes, Kc, T_gt, oracle = ycb_oracle_scene(
+        ycbv_root / "models", SCENE_SEED, ([-0.09, 0.0, 0.75], [0.0, 0.02, 0.65], [0.1, -0.01, 0.85]))
+    A_obs, mask = oracle.observe(T_gt, Kc, return_mask=True)
     return renderer, meshes, T_gt, Kc, A_obs, mask
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from lightdr_scenes import two_spheres
-from refiner.geometry import make_T, random_rotation
+from lightdr_scenes import two_spheres, ycb_oracle_scene
+from refiner.geometry import make_T
 from refiner.lightdr import apply_delta
 from refiner.refine import CROP_MARGIN_PX, RefineConfig, crop_box, crop_holds, refine_scene
 
@@ -81,23 +81,7 @@ def test_early_stop_is_a_prefix_of_the_full_run():
 @pytest.fixture(scope="module")
 def gl_scene(ycbv_root):
     """Three YCB objects at 320×240 in the middle of the image, oracle features, GT render (inst, depth)."""
-    from refiner.gl import GLUnavailableError
-    from refiner.mesh import load_mesh
-    from refiner.oracle import OracleAbstraction, with_oracle_features
-
-    try:
-        from refiner.gbuffer import GBufferRenderer
-
-        renderer = GBufferRenderer(320, 240)
-    except GLUnavailableError as err:  # pragma: no cover - depends on the machine
-        pytest.skip(f"no headless GL: {err}")
-    names = ["006_mustard_bottle", "005_tomato_soup_can", "003_cracker_box"]
-    meshes = with_oracle_features([load_mesh(ycbv_root / "models" / n / "textured.obj") for n in names])
-    Kc = np.array([[533.0, 0, 159.5], [0, 533.0, 119.5], [0, 0, 1]])
-    rng = np.random.default_rng(3)
-    T_gt = np.stack([make_T(random_rotation(rng), p)
-                     for p in ([-0.06, 0.0, 0.9], [0.0, 0.02, 0.8], [0.07, -0.01, 1.0])])
-    return renderer, meshes, Kc, T_gt, OracleAbstraction(renderer, meshes)
+    return ycb_oracle_scene(ycbv_root / "models", 3, ([-0.06, 0.0, 0.9], [0.0, 0.02, 0.8], [0.07, -0.01, 1.0]))
 
 
 def _perturbed(T_gt, seed):
