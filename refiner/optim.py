@@ -41,11 +41,10 @@ class AdaGrad:
         """
         basis = optimiser_basis(T_cam_obj, self.config, self.radius_m)  # (N, 6, 6): θ -> object-frame δ
         g_opt = np.einsum("nij,ni->nj", basis, grad)  # dL/dθ = Bᵀ dL/dδ
+        sq = g_opt * g_opt
         if self.block:  # one accumulator per object for its translation and one for its rotation
-            sq = g_opt * g_opt
-            self.cache += np.repeat(np.stack([sq[:, :3].sum(1), sq[:, 3:].sum(1)], axis=1), 3, axis=1)
-        else:
-            self.cache += g_opt * g_opt
+            sq = np.repeat(np.stack([sq[:, :3].sum(1), sq[:, 3:].sum(1)], axis=1), 3, axis=1)
+        self.cache += sq
         lr_t = self.config.lr * self.config.lr_decay**iteration
         step = lr_t * g_opt / (np.sqrt(self.cache) + self.config.eps)
         return apply_delta(T_cam_obj, -np.einsum("nij,nj->ni", basis, step))

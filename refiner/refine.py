@@ -23,7 +23,7 @@ import torch
 
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.gbuffer import NEAR_M
-from refiner.geometry import scale_intrinsics
+from refiner.geometry import rotation_angle_rad, scale_intrinsics
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels
 from refiner.loss import Targets, observation_targets, pyramid_loss, value_and_grad  # noqa: F401 (re-exported)
 from refiner.optim import AdaGrad, object_radius, optimiser_basis, ray_frame  # noqa: F401 (re-exported)
@@ -301,9 +301,7 @@ def crop_holds(inst: np.ndarray, box: tuple[int, int, int, int], width: int, hei
 def _step_sizes(T_old: np.ndarray, T_new: np.ndarray) -> tuple[float, float]:
     """Largest translation (metres) and rotation (degrees) between two pose sets (N, 4, 4)."""
     dt = float(np.linalg.norm(T_new[:, :3, 3] - T_old[:, :3, 3], axis=1).max())
-    R = np.einsum("nji,njk->nik", T_old[:, :3, :3], T_new[:, :3, :3])
-    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    return dt, float(np.degrees(np.arccos(cos)).max())
+    return dt, float(np.degrees(rotation_angle_rad(T_old[:, :3, :3], T_new[:, :3, :3])).max())
 
 
 def refine_scene(
