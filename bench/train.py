@@ -41,7 +41,7 @@ EXPORTED = "descriptor_net.pt"
 EXPORTED_SEGMENTATION = SEGMENTATION_CHECKPOINT_NAME    # segmentation_net.pt: bench run finds it beside descriptor_net.pt
 RECORD = "training.json"
 CURVE = "validation.png"
-OBJECTIVES = ("contrastive", "coords", "segmentation")      # refiner.abstraction.training.OBJECTIVES (torch-free)
+OBJECTIVES = hp.OBJECTIVES                               # one home: refiner.training_defaults
 STREAM_OBJECTIVES = ("coords", "segmentation")             # trained on the synthetic stream bench.coord_data
 
 

@@ -6,6 +6,16 @@ arguments without importing torch). :class:`refiner.abstraction.training.TrainCo
 """
 from __future__ import annotations
 
+OBJECTIVES: tuple[str, ...] = ("contrastive", "coords", "segmentation")
+"""The training objectives (:mod:`refiner.abstraction.training`, ``bench train-descriptors --objective``):
+``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
+``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`);
+``segmentation``: boundary-weighted cross-entropy of the segmentation head (``SegmentationTrainer``)."""
+MIN_WIDTH = 8
+"""Narrowest base width (channels) :class:`refiner.abstraction.network.DescriptorNet` accepts: with widths 2, 4 and 6
+a training step on the CPU aborted the process ("double free or corruption", torch 2.13.0 CPU build, oneDNN on an
+AMD EPYC with AVX2; gone with ``torch.backends.mkldnn.enabled = False``); 8, 12 and 16 trained cleanly."""
+
 LR_BY_OBJECTIVE: dict[str, float] = {"contrastive": 1e-4, "coords": 1e-3, "segmentation": 3e-4}
 """Adam (peak) learning rate per training objective (``TrainConfig.lr`` is the contrastive one; ``segmentation``
 fine-tunes a trained network, hence the lower rate)."""
@@ -43,8 +53,3 @@ def default_lr(objective: str) -> float:
 def default_stream_seed(objective: str) -> int | None:
     """The default training-stream seed of ``objective`` (None for ``contrastive``, which trains on a dataset)."""
     return STREAM_SEED_BY_OBJECTIVE.get(objective)
-
-MIN_WIDTH = 8
-"""Narrowest base width (channels) :class:`refiner.abstraction.network.DescriptorNet` accepts: with widths 2, 4 and 6
-a training step on the CPU aborted the process ("double free or corruption", torch 2.13.0 CPU build, oneDNN on an
-AMD EPYC with AVX2; gone with ``torch.backends.mkldnn.enabled = False``); 8, 12 and 16 trained cleanly."""

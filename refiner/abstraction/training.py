@@ -19,7 +19,7 @@ from refiner.abstraction.loss import (DEFAULT_BOUNDARY_PX, DEFAULT_BOUNDARY_WEIG
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
-from refiner.training_defaults import LR_BY_OBJECTIVE, PAIRS_PER_STEP, WEIGHT_DECAY
+from refiner.training_defaults import LR_BY_OBJECTIVE, OBJECTIVES, PAIRS_PER_STEP, WEIGHT_DECAY
 
 CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
@@ -35,11 +35,6 @@ class TrainingPair:
 
 
 PairSource = Callable[[int], TrainingPair]
-
-OBJECTIVES = ("contrastive", "coords", "segmentation")
-"""``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
-``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`);
-``segmentation``: boundary-weighted cross-entropy of the segmentation head (:class:`SegmentationTrainer`)."""
 
 
 @dataclass
