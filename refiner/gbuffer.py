@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gl import moderngl_context
-from .mesh import Mesh
+from .mesh import Mesh, weld_index
 
 NEAR_M = 0.01
 FAR_M = 20.0
@@ -104,13 +104,10 @@ def _shader_sources(D: int) -> tuple[str, str]:
 
 
 _CLOSED: "weakref.WeakKeyDictionary[Mesh, bool]" = weakref.WeakKeyDictionary()
-WELD_M = 1e-6
-"""Vertices closer than this (metres, per coordinate grid) are one point for :func:`closed_outward` (textured
-OBJs repeat a vertex at every UV seam)."""
 
 
 def closed_outward(mesh: Mesh) -> bool:
-    """True when ``mesh``, its vertices welded on a :data:`WELD_M` grid, is closed and consistently oriented
+    """True when ``mesh``, its vertices welded (:func:`refiner.mesh.weld_index`), is closed and consistently oriented
     (every directed edge's reverse is an edge of another face) with a positive signed volume (counter-clockwise
     faces seen from outside): then, seen from outside, the nearest surface is a front face, and back-face
     culling may be used for it. Cached per Mesh object."""
@@ -120,8 +117,8 @@ def closed_outward(mesh: Mesh) -> bool:
     V = np.asarray(mesh.vertices, dtype=np.float64)
     ok = False
     if len(mesh.faces) and len(V):
-        _, weld = np.unique(np.round(V / WELD_M).astype(np.int64), axis=0, return_inverse=True)
-        F = weld.reshape(-1)[np.asarray(mesh.faces, dtype=np.int64)]
+        weld, _ = weld_index(V)
+        F = weld[np.asarray(mesh.faces, dtype=np.int64)]
         F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]   # seams collapse nothing else
         n = int(F.max()) + 1 if len(F) else 0
         edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])

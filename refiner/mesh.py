@@ -101,6 +101,20 @@ class MeshFileError(ValueError):
         super().__init__(": ".join([self.path] + ([f"field '{field}'"] if field else []) + [message]))
 
 
+WELD_M = 1e-6
+"""Vertices closer than this (metres, per coordinate grid) are one point for :func:`weld_index` (textured OBJs
+repeat a vertex at every UV seam)."""
+
+
+def weld_index(vertices: np.ndarray, grid_m: float = WELD_M) -> tuple[np.ndarray, int]:
+    """``(index (V,) int64, n)``: vertex i is welded point ``index[i]`` of ``n``, vertices equal on a ``grid_m``
+    grid (metres) sharing one."""
+    V = np.asarray(vertices, dtype=np.float64)
+    _, index = np.unique(np.round(V / grid_m).astype(np.int64), axis=0, return_inverse=True)
+    index = index.reshape(-1)
+    return index, int(index.max()) + 1 if len(index) else 0
+
+
 _CACHE: dict[tuple[Path, int | None], Mesh] = {}
 _CACHE_LOCK = threading.Lock()
 
