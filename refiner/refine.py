@@ -7,7 +7,10 @@ moves every pose with AdaGrad (:mod:`refiner.optim`).
 
 The defaults (:class:`RefineConfig`, preset ``"paper"``) are the paper's: AdaGrad on the object-frame
 linearised pose δ in metres and radians, lr 1e-2 decayed by 0.99 per iteration, 50 iterations, and the plain
-one-level loss over the union of the objects' dilated masks. The other presets (:mod:`refiner.presets`) move
+one-level loss over the union of the objects' dilated masks. What every preset shares, and the paper does not
+do, is the render schedule: coarse-to-fine (1/4, 1/2, full resolution) with decimated meshes (:mod:`refiner.lod`),
+about 2.5x faster at the same AUC (``refiner.presets.RENDER_DETAILS["full"]`` is the paper's, every iteration at
+full resolution with the full meshes). The other presets (:mod:`refiner.presets`) move
 AdaGrad's state to ray-frame translation and radius-unit rotation and add a loss pyramid, a mask-robust
 feature region with a silhouette term, or a depth term (:mod:`refiner.depth`).
 """
@@ -24,6 +27,7 @@ import torch
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.gbuffer import NEAR_M
 from refiner.geometry import rotation_angle_rad, scale_intrinsics
+from refiner.lod import decimated
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels
 from refiner.loss import Targets, observation_targets, pyramid_loss, value_and_grad  # noqa: F401 (re-exported)
 from refiner.optim import AdaGrad, object_radius, optimiser_basis, ray_frame  # noqa: F401 (re-exported)
@@ -40,7 +44,8 @@ AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Optimiser and loss settings of :func:`refine_scene`; the defaults are the paper's (preset ``"paper"``).
+    """Optimiser, loss and render settings of :func:`refine_scene`; the optimiser's and the loss's defaults are
+    the paper's (preset ``"paper"``), the render schedule's are not (``coarse_to_fine``, ``lod_faces``).
 
     Optimiser: ``iterations`` (:data:`refiner.presets.DEFAULT_ITERATIONS`), AdaGrad ``lr`` (1e-2, a step
     bound in the parameters' units), ``lr_decay`` per iteration (0.99), ``eps``. Where AdaGrad keeps its
@@ -51,7 +56,9 @@ class RefineConfig:
     steps by about ``lr`` whatever its gradient's size) or ``"block"`` (one accumulator per object for its three
     translation parameters and one for its three rotation parameters: the step keeps the gradient's direction
     within each block, so a weakly constrained direction, such as depth from an RGB image, moves little).
-    ``coarse_to_fine``: downsampling factors sharing the iterations (default ``()``: full resolution).
+    ``coarse_to_fine``: downsampling factors sharing the iterations equally (default ``(4, 2, 1)``: a third at
+    160×120 for a 640×480 frame, a third at 320×240, the last third at full resolution; ``()``: every iteration
+    at full resolution, as in the paper).
 
     Loss (:mod:`refiner.loss`): ``loss_pyramid`` box-pyramid levels of the masked residual (default 1, the
     plain loss); ``feature_region`` ``"union"`` (default) or ``"agree"`` (needs ``obs_mask``), with
@@ -60,7 +67,13 @@ class RefineConfig:
     ``depth_weight`` (0 = off; needs ``depth_obs``), ``depth_scale_m``, ``depth_outlier_m`` (metres,
     :mod:`refiner.depth`).
 
-    Speed: ``crop`` (default True) renders and differentiates only the region of interest of every iteration
+    Speed: ``lod_faces`` (default 2048; 0 = the full meshes, as in the paper) renders every iteration with each
+    mesh decimated to at most that many faces (:func:`refiner.lod.decimated`, cached per mesh; the default
+    abstract render only: a render-abstraction variant's colours keep the full mesh). llvmpipe pays per
+    triangle, and a YCB-Video model has 16384 faces, about one per covered pixel; 2048 faces stay within about
+    1 mm of the surface (p99 0.3-1.5 mm over the 21 models). With ``coarse_to_fine`` it makes the refinement
+    about 2.5x faster on the CPU (README "Benchmarks"); ``refiner.presets.RENDER_DETAILS["full"]`` switches
+    both off. ``crop`` (default True) renders and differentiates only the region of interest of every iteration
     (:func:`crop_box`: the projected bounds of the meshes at the current poses, the observed mask, LightDR's
     margins, aligned to the loss pyramid's coarsest block); the result is the full-frame one (same pixels,
     same sums), ``crop=False`` is the full-frame path. It applies to the default abstract render only (a
@@ -88,7 +101,7 @@ class RefineConfig:
     translation_frame: str = "object"
     rotation_unit: str = "radian"
     adagrad_state: str = "parameter"
-    coarse_to_fine: tuple[int, ...] = ()
+    coarse_to_fine: tuple[int, ...] = (4, 2, 1)
     loss_pyramid: int = 1
     feature_region: str = "union"
     feature_weight: float = 1.0
@@ -102,6 +115,7 @@ class RefineConfig:
     crop: bool = True
     cull_back_faces: bool = False
     early_stop: bool = False
+    lod_faces: int = 2048
     stop_translation_m: float = 1e-4
     stop_rotation_deg: float = 0.01
     stop_patience: int = 3
@@ -128,6 +142,8 @@ class RefineConfig:
             raise ValueError(f"RefineConfig.loss_pyramid must be an integer >= 1, got {self.loss_pyramid!r}")
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
+        if int(self.lod_faces) != self.lod_faces or not (self.lod_faces == 0 or self.lod_faces >= 4):
+            raise ValueError(f"RefineConfig.lod_faces must be 0 (full meshes) or an integer >= 4, got {self.lod_faces!r}")
         if not (self.depth_weight >= 0 and np.isfinite(self.depth_weight)):
             raise ValueError(f"RefineConfig.depth_weight must be finite and >= 0, got {self.depth_weight!r}")
         if not (self.depth_scale_m > 0 and self.depth_outlier_m > 0):
@@ -204,6 +220,8 @@ class _Level:
     targets: Targets
     depth: torch.Tensor | None = None
     obs_box: tuple[int, int, int, int] | None = None
+    meshes: list | None = None
+    hulls: list | None = None
 
 
 def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
@@ -216,8 +234,21 @@ def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_
     if scale == 1:
         return _Level(renderer, np.asarray(K, dtype=np.float64), targets, obs_box=obs_box)
     H, W = A_obs.shape[1:]
-    return _Level(type(renderer)(W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets,  # s×s averaged
-                  obs_box=obs_box)
+    return _Level(level_renderer(renderer, W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets,
+                  obs_box=obs_box)   # s×s averaged
+
+
+_LEVEL_RENDERERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def level_renderer(renderer, width: int, height: int):
+    """A renderer of ``renderer``'s type for ``width`` x ``height`` images, made once per (renderer, size): its
+    framebuffers are kept for the next frame instead of allocated (and, as GL objects, never freed) per call."""
+    per = _LEVEL_RENDERERS.setdefault(renderer, {})
+    key = (int(width), int(height))
+    if key not in per:
+        per[key] = type(renderer)(*key)
+    return per[key]
 
 
 CROP_MARGIN_PX = 2
@@ -342,7 +373,10 @@ def refine_scene(
     timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
     cropping = (config.crop and abstract_render is None and getattr(renderer, "supports_region", False)
                 and all(hasattr(m, "vertices") for m in meshes))
-    hulls = [hull_points(m) for m in meshes] if cropping else None
+    lod = config.lod_faces > 0 and abstract_render is None and all(hasattr(m, "faces") for m in meshes)
+    for lv in levels:
+        lv.meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)
+        lv.hulls = [hull_points(m) for m in lv.meshes] if cropping else None
     align = 2 ** (config.loss_pyramid - 1)
     render_kw = {"cull_back_faces": True} if config.cull_back_faces else {}
     area, still, done = 0.0, 0, 0
@@ -352,10 +386,10 @@ def refine_scene(
         lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         t0 = time.perf_counter()
         H, W = lv.targets.height, lv.targets.width
-        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
-        gbuf = lv.renderer.render(meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
+        box = crop_box(lv.hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
+        gbuf = lv.renderer.render(lv.meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
         if box is not None and not crop_holds(gbuf.inst, box, W, H):   # never expected: the bound is conservative
-            box, gbuf = None, lv.renderer.render(meshes, T, lv.K, **render_kw)
+            box, gbuf = None, lv.renderer.render(lv.meshes, T, lv.K, **render_kw)
         targets, K_it, depth = lv.targets, lv.K, lv.depth
         if box is not None:   # the crop's pixel (0, 0) is the image's (x0, y0)
             x0, y0, w, h = box

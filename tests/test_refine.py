@@ -11,13 +11,16 @@ import torch
 from lightdr_scenes import RaycastRenderer, Shape, two_spheres, ycb_oracle_scene
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
+from refiner.presets import RENDER_DETAILS
 from refiner.refine import RefineConfig, object_radius, optimiser_basis, pyramid_loss, ray_frame, refine_scene
 
 torch.set_num_threads(1)
 
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
-AUTHORS = dict(translation_frame="object", rotation_unit="radian", loss_pyramid=1)
-"""The authors' parametrisation and the paper's plain loss: AdaGrad state on LightDR's object-frame δ."""
+FULL = RENDER_DETAILS["full"]
+"""Every iteration at full resolution with the full meshes (no coarse-to-fine schedule): the paper's render."""
+AUTHORS = dict(translation_frame="object", rotation_unit="radian", loss_pyramid=1, **FULL)
+"""The authors' parametrisation, the paper's plain loss and render: AdaGrad state on LightDR's object-frame δ."""
 
 
 def _spheres():
@@ -59,7 +62,8 @@ def test_recursion_on_ray_frame_and_radius_units():
     """Default parametrisation: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ,
     g_θ = Bᵀ g_δ); plain loss so that the gradient is the reference's."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("arc6d", iterations=3, record_history=True, loss_pyramid=1))
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("arc6d", iterations=3, record_history=True, loss_pyramid=1,
+                                                                         **FULL))
     radius = np.array([0.04, 0.05])
     T, cache = T0.copy(), np.zeros((2, 6))
     for t in range(3):
@@ -165,7 +169,7 @@ def test_coarse_to_fine_runs_each_level():
     assert np.isfinite(res.loss).all()
     # the s² pixel weight keeps the levels' losses comparable: same start pose, half vs full resolution
     half = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, coarse_to_fine=(2,)))
-    full = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1))
+    full = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, **FULL))
     assert half.loss[0] == pytest.approx(full.loss[0], rel=0.3)
     with pytest.raises(ValueError, match="divide"):
         refine_scene(Recording(160, 120), shapes, T0, K, A_obs, RefineConfig(iterations=1, coarse_to_fine=(7, 1)))
@@ -173,7 +177,7 @@ def test_coarse_to_fine_runs_each_level():
 
 def test_loss_decreases_and_best_iteration_is_tracked():
     renderer, shapes, T_gt, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=30, record_history=True))
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=30, record_history=True, **FULL))
     assert res.loss[-1] < 0.5 * res.loss[0]
     assert res.best_iteration == int(np.argmin(res.loss))
     assert np.array_equal(res.best_poses, res.pose_history[res.best_iteration])
@@ -231,7 +235,7 @@ def test_bad_inputs_are_rejected():
             return g
 
     with pytest.raises(ValueError, match="features"):
-        refine_scene(NoFeat(), shapes, T0, K, A_obs, RefineConfig(iterations=1))
+        refine_scene(NoFeat(), shapes, T0, K, A_obs, RefineConfig(iterations=1, **FULL))
     with pytest.raises(ValueError, match="N = 2"):
         refine_scene(renderer, shapes, T0[:1], K, A_obs)
     with pytest.raises(ValueError, match="finite"):
@@ -294,6 +298,36 @@ def test_arc6d_preset_converges_from_10deg_2cm(ycb_scene):
     rot_a, _ = _errors(authors.poses, T_gt)
     assert (rot_a > 2.0).all(), rot_a
     assert res.loss[-1] < authors.loss[-1]
+
+
+@pytest.mark.gl
+def test_default_render_schedule_is_coarse_to_fine_with_decimated_meshes(ycb_scene):
+    """The default render detail (``lod``): a third of the iterations each at 1/4, 1/2 and full resolution, every
+    render with the meshes decimated to ``lod_faces`` faces; from 10° / 2 cm (arc6d preset) it ends as close as
+    the full-detail render (every iteration at 320×240 with the 16384-face meshes)."""
+    from refiner.gbuffer import GBufferRenderer
+
+    renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
+    seen = []
+
+    class Recording(GBufferRenderer):
+        def render(self, meshes_, T, K_, **kw):
+            seen.append((self.width, max(len(m.faces) for m in meshes_)))
+            return super().render(meshes_, T, K_, **kw)
+
+    T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
+    lod = refine_scene(Recording(320, 240), meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d", iterations=6),
+                       obs_mask=mask)
+    assert seen == [(80, 2048)] * 2 + [(160, 2048)] * 2 + [(320, 2048)] * 2 and lod.iterations == 6
+    assert max(len(m.faces) for m in meshes) == 16384
+    lod = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d"), obs_mask=mask)
+    full = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d", **FULL), obs_mask=mask)
+    rot, trans = _errors(lod.poses, T_gt)
+    rot_f, trans_f = _errors(full.poses, T_gt)
+    # measured: lod 0.40 / 0.63 / 0.36° and 1.1 / 0.4 / 1.5 mm; full 0.24 / 0.01 / 0.06° and 1.4 / 0.2 / 0.05 mm
+    # (the decimated surface is up to about 1 mm off, a pixel at 320×240: the last tenths of a degree)
+    assert (rot < 1.0).all() and (trans < 0.003).all(), (rot, trans)
+    assert (rot_f < 1.0).all() and (trans_f < 0.002).all(), (rot_f, trans_f)
 
 
 @pytest.mark.gl
@@ -395,7 +429,8 @@ def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
         T0[i, :3, :3] = axis_angle_to_rot(rng.normal(size=3), np.deg2rad(10.0)) @ T0[i, :3, :3]
     depth_err, rot_err = {}, {}
     for name in ("robust", "rgb"):
-        res = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name), obs_mask=keep, obs_inst=obs_inst)
+        res = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name, **FULL), obs_mask=keep,
+                           obs_inst=obs_inst)
         depth_err[name] = np.abs(res.poses[:, 2, 3] - T_gt[:, 2, 3])
         rot_err[name] = _errors(res.poses, T_gt)[0]
     # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.0 / 0.7 / 1.5 mm; rotations 0.8-2.1° (robust), 0.5-1.1° (rgb)

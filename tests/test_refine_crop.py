@@ -9,9 +9,11 @@ import torch
 from lightdr_scenes import two_spheres, ycb_oracle_scene
 from refiner.geometry import make_T
 from refiner.lightdr import apply_delta
+from refiner.presets import RENDER_DETAILS
 from refiner.refine import CROP_MARGIN_PX, RefineConfig, crop_box, crop_holds, refine_scene
 
 torch.set_num_threads(1)
+FULL = RENDER_DETAILS["full"]   # early stop counts the updates of one level: no coarse-to-fine schedule
 
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
 CUBE = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)])
@@ -61,16 +63,17 @@ def _spheres():
 
 def test_early_stop_is_a_prefix_of_the_full_run():
     renderer, shapes, T0, A_obs = _spheres()
-    full = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=6, record_history=True))
+    full = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=6, record_history=True, **FULL))
     assert full.iterations == 6 and len(full.loss) == 6
     # every step of the full run is below 5 cm / 10 deg: the stop comes after stop_patience updates
     stop = refine_scene(renderer, shapes, T0, K, A_obs,
                         RefineConfig(iterations=6, early_stop=True, stop_translation_m=0.05, stop_rotation_deg=10.0,
-                                     stop_patience=2))
+                                     stop_patience=2, **FULL))
     assert stop.iterations == 2 and len(stop.loss) == 2
     np.testing.assert_array_equal(stop.poses, full.pose_history[2])
     never = refine_scene(renderer, shapes, T0, K, A_obs,
-                         RefineConfig(iterations=6, early_stop=True, stop_translation_m=0.0, stop_rotation_deg=0.0))
+                         RefineConfig(iterations=6, early_stop=True, stop_translation_m=0.0, stop_rotation_deg=0.0,
+                                      **FULL))
     assert never.iterations == 6
     np.testing.assert_array_equal(never.poses, full.poses)
     with pytest.raises(ValueError, match="stop_patience"):
