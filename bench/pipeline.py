@@ -110,7 +110,8 @@ class Pipeline:
     def describe(self) -> dict:
         """Abstraction, checkpoint hash, LightDR settings (written into run headers)."""
         d = {"abstraction": self.abstraction.name, "iterations": self.config.iterations,
-             "device": self.config.device, "refines": self.refines, "refine_preset": self.config.refine_preset}
+             "device": self.config.device, "refines": self.refines, "refine_preset": self.config.refine_preset,
+             "render_detail": self.config.render_detail}
         if self.depth_weight > 0:  # only then: RGB-only runs keep their hashes
             d["depth_weight"] = self.depth_weight
         d.update(self.abstraction.describe())
@@ -214,6 +215,7 @@ class Pipeline:
         observation is made here (the abstraction's per-frame work)."""
         import torch
 
+        from refiner.presets import RENDER_DETAILS
         from refiner.refine import RefineConfig
 
         w, h = self.image_size(frame)
@@ -227,7 +229,7 @@ class Pipeline:
                 obs_inst[label == c] = i + 1
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         cfg = RefineConfig.preset(self.config.refine_preset, iterations=self.config.iterations,
-                                  depth_weight=self.depth_weight)
+                                  depth_weight=self.depth_weight, **RENDER_DETAILS[self.config.render_detail])
         depth = None
         if self.depth_weight > 0:
             self.check_depth(frame)

@@ -33,6 +33,16 @@ REFINE_PRESETS: dict[str, dict] = {
 }
 REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block", "silhouette_band_px": 2.0}
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
+RENDER_DETAILS: dict[str, dict] = {
+    "lod": {},
+    "full": {"coarse_to_fine": (), "lod_faces": 0},
+}
+"""How finely every iteration renders, on top of any preset (``bench run --render-detail``): ``lod`` (the default,
+:class:`refiner.refine.RefineConfig`'s own: the coarse-to-fine schedule 1/4, 1/2, then full resolution, a third
+of the iterations each, with meshes decimated to ``lod_faces`` faces, :mod:`refiner.lod`; about 2.5x faster on
+the CPU, the refined AUCs within a few tenths of a point) or ``full`` (every iteration at full resolution with
+the full meshes, as the paper describes it)."""
+DEFAULT_RENDER_DETAIL = "lod"
 DEFAULT_PRESET = "rgb"
 DEFAULT_ITERATIONS = 50
 """Refinement iterations per frame (the paper's): the default of ``RefineConfig``, ``RunConfig`` and every CLI."""

@@ -53,6 +53,19 @@ def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
     assert not p.silhouette(frame, obj.class_id, far).any()
 
 
+def test_render_detail_reaches_the_refinement(tmp_path):
+    """``render_detail``: ``lod`` refines coarse-to-fine with decimated meshes, ``full`` at full resolution with
+    the full meshes (the paper's); the preset's own settings stay."""
+    for detail, schedule, faces in (("lod", (4, 2, 1), 2048), ("full", (), 0)):
+        p = build_pipeline(config("oracle", tmp_path, refine_preset="paper", render_detail=detail))
+        frame = p.dataset.frame(0)
+        est = p.init.estimates(frame)
+        args, _ = p.refine_inputs(frame, [o.class_id for o in frame.objects], est)
+        cfg = args[5]
+        assert (cfg.coarse_to_fine, cfg.lod_faces, cfg.loss_pyramid) == (schedule, faces, 1)
+        assert p.describe()["render_detail"] == detail
+
+
 def test_learned_needs_a_checkpoint(tmp_path):
     cfg = config("learned", tmp_path, extra=(("checkpoint", str(tmp_path / "missing.pt")),))
     with pytest.raises(InputError, match="checkpoint"):

@@ -251,6 +251,19 @@ def test_refine_preset_is_part_of_the_config_hash():
         RunConfig(init="gt", data_root="/d", refine_preset="fast")
 
 
+def test_render_detail_is_part_of_the_config_hash():
+    from bench.runner.config import RunConfig, config_hash
+    from refiner.presets import RENDER_DETAILS
+
+    default = RunConfig(init="gt", data_root="/d")
+    full = RunConfig(init="gt", data_root="/d", render_detail="full")
+    assert default.render_detail == "lod" and set(RENDER_DETAILS) == {"lod", "full"}
+    assert config_hash(default) != config_hash(full)
+    assert RunConfig.from_dict(full.to_dict()) == full
+    with pytest.raises(InputError, match="--render-detail"):
+        RunConfig(init="gt", data_root="/d", render_detail="fine")
+
+
 def test_data_root_spelling_does_not_change_the_run(tmp_path):
     """A symlinked or relative spelling of the same data root is the same run (CLI and API resume each other)."""
     from bench.runner.config import RunConfig, config_hash

@@ -14,7 +14,7 @@ import os
 import sys
 
 from bench.errors import InputError
-from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RunConfig
+from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RENDER_DETAILS, RunConfig
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
@@ -56,6 +56,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "keeps the gradient's direction within translation and within rotation, so the weakly "
                         "observed depth drifts less), rgbd (arc6d's optimiser plus the depth term, see "
                         "--depth-weight)")
+    p.add_argument("--render-detail", choices=RENDER_DETAILS, default=RunConfig.render_detail,
+                   help=f"how finely each iteration renders (default {RunConfig.render_detail}): lod (coarse-to-fine, "
+                        "1/4, 1/2 then full resolution, with meshes decimated to 2048 faces; about 2.5x faster) or "
+                        "full (every iteration at full resolution with the full meshes, as in the paper)")
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
@@ -109,7 +113,7 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,
         abstraction=abstraction, iterations=args.iterations, device=args.device, shard_size=args.shard_size,
-        seed=args.seed, refine_preset=args.refine_preset, overlap=bool(getattr(args, "overlap", False)),
+        seed=args.seed, refine_preset=args.refine_preset, render_detail=args.render_detail, overlap=bool(getattr(args, "overlap", False)),
         pipeline=args.pipeline, extra=tuple(sorted(extra.items())),
     )
 

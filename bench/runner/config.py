@@ -15,7 +15,8 @@ from pathlib import Path
 
 from bench.errors import InputError
 
-from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, PRESET_NAMES as REFINE_PRESETS  # torch-free
+from refiner.presets import (DEFAULT_ITERATIONS, DEFAULT_PRESET, DEFAULT_RENDER_DETAIL, RENDER_DETAILS,  # torch-free
+                             PRESET_NAMES as REFINE_PRESETS)
 
 ABSTRACTIONS = ("learned", "oracle", "none")
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
@@ -31,7 +32,8 @@ class RunConfig:
     ``module:function`` that builds the pipeline from this config (the product's is
     ``bench.pipeline:build_pipeline``). ``shard_size`` None (the default) lets the run choose it from the frame and
     worker counts (:func:`bench.runner.shards.auto_shard_size`, recorded in ``config.json``'s plan; shards do not
-    change the numbers). ``overlap`` fills ``overlap_init_pct`` (two silhouette renders per object, init and GT;
+    change the numbers). ``render_detail`` is how finely each iteration renders (``refiner.presets.RENDER_DETAILS``:
+``lod``, coarse-to-fine with decimated meshes, or ``full``, the paper's). ``overlap`` fills ``overlap_init_pct`` (two silhouette renders per object, init and GT;
     NaN otherwise); the translation basin asks for it. ``extra`` holds pipeline-specific settings as sorted key/value pairs.
 
     The field defaults are the only ones: the CLIs read them (``RunConfig.iterations`` etc.).
@@ -47,6 +49,7 @@ class RunConfig:
     shard_size: int | None = None
     seed: int = 0
     refine_preset: str = DEFAULT_PRESET
+    render_detail: str = DEFAULT_RENDER_DETAIL
     overlap: bool = False
     pipeline: str = DEFAULT_PIPELINE
     extra: tuple[tuple[str, object], ...] = ()
@@ -67,6 +70,9 @@ class RunConfig:
         if self.refine_preset not in REFINE_PRESETS:
             raise InputError(None, f"unknown preset {self.refine_preset!r}; choose one of {REFINE_PRESETS}",
                              "--refine-preset")
+        if self.render_detail not in RENDER_DETAILS:
+            raise InputError(None, f"unknown render detail {self.render_detail!r}; choose one of "
+                                   f"{tuple(RENDER_DETAILS)}", "--render-detail")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise InputError(None, f"unknown device {self.device!r}", "--device")
 

@@ -70,8 +70,10 @@ def method_caption(info: dict) -> str:
     elif depth_weight:
         abstraction += f" + depth (weight {depth_weight:g})"
     data = f"{data_label(bool(info.get('synthetic')))} ({Path(c['data_root']).name})"
+    detail = c.get("render_detail", "full")   # runs made before the field rendered every iteration in full
     refine = ("" if c["abstraction"] == "none" and not depth_weight
-              else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations; ")
+              else f"preset {c.get('refine_preset', 'paper')}, {c['iterations']} iterations"
+                   f"{'' if detail == 'lod' else ', render detail ' + detail}; ")
     return (f"init {caption_spec(c['init'])}; {abstraction}; {refine}{data}; "
             f"{info['plan']['n_frames']} frames; seed {c['seed']}; run {info['config_hash']}")
 
