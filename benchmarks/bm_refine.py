@@ -7,9 +7,13 @@ does: the observation (the oracle render) plus ``refine_scene``; the refine part
 
 Variants, interleaved frame by frame in every round (each frame runs every variant, the order rotating):
 
-- ``full``: today's code with ``RefineConfig(crop=False)``, the full-frame path (every iteration renders,
-  compares and differentiates the whole 640×480 image);
-- ``default``: today's defaults (``crop=True``: only each iteration's region of interest);
+- ``full``: today's code with ``RefineConfig(crop=False)`` and the full render detail
+  (``refiner.presets.RENDER_DETAILS["full"]``), the full-frame path (every iteration renders, compares and
+  differentiates the whole 640×480 image with the full meshes);
+- ``detail``: the full render detail with the exact crop (``crop=True``: only each iteration's region of
+  interest; the same poses as ``full``, bit for bit);
+- ``default``: today's defaults (the crop, and render detail ``lod``: coarse-to-fine 1/4, 1/2, full resolution,
+  meshes decimated to 2048 faces);
 - ``cull`` (``--cull``): the default plus ``cull_back_faces=True`` (opt-in, not exact);
 - earlier commits (``--refs``, default ``ae421ea`` and ``78fea83``): an export of each (``git archive``) in a
   subprocess started once per preset it has (``ae421ea``, the issue's baseline, has no ``robust``) and asked
@@ -177,6 +181,7 @@ def main() -> None:
     from bench.pipeline import Pipeline
     from bench.runner.config import RunConfig
     from bench.synth import ensure_default_dataset
+    from refiner.presets import RENDER_DETAILS
 
     torch.set_num_threads(1)
     root = ensure_default_dataset()
@@ -194,7 +199,9 @@ def main() -> None:
         print(f"{BASELINE_COMMIT} is not run: the full-frame path on today's code stands in for it")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; data {root}; "
           f"torch threads 1, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}")
-    variants = {"full": lambda c: dataclasses.replace(c, crop=False), "default": lambda c: c}
+    full_detail = RENDER_DETAILS["full"]
+    variants = {"full": lambda c: dataclasses.replace(c, crop=False, **full_detail),
+                "detail": lambda c: dataclasses.replace(c, **full_detail), "default": lambda c: c}
     if args.cull:
         variants["cull"] = lambda c: dataclasses.replace(c, cull_back_faces=True)
     for preset in args.presets:
