@@ -2,9 +2,10 @@
 
 The G-buffer render of llvmpipe (Mesa's CPU rasteriser) pays per triangle, not only per pixel: a YCB-Video
 model has 16384 faces, about one per covered pixel at 640×480, and at 160×120 most of them cover no pixel
-centre but are still set up. :func:`decimated` gives a mesh with at most ``max_faces`` faces whose surface
-stays within a fraction of a millimetre of the original (:func:`surface_deviation_m` measures it), with the
-per-vertex features of the nearest original vertex.
+centre but are still set up. :func:`decimated` gives a mesh with at most ``max_faces`` faces, with the per-vertex
+features of the nearest original vertex. With 2048 faces the surfaces of the 21 YCB-Video models stay within
+0.4-1.7 mm (p99, both ways; at most 0.6-3.7 mm, the largest at thin parts such as the clamps and the mug's
+handle) of the originals (``benchmarks/bm_lod.py``).
 """
 from __future__ import annotations
 
