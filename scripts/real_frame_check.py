@@ -161,7 +161,7 @@ def save_overlay(path: Path, image: np.ndarray, title: str) -> None:
 
 def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction: str = "learned",
                  checkpoint: str | None = None, refine_preset: str = "paper",
-                 depth_weight: float | None = None) -> list[dict]:
+                 depth_weight: float | None = None, render_detail: str | None = None) -> list[dict]:
     """Refine ``init`` on every keyframe of ``root``; write the pictures into ``out``; return per-object rows."""
     import torch
 
@@ -173,7 +173,7 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
     if depth_weight is not None:
         extra = tuple(sorted(extra + (("depth_weight", float(depth_weight)),)))
     config = RunConfig(init=init, data_root=str(root), abstraction=abstraction, iterations=iterations, extra=extra,
-                       refine_preset=refine_preset)
+                       refine_preset=refine_preset, render_detail=render_detail or RunConfig.render_detail)
     pipe = build_pipeline(config)
     rows = []
     for i in range(len(pipe.dataset)):
@@ -247,7 +247,7 @@ def _git_commit() -> str:
 
 
 def main(argv=None) -> int:
-    from bench.runner.config import REFINE_PRESETS, RunConfig
+    from bench.runner.config import REFINE_PRESETS, RENDER_DETAILS, RunConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True, help="output folder (PNGs, errors.csv/.md, check.json)")
@@ -259,6 +259,8 @@ def main(argv=None) -> int:
     p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset, help="refinement preset")
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (default: the preset's; rgbd uses depth)")
+    p.add_argument("--render-detail", choices=RENDER_DETAILS, default=RunConfig.render_detail,
+                   help="lod (coarse-to-fine, decimated meshes; the default) or full (the paper's render)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -270,10 +272,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="arc6d_real_") as tmp:
         root = build_real_layout(Path(tmp) / "ycbv_real")
         rows = check_frames(root, args.out, args.init, args.iterations, args.abstraction, args.checkpoint,
-                            args.refine_preset, args.depth_weight)
+                            args.refine_preset, args.depth_weight, args.render_detail)
     write_tables(rows, args.out)
     info = {"init": args.init, "iterations": args.iterations, "abstraction": args.abstraction,
-            "refine_preset": args.refine_preset, "depth_weight": args.depth_weight,
+            "refine_preset": args.refine_preset, "render_detail": args.render_detail, "depth_weight": args.depth_weight,
             "checkpoint": args.checkpoint or "reference (results/descriptors/descriptor_net.pt)",
             "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
             "git_commit": _git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
