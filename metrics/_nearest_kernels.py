@@ -5,6 +5,11 @@ Grid layout: ``dims`` (3,) cells of edge ``cell`` from ``origin``; flat index ``
 ``(x, y, z, lb2)``, sorted by ``lb2``: the squared lower bound ``(|centre - p| - half diagonal - margin)^2``
 (0 when that is negative) of the distance from any position of the cell to the point.
 
+Box tree (the exact search for queries outside the grid's lists): a complete binary tree over a permutation of
+the points, node ``i``'s children ``2i + 1`` and ``2i + 2``; node ``i`` holds the points ``seg[i, 0]:seg[i, 1]``
+of the permuted array, their bounding box ``lo[i]``, ``hi[i]`` (3,) and, below the root, half of its parent's
+points split at the median of the parent box's longest axis; the last level are the leaves.
+
 Squared distances are summed as ``d0 * d0 + d1 * d1 + d2 * d2`` (no fused multiply-add: numba does not
 contract without ``fastmath``), like pykdtree, so distances match it bit for bit.
 """
@@ -118,3 +123,91 @@ def scan(query, origin, cell, dims, start, cand, out):
             if d < best:
                 best = d
         out[i] = math.sqrt(best)
+
+
+@numba.njit(cache=True, nogil=True)
+def build_tree(pts, perm, lo, hi, seg):
+    # Fills perm (P,) (a permutation, leaves contiguous), lo, hi (N, 3) and seg (N, 2) of an N-node tree.
+    n_nodes = lo.shape[0]
+    seg[0, 0] = 0
+    seg[0, 1] = pts.shape[0]
+    for i in range(n_nodes):
+        s, e = seg[i, 0], seg[i, 1]
+        for a in range(3):
+            mn, mx = np.inf, -np.inf
+            for j in range(s, e):
+                v = pts[perm[j], a]
+                mn = min(mn, v)
+                mx = max(mx, v)
+            lo[i, a], hi[i, a] = mn, mx
+        c = 2 * i + 1
+        if c < n_nodes:
+            axis = 0
+            for a in range(1, 3):
+                if hi[i, a] - lo[i, a] > hi[i, axis] - lo[i, axis]:
+                    axis = a
+            sub = perm[s:e].copy()
+            keys = np.empty(e - s)
+            for j in range(e - s):
+                keys[j] = pts[sub[j], axis]
+            order = np.argsort(keys, kind="mergesort")
+            for j in range(e - s):
+                perm[s + j] = sub[order[j]]
+            m = (s + e) // 2
+            seg[c, 0], seg[c, 1] = s, m
+            seg[c + 1, 0], seg[c + 1, 1] = m, e
+
+
+@numba.njit(cache=True, nogil=True)
+def tree_nearest(query, rows, tpts, lo, hi, seg, out):
+    # out[r] = nearest distance of query[r] for r in rows, in that order; tpts = points in the tree's order.
+    # Each search starts from the previous row's nearest point (consecutive queries are usually close), then
+    # visits the nodes whose box is nearer than the best distance found, nearer child first (exact: a point's
+    # squared distance is never below its box's, both summed in the same order). inf for a non-finite query.
+    n_nodes = lo.shape[0]
+    stack = np.empty(2 * 64, np.int64)
+    prev = 0
+    for r in rows:
+        q0, q1, q2 = query[r, 0], query[r, 1], query[r, 2]
+        if not (math.isfinite(q0) and math.isfinite(q1) and math.isfinite(q2)):
+            out[r] = np.inf
+            continue
+        d0 = q0 - tpts[prev, 0]
+        d1 = q1 - tpts[prev, 1]
+        d2 = q2 - tpts[prev, 2]
+        best = d0 * d0 + d1 * d1 + d2 * d2
+        stack[0] = 0
+        top = 1
+        while top > 0:
+            top -= 1
+            nd = stack[top]
+            e0 = max(max(lo[nd, 0] - q0, q0 - hi[nd, 0]), 0.0)
+            e1 = max(max(lo[nd, 1] - q1, q1 - hi[nd, 1]), 0.0)
+            e2 = max(max(lo[nd, 2] - q2, q2 - hi[nd, 2]), 0.0)
+            if e0 * e0 + e1 * e1 + e2 * e2 >= best:
+                continue
+            c = 2 * nd + 1
+            if c >= n_nodes:
+                for j in range(seg[nd, 0], seg[nd, 1]):
+                    d0 = q0 - tpts[j, 0]
+                    d1 = q1 - tpts[j, 1]
+                    d2 = q2 - tpts[j, 2]
+                    d = d0 * d0 + d1 * d1 + d2 * d2
+                    if d < best:
+                        best = d
+                        prev = j
+                continue
+            # Push the farther child first (box centres), so the nearer one is searched first.
+            ca = 0.0
+            cb = 0.0
+            for a in range(3):
+                ma = 0.5 * (lo[c, a] + hi[c, a]) - query[r, a]
+                mb = 0.5 * (lo[c + 1, a] + hi[c + 1, a]) - query[r, a]
+                ca += ma * ma
+                cb += mb * mb
+            if ca < cb:
+                stack[top], stack[top + 1] = c + 1, c
+            else:
+                stack[top], stack[top + 1] = c, c + 1
+            top += 2
+        out[r] = math.sqrt(best)

@@ -7,10 +7,12 @@ model gets the list of model points that can be the nearest point of *any* posit
 point of ``x`` lies within ``U`` of the cell box; the list holds exactly the points whose distance to the box is
 at most ``U``, sorted by a lower bound of their distance from any position of the cell. A query in such a cell
 scans its list until that bound exceeds the best distance found; any other query (farther from the model) goes
-to the KD-tree.
+to a :class:`BoxTree`, a KD-tree of bounding boxes whose search starts from the previous far query's nearest
+point (the queries of an ADD-S instance come in a spatially coherent order; about 1.8x faster than pykdtree on
+the far 9 % of the PoseCNN+ICP evaluation's queries).
 
 Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in that order) of the nearest point,
-bit for bit what pykdtree returns: the result is exact, not an approximation. The kernels are compiled by numba
+bit for bit what pykdtree returns: the result is exact, not an approximation (a non-finite query gives ``inf``). The kernels are compiled by numba
 (cached on disk after the first use) and release the GIL, so callers can query from several threads at once.
 """
 from __future__ import annotations
@@ -31,6 +33,30 @@ MAX_CELLS_PER_AXIS = 256
 BOUND_MARGIN = 1e-9
 """Metres added to each cell's bound, against rounding in the query's cell index (the lists only grow)."""
 
+TREE_LEAF = 16
+"""Most points in a :class:`BoxTree` leaf (16 and 32 were fastest of 4-32 on the far queries)."""
+
+
+class BoxTree:
+    """Exact nearest-neighbour search on points ``(P, 3)`` float64 (metres) for queries far from them: a
+    balanced KD-tree (median splits on the longest axis) with each node's bounding box; built in about a
+    millisecond for 2620 points, read-only after construction (thread-safe)."""
+
+    def __init__(self, pts: np.ndarray):
+        pts = np.ascontiguousarray(pts, dtype=np.float64)
+        depth = max(0, int(np.ceil(np.log2(len(pts) / TREE_LEAF)))) if len(pts) > TREE_LEAF else 0
+        n_nodes = 2 ** (depth + 1) - 1
+        perm = np.arange(len(pts), dtype=np.int64)
+        self._lo, self._hi = np.empty((n_nodes, 3)), np.empty((n_nodes, 3))
+        self._seg = np.empty((n_nodes, 2), dtype=np.int64)
+        _kernels().build_tree(pts, perm, self._lo, self._hi, self._seg)
+        self._pts = np.ascontiguousarray(pts[perm])      # leaves contiguous
+
+    def nearest_distance_into(self, query: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+        """``out[rows] =`` the distances (metres) from ``query[rows]`` ((Q, 3) contiguous float64; ``rows``
+        int64, best in a spatially coherent order) to their nearest points."""
+        _kernels().tree_nearest(query, rows, self._pts, self._lo, self._hi, self._seg, out)
+
 
 class PointGrid:
     """Exact nearest-neighbour index on points ``(P, 3)`` float64 (metres), built once per model; read-only after
@@ -41,11 +67,11 @@ class PointGrid:
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
             raise ValueError(f"pts must be a non-empty finite (P, 3) array, got shape {pts.shape}")
         self.data = pts
-        self._tree = KDTree(pts)
+        self._far = BoxTree(pts)
         self.reach = float(REACH if reach is None else reach)
         extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
         if cell is None:
-            cell = max(CELL_SPACINGS * _median_spacing(pts, self._tree), (extent + 2 * self.reach) / MAX_CELLS_PER_AXIS)
+            cell = max(CELL_SPACINGS * _median_spacing(pts), (extent + 2 * self.reach) / MAX_CELLS_PER_AXIS)
         self.cell = float(cell)
         pad = self.reach + 2 * self.cell
         self.origin = pts.min(axis=0) - pad
@@ -83,7 +109,7 @@ class PointGrid:
         ``ValueError`` when the arrays do not fit together."""
         grid = cls.__new__(cls)
         grid.data = np.ascontiguousarray(pts, dtype=np.float64)
-        grid._tree = KDTree(grid.data)
+        grid._far = BoxTree(grid.data)
         grid.reach, grid.cell = float(state["reach"]), float(state["cell"])
         grid.origin = np.asarray(state["origin"], dtype=np.float64)
         grid.dims = np.asarray(state["dims"], dtype=np.int64)
@@ -101,14 +127,14 @@ class PointGrid:
         _kernels().scan(query, self.origin, self.cell, self.dims, self._start, self._cand, out)
         far = np.flatnonzero(np.isnan(out))
         if len(far):
-            out[far], _ = self._tree.query(query[far], k=1)
+            self._far.nearest_distance_into(query, far, out)
         return out
 
 
-def _median_spacing(pts: np.ndarray, tree: KDTree) -> float:
+def _median_spacing(pts: np.ndarray) -> float:
     """Median distance from a point to its nearest other point (metres; 1 mm for a single or repeated point)."""
     if len(pts) >= 2:
-        dist, _ = tree.query(pts, k=2)
+        dist, _ = KDTree(pts).query(pts, k=2)
         spacing = float(np.median(dist[:, 1]))
         if spacing > 0:
             return spacing
