@@ -68,12 +68,26 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def tree_sha256(root: str | Path, pattern: str = "**/*") -> tuple[str, int]:
+def tree_sha256(root: str | Path, pattern: str = "**/*", digests=None) -> tuple[str, int]:
     """(hex sha256, file count) of the files under ``root`` matching ``pattern``: the sha256 of the sorted
-    lines ``"<sha256>  <path relative to root>\\n"`` (what ``sha256sum`` prints), so one digest names a folder."""
+    lines ``"<sha256>  <path relative to root>\\n"`` (what ``sha256sum`` prints), so one digest names a folder.
+    ``digests(paths)``, when given, returns the files' sha256 (32 bytes each, or None when one cannot be read)
+    in place of reading every file here."""
     import hashlib
 
+    import os
+
     root = Path(root)
-    files = sorted(p for p in root.glob(pattern) if p.is_file())
-    lines = "".join(f"{file_sha256(p)}  {p.relative_to(root).as_posix()}\n" for p in files)
+    # (relative path's parts, path): sorted like the paths themselves (pathlib compares parts), but cheaper
+    prefix = "" if str(root) == "." else str(root).rstrip("/") + "/"
+
+    def parts(p: Path) -> list[str]:
+        s = str(p)
+        return (s[len(prefix):] if s.startswith(prefix) else p.relative_to(root).as_posix()).split("/")
+
+    files = sorted((parts(p), p) for p in root.glob(pattern) if os.path.isfile(p))
+    paths = [p for _, p in files]
+    hexes = None if digests is None else digests(paths)
+    hexes = [file_sha256(p) for p in paths] if hexes is None else [d.hex() for d in hexes]
+    lines = "".join(f"{h}  {'/'.join(parts)}\n" for h, (parts, _) in zip(hexes, files))
     return hashlib.sha256(lines.encode()).hexdigest(), len(files)

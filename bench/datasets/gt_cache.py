@@ -3,8 +3,8 @@
 ``cached_frames(dataset)`` returns the same :class:`Frame` objects as ``[dataset.frame(i) for i in
 range(len(dataset))]`` (same keys, indices, intrinsics, depth factors, object class ids and pose bits). The file,
 ``<cache>/gt/<sha256>.npz`` (``$ARC6D_CACHE`` or ``~/.cache/arc6d``), is named by a hash of every input: this
-format's version, the dataset root, ``classes.txt``, the keyframe keys and their indices, and the bytes of every
-``meta.mat``. Any change of an input names another file, so a stale cache is never read; the first run with new
+format's version, the dataset root, ``classes.txt``, the keyframe keys and their indices, and the sha256 of every
+``meta.mat`` (:func:`bench.file_digests.file_digests`: files whose ``stat`` is unchanged are not read again). Any change of an input names another file, so a stale cache is never read; the first run with new
 inputs reads the ``meta.mat`` files (with all their checks) and writes the cache atomically. A missing or
 unreadable ``meta.mat`` skips the cache, so the reader reports it as usual. Arrays in the file: ``counts`` (F,)
 objects per frame, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres, ``K`` (F, 3, 3), ``factor_depth`` (F,).
@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.atomic import default_cache_dir, save_npz_cache
+from bench.file_digests import file_digests
 
 from bench.datasets.ycbv import Frame, GTObject
 
-FORMAT_VERSION = b"arc6d-gt-cache-1"
+FORMAT_VERSION = b"arc6d-gt-cache-2"
 
 
 def cache_path(dataset) -> Path | None:
@@ -29,12 +30,11 @@ def cache_path(dataset) -> Path | None:
     for part in (str(Path(dataset.root).resolve()), "\n".join(dataset.keys)):
         h.update(len(part).to_bytes(8, "little") + part.encode("utf-8"))
     h.update(np.asarray([dataset.frame_index(k) for k in dataset.keys], dtype=np.int64).tobytes())
-    for path in [Path(dataset.root) / "image_sets" / "classes.txt"] + [dataset.meta_path(k) for k in dataset.keys]:
-        try:
-            data = path.read_bytes()
-        except OSError:
-            return None
-        h.update(len(data).to_bytes(8, "little") + data)
+    digests = file_digests([Path(dataset.root) / "image_sets" / "classes.txt"]
+                           + [dataset.meta_path(k) for k in dataset.keys])
+    if digests is None:
+        return None
+    h.update(b"".join(digests))
     return default_cache_dir() / "gt" / f"{h.hexdigest()}.npz"
 
 

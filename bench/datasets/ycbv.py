@@ -234,7 +234,7 @@ class YCBVideo:
 
     # ---- frames -------------------------------------------------------------------------------------------
     def meta_path(self, key: str) -> Path:
-        return self.root / "data" / f"{key}-meta.mat"
+        return Path(f"{self.root}/data/{key}-meta.mat")
 
     def result_index(self, key: str) -> int:
         """``Frame.index`` of a key without reading its frame (the NNNN of result files)."""
@@ -322,17 +322,17 @@ class YCBVideo:
 
     def make_frame(self, key: str, K: np.ndarray, factor_depth: float, objects: list[GTObject]) -> Frame:
         """A :class:`Frame` of this dataset from already-read meta values (paths follow the layout)."""
-        stem = self.root / "data" / key
+        stem = f"{self.root}/data/{key}"     # one Path from a string each: pathlib's '/' costs more (2949 frames)
         return Frame(
             key=key,
             index=self.frame_index(key),
             K=K,
             factor_depth=factor_depth,
             objects=objects,
-            meta_path=self.meta_path(key),
-            color_path=stem.with_name(stem.name + "-color.png"),
-            depth_path=stem.with_name(stem.name + "-depth.png"),
-            label_path=stem.with_name(stem.name + "-label.png"),
+            meta_path=Path(stem + "-meta.mat"),
+            color_path=Path(stem + "-color.png"),
+            depth_path=Path(stem + "-depth.png"),
+            label_path=Path(stem + "-label.png"),
         )
 
     def validate(self, models: bool = True) -> None:

@@ -19,6 +19,7 @@ spec carries ``missing=miss`` (then every object of that keyframe is a miss).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -42,10 +43,10 @@ class PerKeyframeSource(InitSource):
         self.missing = missing
         if not self.directory.is_dir():
             raise InputError(self.directory, f"results folder of init '{name}' not found")
-        self._parsed: dict[Path, tuple] = {}
+        self._parsed: dict[int, tuple] = {}             # Frame.index -> read(path_for(frame)), by preload
 
     def path_for(self, frame) -> Path:
-        return self.directory / f"{frame.index:0{self.digits}d}{self.suffix}"
+        return Path(f"{self.directory}/{frame.index:0{self.digits}d}{self.suffix}")
 
     def check_dataset(self, dataset) -> None:
         names = {p.name for p in self.directory.glob("?" * self.digits + self.suffix)}
@@ -56,6 +57,9 @@ class PerKeyframeSource(InitSource):
             f"{dataset.root} (keyframe positions 0..{len(dataset) - 1}): results of another dataset?")
 
     def estimates(self, frame) -> dict[int, np.ndarray | None]:
+        parsed = self._parsed.get(frame.index)          # preloaded (the file existed then)
+        if parsed is not None:
+            return match_by_class(frame, *parsed)
         path = self.path_for(frame)
         if not path.is_file():
             if self.missing == "miss":
@@ -64,17 +68,17 @@ class PerKeyframeSource(InitSource):
                 path, f"no result file for keyframe {frame.key} (index {frame.index}); add ',missing=miss' to the "
                 "spec to count such keyframes as misses"
             )
-        parsed = self._parsed.get(path)
-        class_ids, poses = parsed if parsed is not None else self.read(path)
-        return match_by_class(frame, class_ids, poses)
+        return match_by_class(frame, *self.read(path))
 
     def preload(self, frames) -> None:
         """Parse the result files of ``frames`` at once through the columnar cache
-        (:mod:`bench.inits.result_cache`); :meth:`estimates` then answers from memory."""
+        (:mod:`bench.inits.result_cache`); :meth:`estimates` then answers from memory (by ``Frame.index``, which
+        names the file)."""
         from bench.inits.result_cache import cached_reads
 
-        paths = [p for p in (self.path_for(f) for f in frames) if p.is_file()]
-        self._parsed = cached_reads(self, paths)
+        found = [(f.index, p) for f, p in ((f, self.path_for(f)) for f in frames) if os.path.isfile(p)]
+        parsed = cached_reads(self, [p for _, p in found])
+        self._parsed = {index: parsed[p] for index, p in found}
 
     def read_parameters(self) -> dict:
         """What decides :meth:`read`'s result besides the file (part of the cache key)."""
@@ -85,9 +89,10 @@ class PerKeyframeSource(InitSource):
         raise NotImplementedError
 
     def describe(self) -> dict:
+        from bench.file_digests import file_digests
         from data_manifests import tree_sha256
 
-        digest, count = tree_sha256(self.directory, "*" + self.suffix)
+        digest, count = tree_sha256(self.directory, "*" + self.suffix, digests=file_digests)
         return {
             "name": self.name,
             "kind": type(self).__name__,

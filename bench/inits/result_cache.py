@@ -3,8 +3,9 @@
 ``cached_reads(source, paths)`` returns ``{path: (class_ids (N,), poses list of T (4, 4) | None)}``, the same
 values as ``source.read(path)`` for every path, bit for bit. The file, ``<cache>/inits/<sha256>.npz``
 (``$ARC6D_CACHE`` or ``~/.cache/arc6d``), is named by a hash of this format's version, the source's kind and
-reading parameters (:meth:`PerKeyframeSource.read_parameters`), and the name and bytes of every result file, so
-any change reads the files again (with all their checks, errors naming the file) and writes a new cache. Arrays:
+reading parameters (:meth:`PerKeyframeSource.read_parameters`), and the name and sha256 of every result file
+(:func:`bench.file_digests.file_digests`: files whose ``stat`` is unchanged are not read again), so any change
+reads the files again (with all their checks, errors naming the file) and writes a new cache. Arrays:
 ``counts`` (F,) rows per file, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres (NaN rows where ``miss``),
 ``miss`` (M,) bool (an all-zero pose row).
 """
@@ -17,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.atomic import default_cache_dir, save_npz_cache
+from bench.file_digests import file_digests
 
-FORMAT_VERSION = b"arc6d-init-cache-1"
+FORMAT_VERSION = b"arc6d-init-cache-2"
 
 
 def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list[np.ndarray | None]]]:
@@ -26,13 +28,12 @@ def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list
     h = hashlib.sha256(FORMAT_VERSION)
     params = json.dumps({"kind": type(source).__name__, **source.read_parameters()}, sort_keys=True)
     h.update(len(params).to_bytes(8, "little") + params.encode())
-    for path in paths:
-        try:
-            data = Path(path).read_bytes()
-        except OSError:                               # unreadable: the reader reports it, naming the file
-            return {p: source.read(p) for p in paths}
+    digests = file_digests(paths)
+    if digests is None:                               # unreadable: the reader reports it, naming the file
+        return {p: source.read(p) for p in paths}
+    for path, digest in zip(paths, digests):
         name = Path(path).name.encode()
-        h.update(len(name).to_bytes(8, "little") + name + len(data).to_bytes(8, "little") + data)
+        h.update(len(name).to_bytes(8, "little") + name + digest)
     cache = default_cache_dir() / "inits" / f"{h.hexdigest()}.npz"
     parsed = _read(cache, paths) if cache.is_file() else None
     if parsed is None:
