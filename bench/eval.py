@@ -22,7 +22,6 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 import bench
 from bench.errors import InputError
@@ -36,6 +35,50 @@ def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = Non
     on stderr). Returns
     ``(table, T_gt (M, 4, 4), T_est (M, 4, 4))``: ``table`` has columns
     ``key, index, class_id, object, found`` (one row per GT object, meta order); ``T_est`` is NaN for misses."""
+    keys, indices, class_ids, T_gt, T_est = _read_instances(dataset, init, keyframes, progress)
+    return _instance_table(dataset, keys, indices, class_ids, T_est), T_gt, T_est
+
+
+def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False) -> pd.DataFrame:
+    """Per-instance errors of ``init`` on ``dataset`` (all keyframes, or the given positions/keys); see the
+    module docstring for the columns."""
+    return Evaluation(dataset, init, keyframes, progress).instances()
+
+
+class Evaluation:
+    """:func:`evaluate` in two steps: constructing it reads GT and estimates and starts the scoring threads
+    (:func:`bench.scoring.start_scoring`); :meth:`instances` waits for them and returns the table. What the
+    caller does in between (e.g. ``init.describe()``) runs beside the scoring."""
+
+    def __init__(self, dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False):
+        from bench.scoring import start_scoring
+
+        self.dataset = dataset
+        self._keys, self._indices, self._class_ids, T_gt, self._T_est = _read_instances(dataset, init, keyframes,
+                                                                                        progress)
+        self._wait = start_scoring(dataset, self._class_ids, self._T_est, T_gt)
+
+    def instances(self) -> pd.DataFrame:
+        """The per-instance table (module docstring), once every class is scored."""
+        from refiner.geometry import rot_to_quat
+
+        table = _instance_table(self.dataset, self._keys, self._indices, self._class_ids, self._T_est)
+        T_est = self._T_est
+        poses = np.full((len(table), 7), np.nan)
+        found = table["found"].to_numpy()
+        if found.any():
+            poses[found, :4] = rot_to_quat(T_est[found, :3, :3])
+            poses[found, 4:] = T_est[found, :3, 3]
+        for name, values in self._wait().items():
+            table[name] = values
+        for j, name in enumerate(POSE_COLUMNS):
+            table[name] = poses[:, j]
+        return table[INSTANCE_COLUMNS]
+
+
+def _read_instances(dataset, init, keyframes, progress: bool):
+    """``(keys [str], indices (M,) int64, class_ids (M,) int64, T_gt (M, 4, 4), T_est (M, 4, 4))``, one row per
+    GT object (see :func:`collect_instances`)."""
     if keyframes is None:
         from bench.datasets.gt_cache import cached_frames
 
@@ -61,39 +104,21 @@ def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = Non
             T_gt.append(obj.T_cam_obj)
             T = est.get(obj.class_id)
             T_est.append(nan_T if T is None else T)
-    class_ids_arr = np.asarray(class_ids, dtype=np.int64)
-    T_est_arr = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
-    table = pd.DataFrame({
+    return (keys, np.asarray(indices, dtype=np.int64), np.asarray(class_ids, dtype=np.int64),
+            np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4), np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4))
+
+
+def _instance_table(dataset, keys: list[str], indices: np.ndarray, class_ids: np.ndarray, T_est: np.ndarray):
+    """The columns ``key, index, class_id, object, found`` (pandas is imported here, not at start-up)."""
+    import pandas as pd
+
+    return pd.DataFrame({
         "key": pd.Series(keys, dtype=object),
-        "index": np.asarray(indices, dtype=np.int64),
-        "class_id": class_ids_arr,
-        "object": [dataset.class_names[c - 1] for c in class_ids_arr],
-        "found": np.isfinite(T_est_arr).all(axis=(1, 2)),
+        "index": indices,
+        "class_id": class_ids,
+        "object": [dataset.class_names[c - 1] for c in class_ids],
+        "found": np.isfinite(T_est).all(axis=(1, 2)),
     })
-    return table, np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4), T_est_arr
-
-
-def evaluate(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False) -> pd.DataFrame:
-    """Per-instance errors of ``init`` on ``dataset`` (all keyframes, or the given positions/keys); see the
-    module docstring for the columns."""
-    table, T_gt, T_est = collect_instances(dataset, init, keyframes, progress)
-    return _with_scores(dataset, table, T_gt, T_est)
-
-
-def _with_scores(dataset, table: pd.DataFrame, T_gt: np.ndarray, T_est: np.ndarray) -> pd.DataFrame:
-    from bench.scoring import score_instances
-    from refiner.geometry import rot_to_quat
-
-    for name, values in score_instances(dataset, table["class_id"].to_numpy(), T_est, T_gt).items():
-        table[name] = values
-    poses = np.full((len(table), 7), np.nan)
-    found = table["found"].to_numpy()
-    if found.any():
-        poses[found, :4] = rot_to_quat(T_est[found, :3, :3])
-        poses[found, 4:] = T_est[found, :3, 3]
-    for j, name in enumerate(POSE_COLUMNS):
-        table[name] = poses[:, j]
-    return table[INSTANCE_COLUMNS]
 
 
 # ---- command line -------------------------------------------------------------------------------------------
@@ -114,11 +139,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run ``bench eval``: write table.{csv,md,tex}, instances.parquet, config.json under ``--out``; print the table."""
     _one_openmp_thread_per_scoring_thread()
-    import metrics
     from bench.datasets import YCBVideo, resolve_data_root
     from bench.inits import load_init
-
-    from bench.tables_io import ensure_out_dir, write_table
+    from bench.tables_io import ensure_out_dir
 
     root = resolve_data_root(args.data_root)
     dataset = YCBVideo(root, keyframes=args.keyframes)
@@ -129,10 +152,16 @@ def main(args: argparse.Namespace) -> int:
     n_keyframes = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     t0 = time.perf_counter()
     keyframes = None if args.limit is None else range(n_keyframes)   # None: all, through the caches
-    instances = evaluate(dataset, init, keyframes, progress=sys.stderr.isatty())
+    evaluation = Evaluation(dataset, init, keyframes, progress=sys.stderr.isatty())
+    init_description = init.describe()     # hashes the init's files while the scoring threads run
+    instances = evaluation.instances()
     seconds = time.perf_counter() - t0
+    import pandas as pd
+
+    import metrics
+    from bench.tables_io import COUNT_NOTE, instance_counts, with_counts, write_table
+
     table = metrics.auc_table(instances, dataset.class_names, symmetric=metrics.symmetric_set(args.symmetric))
-    from bench.tables_io import COUNT_NOTE, instance_counts, with_counts
 
     caption = eval_caption(dataset, args.init, args.symmetric, n_keyframes)
     counts = instance_counts(table, instances, dataset.class_names)
@@ -142,7 +171,7 @@ def main(args: argparse.Namespace) -> int:
 
         plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves")
     instances.to_parquet(out / "instances.parquet", index=False)
-    config = run_config(dataset, init, args, seconds=seconds, instances=instances)
+    config = run_config(dataset, init, args, seconds=seconds, instances=instances, init_description=init_description)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
     print(caption)
     with pd.option_context("display.max_rows", 100, "display.width", 120):
@@ -171,8 +200,11 @@ def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | Non
             f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
 
 
-def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame) -> dict:
-    """What ``config.json`` records: manifest, data root, keyframe list hash, init provenance, versions."""
+def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame,
+               init_description: dict | None = None) -> dict:
+    """What ``config.json`` records: manifest, data root, keyframe list hash, init provenance
+    (``init_description``, else ``init.describe()``), versions."""
+    import pandas as pd
     import scipy
 
     from data_manifests import DEFAULT_MANIFEST, file_sha256, load_manifest, manifest_path
@@ -193,7 +225,7 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "num_instances": int(len(instances)),
         "num_misses": int((~instances["found"]).sum()),
         "symmetric": {"name": args.symmetric},
-        "init": init.describe(),
+        "init": init.describe() if init_description is None else init_description,
         "auc": {"max_threshold_m": 0.1, "ALL": "pooled curve over all instances", "MEAN": "mean of per-class AUCs"},
         "seconds": round(seconds, 3),
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,

@@ -10,10 +10,10 @@ from __future__ import annotations
 import hashlib
 import os
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
 
@@ -118,7 +118,15 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
         ``{"add", "adds", "rot_err_deg", "trans_err_m"}``, each (M,) float64: ADD and ADD-S (metres), geodesic
         rotation error (degrees) and translation error (metres); ``inf`` for misses.
     """
+    return start_scoring(dataset, class_ids, T_est, T_gt)()
+
+
+def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.ndarray]]:
+    """:func:`score_instances` on threads that work while the caller goes on: returns ``wait()``, which returns
+    its result (or raises its error) once every class is scored. Model points are read before this returns
+    (their :class:`bench.errors.InputError` is raised here)."""
     import metrics
+    from metrics.pose_error import GRID_MIN_QUERIES
 
     class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
     T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
@@ -127,37 +135,50 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
     classes = [int(c) for c in np.unique(class_ids)]
     # Model reading stays on this thread (InputError); a class with many query points gets its grid, read from
     # its cache file by the class's own task.
-    from metrics.pose_error import GRID_MIN_QUERIES
-
     counts = {c: int((class_ids == c).sum()) for c in classes}
     points = {c: dataset.model_points(c) for c in classes}
+    grid = {c: counts[c] * len(points[c]) >= GRID_MIN_QUERIES for c in classes}
 
-    def score_class(c: int) -> None:
+    def poses(c: int):
         sel = np.flatnonzero(class_ids == c)
-        pts = points[c]
-        tree = model_tree(dataset, c, grid=counts[c] * len(pts) >= GRID_MIN_QUERIES)
-        Re, te = T_est[sel, :3, :3], T_est[sel, :3, 3]
-        Rg, tg = T_gt[sel, :3, :3], T_gt[sel, :3, 3]
-        out["add"][sel] = metrics.add(pts, Re, te, Rg, tg)
-        out["adds"][sel] = metrics.adds(pts, Re, te, Rg, tg, tree=tree)
+        return sel, T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3]
+
+    def score_add(c: int) -> None:
+        sel, Re, te, Rg, tg = poses(c)
+        out["add"][sel] = metrics.add(points[c], Re, te, Rg, tg)
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
         out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
         out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
 
-    # One class per task, largest first; numpy and the nearest-neighbour kernels release the GIL, so threads
-    # use every core. Each class writes only its own rows: the result does not depend on the schedule.
+    def score_adds(c: int) -> None:
+        sel, Re, te, Rg, tg = poses(c)
+        tree = model_tree(dataset, c, grid=grid[c])
+        out["adds"][sel] = metrics.adds(points[c], Re, te, Rg, tg, tree=tree)
+
+    # Tasks, largest class first: all ADDs (numpy), then all ADD-S (the grid kernels). numpy and the kernels
+    # release the GIL, so threads use every core; with grids, the first task loads numba and the kernels (held
+    # GIL, about half a second) while the ADDs run beside it. Each task writes only its own rows and columns:
+    # the result does not depend on the schedule.
     classes.sort(key=lambda c: -counts[c])
+    tasks = [(score_add, c) for c in classes] + [(score_adds, c) for c in classes]
     threads = min(scoring_threads(), len(classes))
     if threads <= 1:
-        for c in classes:
-            score_class(c)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
+        for fn, c in tasks:
+            fn(c)
+        return lambda: out
+    from concurrent.futures import ThreadPoolExecutor
+    from metrics.nearest import load_kernels
 
-        with ThreadPoolExecutor(threads) as pool:
-            for future in [pool.submit(score_class, c) for c in classes]:
-                future.result()
-    return out
+    pool = ThreadPoolExecutor(threads)
+    futures = ([pool.submit(load_kernels)] if any(grid.values()) else []) + [pool.submit(fn, c) for fn, c in tasks]
+    pool.shutdown(wait=False)                          # its threads end once the tasks are done
+
+    def wait() -> dict[str, np.ndarray]:
+        for future in futures:
+            future.result()
+        return out
+
+    return wait
 
 
 def scoring_threads() -> int:
@@ -179,6 +200,8 @@ def auc_tables(instances: pd.DataFrame, class_names, classes=None) -> tuple[pd.D
     Returns:
         two tables (``object, ADD, ADD-S, ADD(-S), <2cm``, percent): init poses, refined poses.
     """
+    import pandas as pd
+
     import metrics
 
     scored = instances[instances["class_id"] > 0]

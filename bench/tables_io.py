@@ -2,7 +2,8 @@
 
 A table is a DataFrame whose first column holds row labels (``object`` for AUC tables, ``bin`` for basin
 tables) and whose other columns are numbers: floats are printed with one decimal in Markdown/LaTeX,
-integer columns as integers, NaN as ``--``. A rule separates the class rows from the ``ALL``/``MEAN`` rows.
+integer columns as integers, NaN as ``--``. pandas is imported by the functions that use it (``bench eval`` reaches
+:func:`ensure_out_dir` before it needs pandas). A rule separates the class rows from the ``ALL``/``MEAN`` rows.
 A caption (how the numbers were made; it says SYNTHETIC for synthetic data) heads the Markdown, is the LaTeX
 caption, and, since CSV has no room for a note, is written to ``<stem>.provenance.txt`` beside the CSV.
 """
@@ -12,8 +13,6 @@ import math
 import os
 import tempfile
 from pathlib import Path
-
-import pandas as pd
 
 SUMMARY_ROWS = ("ALL", "MEAN")
 SYNTHETIC_LABEL = "SYNTHETIC data"
@@ -42,6 +41,8 @@ def instance_counts(table: pd.DataFrame, instances: pd.DataFrame, class_names: l
 
 def with_counts(table: pd.DataFrame, counts: list[int] | None) -> pd.DataFrame:
     """``table`` with an integer ``n`` column after the label column (unchanged when ``counts`` is None)."""
+    import pandas as pd
+
     if counts is None:
         return table
     out = table.copy()
@@ -133,6 +134,8 @@ def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str,
 
 
 def _check_table(table: pd.DataFrame) -> None:
+    import pandas as pd
+
     if not isinstance(table, pd.DataFrame) or table.shape[1] < 2:
         raise ValueError("table must be a DataFrame with a label column and at least one value column")
 
@@ -169,6 +172,8 @@ def latex_escape(text: str) -> str:
 
 
 def _fmt_cell(value, column: pd.Series) -> str:
+    import pandas as pd
+
     if pd.api.types.is_integer_dtype(column):
         return str(int(value))
     if pd.api.types.is_numeric_dtype(column):

@@ -43,7 +43,7 @@ class BoxTree:
     millisecond for 2620 points, read-only after construction (thread-safe)."""
 
     def __init__(self, pts: np.ndarray):
-        pts = np.ascontiguousarray(pts, dtype=np.float64)
+        pts = np.array(pts, dtype=np.float64, order="C")   # a writable copy: one kernel type for every caller
         depth = max(0, int(np.ceil(np.log2(len(pts) / TREE_LEAF)))) if len(pts) > TREE_LEAF else 0
         n_nodes = 2 ** (depth + 1) - 1
         perm = np.arange(len(pts), dtype=np.int64)
@@ -139,6 +139,18 @@ def _median_spacing(pts: np.ndarray) -> float:
         if spacing > 0:
             return spacing
     return 1e-3
+
+
+def load_kernels() -> None:
+    """Import numba and load the query kernels (BoxTree build and search, grid scan) from its disk cache on
+    tiny inputs of the real argument types (about half a second, mostly holding the GIL; a thread can do it
+    while others compute)."""
+    k = _kernels()
+    pts = np.zeros((1, 3))
+    tree = BoxTree(pts)
+    out = np.empty(1)
+    tree.nearest_distance_into(pts, np.zeros(1, dtype=np.int64), out)
+    k.scan(pts, np.zeros(3), 1.0, np.ones(3, dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros((0, 4)), out)
 
 
 def _kernels():

@@ -40,8 +40,16 @@ def test_presets_and_run_config_stay_torch_free():
 
 def test_eval_command_path_stays_light():
     """``bench eval`` start-up: its modules (parser, readers, caches, scoring) load neither torch nor trimesh
-    (via ``bench.synth``), matplotlib nor scipy.spatial (a few tenths of a second each)."""
+    (via ``bench.synth``), matplotlib nor scipy.spatial (a few tenths of a second each), nor pandas (imported
+    while the scoring threads run)."""
     loaded = _loaded_after("import bench.cli; bench.cli.build_parser(['eval']); import bench.datasets.gt_cache, "
                            "bench.inits.result_cache, bench.scoring, bench.tables_io, metrics")
-    heavy = {"torch", "trimesh", "matplotlib", "scipy.spatial", "bench.synth", "refiner.render", "pyrender"}
+    heavy = {"torch", "trimesh", "matplotlib", "scipy.spatial", "bench.synth", "refiner.render", "pyrender", "pandas"}
     assert "bench.eval" in loaded and not heavy & loaded
+
+
+def test_metrics_loads_its_pandas_tables_on_first_use():
+    loaded = _loaded_after("import metrics; metrics.add")
+    assert "pandas" not in loaded and "metrics.tables" not in loaded
+    loaded = _loaded_after("import metrics; metrics.auc_table; from metrics import basin_table")
+    assert {"pandas", "metrics.tables", "metrics.basin"} <= loaded

@@ -56,6 +56,41 @@ def test_score_instances_matches_metrics_and_barely_depends_on_batching():
     assert batch["add"][1] == metrics.add(pts, T_est[1, :3, :3], T_est[1, :3, 3], T_gt[1, :3, :3], T_gt[1, :3, 3])
 
 
+def test_threaded_scoring_with_grids_equals_one_thread_bit_for_bit(tmp_path, monkeypatch):
+    # Grids on (threshold 1 query point): the kernel-loading task runs beside the ADD tasks.
+    import metrics.pose_error as pe
+    from bench.scoring import start_scoring
+
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path))
+    monkeypatch.setattr(pe, "GRID_MIN_QUERIES", 1)
+    rng = np.random.default_rng(2)
+    cls = rng.integers(1, 3, size=40)
+    T_gt = np.stack([np.eye(4)] * 40)
+    T_est = T_gt.copy()
+    T_est[:, :3, 3] = rng.normal(size=(40, 3)) * 0.05
+    T_est[3] = np.nan                                               # a miss
+    monkeypatch.setenv("ARC6D_EVAL_THREADS", "1")
+    one = score_instances(Models("models-t1"), cls, T_est, T_gt)
+    monkeypatch.setenv("ARC6D_EVAL_THREADS", "2")
+    wait = start_scoring(Models("models-t2"), cls, T_est, T_gt)
+    two = wait()
+    assert all(one[k].tobytes() == two[k].tobytes() for k in one) and np.isinf(two["adds"][3])
+    assert wait() is two                                            # waiting again returns the same result
+
+
+def test_an_error_in_a_scoring_thread_reaches_wait(monkeypatch):
+    from bench.scoring import start_scoring
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setenv("ARC6D_EVAL_THREADS", "2")
+    monkeypatch.setattr(metrics, "adds", broken)
+    wait = start_scoring(Models("models-e"), [1, 2], np.stack([np.eye(4)] * 2), np.stack([np.eye(4)] * 2))
+    with pytest.raises(RuntimeError, match="boom"):
+        wait()
+
+
 def test_model_tree_is_cached_per_root_and_rebuilt_when_points_change():
     ds = Models("models-b")
     assert model_tree(ds, 1) is model_tree(ds, 1)
