@@ -162,10 +162,12 @@ def build_tree(pts, perm, lo, hi, seg):
 def tree_nearest(query, rows, tpts, lo, hi, seg, out):
     # out[r] = nearest distance of query[r] for r in rows, in that order; tpts = points in the tree's order.
     # Each search starts from the previous row's nearest point (consecutive queries are usually close), then
-    # visits the nodes whose box is nearer than the best distance found, nearer child first (exact: a point's
-    # squared distance is never below its box's, both summed in the same order). inf for a non-finite query.
+    # visits the nodes whose box is nearer than the best distance found, nearer child first; a child's box
+    # distance is computed once, when it is pushed (exact: a point's squared distance is never below its box's,
+    # both summed in the same order). inf for a non-finite query.
     n_nodes = lo.shape[0]
-    stack = np.empty(2 * 64, np.int64)
+    stack = np.empty(128, np.int64)
+    stack_d2 = np.empty(128)
     prev = 0
     for r in rows:
         q0, q1, q2 = query[r, 0], query[r, 1], query[r, 2]
@@ -177,15 +179,13 @@ def tree_nearest(query, rows, tpts, lo, hi, seg, out):
         d2 = q2 - tpts[prev, 2]
         best = d0 * d0 + d1 * d1 + d2 * d2
         stack[0] = 0
+        stack_d2[0] = 0.0
         top = 1
         while top > 0:
             top -= 1
-            nd = stack[top]
-            e0 = max(max(lo[nd, 0] - q0, q0 - hi[nd, 0]), 0.0)
-            e1 = max(max(lo[nd, 1] - q1, q1 - hi[nd, 1]), 0.0)
-            e2 = max(max(lo[nd, 2] - q2, q2 - hi[nd, 2]), 0.0)
-            if e0 * e0 + e1 * e1 + e2 * e2 >= best:
+            if stack_d2[top] >= best:
                 continue
+            nd = stack[top]
             c = 2 * nd + 1
             if c >= n_nodes:
                 for j in range(seg[nd, 0], seg[nd, 1]):
@@ -197,17 +197,22 @@ def tree_nearest(query, rows, tpts, lo, hi, seg, out):
                         best = d
                         prev = j
                 continue
-            # Push the farther child first (box centres), so the nearer one is searched first.
-            ca = 0.0
-            cb = 0.0
-            for a in range(3):
-                ma = 0.5 * (lo[c, a] + hi[c, a]) - query[r, a]
-                mb = 0.5 * (lo[c + 1, a] + hi[c + 1, a]) - query[r, a]
-                ca += ma * ma
-                cb += mb * mb
-            if ca < cb:
-                stack[top], stack[top + 1] = c + 1, c
-            else:
-                stack[top], stack[top + 1] = c, c + 1
-            top += 2
+            e0 = max(max(lo[c, 0] - q0, q0 - hi[c, 0]), 0.0)
+            e1 = max(max(lo[c, 1] - q1, q1 - hi[c, 1]), 0.0)
+            e2 = max(max(lo[c, 2] - q2, q2 - hi[c, 2]), 0.0)
+            da = e0 * e0 + e1 * e1 + e2 * e2
+            e0 = max(max(lo[c + 1, 0] - q0, q0 - hi[c + 1, 0]), 0.0)
+            e1 = max(max(lo[c + 1, 1] - q1, q1 - hi[c + 1, 1]), 0.0)
+            e2 = max(max(lo[c + 1, 2] - q2, q2 - hi[c + 1, 2]), 0.0)
+            db = e0 * e0 + e1 * e1 + e2 * e2
+            # Push the farther child first, so the nearer one is searched first; skip a child beyond best.
+            first, d_first, second, d_second = (c + 1, db, c, da) if da <= db else (c, da, c + 1, db)
+            if d_first < best:
+                stack[top] = first
+                stack_d2[top] = d_first
+                top += 1
+            if d_second < best:
+                stack[top] = second
+                stack_d2[top] = d_second
+                top += 1
         out[r] = math.sqrt(best)

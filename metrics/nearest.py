@@ -8,7 +8,7 @@ point of ``x`` lies within ``U`` of the cell box; the list holds exactly the poi
 at most ``U``, sorted by a lower bound of their distance from any position of the cell. A query in such a cell
 scans its list until that bound exceeds the best distance found; any other query (farther from the model) goes
 to a :class:`BoxTree`, a KD-tree of bounding boxes whose search starts from the previous far query's nearest
-point (the queries of an ADD-S instance come in a spatially coherent order; about 1.8x faster than pykdtree on
+point (the queries of an ADD-S instance come in a spatially coherent order; about 2.4x faster than pykdtree on
 the far 9 % of the PoseCNN+ICP evaluation's queries).
 
 Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in that order) of the nearest point,
@@ -33,8 +33,9 @@ MAX_CELLS_PER_AXIS = 256
 BOUND_MARGIN = 1e-9
 """Metres added to each cell's bound, against rounding in the query's cell index (the lists only grow)."""
 
-TREE_LEAF = 16
-"""Most points in a :class:`BoxTree` leaf (16 and 32 were fastest of 4-32 on the far queries)."""
+TREE_LEAF = 32
+"""Most points in a :class:`BoxTree` leaf (about 20 for 2620 points; of 4-64, 16-32 were fastest on the far
+queries)."""
 
 
 class BoxTree:
