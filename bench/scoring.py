@@ -20,7 +20,7 @@ ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
 _MODEL_TREES: dict[tuple[str, int], object] = {}
 """One ``metrics.model_tree`` per (dataset root, class id) in this process, built on first use."""
 
-TREE_CACHE_VERSION = b"arc6d-tree-cache-1"
+TREE_CACHE_VERSION = b"arc6d-tree-cache-2"
 
 
 def model_tree(dataset, class_id: int, grid: bool = False):
@@ -123,8 +123,8 @@ def score_instances(dataset, class_ids, T_est, T_gt) -> dict[str, np.ndarray]:
 
 def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.ndarray]]:
     """:func:`score_instances` on threads that work while the caller goes on: returns ``wait()``, which returns
-    its result (or raises its error) once every class is scored. Model points are read before this returns
-    (their :class:`bench.errors.InputError` is raised here)."""
+    its result (or raises its error) once every class is scored. Model points are read, and the grid kernels
+    loaded, before this returns (a model's :class:`bench.errors.InputError` is raised here)."""
     import metrics
     from metrics.pose_error import GRID_MIN_QUERIES
 
@@ -144,6 +144,8 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
         return sel, T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3]
 
     def score_add(c: int) -> None:
+        if grid[c]:
+            model_tree(dataset, c, grid=True)          # read (or built) now: reading it needs no numba
         sel, Re, te, Rg, tg = poses(c)
         out["add"][sel] = metrics.add(points[c], Re, te, Rg, tg)
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
@@ -156,21 +158,26 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
         out["adds"][sel] = metrics.adds(points[c], Re, te, Rg, tg, tree=tree)
 
     # Tasks, largest class first: all ADDs (numpy), then all ADD-S (the grid kernels). numpy and the kernels
-    # release the GIL, so threads use every core; with grids, the first task loads numba and the kernels (held
-    # GIL, about half a second) while the ADDs run beside it. Each task writes only its own rows and columns:
-    # the result does not depend on the schedule.
+    # release the GIL, so threads use every core. With grids, this thread loads numba and the kernels (holding
+    # the GIL, about half a second) while the ADD tasks run, and returns once the ADD-S tasks are queued (the
+    # caller's own work then runs beside kernels that need no GIL). Each task writes only its own rows and
+    # columns: the result does not depend on the schedule.
     classes.sort(key=lambda c: -counts[c])
-    tasks = [(score_add, c) for c in classes] + [(score_adds, c) for c in classes]
     threads = min(scoring_threads(), len(classes))
     if threads <= 1:
-        for fn, c in tasks:
-            fn(c)
+        for fn in (score_add, score_adds):
+            for c in classes:
+                fn(c)
         return lambda: out
     from concurrent.futures import ThreadPoolExecutor
-    from metrics.nearest import load_kernels
 
     pool = ThreadPoolExecutor(threads)
-    futures = ([pool.submit(load_kernels)] if any(grid.values()) else []) + [pool.submit(fn, c) for fn, c in tasks]
+    futures = [pool.submit(score_add, c) for c in classes]
+    if any(grid.values()):
+        from metrics.nearest import load_kernels
+
+        load_kernels()
+    futures += [pool.submit(score_adds, c) for c in classes]
     pool.shutdown(wait=False)                          # its threads end once the tasks are done
 
     def wait() -> dict[str, np.ndarray]:

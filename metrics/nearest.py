@@ -47,11 +47,37 @@ class BoxTree:
         pts = np.array(pts, dtype=np.float64, order="C")   # a writable copy: one kernel type for every caller
         depth = max(0, int(np.ceil(np.log2(len(pts) / TREE_LEAF)))) if len(pts) > TREE_LEAF else 0
         n_nodes = 2 ** (depth + 1) - 1
-        perm = np.arange(len(pts), dtype=np.int64)
+        self._perm = np.arange(len(pts), dtype=np.int64)
         self._lo, self._hi = np.empty((n_nodes, 3)), np.empty((n_nodes, 3))
         self._seg = np.empty((n_nodes, 2), dtype=np.int64)
-        _kernels().build_tree(pts, perm, self._lo, self._hi, self._seg)
-        self._pts = np.ascontiguousarray(pts[perm])      # leaves contiguous
+        _kernels().build_tree(pts, self._perm, self._lo, self._hi, self._seg)
+        self._pts = np.ascontiguousarray(pts[self._perm])      # leaves contiguous
+
+    STATE_FIELDS = ("perm", "lo", "hi", "seg")
+    """The arrays :meth:`state` returns and :meth:`from_state` takes: the point order (P,) int64, the nodes'
+    boxes (N, 3) and point ranges (N, 2) int64."""
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The built tree as arrays (:data:`STATE_FIELDS`)."""
+        return {"perm": self._perm, "lo": self._lo, "hi": self._hi, "seg": self._seg}
+
+    @classmethod
+    def from_state(cls, pts: np.ndarray, state: dict) -> "BoxTree":
+        """The tree of :meth:`state` on ``pts`` (the points it was built on) without building it (no numba);
+        ``ValueError`` when the arrays do not fit together."""
+        tree = cls.__new__(cls)
+        n = len(pts)
+        tree._perm = np.ascontiguousarray(state["perm"], dtype=np.int64)
+        tree._lo = np.ascontiguousarray(state["lo"], dtype=np.float64)
+        tree._hi = np.ascontiguousarray(state["hi"], dtype=np.float64)
+        tree._seg = np.ascontiguousarray(state["seg"], dtype=np.int64)
+        m = len(tree._seg)
+        if (tree._perm.shape != (n,) or tree._lo.shape != (m, 3) or tree._hi.shape != (m, 3)
+                or tree._seg.shape != (m, 2) or m < 1 or (m + 1) & m or tuple(tree._seg[0]) != (0, n)
+                or tree._seg.min() < 0 or tree._seg.max() > n or not np.array_equal(np.sort(tree._perm), np.arange(n))):
+            raise ValueError("inconsistent BoxTree state")
+        tree._pts = np.ascontiguousarray(np.asarray(pts, dtype=np.float64)[tree._perm])
+        return tree
 
     def nearest_distance_into(self, query: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
         """``out[rows] =`` the distances (metres) from ``query[rows]`` ((Q, 3) contiguous float64; ``rows``
@@ -95,14 +121,15 @@ class PointGrid:
                              True, self._cand, BOUND_MARGIN)
         k.sort_lists(self._start, self._cand)
 
-    STATE_FIELDS = ("reach", "cell", "origin", "dims", "start", "cand")
+    STATE_FIELDS = ("reach", "cell", "origin", "dims", "start", "cand") + tuple(f"tree_{k}" for k in BoxTree.STATE_FIELDS)
     """The arrays :meth:`state` returns and :meth:`from_state` takes (everything but the points)."""
 
     def state(self) -> dict[str, np.ndarray]:
         """The built grid as arrays (:data:`STATE_FIELDS`), e.g. to keep it in a file; :meth:`from_state` on
         the same points gives a grid that answers bit for bit like this one."""
         return {"reach": np.float64(self.reach), "cell": np.float64(self.cell), "origin": self.origin,
-                "dims": self.dims, "start": self._start, "cand": self._cand}
+                "dims": self.dims, "start": self._start, "cand": self._cand,
+                **{f"tree_{k}": v for k, v in self._far.state().items()}}
 
     @classmethod
     def from_state(cls, pts: np.ndarray, state: dict) -> "PointGrid":
@@ -110,7 +137,7 @@ class PointGrid:
         ``ValueError`` when the arrays do not fit together."""
         grid = cls.__new__(cls)
         grid.data = np.ascontiguousarray(pts, dtype=np.float64)
-        grid._far = BoxTree(grid.data)
+        grid._far = BoxTree.from_state(grid.data, {k: state[f"tree_{k}"] for k in BoxTree.STATE_FIELDS})
         grid.reach, grid.cell = float(state["reach"]), float(state["cell"])
         grid.origin = np.asarray(state["origin"], dtype=np.float64)
         grid.dims = np.asarray(state["dims"], dtype=np.int64)

@@ -190,3 +190,26 @@ def test_small_and_large_queries_give_the_same_bits(cloud, monkeypatch):
     grid_tree = model_tree(cloud)
     via_grid = adds(cloud, R_est, t_est, R_gt, t_gt, tree=grid_tree)
     assert grid_tree._grid is not None and via_grid.tobytes() == via_kd.tobytes()
+
+
+def test_box_tree_from_its_state_answers_like_the_built_one_and_rejects_a_bad_state():
+    from pykdtree.kdtree import KDTree
+
+    from metrics.nearest import BoxTree
+
+    rng = np.random.default_rng(12)
+    pts = rng.normal(scale=0.05, size=(700, 3))
+    query = np.concatenate([rng.normal(scale=s, size=(300, 3)) for s in (0.01, 0.3)] + [[[np.nan, 0.0, 0.0]]])
+    rows = np.arange(len(query))
+    built, restored = np.empty(len(query)), np.empty(len(query))
+    tree = BoxTree(pts)
+    tree.nearest_distance_into(query, rows, built)
+    BoxTree.from_state(pts, tree.state()).nearest_distance_into(query, rows, restored)
+    expected, _ = KDTree(pts).query(query[:-1], k=1)
+    assert built[:-1].tobytes() == expected.tobytes() and built[-1] == np.inf       # non-finite query: inf
+    assert restored.tobytes() == built.tobytes()
+    bad = dict(tree.state(), perm=np.zeros(700, dtype=np.int64))                    # not a permutation
+    with pytest.raises(ValueError):
+        BoxTree.from_state(pts, bad)
+    with pytest.raises(ValueError):
+        BoxTree.from_state(pts[:-1], tree.state())                                  # other points
