@@ -134,7 +134,7 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
     out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
     classes = [int(c) for c in np.unique(class_ids)]
     # Model reading stays on this thread (InputError); a class with many query points gets its grid, read from
-    # its cache file by the class's own task.
+    # its cache file by the class's ADD task.
     counts = {c: int((class_ids == c).sum()) for c in classes}
     points = {c: dataset.model_points(c) for c in classes}
     grid = {c: counts[c] * len(points[c]) >= GRID_MIN_QUERIES for c in classes}

@@ -3,8 +3,9 @@ implementation against the reference (the implementation of ae421ea), measured i
 
 - reference: every ``meta.mat`` read through ``YCBVideo.frame``, classes scored one after another, ADD-S
   nearest neighbours from pykdtree (in KD-tree leaf order), exactly as ``bench.eval`` did at ae421ea;
-- now: ``bench.eval.evaluate`` (columnar GT and result-file caches, grid nearest neighbours, classes on
-  threads), first with empty caches (it writes them, in a fresh ``ARC6D_CACHE``), then with the caches warm;
+- now: ``bench.eval.evaluate`` (columnar GT and result-file caches validated through the file-digest memo,
+  grid and box-tree nearest neighbours, ADD and ADD-S tasks on threads), first with empty caches (it writes
+  them, in a fresh ``ARC6D_CACHE``), then with the caches warm;
 - the ``bench eval`` command itself (a fresh process: imports, evaluation, tables and parquet written), with
   the caches warm (GT, result files, model grids): the figure the README's target (<= 5 s) is about; run
   ``--command-repeat`` times, printed against the target with the ratio.
