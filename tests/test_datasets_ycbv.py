@@ -56,6 +56,8 @@ def test_reads_frames_with_three_and_one_objects(tiny):
     g = ds.frame("0048/000002")
     assert g.index == 1 and [o.class_id for o in g.objects] == [2]
     assert g.meta_path == tiny / "data" / "0048" / "000002-meta.mat"
+    assert (g.color_path, g.depth_path, g.label_path) == tuple(
+        tiny / "data" / "0048" / f"000002-{kind}" for kind in ("color.png", "depth.png", "label.png"))
 
 
 def test_single_object_pose_stored_as_3x4(tiny):

@@ -62,9 +62,24 @@ class Frame:
     factor_depth: float
     objects: list[GTObject]
     meta_path: Path
-    color_path: Path
-    depth_path: Path
-    label_path: Path
+    """``data/<key>-meta.mat``; the image paths below sit beside it (computed on use: a full evaluation builds
+    2949 frames and reads no image)."""
+
+    @property
+    def color_path(self) -> Path:
+        return self._beside_meta("-color.png")
+
+    @property
+    def depth_path(self) -> Path:
+        return self._beside_meta("-depth.png")
+
+    @property
+    def label_path(self) -> Path:
+        return self._beside_meta("-label.png")
+
+    def _beside_meta(self, suffix: str) -> Path:
+        name = self.meta_path.name
+        return self.meta_path.with_name(name[:-len("-meta.mat")] + suffix if name.endswith("-meta.mat") else name + suffix)
 
     @property
     def video(self) -> int:
@@ -234,7 +249,7 @@ class YCBVideo:
 
     # ---- frames -------------------------------------------------------------------------------------------
     def meta_path(self, key: str) -> Path:
-        return Path(f"{self.root}/data/{key}-meta.mat")
+        return Path(f"{self.root}/data/{key}-meta.mat")     # one Path from a string: cheaper than '/' (x 2949)
 
     def result_index(self, key: str) -> int:
         """``Frame.index`` of a key without reading its frame (the NNNN of result files)."""
@@ -322,18 +337,8 @@ class YCBVideo:
 
     def make_frame(self, key: str, K: np.ndarray, factor_depth: float, objects: list[GTObject]) -> Frame:
         """A :class:`Frame` of this dataset from already-read meta values (paths follow the layout)."""
-        stem = f"{self.root}/data/{key}"     # one Path from a string each: pathlib's '/' costs more (2949 frames)
-        return Frame(
-            key=key,
-            index=self.frame_index(key),
-            K=K,
-            factor_depth=factor_depth,
-            objects=objects,
-            meta_path=Path(stem + "-meta.mat"),
-            color_path=Path(stem + "-color.png"),
-            depth_path=Path(stem + "-depth.png"),
-            label_path=Path(stem + "-label.png"),
-        )
+        return Frame(key=key, index=self.frame_index(key), K=K, factor_depth=factor_depth, objects=objects,
+                     meta_path=self.meta_path(key))
 
     def validate(self, models: bool = True) -> None:
         """Check that every listed keyframe has its meta.mat (and, if ``models``, every class its points.xyz).
