@@ -76,7 +76,7 @@ def main(argv=None) -> int:
                 plan = json.loads((out / "config.json").read_text())["plan"]
                 rates[workers].append(60.0 * n / seconds)
                 print(f"  run {r + 1}, workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers][-1]:6.2f} "
-                      f"frames/min ({plan['n_shards']} shards of {plan['shard_size']}); load average during the "
+                      f"frames/min ({plan['n_shards']} shards of {plan.get('shard_sizes') or plan['shard_size']}); load average during the "
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
             if {1, 2} <= set(counts):

@@ -17,7 +17,8 @@ import torch
 from bench.errors import InputError
 from bench.runner import RunConfig, RunFailed, merge, run
 from bench.runner.merge import same_results
-from bench.runner.shards import auto_shard_size, parse_slice, plan_shards, read_header, select_slice, shard_path
+from bench.runner.shards import (guided_shard_sizes, make_plan, parse_slice, plan_shards, planned_shards, read_header,
+                                 select_slice, shard_path, slice_shard_size)
 
 torch.set_num_threads(1)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -66,11 +67,29 @@ def test_plan_and_slices():
             parse_slice(bad)
 
 
-def test_auto_shard_size_balances_the_workers():
-    # the 24-frame default on 2 workers: 6 shards of 4, handed to whichever worker is free (was 3 of 8, then 4 of 6)
-    assert auto_shard_size(24, 2) == 4 and len(plan_shards(24, auto_shard_size(24, 2))) == 6
-    assert len(plan_shards(3, auto_shard_size(3, 2))) == 3              # --limit 3 reaches both workers
-    assert auto_shard_size(2949, 2) == 8 and auto_shard_size(5, 1) == 2 and auto_shard_size(0, 4) == 1
+def test_guided_plan_shrinks_toward_the_end():
+    # the 24-frame default on 2 workers (was 6 shards of 4: the last one kept a worker busy for 4 frames alone)
+    assert guided_shard_sizes(24, 2) == [6, 5, 4, 3, 2, 1, 1, 1, 1]
+    assert guided_shard_sizes(3, 2) == [1, 1, 1]                        # --limit 3 reaches both workers
+    assert guided_shard_sizes(0, 4) == []
+    for n, w in ((24, 2), (2949, 2), (7, 3), (100, 1), (1, 8)):
+        sizes = guided_shard_sizes(n, w)
+        assert sum(sizes) == n and max(sizes) <= 8 and sizes == sorted(sizes, reverse=True)
+        assert sizes[-min(n, w):] == [1] * min(n, w)                    # every worker's last shard is one frame
+    assert guided_shard_sizes(2949, 2)[:360] == [8] * 360               # long runs: the largest shards
+    shards = planned_shards(make_plan(24, 2))
+    assert [(s.start, s.stop) for s in shards[:3]] == [(0, 6), (6, 11), (11, 15)] and shards[-1].stop == 24
+    assert [s.index for s in shards] == list(range(9))
+
+
+def test_given_and_sliced_plans_are_equal_shards():
+    assert make_plan(24, 2, shard_size=4) == {"n_frames": 24, "shard_size": 4, "n_shards": 6}
+    assert make_plan(24, 5, sliced=True) == {"n_frames": 24, "shard_size": 8, "n_shards": 3}
+    assert slice_shard_size(2949) == 8 and slice_shard_size(5) == 2 and slice_shard_size(0) == 1
+    old = {"n_frames": 7, "shard_size": 3, "n_shards": 3}                 # config.json of older versions
+    assert planned_shards(old) == plan_shards(7, 3)
+    with pytest.raises(InputError, match="plan"):
+        planned_shards({"n_frames": 5, "shard_sizes": [2, 2], "n_shards": 2})
 
 
 def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
@@ -78,10 +97,11 @@ def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
     cfg = fake_config(keys, shard_size=None)
     out = tmp_path / "run"
     first = quiet_run(cfg, out, workers=2)
-    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_size": 1, "n_shards": 5}
-    shard_path(out, 4).unlink()
-    again = quiet_run(cfg, out, workers=1)                    # alone it would pick 2 frames per shard
-    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 4, 5)
+    assert json.loads((out / "config.json").read_text())["plan"] == {"n_frames": 5, "shard_sizes": [2, 1, 1, 1],
+                                                                     "n_shards": 4}
+    shard_path(out, 0).unlink()
+    again = quiet_run(cfg, out, workers=1)                    # alone it would plan shards of 3 1 1
+    assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 3, 4)
     assert same_results(first.merged.instances, again.merged.instances)
     assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 3
 

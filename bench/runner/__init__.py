@@ -68,7 +68,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executor", choices=("local", "ray"), default="local")
     p.add_argument("--address", default=None, help="Ray cluster address for --executor ray (e.g. auto)")
     p.add_argument("--shard-size", type=int, default=None, metavar="S",
-                   help="frames per shard file (default: about 3 shards per worker, at most 8)")
+                   help="frames per shard file (default: guided, shrinking toward the end: 24 frames on 2 workers "
+                        "are shards of 6 5 4 3 2 1 1 1 1; at most 8; equal shards for --shard i/N)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip shards already finished for the same config (default); --no-resume recomputes")
     p.add_argument("--on-error", choices=("skip", "fail"), default="skip",

@@ -29,8 +29,8 @@ class RunConfig:
     ``data_root`` is the resolved dataset root (absolute path string); ``keyframes`` an optional keyframe
     list file; ``limit`` caps the number of frames (first K keyframes). ``pipeline`` names the factory
     ``module:function`` that builds the pipeline from this config (the product's is
-    ``bench.pipeline:build_pipeline``). ``shard_size`` None (the default) lets the run choose it from the frame and
-    worker counts (:func:`bench.runner.shards.auto_shard_size`, recorded in ``config.json``'s plan; shards do not
+    ``bench.pipeline:build_pipeline``). ``shard_size`` None (the default) lets the run plan shards from the frame
+    and worker counts (:func:`bench.runner.shards.make_plan`, recorded in ``config.json``'s plan; shards do not
     change the numbers). ``overlap`` fills ``overlap_init_pct`` (two silhouette renders per object, init and GT;
     NaN otherwise); the translation basin asks for it. ``extra`` holds pipeline-specific settings as sorted key/value pairs.
 

@@ -12,7 +12,7 @@ import pandas as pd
 
 from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE
-from bench.runner.shards import plan_shards, read_header, read_rows, shard_path, write_shard
+from bench.runner.shards import planned_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
 from bench.scoring import auc_tables
 from bench.tables_io import caption_spec, data_label
@@ -80,7 +80,7 @@ def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial:
     """Concatenate the shard files of ``run_dir`` in frame order (all planned shards unless ``allow_partial``)."""
     run_dir = Path(run_dir)
     info = info or read_run_info(run_dir)
-    shards = plan_shards(info["plan"]["n_frames"], info["plan"]["shard_size"])
+    shards = planned_shards(info["plan"])
     frames, missing = [], []
     for shard in shards:
         path = shard_path(run_dir, shard.index)

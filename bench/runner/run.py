@@ -17,7 +17,7 @@ from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, confi
 from bench.runner.executors import LocalPool, run_inprocess, run_local_pool, run_ray
 from bench.runner.lock import run_lock
 from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
-from bench.runner.shards import (auto_shard_size, finished_shards, plan_shards, read_rows, remove_leftovers,
+from bench.runner.shards import (finished_shards, make_plan, planned_shards, read_rows, remove_leftovers,
                                  select_slice, shard_path)
 from bench.runner.worker import COLUMNS, load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
@@ -60,13 +60,13 @@ def default_run_dir(init: str, root: Path = Path("runs")) -> Path:
     return root / f"{safe}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
 
 
-def _run_info(config: RunConfig, pipeline, workers: int = 1) -> dict:
-    """The contents of ``config.json``: config, hashes of the inputs, versions, the shard plan (its shard size
-    from ``config.shard_size``, else from the frame count and ``workers``)."""
+def _run_info(config: RunConfig, pipeline, workers: int = 1, sliced: bool = False) -> dict:
+    """The contents of ``config.json``: config, hashes of the inputs, versions, the shard plan
+    (:func:`shards.make_plan`: equal shards of ``config.shard_size`` or for a ``sliced`` run, else guided for
+    ``workers``)."""
     dataset = pipeline.dataset
     keys = list(dataset.keys)
     n_frames = len(keys) if config.limit is None else min(config.limit, len(keys))
-    shard_size = config.shard_size or auto_shard_size(n_frames, workers)
     described = pipeline.describe()
     inputs = {"keyframes_sha256": text_sha256(keys[:n_frames]), "init": pipeline.init.describe(),
               "pipeline": described}
@@ -77,7 +77,7 @@ def _run_info(config: RunConfig, pipeline, workers: int = 1) -> dict:
         "config": cfg, "config_hash": run_hash, "abstraction": config.abstraction,
         "abstraction_is_method": config.abstraction == "learned", "synthetic": bool(dataset.synthetic),
         "class_names": list(dataset.class_names), "inputs": inputs, "versions": versions(),
-        "plan": {"n_frames": n_frames, "shard_size": shard_size, "n_shards": len(plan_shards(n_frames, shard_size))},
+        "plan": make_plan(n_frames, workers, config.shard_size, sliced),
     }
 
 
@@ -157,7 +157,7 @@ def run(
         if hasattr(pipeline, "check_inputs"):
             pipeline.check_inputs()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
-        info = _run_info(config, pipeline, workers if part is None else 1)
+        info = _run_info(config, pipeline, workers, sliced=part is not None)
         with run_lock(run_dir, part):   # also checks that --out can be written, before any work
             return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume,
                                on_error, progress, quiet, pool)
@@ -185,7 +185,7 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
                 quiet, pool=None) -> RunResult:
     info = _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
-    all_shards = plan_shards(info["plan"]["n_frames"], info["plan"]["shard_size"])
+    all_shards = planned_shards(info["plan"])
     mine = select_slice(all_shards, part)
     removed = remove_leftovers(run_dir, [s.index for s in mine])
     done = finished_shards(run_dir, run_hash) if resume else set()

@@ -38,19 +38,59 @@ class Shard:
 
 
 MAX_AUTO_SHARD_SIZE = 8
-"""Largest shard :func:`auto_shard_size` picks (a shard is the unit of resume: an interrupt loses at most one)."""
+"""Largest shard the runner picks by itself (a shard is the unit of resume: an interrupt loses at most one)."""
 
-SHARDS_PER_WORKER = 3
-"""Shards per worker that :func:`auto_shard_size` aims at: shards go to whichever worker is free, so smaller
-shards even out frames of unequal cost and a worker that starts later (a slow frame delays one worker by at
-most a shard)."""
+GUIDED_DIVISOR = 2
+"""Guided plans: each shard takes about ``1 / (GUIDED_DIVISOR * workers)`` of the frames still unplanned, so
+shards shrink toward the end of the run (:func:`guided_shard_sizes`)."""
+
+SLICE_SHARDS = 3
+"""Equal shards of ``--shard i/N`` slices: about this many for the whole run (at most ``MAX_AUTO_SHARD_SIZE``
+frames each), so small runs still reach several slices."""
 
 
-def auto_shard_size(n_frames: int, workers: int) -> int:
-    """Frames per shard when ``--shard-size`` is not given: about ``SHARDS_PER_WORKER`` shards per worker (so
-    every worker gets work; 24 frames on 2 workers make 6 shards of 4), at most ``MAX_AUTO_SHARD_SIZE``."""
-    per_shard = -(-max(n_frames, 1) // (SHARDS_PER_WORKER * max(workers, 1)))
-    return max(1, min(MAX_AUTO_SHARD_SIZE, per_shard))
+def guided_shard_sizes(n_frames: int, workers: int) -> list[int]:
+    """Frames per shard (in frame order) of a run without ``--shard-size``: each shard is about
+    ``1 / (GUIDED_DIVISOR * workers)`` of the frames left, at least 1, at most ``MAX_AUTO_SHARD_SIZE``.
+
+    Shards go, in order, to whichever worker is free; big shards first and single frames last mean the workers
+    finish within about one frame of each other, however the frames' costs and the workers' start times differ
+    (24 frames on 2 workers: 6 5 4 3 2 1 1 1 1; 2949 on 2: 8-frame shards, then 6 4 3 2 2 1 1 1 1)."""
+    sizes, left = [], max(int(n_frames), 0)
+    while left:
+        size = max(1, min(MAX_AUTO_SHARD_SIZE, -(-left // (GUIDED_DIVISOR * max(workers, 1)))))
+        sizes.append(size)
+        left -= size
+    return sizes
+
+
+def slice_shard_size(n_frames: int) -> int:
+    """Frames per shard of a run split into ``--shard i/N`` slices without ``--shard-size`` (equal shards: slices
+    plan without knowing each other's workers): about ``SLICE_SHARDS`` shards, at most ``MAX_AUTO_SHARD_SIZE``."""
+    return max(1, min(MAX_AUTO_SHARD_SIZE, -(-max(n_frames, 1) // SLICE_SHARDS)))
+
+
+def make_plan(n_frames: int, workers: int, shard_size: int | None = None, sliced: bool = False) -> dict:
+    """The shard plan recorded in ``config.json`` (a resume keeps it): ``{"n_frames", "shard_size", "n_shards"}``
+    for equal shards (``shard_size`` given, or a sliced run), ``{"n_frames", "shard_sizes", "n_shards"}`` for
+    the guided plan of ``workers`` (:func:`guided_shard_sizes`)."""
+    if shard_size is None and not sliced:
+        sizes = guided_shard_sizes(n_frames, workers)
+        return {"n_frames": n_frames, "shard_sizes": sizes, "n_shards": len(sizes)}
+    shard_size = shard_size or slice_shard_size(n_frames)
+    return {"n_frames": n_frames, "shard_size": shard_size, "n_shards": len(plan_shards(n_frames, shard_size))}
+
+
+def planned_shards(plan: dict) -> list[Shard]:
+    """The shards of a recorded plan (:func:`make_plan`; plans of older versions have only ``shard_size``)."""
+    if "shard_sizes" in plan:
+        sizes = [int(size) for size in plan["shard_sizes"]]
+        stops = np.cumsum(sizes, dtype=np.int64).tolist()
+        if sum(sizes) != plan["n_frames"] or any(size < 1 for size in sizes):
+            raise InputError(None, f"shard sizes {plan['shard_sizes']} do not cover {plan['n_frames']} frames",
+                             "plan")
+        return [Shard(i, stop - size, stop) for i, (size, stop) in enumerate(zip(sizes, stops))]
+    return plan_shards(plan["n_frames"], plan["shard_size"])
 
 
 def plan_shards(n_frames: int, shard_size: int) -> list[Shard]:
