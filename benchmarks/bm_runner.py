@@ -67,7 +67,7 @@ def main(argv=None) -> int:
                 sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
                 sampler.start()
                 out = Path(tmp) / f"w{workers}-{r}"
-                t0 = time.perf_counter()
+                t0, launched = time.perf_counter(), time.time()
                 (_run_in_process if args.in_process else _run_command)(args, abstraction, workers, out)
                 seconds = time.perf_counter() - t0
                 stop.set()
@@ -79,6 +79,7 @@ def main(argv=None) -> int:
                       f"frames/min ({plan['n_shards']} shards of {plan.get('shard_sizes') or plan['shard_size']}); load average during the "
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
+                print(timeline(out, launched, launched + seconds), flush=True)
             if {1, 2} <= set(counts):
                 print(f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x", flush=True)
     if {1, 2} <= set(counts):
@@ -86,6 +87,29 @@ def main(argv=None) -> int:
               f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of "
               "them and the spawned one builds its pipeline meanwhile; with 1, Mesa llvmpipe renders on every core)")
     return 0
+
+
+def timeline(run_dir: Path, launched: float, ended: float) -> str:
+    """Where the wall time of a run went, per process, from its shard headers' ``timing`` (Unix times): when
+    the pipeline was ready, the first shard began, the frames of its shards took, the last one ended, and how
+    long the process then waited for the others, and the merge and exit after the last shard (all seconds)."""
+    from bench.runner.shards import read_header
+
+    timings = [read_header(p).get("timing") for p in sorted((run_dir / "shards").glob("[0-9]*.parquet"))]
+    if None in timings:
+        return "    (no timing in the shard headers: a version before the timeline)"
+    last = max(t["finished"] for t in timings)
+    lines = []
+    for pid in sorted({t["pid"] for t in timings}, key=lambda q: min(t["started"] for t in timings if t["pid"] == q)):
+        mine = [t for t in timings if t["pid"] == pid]
+        ready = mine[0]["pipeline_ready"]
+        first, done = min(t["started"] for t in mine), max(t["finished"] for t in mine)
+        busy = sum(t["finished"] - t["started"] for t in mine)
+        lines.append(f"    process {pid}: pipeline ready {ready - launched:5.1f} s, first shard at {first - launched:5.1f} s, "
+                     f"{len(mine)} shards busy {busy:6.1f} s, done at {done - launched:6.1f} s, then idle "
+                     f"{last - done:5.1f} s")
+    lines.append(f"    after the last shard: {ended - last:4.1f} s (shard write, merge, scoring tables, exit)")
+    return "\n".join(lines)
 
 
 def _run_command(args, abstraction: str, workers: int, out: Path) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,16 @@ def test_default_shard_size_follows_workers_and_resume_keeps_the_plan(tmp_path):
     assert (again.shards_run, again.shards_skipped, again.shards_total) == (1, 3, 4)
     assert same_results(first.merged.instances, again.merged.instances)
     assert quiet_run(cfg, tmp_path / "one", workers=1).shards_total == 3
+
+
+def test_shard_headers_record_which_process_ran_them_and_when(tmp_path):
+    before = time.time()
+    res = quiet_run(fake_config(keyframe_list(tmp_path, 5), shard_size=2), tmp_path / "run")
+    timings = [read_header(shard_path(res.run_dir, i))["timing"] for i in range(3)]
+    assert {t["pid"] for t in timings} == {os.getpid()}                # --workers 1: this process
+    assert before <= timings[0]["pipeline_ready"] <= timings[0]["started"]
+    assert all(t["started"] <= t["finished"] <= time.time() for t in timings)
+    assert [t["started"] >= u["finished"] for u, t in zip(timings, timings[1:])] == [True, True]   # in order
 
 
 def test_run_writes_shards_tables_and_instances(tmp_path):

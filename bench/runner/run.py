@@ -156,11 +156,12 @@ def run(
         pipeline = load_factory(config.pipeline)(config)
         if hasattr(pipeline, "check_inputs"):
             pipeline.check_inputs()
+        ready = time.time()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
         info = _run_info(config, pipeline, workers, sliced=part is not None)
         with run_lock(run_dir, part):   # also checks that --out can be written, before any work
             return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume,
-                               on_error, progress, quiet, pool)
+                               on_error, progress, quiet, pool, ready)
     finally:
         if pool is not None:
             pool.kill()                 # workers left unused (nothing to run, an error); no-op after a clean close
@@ -182,7 +183,7 @@ def _render_threads(n: int | None):
 
 
 def _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error, progress,
-                quiet, pool=None) -> RunResult:
+                quiet, pool=None, ready=None) -> RunResult:
     info = _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
     all_shards = planned_shards(info["plan"])
@@ -213,10 +214,10 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
         elif executor == "ray":
             _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
         elif workers == 1 or len(jobs) == 1 or pool is None:
-            set_pipeline(run_hash, pipeline)
+            set_pipeline(run_hash, pipeline, ready)
             _, failure = run_inprocess(jobs, common, bar.update)
         else:   # this process is one of the workers, with the pipeline it built for the header
-            set_pipeline(run_hash, pipeline)
+            set_pipeline(run_hash, pipeline, ready)
             with _render_threads(1):
                 _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:

@@ -22,6 +22,7 @@ NAN_POSE = [float("nan")] * 16
 
 # One pipeline (dataset, meshes, network, GL context) per process, keyed by the run hash.
 _PIPELINES: dict[str, object] = {}
+_PIPELINE_READY: list[float] = []   # when this process's pipeline was built (Unix time, s)
 
 
 class FrameFailed(RuntimeError):
@@ -56,6 +57,7 @@ def get_pipeline(config: RunConfig, run_hash: str):
             _PIPELINES[run_hash] = prebuilt[1]
         else:
             _PIPELINES[run_hash] = load_factory(config.pipeline)(config)
+            _PIPELINE_READY[:] = [time.time()]
     return _PIPELINES[run_hash]
 
 
@@ -68,14 +70,17 @@ def prebuild_pipeline(config_dict: dict) -> None:
         config = RunConfig.from_dict(config_dict)
         with frame_threads():
             _PREBUILT.append((config.to_dict(), load_factory(config.pipeline)(config)))
+        _PIPELINE_READY[:] = [time.time()]
     except Exception:   # noqa: BLE001  (reported by the shard that builds it again)
         _PREBUILT.clear()
 
 
-def set_pipeline(run_hash: str, pipeline) -> None:
-    """Register an already built pipeline (the in-process executor reuses the parent's)."""
+def set_pipeline(run_hash: str, pipeline, ready: float | None = None) -> None:
+    """Register an already built pipeline (the in-process executor reuses the parent's; ``ready``: when it was
+    built, Unix time)."""
     _PIPELINES.clear()
     _PIPELINES[run_hash] = pipeline
+    _PIPELINE_READY[:] = [time.time() if ready is None else ready]
 
 
 FRAME_TORCH_THREADS = 1
@@ -250,16 +255,26 @@ def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, 
 COLUMNS = list(_row("", 0, 0, "", None, None, None, 0.0, 0, STATUS_OK, "").keys())
 
 
+def shard_timing(started: float) -> dict:
+    """A shard header's ``timing``: ``pid`` of the process that ran it, and Unix times in seconds of when that
+    process's pipeline was ready (``pipeline_ready``), the shard began (``started``) and its frames were done
+    (``finished``, before the file is written)."""
+    return {"pid": os.getpid(), "pipeline_ready": _PIPELINE_READY[0] if _PIPELINE_READY else None,
+            "started": started, "finished": time.time()}
+
+
 def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, header: dict, on_error: str,
               progress=None) -> ShardOutcome:
     """Refine the frames of ``shard`` and write ``RUN_DIR/shards/NNNN.parquet`` atomically.
 
     ``progress`` is an optional queue (or callable) told once per finished frame (default: the pool's queue).
-    Frames run with :data:`FRAME_TORCH_THREADS` torch threads whatever the executor.
+    Frames run with :data:`FRAME_TORCH_THREADS` torch threads whatever the executor. The header's ``timing``
+    (:func:`shard_timing`) says which process ran the shard and when: the run's timeline, never its numbers.
     """
     config = RunConfig.from_dict(config_dict)
     progress = _PROGRESS if progress is None else progress
     rows: list[dict] = []
+    started = time.time()
     with frame_threads():
         pipeline = get_pipeline(config, run_hash)
         for position in shard.positions:
@@ -268,5 +283,6 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
                 (progress if callable(progress) else progress.put)(1)
     df = pd.DataFrame(rows, columns=COLUMNS)
     path = shard_path(Path(run_dir), shard.index)
-    write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop})
+    write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop,
+                           "timing": shard_timing(started)})
     return ShardOutcome(shard.index, len(shard.positions), int((df["status"] == STATUS_ERROR).sum()), str(path))
