@@ -87,12 +87,19 @@ FRAME_TORCH_THREADS = 1
 """Torch CPU threads while a frame is refined and scored, in every executor: float sums depend on the thread
 count, so a frame's numbers are the same with ``--workers 1`` (in-process) and with pool workers."""
 
+WORKER_RENDER_THREADS = 0
+"""``LP_NUM_THREADS`` of a process that works beside other workers (pool workers, and the ``bench run`` process
+among them): 0 = Mesa llvmpipe rasterises in the calling thread (1 would hand every draw and read-back to one
+render thread and wait for it: no parallelism, only a hand-off; measured 3-13 % more wall per frame at load
+5.5, the same numbers bit for bit). ``--workers 1`` leaves it unset: llvmpipe renders on every core."""
+
 _PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
 
 
 def init_worker_process(parent_pid: int | None = None, progress=None, config_dict: dict | None = None) -> None:
-    """Initializer of worker processes: one torch thread and one software-rasteriser thread each (the workers
-    are the parallelism; Mesa llvmpipe would otherwise start one render thread per core in every worker).
+    """Initializer of worker processes: one torch thread each and llvmpipe rendering in that thread
+    (:data:`WORKER_RENDER_THREADS`; the workers are the parallelism: Mesa llvmpipe would otherwise start one
+    render thread per core in every worker).
 
     With ``parent_pid`` (local pool) the worker dies with that parent (:func:`processes.die_with_parent`) and
     ignores Ctrl-C (the parent stops it); ``progress`` is a queue told once per finished frame; with
@@ -108,7 +115,7 @@ def init_worker_process(parent_pid: int | None = None, progress=None, config_dic
     _PROGRESS = progress
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ.setdefault("LP_NUM_THREADS", "1")
+    os.environ.setdefault("LP_NUM_THREADS", str(WORKER_RENDER_THREADS))
     try:
         import torch
 
