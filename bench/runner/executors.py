@@ -38,7 +38,8 @@ class LocalPool:
 
     Given the run's ``config_dict``, each worker builds the pipeline as soon as it starts
     (:func:`bench.runner.worker.prebuild_pipeline`), while the parent still builds its own and plans the run.
-    Workers die with this process (``PR_SET_PDEATHSIG``); :meth:`kill` stops them now. No manager process:
+    Workers die with this process (``PR_SET_PDEATHSIG``); :meth:`kill` stops them now (also once the work is
+    done: every shard file is written by then, and nobody waits for the workers to tear down torch and GL). No manager process:
     progress comes back on :attr:`ticks`, a queue handed to each worker when it starts.
     """
 
@@ -53,21 +54,12 @@ class LocalPool:
         self.ready = [self.executor.submit(int) for _ in range(size)]
 
     def kill(self) -> None:
-        """Cancel queued shards and SIGKILL the workers (their unfinished shards are not written)."""
+        """Cancel queued shards and SIGKILL the workers (their unfinished shards are not written); no-op when
+        called again."""
         if not self.closed:
             self.closed = True
             _kill_workers(self.executor)
             self.ticks.close()
-
-    def close(self) -> None:
-        """Shut down after the work is done: wait for the workers to exit, or kill those still starting.
-        :attr:`ticks` stays open for the ticks still in it (:meth:`kill` closes it)."""
-        if not all(f.done() for f in self.ready):
-            self.kill()
-        if not self.closed:
-            self.closed = True
-            self.executor.shutdown(wait=True)
-
 
 def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool,
                    parent_works: bool = False) -> tuple[list[ShardOutcome], str | None]:
@@ -78,7 +70,8 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
     first; a worker once it has started), so a worker that starts late or a slow shard delays the run by at
     most one shard, and a run this process finishes alone does not wait for a worker still starting. Under
     ``--on-error fail`` nobody takes a new shard after the first failure; the running ones finish and are kept.
-    Workers are killed when this call is interrupted (Ctrl-C, SIGTERM, an unexpected error).
+    Workers are killed once every shard is done (their files are written; their exit would be serial time) and
+    when this call is interrupted (Ctrl-C, SIGTERM, an unexpected error).
     """
     pool = workers if isinstance(workers, LocalPool) else LocalPool(workers)
     todo, lock = collections.deque(jobs), threading.Lock()
@@ -94,8 +87,11 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         with lock:
             return bool(todo) and not failures and not errors
 
+    ticked = [0]
+
     def locked_tick(n):
         with lock:
+            ticked[0] += n
             tick(n)
 
     def run_one(shard, submit):
@@ -137,10 +133,11 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         pool.kill()
         raise
     else:
-        pool.close()                    # the workers have exited: every tick they sent is in the queue
-        stop.set()
-        drainer.join(timeout=2)
-        pool.ticks.close()
+        stop.set()                      # the ticks in the queue are passed on, then the workers are stopped:
+        drainer.join(timeout=2)         # every shard is written, waiting for them to exit would be serial time
+        pool.kill()
+        with lock:                      # ticks a worker had not flushed yet: counted from the shards done
+            tick(max(0, sum(o.frames for o in outcomes) - ticked[0]))
     return outcomes, (failures[0] if failures else None)
 
 
