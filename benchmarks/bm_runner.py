@@ -105,9 +105,10 @@ def timeline(run_dir: Path, launched: float, ended: float) -> str:
         ready = mine[0]["pipeline_ready"]
         first, done = min(t["started"] for t in mine), max(t["finished"] for t in mine)
         busy = sum(t["finished"] - t["started"] for t in mine)
+        cpu = sum(t.get("cpu_s", float("nan")) for t in mine)
         lines.append(f"    process {pid}: pipeline ready {ready - launched:5.1f} s, first shard at {first - launched:5.1f} s, "
-                     f"{len(mine)} shards busy {busy:6.1f} s, done at {done - launched:6.1f} s, then idle "
-                     f"{last - done:5.1f} s")
+                     f"{len(mine)} shards busy {busy:6.1f} s ({cpu:6.1f} CPU s), done at {done - launched:6.1f} s, "
+                     f"then idle {last - done:5.1f} s")
     lines.append(f"    after the last shard: {ended - last:4.1f} s (shard write, merge, scoring tables, exit)")
     return "\n".join(lines)
 

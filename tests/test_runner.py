@@ -113,7 +113,7 @@ def test_shard_headers_record_which_process_ran_them_and_when(tmp_path):
     timings = [read_header(shard_path(res.run_dir, i))["timing"] for i in range(3)]
     assert {t["pid"] for t in timings} == {os.getpid()}                # --workers 1: this process
     assert before <= timings[0]["pipeline_ready"] <= timings[0]["started"]
-    assert all(t["started"] <= t["finished"] <= time.time() for t in timings)
+    assert all(t["started"] <= t["finished"] <= time.time() and t["cpu_s"] >= 0 for t in timings)
     assert [t["started"] >= u["finished"] for u, t in zip(timings, timings[1:])] == [True, True]   # in order
 
 

@@ -262,12 +262,14 @@ def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, 
 COLUMNS = list(_row("", 0, 0, "", None, None, None, 0.0, 0, STATUS_OK, "").keys())
 
 
-def shard_timing(started: float) -> dict:
-    """A shard header's ``timing``: ``pid`` of the process that ran it, and Unix times in seconds of when that
+def shard_timing(started: float, cpu_started: float) -> dict:
+    """A shard header's ``timing``: ``pid`` of the process that ran it, Unix times in seconds of when that
     process's pipeline was ready (``pipeline_ready``), the shard began (``started``) and its frames were done
-    (``finished``, before the file is written)."""
+    (``finished``, before the file is written), and ``cpu_s``, the CPU seconds of the process (all its threads)
+    meanwhile (``time.process_time`` since ``cpu_started``): less than the wall time when other processes take
+    the cores, more when llvmpipe renders on several."""
     return {"pid": os.getpid(), "pipeline_ready": _PIPELINE_READY[0] if _PIPELINE_READY else None,
-            "started": started, "finished": time.time()}
+            "started": started, "finished": time.time(), "cpu_s": time.process_time() - cpu_started}
 
 
 def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, header: dict, on_error: str,
@@ -281,7 +283,7 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
     config = RunConfig.from_dict(config_dict)
     progress = _PROGRESS if progress is None else progress
     rows: list[dict] = []
-    started = time.time()
+    started, cpu_started = time.time(), time.process_time()
     with frame_threads():
         pipeline = get_pipeline(config, run_hash)
         for position in shard.positions:
@@ -291,5 +293,5 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
     df = pd.DataFrame(rows, columns=COLUMNS)
     path = shard_path(Path(run_dir), shard.index)
     write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop,
-                           "timing": shard_timing(started)})
+                           "timing": shard_timing(started, cpu_started)})
     return ShardOutcome(shard.index, len(shard.positions), int((df["status"] == STATUS_ERROR).sum()), str(path))
