@@ -1,13 +1,22 @@
 """Runner throughput: frames per minute with 1 and 2 local workers in one run, and the speedup ratio.
 
 The same run (default synthetic benchmark: all 24 frames, ``posecnn`` init, 50 iterations, default abstraction
-unless ``--abstraction``, shard size chosen by the runner unless ``--shard-size``) is executed into fresh run
+unless ``--abstraction``, the runner's guided shard plan unless ``--shard-size``) is executed into fresh run
 directories as ``bench run --init posecnn --limit 24 --workers W`` commands (a fresh process each; ``--in-process``
 calls ``bench.runner.run`` here instead), ``--workers 1`` (in-process) and ``--workers 2`` (the ``bench run``
 process and one spawned worker, one torch thread and one GL context each; the worker starts at once and builds
 its pipeline while the parent builds its own) alternated ``--repeat`` times. Wall time includes everything a
 user waits for: imports, pipeline start-up, refinement, scoring, shard writes and the merge. The machine's load
-average is sampled every 5 s during each run and printed (other processes share the cores).
+average is sampled every 5 s during each run and printed (other processes share the cores). After each run its
+timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was ready, its
+busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
+
+Measured (README "## Benchmarks", 2026-12-18, machine shared with two other jobs): d510dbc 192.9 s vs 238.8 s
+(0.81x, load 4.3 / 5.2); with guided shards, ``LP_NUM_THREADS=0`` beside other workers and the workers stopped
+once the shards are written: 153.6 s vs 166.4 s (0.92x, load 4.0 / 4.2) and 187.7 s vs 180.4 s (1.04x, load
+3.7 / 4.3). The >= 1.8x target is not shown: at that load each of the two processes got about half a core
+(80 CPU s in 168 s busy), and a frame cost 6.75 CPU s with 2 workers vs 5.67 with 1. On a quiet machine
+before these changes: 155.5 s vs 101.4 s (1.53x, load 1.1-2.5).
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
                                    [--workers 1,2] [--repo DIR] [--in-process]

@@ -90,8 +90,9 @@ count, so a frame's numbers are the same with ``--workers 1`` (in-process) and w
 WORKER_RENDER_THREADS = 0
 """``LP_NUM_THREADS`` of a process that works beside other workers (pool workers, and the ``bench run`` process
 among them): 0 = Mesa llvmpipe rasterises in the calling thread (1 would hand every draw and read-back to one
-render thread and wait for it: no parallelism, only a hand-off; measured 3-13 % more wall per frame at load
-5.5, the same numbers bit for bit). ``--workers 1`` leaves it unset: llvmpipe renders on every core."""
+render thread and wait for it: no parallelism, only a hand-off, which waits for a core under load; in-process,
+frames 5, 13, 17, two clean paired rounds at load 5.4-6.2: 9.46 / 9.26 s vs 9.80 / 10.73 s per frame, the same
+CPU seconds, the same poses bit for bit). ``--workers 1`` leaves it unset: llvmpipe renders on every core."""
 
 _PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
 
