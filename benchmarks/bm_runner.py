@@ -83,9 +83,10 @@ def main(argv=None) -> int:
                 sampler.join()
                 n = pd.read_parquet(out / "instances.parquet", columns=["key"])["key"].nunique()
                 plan = json.loads((out / "config.json").read_text())["plan"]
+                sizes = plan.get("shard_sizes") or plan["shard_size"]     # guided plan, or equal shards
                 rates[workers].append(60.0 * n / seconds)
                 print(f"  run {r + 1}, workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers][-1]:6.2f} "
-                      f"frames/min ({plan['n_shards']} shards of {plan.get('shard_sizes') or plan['shard_size']}); load average during the "
+                      f"frames/min ({plan['n_shards']} shards of {sizes}); load average during the "
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
                 print(timeline(out, launched, launched + seconds), flush=True)
@@ -111,13 +112,13 @@ def timeline(run_dir: Path, launched: float, ended: float) -> str:
     lines = []
     for pid in sorted({t["pid"] for t in timings}, key=lambda q: min(t["started"] for t in timings if t["pid"] == q)):
         mine = [t for t in timings if t["pid"] == pid]
-        ready = mine[0]["pipeline_ready"]
+        ready = mine[0]["pipeline_ready"] or float("nan")
         first, done = min(t["started"] for t in mine), max(t["finished"] for t in mine)
         busy = sum(t["finished"] - t["started"] for t in mine)
         cpu = sum(t.get("cpu_s", float("nan")) for t in mine)
-        lines.append(f"    process {pid}: pipeline ready {ready - launched:5.1f} s, first shard at {first - launched:5.1f} s, "
-                     f"{len(mine)} shards busy {busy:6.1f} s ({cpu:6.1f} CPU s), done at {done - launched:6.1f} s, "
-                     f"then idle {last - done:5.1f} s")
+        lines.append(f"    process {pid}: pipeline ready {ready - launched:5.1f} s, first shard at "
+                     f"{first - launched:5.1f} s, {len(mine)} shards busy {busy:6.1f} s ({cpu:6.1f} CPU s), done at "
+                     f"{done - launched:6.1f} s, then idle {last - done:5.1f} s")
     lines.append(f"    after the last shard: {ended - last:4.1f} s (shard write, merge, scoring tables, exit)")
     return "\n".join(lines)
 

@@ -39,8 +39,8 @@ class LocalPool:
     Given the run's ``config_dict``, each worker builds the pipeline as soon as it starts
     (:func:`bench.runner.worker.prebuild_pipeline`), while the parent still builds its own and plans the run.
     Workers die with this process (``PR_SET_PDEATHSIG``); :meth:`kill` stops them now (also once the work is
-    done: every shard file is written by then, and nobody waits for the workers to tear down torch and GL). No manager process:
-    progress comes back on :attr:`ticks`, a queue handed to each worker when it starts.
+    done: every shard file is written by then, and nobody waits for the workers to tear down torch and GL). No
+    manager process: progress comes back on :attr:`ticks`, a queue handed to each worker when it starts.
     """
 
     def __init__(self, size: int, config_dict: dict | None = None):
@@ -60,6 +60,7 @@ class LocalPool:
             self.closed = True
             _kill_workers(self.executor)
             self.ticks.close()
+
 
 def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool,
                    parent_works: bool = False) -> tuple[list[ShardOutcome], str | None]:
