@@ -117,6 +117,20 @@ def test_shard_headers_record_which_process_ran_them_and_when(tmp_path):
     assert [t["started"] >= u["finished"] for u, t in zip(timings, timings[1:])] == [True, True]   # in order
 
 
+def test_pool_counts_every_frame_and_its_worker_records_its_timing(tmp_path):
+    from bench.runner.executors import LocalPool, run_local_pool
+
+    cfg = fake_config(keyframe_list(tmp_path, 4), shard_size=1)
+    common = {"run_dir": str(tmp_path / "run"), "config_dict": cfg.to_dict(), "run_hash": "h",
+              "header": {"config_hash": "h"}, "on_error": "skip"}
+    ticks = []
+    outcomes, failure = run_local_pool(plan_shards(4, 1), common, ticks.append, LocalPool(1, cfg.to_dict()))
+    assert failure is None and sorted(o.index for o in outcomes) == [0, 1, 2, 3]
+    assert sum(ticks) == 4                      # also the ticks the worker had not flushed when it was stopped
+    pids = {read_header(shard_path(tmp_path / "run", i))["timing"]["pid"] for i in range(4)}
+    assert len(pids) == 1 and os.getpid() not in pids
+
+
 def test_run_writes_shards_tables_and_instances(tmp_path):
     cfg = fake_config(keyframe_list(tmp_path, 5))
     res = quiet_run(cfg, tmp_path / "run")
