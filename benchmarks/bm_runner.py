@@ -11,12 +11,11 @@ average is sampled every 5 s during each run and printed (other processes share 
 timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was ready, its
 busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
 
-Measured (README "## Benchmarks", 2026-12-18, machine shared with two other jobs): d510dbc 192.9 s vs 238.8 s
-(0.81x, load 4.3 / 5.2); with guided shards, ``LP_NUM_THREADS=0`` beside other workers and the workers stopped
-once the shards are written: 153.6 s vs 166.4 s (0.92x, load 4.0 / 4.2) and 187.7 s vs 180.4 s (1.04x, load
-3.7 / 4.3). The >= 1.8x target is not shown: at that load each of the two processes got about half a core
-(80 CPU s in 168 s busy), and a frame cost 6.75 CPU s with 2 workers vs 5.67 with 1. On a quiet machine
-before these changes: 155.5 s vs 101.4 s (1.53x, load 1.1-2.5).
+Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
+processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
+rounds; d510dbc's 2-worker run in the same window 78.4 s. At load 4-5 from the other jobs: d510dbc 192.9 s vs
+238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
+gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
                                    [--workers 1,2] [--repo DIR] [--in-process]
