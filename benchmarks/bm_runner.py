@@ -1,13 +1,21 @@
 """Runner throughput: frames per minute with 1 and 2 local workers in one run, and the speedup ratio.
 
 The same run (default synthetic benchmark: all 24 frames, ``posecnn`` init, 50 iterations, default abstraction
-unless ``--abstraction``, shard size chosen by the runner unless ``--shard-size``) is executed into fresh run
+unless ``--abstraction``, the runner's guided shard plan unless ``--shard-size``) is executed into fresh run
 directories as ``bench run --init posecnn --limit 24 --workers W`` commands (a fresh process each; ``--in-process``
 calls ``bench.runner.run`` here instead), ``--workers 1`` (in-process) and ``--workers 2`` (the ``bench run``
 process and one spawned worker, one torch thread and one GL context each; the worker starts at once and builds
 its pipeline while the parent builds its own) alternated ``--repeat`` times. Wall time includes everything a
 user waits for: imports, pipeline start-up, refinement, scoring, shard writes and the merge. The machine's load
-average is sampled every 5 s during each run and printed (other processes share the cores).
+average is sampled every 5 s during each run and printed (other processes share the cores). After each run its
+timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was ready, its
+busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
+
+Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
+processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
+rounds; d510dbc's 2-worker run in the same window 78.4 s. At load 4-5 from the other jobs: d510dbc 192.9 s vs
+238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
+gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
                                    [--workers 1,2] [--repo DIR] [--in-process]
@@ -67,18 +75,20 @@ def main(argv=None) -> int:
                 sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
                 sampler.start()
                 out = Path(tmp) / f"w{workers}-{r}"
-                t0 = time.perf_counter()
+                t0, launched = time.perf_counter(), time.time()
                 (_run_in_process if args.in_process else _run_command)(args, abstraction, workers, out)
                 seconds = time.perf_counter() - t0
                 stop.set()
                 sampler.join()
                 n = pd.read_parquet(out / "instances.parquet", columns=["key"])["key"].nunique()
                 plan = json.loads((out / "config.json").read_text())["plan"]
+                sizes = plan.get("shard_sizes") or plan["shard_size"]     # guided plan, or equal shards
                 rates[workers].append(60.0 * n / seconds)
                 print(f"  run {r + 1}, workers={workers}: {n} frames in {seconds:6.1f} s = {rates[workers][-1]:6.2f} "
-                      f"frames/min ({plan['n_shards']} shards of {plan['shard_size']}); load average during the "
+                      f"frames/min ({plan['n_shards']} shards of {sizes}); load average during the "
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
+                print(timeline(out, launched, launched + seconds), flush=True)
             if {1, 2} <= set(counts):
                 print(f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x", flush=True)
     if {1, 2} <= set(counts):
@@ -86,6 +96,30 @@ def main(argv=None) -> int:
               f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of "
               "them and the spawned one builds its pipeline meanwhile; with 1, Mesa llvmpipe renders on every core)")
     return 0
+
+
+def timeline(run_dir: Path, launched: float, ended: float) -> str:
+    """Where the wall time of a run went, per process, from its shard headers' ``timing`` (Unix times): when
+    the pipeline was ready, the first shard began, the frames of its shards took, the last one ended, and how
+    long the process then waited for the others, and the merge and exit after the last shard (all seconds)."""
+    from bench.runner.shards import read_header
+
+    timings = [read_header(p).get("timing") for p in sorted((run_dir / "shards").glob("[0-9]*.parquet"))]
+    if None in timings:
+        return "    (no timing in the shard headers: a version before the timeline)"
+    last = max(t["finished"] for t in timings)
+    lines = []
+    for pid in sorted({t["pid"] for t in timings}, key=lambda q: min(t["started"] for t in timings if t["pid"] == q)):
+        mine = [t for t in timings if t["pid"] == pid]
+        ready = mine[0]["pipeline_ready"] or float("nan")
+        first, done = min(t["started"] for t in mine), max(t["finished"] for t in mine)
+        busy = sum(t["finished"] - t["started"] for t in mine)
+        cpu = sum(t.get("cpu_s", float("nan")) for t in mine)
+        lines.append(f"    process {pid}: pipeline ready {ready - launched:5.1f} s, first shard at "
+                     f"{first - launched:5.1f} s, {len(mine)} shards busy {busy:6.1f} s ({cpu:6.1f} CPU s), done at "
+                     f"{done - launched:6.1f} s, then idle {last - done:5.1f} s")
+    lines.append(f"    after the last shard: {ended - last:4.1f} s (shard write, merge, scoring tables, exit)")
+    return "\n".join(lines)
 
 
 def _run_command(args, abstraction: str, workers: int, out: Path) -> None:
