@@ -13,7 +13,9 @@ busy wall and CPU seconds, its idle time at the end, and the time after the last
 
 Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
 processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
-rounds; d510dbc's 2-worker run in the same window 78.4 s. At load 4-5 from the other jobs: d510dbc 192.9 s vs
+rounds; d510dbc's 2-worker run in the same window 78.4 s. With render detail ``lod`` (the default since, frames
+about twice as cheap), on an idle machine: 1.66x, 1.90x, 1.69x, 1.71x (2 workers 44.2-46.6 s): the start-up, the
+tail and the end no longer halve a larger share, so the target is not met (README's issue-12 summary). At load 4-5 from the other jobs: d510dbc 192.9 s vs
 238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
 gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
 
