@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gl import moderngl_context
-from .mesh import Mesh, weld_index
+from .mesh import Mesh, welded_faces
 
 NEAR_M = 0.01
 FAR_M = 20.0
@@ -107,7 +107,7 @@ _CLOSED: "weakref.WeakKeyDictionary[Mesh, bool]" = weakref.WeakKeyDictionary()
 
 
 def closed_outward(mesh: Mesh) -> bool:
-    """True when ``mesh``, its vertices welded (:func:`refiner.mesh.weld_index`), is closed and consistently oriented
+    """True when ``mesh``, its vertices welded (:func:`refiner.mesh.welded_faces`), is closed and consistently oriented
     (every directed edge's reverse is an edge of another face) with a positive signed volume (counter-clockwise
     faces seen from outside): then, seen from outside, the nearest surface is a front face, and back-face
     culling may be used for it. Cached per Mesh object."""
@@ -117,9 +117,7 @@ def closed_outward(mesh: Mesh) -> bool:
     V = np.asarray(mesh.vertices, dtype=np.float64)
     ok = False
     if len(mesh.faces) and len(V):
-        weld, _ = weld_index(V)
-        F = weld[np.asarray(mesh.faces, dtype=np.int64)]
-        F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]   # seams collapse nothing else
+        _, _, F = welded_faces(V, mesh.faces)   # seams collapse nothing else
         n = int(F.max()) + 1 if len(F) else 0
         edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
         closed = len(F) > 0 and bool(np.isin(edges[:, 1] * n + edges[:, 0], edges[:, 0] * n + edges[:, 1]).all())

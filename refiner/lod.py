@@ -13,7 +13,7 @@ import weakref
 
 import numpy as np
 
-from .mesh import Mesh, weld_index
+from .mesh import Mesh, welded_faces
 
 _DECIMATED: "weakref.WeakKeyDictionary[Mesh, dict[int, Mesh]]" = weakref.WeakKeyDictionary()
 
@@ -21,7 +21,7 @@ _DECIMATED: "weakref.WeakKeyDictionary[Mesh, dict[int, Mesh]]" = weakref.WeakKey
 def decimated(mesh: Mesh, max_faces: int) -> Mesh:
     """``mesh`` with at most ``max_faces`` faces (``mesh`` itself when it has no more; cached per Mesh object).
 
-    The vertices are first welded (:func:`refiner.mesh.weld_index`: textured OBJs repeat a vertex at every UV
+    The vertices are first welded (:func:`refiner.mesh.welded_faces`: textured OBJs repeat a vertex at every UV
     seam, which would decimate as open borders and crack), then collapsed by fast_simplification's quadric
     simplification. Positions: the collapses' quadric-optimal points (metres, object frame). Features (V', D):
     those of the nearest original vertex. UV and texture are dropped (the G-buffer does not use them).
@@ -43,12 +43,10 @@ def _decimate(mesh: Mesh, max_faces: int) -> Mesh:
     from pykdtree.kdtree import KDTree
 
     V = np.asarray(mesh.vertices, dtype=np.float64)
-    weld, n = weld_index(V)
+    weld, n, F = welded_faces(V, mesh.faces)
     Vw = np.zeros((n, 3))
     np.add.at(Vw, weld, V)
     Vw /= np.bincount(weld, minlength=n)[:, None]
-    F = weld[np.asarray(mesh.faces, dtype=np.int64)]
-    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
     if len(F) <= max_faces:
         verts, faces = Vw, F
     else:

@@ -115,6 +115,14 @@ def weld_index(vertices: np.ndarray, grid_m: float = WELD_M) -> tuple[np.ndarray
     return index, int(index.max()) + 1 if len(index) else 0
 
 
+def welded_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
+    """``(index (V,), n, F (F', 3) int64)``: :func:`weld_index` of ``vertices`` and ``faces`` (F, 3) on the ``n``
+    welded points, without the faces the weld collapsed (two corners on one point)."""
+    index, n = weld_index(vertices)
+    F = index[np.asarray(faces, dtype=np.int64)]
+    return index, n, F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+
+
 _CACHE: dict[tuple[Path, int | None], Mesh] = {}
 _CACHE_LOCK = threading.Lock()
 

@@ -7,7 +7,7 @@ import trimesh
 
 from refiner.gbuffer import closed_outward
 from refiner.lod import decimated
-from refiner.mesh import Mesh, weld_index
+from refiner.mesh import Mesh, weld_index, welded_faces
 
 R = 0.05
 
@@ -26,6 +26,9 @@ def test_weld_index_joins_repeated_vertices_only():
     V = np.array([[0, 0, 0], [1e-3, 0, 0], [0, 0, 0], [1e-3, 0, 2e-7]])
     index, n = weld_index(V)
     assert n == 2 and index[0] == index[2] and index[1] == index[3] and index[0] != index[1]
+    V4 = np.vstack([V, [[0, 1e-3, 0]]])
+    index4, n4, F = welded_faces(V4, np.array([[0, 1, 4], [0, 2, 1]]))   # the second face: two corners on one point
+    assert n4 == 3 and F.tolist() == [[index4[0], index4[1], index4[4]]] and len(set(index4[[0, 1, 4]])) == 3
 
 
 def test_decimated_keeps_the_face_budget_and_the_surface():
