@@ -119,11 +119,13 @@ class Pipeline:
 
     # ---- resources (lazy) -------------------------------------------------------------------------------
     def mesh(self, class_id: int):
-        """The mesh of a class as the abstraction annotates it (features where it needs them), cached."""
+        """The mesh of a class as the abstraction annotates it (features where it needs them; geometry only, no
+        texture: :func:`bench.mesh_cache.load_refinement_mesh`), cached."""
         if class_id not in self._meshes:
-            from refiner.mesh import load_mesh
+            from bench.mesh_cache import load_refinement_mesh
 
-            self._meshes[class_id] = self.abstraction.annotate(class_id, load_mesh(self.dataset.mesh_path(class_id)))
+            self._meshes[class_id] = self.abstraction.annotate(class_id,
+                                                               load_refinement_mesh(self.dataset.mesh_path(class_id)))
         return self._meshes[class_id]
 
     def renderer(self, width: int, height: int):

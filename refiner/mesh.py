@@ -140,15 +140,17 @@ def load_mesh(path, texture=None) -> Mesh:
         cached = _CACHE.get(key)
     if cached is not None:
         return cached
-    mesh = _load_uncached(path, texture)
+    mesh = parse_mesh(path, texture)
     with _CACHE_LOCK:
         _CACHE[key] = mesh
     return mesh
 
 
-def _load_uncached(path: Path, texture) -> Mesh:
+def parse_mesh(path, texture=None) -> Mesh:
+    """:func:`load_mesh` without its cache: the file parsed now (e.g. after it changed)."""
     import trimesh
 
+    path = Path(path)
     if not path.is_file():
         raise MeshFileError(path, "mesh file not found")
     try:

@@ -53,3 +53,11 @@ def test_metrics_loads_its_pandas_tables_on_first_use():
     assert "pandas" not in loaded and "metrics.tables" not in loaded
     loaded = _loaded_after("import metrics; metrics.auc_table; from metrics import basin_table")
     assert {"pandas", "metrics.tables", "metrics.basin"} <= loaded
+
+
+def test_run_command_path_does_not_import_trimesh():
+    """``bench run`` imports ``bench.synth`` (the default dataset) and reads its meshes from the mesh cache:
+    trimesh (about 0.8 s with scipy.spatial) loads only to sample a scene or to parse a model the first time."""
+    loaded = _loaded_after("import bench.cli; bench.cli.build_parser(['run']); import bench.synth, bench.pipeline, "
+                           "bench.mesh_cache, bench.runner.worker, bench.abstractions")
+    assert {"bench.synth", "bench.mesh_cache"} <= loaded and "trimesh" not in loaded

@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from refiner.mesh import Mesh, MeshFileError, _load_uncached, load_mesh
+from refiner.mesh import Mesh, MeshFileError, load_mesh, parse_mesh
 
 
 def obj_vertices(path, n: int) -> np.ndarray:
@@ -50,7 +50,7 @@ def test_obj_without_material_has_uv_but_no_texture(mug_path):
     m = load_mesh(mug_path)
     assert m.uv is not None and m.texture is None  # not trimesh's 2x2 placeholder image
     # Vertex order is identical on every (uncached) load: per-vertex features rely on it.
-    again = _load_uncached(mug_path, None)
+    again = parse_mesh(mug_path)
     assert np.array_equal(again.vertices, m.vertices) and np.array_equal(again.faces, m.faces)
 
 
