@@ -3,11 +3,14 @@
 
 User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileError`) print one clear line and
 exit with status 2, no traceback; a run without any usable result (:class:`bench.errors.RunFailed`) exits 1.
+The ``bench`` script (:func:`console_main`) ends without the interpreter's teardown once a command has returned.
 """
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
 
 # sub-command name -> module implementing it (imported lazily, so `bench eval` never imports torch).
@@ -71,5 +74,31 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+_STATUS: list[int] = []   # the status of a command that returned (console_main), for _exit_now
+
+
+def _exit_now() -> None:
+    """Last exit handler of the ``bench`` script: after a command returned (and every other exit handler ran:
+    they were registered later, so they run first), flush stdout / stderr and leave with its status, skipping
+    the interpreter's teardown of torch, the GL context and every module (about 0.5 s of every command; it writes
+    nothing: files are closed by then, temporary folders removed by their own exit handlers). An exception or
+    ``SystemExit`` from argparse leaves ``_STATUS`` empty: the usual teardown and status."""
+    if _STATUS:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(_STATUS[0])
+
+
+def console_main() -> int:
+    """The ``bench`` script: :func:`main`, then a fast exit (:func:`_exit_now`)."""
+    atexit.register(_exit_now)
+    status = main()
+    _STATUS[:] = [status]
+    return status
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
