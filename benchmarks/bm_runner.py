@@ -70,6 +70,8 @@ def main(argv=None) -> int:
           f"{'in this process' if args.in_process else f'a fresh `bench run` process of {args.repo} per run'}, "
           f"load average {os.getloadavg()[0]:.1f} (other processes share these cores)")
     rates: dict[int, list[float]] = {w: [] for w in counts}
+    costs: dict[int, tuple[float, float] | None] = {}
+    walls: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeat):                 # interleaved: 1, 2, 1, 2, ... workers
             for workers in counts:
@@ -91,8 +93,17 @@ def main(argv=None) -> int:
                       f"run min {min(loads):.1f} / mean {sum(loads) / len(loads):.1f} / max {max(loads):.1f}",
                       flush=True)
                 print(timeline(out, launched, launched + seconds), flush=True)
+                costs[workers] = balanced_seconds(out, launched, launched + seconds)
+                walls[workers] = seconds
             if {1, 2} <= set(counts):
-                print(f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x", flush=True)
+                line = f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x"
+                if costs.get(1) and costs.get(2):
+                    (cpu1, _), (cpu2, wall2) = costs[1], costs[2]
+                    line += (f"; the same frames took {cpu1:.1f} CPU s on 1 worker, {cpu2:.1f} on 2 "
+                             f"({cpu2 / cpu1:.2f}x: above 1, a core is slower while both are busy); with the busy "
+                             f"time split evenly 2 workers would take {wall2:.1f} s "
+                             f"({walls[1] / wall2:.2f}x vs the 1-worker run)")
+                print(line, flush=True)
     if {1, 2} <= set(counts):
         print(f"  speedup 2 vs 1 workers, best rates of {args.repeat}: {max(rates[2]) / max(rates[1]):.2f}x (target "
               f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of "
@@ -100,14 +111,33 @@ def main(argv=None) -> int:
     return 0
 
 
+def shard_timings(run_dir: Path) -> list[dict] | None:
+    """The ``timing`` records of a run's shard headers (None if one has none: a version before the timeline)."""
+    from bench.runner.shards import read_header
+
+    timings = [read_header(p).get("timing") for p in sorted((run_dir / "shards").glob("[0-9]*.parquet"))]
+    return None if None in timings else timings
+
+
+def balanced_seconds(run_dir: Path, launched: float, ended: float) -> tuple[float, float] | None:
+    """``(CPU s of all shards, wall s the run would take with its shards' busy time split evenly)``: the mean
+    first-shard start, plus the busy seconds over the processes, plus the time after the last shard."""
+    timings = shard_timings(run_dir)
+    if timings is None:
+        return None
+    pids = sorted({t["pid"] for t in timings})
+    start = sum(min(t["started"] for t in timings if t["pid"] == q) for q in pids) / len(pids) - launched
+    busy = sum(t["finished"] - t["started"] for t in timings)
+    return sum(t.get("cpu_s", float("nan")) for t in timings), start + busy / len(pids) + (
+        ended - max(t["finished"] for t in timings))
+
+
 def timeline(run_dir: Path, launched: float, ended: float) -> str:
     """Where the wall time of a run went, per process, from its shard headers' ``timing`` (Unix times): when
     the pipeline was ready, the first shard began, the frames of its shards took, the last one ended, and how
     long the process then waited for the others, and the merge and exit after the last shard (all seconds)."""
-    from bench.runner.shards import read_header
-
-    timings = [read_header(p).get("timing") for p in sorted((run_dir / "shards").glob("[0-9]*.parquet"))]
-    if None in timings:
+    timings = shard_timings(run_dir)
+    if timings is None:
         return "    (no timing in the shard headers: a version before the timeline)"
     last = max(t["finished"] for t in timings)
     lines = []
