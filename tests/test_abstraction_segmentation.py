@@ -59,6 +59,35 @@ def test_grabcut_snaps_a_mask_that_is_4_px_off_back_to_the_object_edge(error):
     assert not refine_object_mask(rgb, np.zeros_like(gt), MaskRefinement()).any()
 
 
+def test_grabcut_context_crop_stays_in_its_box_and_equals_the_whole_image_when_the_box_covers_it():
+    rng = np.random.default_rng(3)
+    rgb = np.clip(rng.normal(110, 12, (240, 320, 3)), 0, 255).astype(np.uint8)
+    gt = np.zeros((240, 320), np.uint8)
+    cv2.circle(gt, (100, 90), 24, 1, -1)
+    gt = gt > 0
+    rgb[gt] = np.clip(rng.normal((200, 40, 40), 10, (int(gt.sum()), 3)), 0, 255).astype(np.uint8)
+    wrong = cv2.dilate(gt.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    settings = MaskRefinement()
+    assert settings.context_px == 32
+    cropped = refine_object_mask(rgb, wrong, settings)
+    assert boundary_error_px(cropped, gt) < 1.0 and mask_iou(cropped, gt) > 0.97
+    ys, xs = np.nonzero(wrong)
+    pad = settings.band_px // 2 + settings.context_px
+    box = np.zeros_like(wrong)
+    box[max(0, ys.min() - pad):ys.max() + 1 + pad, max(0, xs.min() - pad):xs.max() + 1 + pad] = True
+    assert box.sum() < 0.5 * box.size and not (cropped & ~box).any()
+    whole = refine_object_mask(rgb, wrong, MaskRefinement(context_px=None))
+    assert np.array_equal(refine_object_mask(rgb, wrong, MaskRefinement(context_px=1000)), whole)
+    assert boundary_error_px(whole, gt) < 1.0
+
+
+def test_mask_refinement_settings_check_and_describe_the_context():
+    assert MaskRefinement().describe()["context_px"] == 32
+    assert "context_px" not in MaskRefinement(context_px=None).describe()   # the whole image: the hash before the crop
+    with pytest.raises(ValueError, match="context_px"):
+        MaskRefinement(context_px=0)
+
+
 def test_refine_label_never_takes_another_class_and_drops_unlisted_classes():
     rgb, label = _scene(1)
     noisy = label.copy()

@@ -28,20 +28,32 @@ class MaskRefinement:
 
     ``iterations``: GrabCut iterations (0 = no refinement, the network's argmax as it is);
     ``sure_object_px``: side of the square the network mask is eroded by; what remains is certain object;
-    ``band_px``: side of the square the mask is dilated by; everything beyond is certain background.
+    ``band_px``: side of the square the mask is dilated by; everything beyond is certain background;
+    ``context_px``: GrabCut sees only the mask's bounding box grown by ``band_px // 2 + context_px`` (the band,
+    then a ring of this width of certain background that its colour model learns from); None = the whole image.
+    The crop is about 4x faster than the whole 640x480 image and its masks are as close to the true ones or
+    closer (background colours near the object, not the whole scene's): 1 - IoU against the GT labels of the
+    three validation sets (seeds 11 / 17 / 31, 336 objects) 0.108 / 0.108 / 0.150 with 32 px, 0.114 / 0.114 / 0.154
+    with the whole image (``results/descriptors/README.md``, "GrabCut context").
     """
 
     iterations: int = 3
     sure_object_px: int = 9
     band_px: int = 31
+    context_px: int | None = 32
 
     def __post_init__(self):
-        if self.iterations < 0 or self.sure_object_px < 0 or self.band_px < 1:
-            raise ValueError(f"MaskRefinement needs iterations >= 0, sure_object_px >= 0, band_px >= 1; got {self}")
+        if self.iterations < 0 or self.sure_object_px < 0 or self.band_px < 1 or (
+                self.context_px is not None and self.context_px < 1):
+            raise ValueError("MaskRefinement needs iterations >= 0, sure_object_px >= 0, band_px >= 1 and "
+                             f"context_px >= 1 or None; got {self}")
 
     def describe(self) -> dict:
-        return {"method": "grabcut" if self.iterations else "none", "iterations": self.iterations,
-                "sure_object_px": self.sure_object_px, "band_px": self.band_px}
+        d = {"method": "grabcut" if self.iterations else "none", "iterations": self.iterations,
+             "sure_object_px": self.sure_object_px, "band_px": self.band_px}
+        if self.context_px is not None:   # absent: the whole image (the hash of runs before the crop)
+            d["context_px"] = self.context_px
+        return d
 
 
 def restrict_to_classes(seg: torch.Tensor, classes=None) -> torch.Tensor:
@@ -66,6 +78,20 @@ def refine_object_mask(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefineme
     mask = np.asarray(mask, bool)
     if settings.iterations == 0 or not mask.any():
         return mask.copy()
+    if settings.context_px is None:
+        return _grabcut(rgb, mask, settings, background)
+    ys, xs = np.nonzero(mask)
+    pad = settings.band_px // 2 + settings.context_px
+    y0, y1 = max(0, ys.min() - pad), min(mask.shape[0], ys.max() + 1 + pad)
+    x0, x1 = max(0, xs.min() - pad), min(mask.shape[1], xs.max() + 1 + pad)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = _grabcut(rgb[y0:y1, x0:x1], mask[y0:y1, x0:x1], settings,
+                                 None if background is None else np.asarray(background, bool)[y0:y1, x0:x1])
+    return out
+
+
+def _grabcut(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefinement, background: np.ndarray | None) -> np.ndarray:
+    """:func:`refine_object_mask` on the image it is given (a non-empty ``mask``)."""
     m8 = mask.astype(np.uint8)
     trimap = np.full(mask.shape, cv2.GC_PR_BGD, np.uint8)
     trimap[mask] = cv2.GC_PR_FGD
