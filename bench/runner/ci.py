@@ -33,7 +33,7 @@ RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "s
              "refine_preset": "rgbd"}
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
 """Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the issue-10 goal's ADD
-(+5); the baseline gains +8.0 / +9.2 ADD and +2.6 / +3.3 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
+(+5); the baseline gains +8.3 / +9.7 ADD and +2.6 / +3.3 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
 at least +1 (per-parameter AdaGrad, the previous default `robust`, gave +4.9 / +5.3 ADD and +0.8 / +0.35 ADD-S
 here)."""
 RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}

@@ -34,7 +34,7 @@ class MaskRefinement:
     The crop is about 4x faster than the whole 640x480 image and its masks are as close to the true ones or
     closer (background colours near the object, not the whole scene's): 1 - IoU against the GT labels of the
     three validation sets (seeds 11 / 17 / 31, 336 objects) 0.108 / 0.108 / 0.150 with 32 px, 0.114 / 0.114 / 0.154
-    with the whole image (``results/descriptors/README.md``, "GrabCut context").
+    with the whole image (``results/descriptors/README.md``, third round).
     """
 
     iterations: int = 3
