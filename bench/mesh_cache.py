@@ -25,7 +25,7 @@ import numpy as np
 
 from bench.atomic import default_cache_dir, save_npz_cache
 from bench.file_digests import file_digests
-from refiner.mesh import Mesh, parse_mesh
+from refiner.mesh import Mesh, material_libraries, parse_mesh
 
 FORMAT_VERSION = b"arc6d-mesh-cache-1"
 _NO_FILE = bytes(32)
@@ -68,16 +68,6 @@ def _geometry(mesh: Mesh) -> Mesh:
     return Mesh(name=mesh.name, vertices=mesh.vertices, faces=mesh.faces, uv=mesh.uv)
 
 
-def material_files(obj: Path) -> list[str]:
-    """The ``mtllib`` names of an OBJ file, in order (relative to its folder)."""
-    names = []
-    with open(obj, "r", errors="replace") as f:
-        for line in f:
-            if line.startswith("mtllib") and " " in line:
-                names.append(line.split(None, 1)[1].strip())
-    return names
-
-
 def _material_digests(folder: Path, names: list[str]) -> bytes:
     out = []
     for name in names:
@@ -101,7 +91,7 @@ def _read(entry: Path, obj: Path) -> Mesh | None:
 
 
 def _write(entry: Path, obj: Path, mesh: Mesh) -> None:
-    names = material_files(obj)
+    names = material_libraries(obj)
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "name": np.asarray(mesh.name),
               "materials": np.asarray(names, dtype=str),
               "material_sha256": np.frombuffer(_material_digests(obj.parent, names), np.uint8).reshape(-1, 32)}

@@ -181,10 +181,14 @@ def _declares_texture(path: Path) -> bool:
     """
     if path.suffix.lower() != ".obj":
         return True
-    with open(path, "r", errors="replace") as f:
-        libs = [line.split(None, 1)[1].strip() for line in f if line.startswith("mtllib") and " " in line]
-    for lib in libs:
+    for lib in material_libraries(path):
         mtl = path.parent / lib
         if mtl.is_file() and any(line.strip().startswith("map_Kd") for line in mtl.read_text(errors="replace").splitlines()):
             return True
     return False
+
+
+def material_libraries(obj_path) -> list[str]:
+    """The ``mtllib`` names of an OBJ file, in order (relative to its folder)."""
+    with open(obj_path, "r", errors="replace") as f:
+        return [line.split(None, 1)[1].strip() for line in f if line.startswith("mtllib") and " " in line]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import bench.mesh_cache as mesh_cache
-from refiner.mesh import MeshFileError, load_mesh, parse_mesh
+from refiner.mesh import MeshFileError, load_mesh, material_libraries, parse_mesh
 
 MODEL = "011_banana"   # one of the five models with a material file and a real texture
 
@@ -72,7 +72,7 @@ def test_changed_obj_is_parsed_again(cache, model_copy):
 
 def test_changed_or_removed_material_file_is_parsed_again(cache, model_copy, monkeypatch):
     mesh_cache.load_refinement_mesh(model_copy)
-    (mtl,) = mesh_cache.material_files(model_copy)
+    (mtl,) = material_libraries(model_copy)
     calls = []
     monkeypatch.setattr(mesh_cache, "parse_mesh", lambda p, texture=None: calls.append(p) or parse_mesh(p))
     monkeypatch.setattr(mesh_cache, "_LOADED", {})
