@@ -220,8 +220,6 @@ class _Level:
     targets: Targets
     depth: torch.Tensor | None = None
     obs_box: tuple[int, int, int, int] | None = None
-    meshes: list | None = None
-    hulls: list | None = None
 
 
 def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_objects=0) -> _Level:
@@ -374,9 +372,8 @@ def refine_scene(
     cropping = (config.crop and abstract_render is None and getattr(renderer, "supports_region", False)
                 and all(hasattr(m, "vertices") for m in meshes))
     lod = config.lod_faces > 0 and abstract_render is None and all(hasattr(m, "faces") for m in meshes)
-    for lv in levels:
-        lv.meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)
-        lv.hulls = [hull_points(m) for m in lv.meshes] if cropping else None
+    render_meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)   # every level's
+    hulls = [hull_points(m) for m in render_meshes] if cropping else None
     align = 2 ** (config.loss_pyramid - 1)
     render_kw = {"cull_back_faces": True} if config.cull_back_faces else {}
     area, still, done = 0.0, 0, 0
@@ -386,10 +383,10 @@ def refine_scene(
         lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         t0 = time.perf_counter()
         H, W = lv.targets.height, lv.targets.width
-        box = crop_box(lv.hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
-        gbuf = lv.renderer.render(lv.meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
+        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
+        gbuf = lv.renderer.render(render_meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
         if box is not None and not crop_holds(gbuf.inst, box, W, H):   # never expected: the bound is conservative
-            box, gbuf = None, lv.renderer.render(lv.meshes, T, lv.K, **render_kw)
+            box, gbuf = None, lv.renderer.render(render_meshes, T, lv.K, **render_kw)
         targets, K_it, depth = lv.targets, lv.K, lv.depth
         if box is not None:   # the crop's pixel (0, 0) is the image's (x0, y0)
             x0, y0, w, h = box
