@@ -131,6 +131,22 @@ def test_pool_counts_every_frame_and_its_worker_records_its_timing(tmp_path):
     assert len(pids) == 1 and os.getpid() not in pids
 
 
+def test_drain_passes_the_ticks_before_the_end_marker_and_returns_without_stop():
+    import queue
+    import threading
+
+    from bench.runner.executors import END_OF_TICKS, _drain
+
+    ticks, got, stop = queue.Queue(), [], threading.Event()
+    for item in (2, 1, END_OF_TICKS, 5):
+        ticks.put(item)
+    drainer = threading.Thread(target=_drain, args=(ticks, got.append, stop), daemon=True)
+    drainer.start()
+    drainer.join(timeout=30)                    # a drainer that waited for ``stop`` would still be running
+    assert not drainer.is_alive() and not stop.is_set()
+    assert got == [2, 1] and ticks.get_nowait() == 5      # what follows the marker is left (counted from shards)
+
+
 def test_run_writes_shards_tables_and_instances(tmp_path):
     cfg = fake_config(keyframe_list(tmp_path, 5))
     res = quiet_run(cfg, tmp_path / "run")

@@ -134,7 +134,7 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         pool.kill()
         raise
     else:
-        stop.set()                      # the ticks in the queue are passed on, then the workers are stopped:
+        pool.ticks.put(END_OF_TICKS)    # the ticks in the queue are passed on, then the workers are stopped:
         drainer.join(timeout=2)         # every shard is written, waiting for them to exit would be serial time
         pool.kill()
         with lock:                      # ticks a worker had not flushed yet: counted from the shards done
@@ -142,17 +142,26 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
     return outcomes, (failures[0] if failures else None)
 
 
+END_OF_TICKS = None
+"""What the parent puts on the ticks queue once every shard is done: the drainer passes on the ticks before it and
+returns at once (a drainer that only polled ``stop`` would sit out its poll interval: serial time at the end)."""
+
+
 def _drain(ticks, tick: Tick, stop: threading.Event) -> None:
-    """Pass the workers' progress ticks on to ``tick`` until ``stop`` is set (then those left in the queue) or
-    the queue is closed."""
+    """Pass the workers' progress ticks on to ``tick`` until :data:`END_OF_TICKS` arrives, ``stop`` is set (an
+    interrupted run) or the queue is closed."""
     while True:
         try:
-            tick(ticks.get(timeout=0.05) if stop.is_set() else ticks.get(timeout=0.2))
+            n = ticks.get(timeout=0.2)
         except queue_mod.Empty:
             if stop.is_set():
                 return
+            continue
         except (EOFError, OSError, ValueError):
             return
+        if n is END_OF_TICKS:
+            return
+        tick(n)
 
 
 def _kill_workers(pool: ProcessPoolExecutor) -> None:
