@@ -74,6 +74,7 @@ def main(argv=None) -> int:
           f"load average {os.getloadavg()[0]:.1f} (other processes share these cores)")
     rates: dict[int, list[float]] = {w: [] for w in counts}
     costs: dict[int, tuple[float, float] | None] = {}
+    corrected: list[float] = []
     walls: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeat):                 # interleaved: 1, 2, 1, 2, ... workers
@@ -105,13 +106,27 @@ def main(argv=None) -> int:
                     line += (f"; the same frames took {cpu1:.1f} CPU s on 1 worker, {cpu2:.1f} on 2 "
                              f"({cpu2 / cpu1:.2f}x: above 1, a core is slower while both are busy); with the busy "
                              f"time split evenly 2 workers would take {wall2:.1f} s "
-                             f"({walls[1] / wall2:.2f}x vs the 1-worker run)")
+                             f"({walls[1] / wall2:.2f}x vs the 1-worker run); at the 1-worker run's CPU speed "
+                             f"{speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2):.2f}x")
+                    corrected.append(speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2))
                 print(line, flush=True)
     if {1, 2} <= set(counts):
         print(f"  speedup 2 vs 1 workers, best rates of {args.repeat}: {max(rates[2]) / max(rates[1]):.2f}x (target "
               f">= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of "
               "them and the spawned one builds its pipeline meanwhile; with 1, Mesa llvmpipe renders on every core)")
+        if corrected:
+            print(f"  speedup at equal CPU speed (each round's 2-worker wall scaled by its frames' CPU seconds on 1 "
+                  f"vs 2 workers): {' '.join(f'{c:.2f}x' for c in corrected)}, mean {sum(corrected) / len(corrected):.2f}x")
     return 0
+
+
+def speed_corrected_ratio(wall1: float, wall2: float, cpu1: float, cpu2: float) -> float:
+    """1-worker wall over 2-worker wall with the 2-worker run brought to the 1-worker run's machine speed: the
+    same frames' CPU seconds measure it (``cpu2 / cpu1`` above 1 = the machine was slower during the 2-worker
+    run, e.g. other jobs on the host), so ``wall1 / (wall2 * cpu1 / cpu2)``. On a host whose speed drifts
+    between runs (same frames 64-83 CPU s within minutes) it separates the runner's scaling from the drift;
+    both ratios are printed."""
+    return wall1 * cpu2 / (wall2 * cpu1)
 
 
 def shard_timings(run_dir: Path) -> list[dict] | None:
