@@ -61,14 +61,31 @@ def ensure_pyrender_numpy_compat() -> None:
     warnings.filterwarnings("ignore", message=r".*tostring\(\) is deprecated", category=DeprecationWarning)
 
 
+def ensure_pyopengl_python312_compat() -> None:
+    """Make PyOpenGL 3.1.0 (pyrender's pin) pass ``ctypes.byref`` arguments on Python >= 3.12.
+
+    PyOpenGL 3.1.0 finds its handler for ``byref()`` values by the type's name, ``builtins.CArgObject``;
+    Python 3.12 names that type ``_ctypes.CArgObject``, so every call that fills a byref (``glGenTextures(1)``
+    in pyrender's texture upload, ...) fails with "No array-type handler for type _ctypes.type". Add the new
+    name to that handler's names, as PyOpenGL 3.1.7 does. Idempotent; nothing changes on Python 3.11.
+    Imports ``OpenGL`` (not its platform): call it only where PyOpenGL is about to be used.
+    """
+    from OpenGL.plugins import FormatHandler
+
+    handler = FormatHandler.by_name("ctypesparameter")
+    if handler is not None and isinstance(handler.check, list) and "_ctypes.CArgObject" not in handler.check:
+        handler.check.append("_ctypes.CArgObject")
+
+
 @lru_cache(maxsize=None)
 def import_pyrender():
-    """Import and return the ``pyrender`` module on the EGL platform (numpy-2 shim applied)."""
+    """Import and return the ``pyrender`` module on the EGL platform (numpy-2 and Python-3.12 shims applied)."""
     ensure_pyrender_numpy_compat()
     device = egl_device_index()
     if device is not None:
         os.environ.setdefault("EGL_DEVICE_ID", str(device))  # read by pyrender.OffscreenRenderer
     try:
+        ensure_pyopengl_python312_compat()
         import pyrender
     except Exception as err:  # ImportError, OpenGL platform errors
         raise _unavailable("importing pyrender", err) from err

@@ -23,6 +23,15 @@ def test_shim_restores_np_infty_and_pyrender_imports(monkeypatch):
     assert pyrender.Mesh is not None
 
 
+def test_pyopengl_knows_the_python312_byref_type():
+    gl.import_pyrender()
+    from OpenGL.plugins import FormatHandler
+
+    assert "_ctypes.CArgObject" in FormatHandler.by_name("ctypesparameter").check
+    gl.ensure_pyopengl_python312_compat()                      # idempotent
+    assert FormatHandler.by_name("ctypesparameter").check.count("_ctypes.CArgObject") == 1
+
+
 def test_importing_refiner_sets_egl_and_creates_no_context():
     code = (
         "import os, sys\n"
