@@ -4,7 +4,9 @@ Scene: YCB-Video keyframe 0048/000001 (5 objects) from ``../shared/ycbv``, oracl
 the feature-annotated meshes), initial poses perturbed by 5° / 1 cm. One iteration = G-buffer render +
 loss + occlusion test + dilation + pose gradient + AdaGrad update (``refine_scene``), broken down into
 render / gradient / update. Torch threads are set explicitly (1 and 2); on CUDA (when available) the
-maths runs on the GPU (render stays OpenGL), synchronised before every timestamp, warm-up excluded.
+maths runs on the GPU (render stays OpenGL), synchronised before every timestamp, warm-up excluded. Targets:
+60 ms per iteration on the CPU; 10 ms on CUDA (issue 12, goal 4). The GL renderer string is printed first: on a
+GPU machine it must name the GPU, else the render figures are Mesa llvmpipe (CPU) figures.
 
 The depth term (``RefineConfig.depth_weight``, :mod:`refiner.depth`; observed depth = the GT render's depth)
 against the same setting without it, in the same run, 1 thread: presets ``paper`` and ``rgbd`` (with its
@@ -38,6 +40,7 @@ from refiner.refine import REFINE_PRESETS, RefineConfig, refine_scene  # noqa: E
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 TARGET_MS = 60.0
+CUDA_TARGET_MS = 10.0
 
 
 def scene(key: str = "0048/000001"):
@@ -109,11 +112,18 @@ def main() -> None:
     args = ap.parse_args()
     meshes, T_gt, T0, K = scene()
     renderer = GBufferRenderer(640, 480)
+    from refiner.gl import moderngl_context
+
+    gl_info = moderngl_context().info
+    print(f"GL renderer (moderngl EGL): {gl_info['GL_RENDERER']} ({gl_info['GL_VENDOR']})")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (wall figures inflate under load)")
     print(f"640x480, {len(meshes)} YCB objects, {args.iterations} iterations x {args.repeats} repeats (median)")
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     for dev in devices:
         A_obs = OracleAbstraction(renderer, meshes, dev).observe(T_gt, K)
+        target = CUDA_TARGET_MS if dev == "cuda" else TARGET_MS
+        if dev == "cuda":
+            torch.cuda.reset_peak_memory_stats()
         for threads in (1, 2):
             torch.set_num_threads(threads)
             it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats)
@@ -121,11 +131,13 @@ def main() -> None:
             print(f"[{dev}, torch threads {threads}] ms/iteration: total {it['total']:.1f}  "
                   f"render {it['render']:.1f}  gradient {it['gradient']:.1f}  update {it['update']:.1f}  "
                   f"(process CPU {it['cpu']:.1f}) "
-                  f"-> {it['total'] / TARGET_MS:.2f} x the {TARGET_MS:.0f} ms target")
+                  f"-> {it['total'] / target:.2f} x the {target:.0f} ms target")
             print(f"    backward parts: occlusion+dilation {parts['occlusion+dilation']:.1f} ms, "
                   f"chain rule + sum {parts['chain rule']:.1f} ms over {parts['pixels']} pixels "
                   f"({parts['ring']} ring)")
             if dev == "cuda":
+                print(f"    maths on {A_obs.device} ({torch.cuda.get_device_name(A_obs.device)}): peak CUDA memory "
+                      f"{torch.cuda.max_memory_allocated() / 2**20:.0f} MiB")
                 break  # thread count does not matter for the GPU maths
     torch.set_num_threads(1)
     A_obs = OracleAbstraction(renderer, meshes, "cpu").observe(T_gt, K)
