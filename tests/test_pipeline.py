@@ -1,4 +1,5 @@
-"""bench.pipeline on the real shared YCB-Video ground truth (no images needed: none / oracle abstractions)."""
+"""bench.pipeline on the real shared YCB-Video ground truth (no images needed: none / oracle abstractions); the
+learned abstraction on CUDA against the CPU on synth-mini (it has images)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -104,3 +105,31 @@ def test_oracle_refinement_on_cuda_matches_cpu(tmp_path):
     for a, b in zip(cpu.refine_frame(frame, est), gpu.refine_frame(frame, est)):
         assert a.status == b.status == "ok"
         np.testing.assert_allclose(b.T_refined, a.T_refined, atol=1e-4)
+
+
+@pytest.mark.cuda
+def test_learned_refinement_on_cuda_agrees_with_cpu(tmp_path):
+    """The default method (shipped learned abstraction, GrabCut masks, preset ``rgb``) with ``--device cuda`` on
+    one synth-mini frame: every object refined on both devices, the poses within 5 mm / 2 degrees of the CPU's
+    (the networks' float sums differ on the GPU, so GrabCut may move a few mask pixels)."""
+    from bench.synth import ensure_default_dataset
+    from refiner.geometry import rotation_angle_rad
+
+    root = ensure_default_dataset()
+    keys = tmp_path / "keys.txt"
+    keys.write_text((root / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
+    runs = []
+    for device in ("cpu", "cuda"):
+        p = build_pipeline(RunConfig(init="posecnn", data_root=str(root), keyframes=str(keys), abstraction="learned",
+                                     iterations=10, device=device))
+        frame = p.dataset.frame(0)
+        est = p.init.estimates(frame)
+        runs.append({r.class_id: r for r in p.refine_frame(frame, est)})
+    cpu, gpu = runs
+    assert set(cpu) == set(gpu) and len(cpu) >= 3
+    for cid, a in cpu.items():
+        b = gpu[cid]
+        assert a.status == b.status
+        if a.status == "ok":
+            assert np.linalg.norm(b.T_refined[:3, 3] - a.T_refined[:3, 3]) < 5e-3
+            assert np.degrees(rotation_angle_rad(b.T_refined[:3, :3], a.T_refined[:3, :3])) < 2.0
