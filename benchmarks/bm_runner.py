@@ -18,7 +18,9 @@ about twice as cheap), on an idle machine: 1.66x, 1.90x, 1.69x, 1.71x (2 workers
 tail and the end no longer halve a larger share, so the target is not met (README's issue-12 summary). With the
 mesh cache, the script's fast exit and GrabCut on a crop (frames about 2.0 CPU s), idle machine: 1.92x, 1.78x,
 1.71x (1 worker 46.0-57.5 s, 2 workers 26.2-30.0 s; with the busy time split evenly 1.92x / 1.83x / 1.75x);
-``4e1a86c`` in the same window 83.8 s vs 44.6 s (1.88x). At load 4-5 from the other jobs: d510dbc 192.9 s vs
+``4e1a86c`` in the same window 83.8 s vs 44.6 s (1.88x). Later that day, a host about 1.5x slower whose speed
+drifted between runs (the same frames 64-83 CPU s): raw 1.65 / 1.58 / 2.14 / 2.07 / 1.68 / 1.70x, at equal CPU
+speed 1.75 / 1.75 / 1.75 / 1.71 / 1.77 / 1.78x. At load 4-5 from the other jobs: d510dbc 192.9 s vs
 238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
 gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
 
