@@ -75,10 +75,11 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
 def keyframe_rows(device: torch.device, repeats: int) -> list[str]:
     """The shipped pipeline's keyframe pass (descriptor + segmentation networks, no GrabCut) fp32 vs bf16."""
     from bench.atomic import default_cache_dir
+    from bench.synth import DEFAULT_DATASET_NAME
     from refiner.abstraction import LearnedAbstraction
 
     ckpt = REPO / "results" / "descriptors"
-    frame = default_cache_dir() / "synth-mini-v3" / "data" / "9048" / "000001-color.png"
+    frame = default_cache_dir() / DEFAULT_DATASET_NAME / "data" / "9048" / "000001-color.png"
     if frame.is_file():
         import cv2
 

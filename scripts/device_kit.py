@@ -12,11 +12,11 @@ Then one device ``run`` with that command and carry list; the command is ``bash 
 - ``gl/``: the glvnd / EGL / Vulkan loader debs (:data:`GL_DEBS`), unpacked over ``/`` there;
 - ``data/shared.tar.xz``: the ``../shared/ycbv`` subset (image sets, the keyframes of :data:`SHARED_FRAMES`, the
   geometry and points of the classes they and synth-mini hold; no colour textures: no measured path reads them);
-- ``data/cache.tar.xz``: the default synthetic benchmark ``synth-mini-v3`` from the cache (``$ARC6D_CACHE`` or
+- ``data/cache.tar.xz``: the default synthetic benchmark (``synth-mini-v3`` today) from the cache (``$ARC6D_CACHE`` or
   ``~/.cache/arc6d``), byte for byte as the committed CPU results used it (preview image left out);
 - ``MANIFEST.json``: every file with its size and sha256.
 
-Subcommands used on the device by ``scripts/device_check.sh`` (standard library only, except where noted):
+Subcommands used on the device by ``scripts/device_check.sh`` (after the kit's wheels are installed there):
 ``restore`` (data back in place: ``../shared`` link, the cache, synth-mini's models root), ``gl-info``
 (torch / CUDA and the GL_RENDERER of the EGL contexts the code creates; needs the project's imports) and
 ``compare`` (a run against the committed CPU run on the same frames; needs pandas).
@@ -38,6 +38,11 @@ import zipfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.atomic import default_cache_dir  # noqa: E402  (the project's cache folder: $ARC6D_CACHE or ~/.cache/arc6d)
+from bench.synth import DEFAULT_DATASET_NAME  # noqa: E402
+
 KIT = ".devkit"
 MIB = 2**20
 LIMIT_BYTES = 64 * MIB            # the device's limit on the working tree + carried paths
@@ -90,7 +95,7 @@ SHARED_CLASSES = ("002_master_chef_can", "004_sugar_box", "005_tomato_soup_can",
                   "009_gelatin_box", "019_pitcher_base", "021_bleach_cleanser", "025_mug", "035_power_drill",
                   "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
 SHARED_SKIP = {"texture_map.png"}  # 4 MB each; the G-buffer renders features, and synth-mini is rendered already
-CACHE_DATASET = "synth-mini-v3"
+CACHE_DATASET = DEFAULT_DATASET_NAME
 CACHE_SKIP = {"preview.png"}
 
 
@@ -327,7 +332,6 @@ def shared_classes(shared: Path, cache_dataset: Path) -> list[str]:
     """Classes of :data:`SHARED_FRAMES` and of the synthetic set, read with the project's dataset reader
     (:data:`SHARED_CLASSES` where it does not import)."""
     try:
-        sys.path.insert(0, str(REPO))
         from bench.datasets.ycbv import YCBVideo
     except Exception as err:  # noqa: BLE001  (no numpy / scipy in this interpreter)
         print(f"device_kit: class list from SHARED_CLASSES ({type(err).__name__}: {err})")
@@ -357,7 +361,7 @@ def _tar(out: Path, members: list[tuple[Path, str]]) -> None:
 
 
 def pack_data(dest: Path, shared: Path, cache: Path) -> dict:
-    """``dest/shared.tar.xz`` (``shared/ycbv/...`` subset) and ``dest/cache.tar.xz`` (``synth-mini-v3/...``)."""
+    """``dest/shared.tar.xz`` (``shared/ycbv/...`` subset) and ``dest/cache.tar.xz`` (the ``DEFAULT_DATASET_NAME/...`` folder)."""
     dataset = cache / CACHE_DATASET
     if not (dataset / "arc6d_synth.json").is_file():
         raise KitError(f"{dataset} missing: run 'bench run --init posecnn --limit 1' once to generate synth-mini")
@@ -434,7 +438,7 @@ def restore(args) -> int:
     bad = verify_manifest(kit, "data/")
     if bad:
         raise KitError("kit data: " + "; ".join(bad))
-    cache = Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
+    cache = default_cache_dir()
     work.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
     kwargs = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}
@@ -459,7 +463,6 @@ def restore(args) -> int:
 
 def gl_info(args) -> int:
     """Torch / CUDA versions and the GL_RENDERER of both EGL contexts the code creates, printed loudly."""
-    sys.path.insert(0, str(REPO))
     import torch
 
     print(f"python {sys.version.split()[0]}  torch {torch.__version__}  CUDA build {torch.version.cuda}  "
@@ -507,7 +510,6 @@ def gl_info(args) -> int:
 def compare(args) -> int:
     """A run (``--device cuda``) against a reference run (the committed CPU run) on the frames both hold: AUC
     init -> refined, per-frame refinement seconds, and how far the refined poses are apart."""
-    sys.path.insert(0, str(REPO))
     import numpy as np
     import pandas as pd
 
@@ -561,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     for p in (ap, b):
         p.add_argument("--python", default=sys.executable, help="interpreter whose pip downloads (default: this)")
         p.add_argument("--shared", default=str(REPO.parent / "shared"), help="the shared data folder")
-        p.add_argument("--cache", default=os.environ.get("ARC6D_CACHE") or str(Path.home() / ".cache" / "arc6d"))
+        p.add_argument("--cache", default=str(default_cache_dir()))
         p.add_argument("--no-debs", action="store_true", help="leave out the GL debs (a dry run needs none)")
         p.add_argument("--no-data", action="store_true", help="leave the data tarballs out (or as they are)")
         p.add_argument("--rebuild-data", action="store_true", help="pack the data again even if present")

@@ -15,10 +15,12 @@ from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
 
-__all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "add_arguments", "main", "generate", "ensure_default_dataset"]
+__all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "DEFAULT_DATASET_NAME", "add_arguments", "main", "generate", "ensure_default_dataset"]
 
 DEFAULT_DATASET = {"scenes": 3, "frames_per_scene": 8, "seed": 0, "split": "test", "width": 640, "height": 480}
 """The embedded default ``synth-mini``: 3 scenes x 8 frames at 640x480, seed 0, test split."""
+DEFAULT_DATASET_NAME = f"synth-mini-v{GENERATOR_VERSION}"
+"""Its folder in the cache (:func:`ensure_default_dataset`)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,7 +67,7 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     Concurrent callers are serialised by a lock file, so only one process renders.
     """
     cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    root = cache / f"synth-mini-v{GENERATOR_VERSION}"
+    root = cache / DEFAULT_DATASET_NAME
     if _is_current(root):
         return root
     models_root = default_models_root()
@@ -73,7 +75,7 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
         raise InputError(models_root, "no YCB-Video models found to render the default synthetic dataset "
                          "(set ARC6D_MODELS to a models folder or pass --data-root)", "ARC6D_MODELS")
     cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / f".synth-mini-v{GENERATOR_VERSION}.lock", "w") as lock:
+    with open(cache / f".{DEFAULT_DATASET_NAME}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not _is_current(root):
             # overwrite: a folder without a current manifest is an interrupted or older generation
