@@ -164,7 +164,7 @@ def run(
                                on_error, progress, quiet, pool, ready)
     finally:
         if pool is not None:
-            pool.kill()                 # workers left unused (nothing to run, an error); no-op after a clean close
+            pool.kill()                 # workers left unused (nothing to run, an error); no-op once run_local_pool stopped them
 
 
 @contextlib.contextmanager
