@@ -63,6 +63,7 @@ class FakePipeline:
         import time
 
         self._note("frames")
+        self._note(f"lp{os.environ.get('LP_NUM_THREADS', 'unset')}")   # how llvmpipe would render this frame
         if self.sleep_s:
             time.sleep(self.sleep_s)
         if self.broken:

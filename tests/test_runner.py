@@ -280,6 +280,22 @@ def test_a_run_the_parent_finishes_alone_does_not_wait_for_a_starting_worker(tmp
         assert time.perf_counter() - t0 < 30
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_frames_are_refined_with_llvmpipe_in_the_calling_thread_unless_the_user_set_it(tmp_path, monkeypatch, workers):
+    trace = tmp_path / "trace"
+    monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    cfg = fake_config(keyframe_list(tmp_path, 2), shard_size=1)
+    quiet_run(cfg, tmp_path / "default", workers=workers)
+    assert {p.name.split("-")[0] for p in trace.glob("lp*")} == {"lp0"}     # alone or beside a worker
+    assert "LP_NUM_THREADS" not in os.environ                                # this process's setting restored
+    monkeypatch.setenv("LP_NUM_THREADS", "2")
+    for p in trace.glob("lp*"):
+        p.unlink()
+    quiet_run(cfg, tmp_path / "user", workers=workers)
+    assert {p.name.split("-")[0] for p in trace.glob("lp*")} == {"lp2"}
+
+
 def test_cli_exit_status_and_summary(tmp_path, capsys):
     from bench.cli import main
 

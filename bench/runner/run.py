@@ -19,7 +19,7 @@ from bench.runner.lock import run_lock
 from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
 from bench.runner.shards import (finished_shards, make_plan, planned_shards, read_rows, remove_leftovers,
                                  select_slice, shard_path)
-from bench.runner.worker import COLUMNS, WORKER_RENDER_THREADS, load_factory, set_pipeline
+from bench.runner.worker import COLUMNS, FRAME_RENDER_THREADS, load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
 
 EXECUTORS = ("local", "ray")
@@ -169,9 +169,9 @@ def run(
 
 @contextlib.contextmanager
 def _render_threads(n: int | None):
-    """Run the block with ``LP_NUM_THREADS=n`` unless the caller set it: while this process works beside pool
-    workers it renders like them (:data:`worker.WORKER_RENDER_THREADS`; Mesa llvmpipe reads it once, when the
-    process's GL context, made at its first frame, gets its screen). ``None``: leave it alone."""
+    """Run the block with ``LP_NUM_THREADS=n`` unless the caller set it: this process refines its frames the way
+    pool workers do, alone or beside them (:data:`worker.FRAME_RENDER_THREADS`; Mesa llvmpipe reads it once, when
+    the process's GL context, made at its first frame, gets its screen). ``None``: leave it alone."""
     if n is None or "LP_NUM_THREADS" in os.environ:
         yield
         return
@@ -209,16 +209,16 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
               f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}")
     bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
     try:
-        if not jobs:
-            failure = None
-        elif executor == "ray":
-            _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
-        elif workers == 1 or len(jobs) == 1 or pool is None:
-            set_pipeline(run_hash, pipeline, ready)
-            _, failure = run_inprocess(jobs, common, bar.update)
-        else:   # this process is one of the workers, with the pipeline it built for the header
-            set_pipeline(run_hash, pipeline, ready)
-            with _render_threads(WORKER_RENDER_THREADS):
+        with _render_threads(FRAME_RENDER_THREADS):   # this process refines like the pool workers do
+            if not jobs:
+                failure = None
+            elif executor == "ray":
+                _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
+            elif workers == 1 or len(jobs) == 1 or pool is None:
+                set_pipeline(run_hash, pipeline, ready)
+                _, failure = run_inprocess(jobs, common, bar.update)
+            else:   # this process is one of the workers, with the pipeline it built for the header
+                set_pipeline(run_hash, pipeline, ready)
                 _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:
         bar.close()

@@ -87,19 +87,21 @@ FRAME_TORCH_THREADS = 1
 """Torch CPU threads while a frame is refined and scored, in every executor: float sums depend on the thread
 count, so a frame's numbers are the same with ``--workers 1`` (in-process) and with pool workers."""
 
-WORKER_RENDER_THREADS = 0
-"""``LP_NUM_THREADS`` of a process that works beside other workers (pool workers, and the ``bench run`` process
-among them): 0 = Mesa llvmpipe rasterises in the calling thread (1 would hand every draw and read-back to one
-render thread and wait for it: no parallelism, only a hand-off, which waits for a core under load; in-process,
-frames 5, 13, 17, two clean paired rounds at load 5.4-6.2: 9.46 / 9.26 s vs 9.80 / 10.73 s per frame, the same
-CPU seconds, the same poses bit for bit). ``--workers 1`` leaves it unset: llvmpipe renders on every core."""
+FRAME_RENDER_THREADS = 0
+"""``LP_NUM_THREADS`` of every process that refines frames (pool workers, the ``bench run`` process beside them or
+alone with ``--workers 1``), unless the user set it: 0 = Mesa llvmpipe rasterises in the calling thread. Its
+default, one render thread per core, hands every draw and read-back to those threads and waits for them: on 2
+cores that cost a lone process 13 % more CPU and 10 % more wall for the same frames (24-frame ``--workers 1``
+runs alternated unset / 0 / 0 / unset: 78.7 / 69.5 / 69.4 / 76.0 s; in-process, the same frames alternated
+between two processes: 16-24 % more wall), and beside other workers it only adds hand-offs (1 = a single render
+thread: at load 5.4-6.2 9.46 / 9.26 s vs 9.80 / 10.73 s per frame). The poses are the same bit for bit."""
 
 _PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
 
 
 def init_worker_process(parent_pid: int | None = None, progress=None, config_dict: dict | None = None) -> None:
     """Initializer of worker processes: one torch thread each and llvmpipe rendering in that thread
-    (:data:`WORKER_RENDER_THREADS`; the workers are the parallelism: Mesa llvmpipe would otherwise start one
+    (:data:`FRAME_RENDER_THREADS`; the workers are the parallelism: Mesa llvmpipe would otherwise start one
     render thread per core in every worker).
 
     With ``parent_pid`` (local pool) the worker dies with that parent (:func:`processes.die_with_parent`) and
@@ -116,7 +118,7 @@ def init_worker_process(parent_pid: int | None = None, progress=None, config_dic
     _PROGRESS = progress
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ.setdefault("LP_NUM_THREADS", str(WORKER_RENDER_THREADS))
+    os.environ.setdefault("LP_NUM_THREADS", str(FRAME_RENDER_THREADS))
     try:
         import torch
 
