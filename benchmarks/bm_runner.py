@@ -10,9 +10,7 @@ the order 1 2, 2 1, 1 2, ... (a steady drift of the host's speed cancels in pair
 user waits for: imports, pipeline start-up, refinement, scoring, shard writes and the merge. The machine's load
 average is sampled every 5 s during each run and printed (other processes share the cores). After each run its
 timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was ready, its
-busy wall and CPU seconds, its idle time at the end, and the time after the last shard. Last, the machine
-ceiling (:func:`machine_ceiling`, ``--ceiling-rounds``): how many times the frames per second of one process two
-give side by side on this machine, with no start-up and no runner in the way.
+busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
 
 Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
 processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
@@ -26,16 +24,21 @@ drifted between runs (the same frames 64-83 CPU s): raw 1.65 / 1.58 / 2.14 / 2.0
 speed 1.75 / 1.75 / 1.75 / 1.71 / 1.77 / 1.78x. At load 4-5 from the other jobs: d510dbc 192.9 s vs
 238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
 gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
+Those 1-worker runs rendered with llvmpipe's own threads (13 % more CPU, 10 % more wall than in the calling
+thread), which also made the equal-speed correction unfair to the 2-worker runs. Since ``--workers 1`` renders
+in its own thread too (idle machine, seven rounds over two runs): raw 1.87 / 2.00 / 1.97 and 1.71 / 1.96 / 1.82 /
+1.89x (median 1.89x), at equal CPU speed 1.75 / 1.84 / 1.81 and 1.76 / 1.79 / 1.83 / 1.87x (median 1.81x); 1 worker
+59.9-71.6 s, 2 workers 30.3-37.9 s.
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
-                                   [--workers 1,2] [--repo DIR] [--in-process] [--ceiling-rounds 2]
+                                   [--workers 1,2] [--repo DIR] [--in-process]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import queue
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -67,8 +70,6 @@ def main(argv=None) -> int:
                    help="call bench.runner.run() in this process instead of a fresh `bench run` process per run "
                         "(then torch is imported once, and this process's GL context is made by the first run)")
     p.add_argument("--workers", default="1,2", help="worker counts to alternate (default 1,2)")
-    p.add_argument("--ceiling-rounds", type=int, default=2,
-                   help="rounds of the machine ceiling measured after the runs (machine_ceiling; 0: skip it)")
     p.add_argument("--repo", type=Path, default=REPO,
                    help="checkout whose `bench run` is timed (default this one; e.g. an export of an older commit)")
     args = p.parse_args(argv)
@@ -119,24 +120,16 @@ def main(argv=None) -> int:
                     corrected.append(speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2))
                 print(line, flush=True)
     if {1, 2} <= set(counts):
-        best = max(rates[2]) / max(rates[1])
-        print(f"  speedup 2 vs 1 workers, best rates of {args.repeat}: {best:.2f}x (target >= 1.8x; load average now "
-              f"{os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process is one of them and the spawned one "
-              "builds its pipeline meanwhile; every process renders in its own thread)")
+        raw = [two / one for one, two in zip(rates[1], rates[2])]
+        print(f"  speedup 2 vs 1 workers per round: {' '.join(f'{r:.2f}x' for r in raw)}, median "
+              f"{statistics.median(raw):.2f}x; best rates of {args.repeat}: {max(rates[2]) / max(rates[1]):.2f}x "
+              f"(target >= 1.8x; load average now {os.getloadavg()[0]:.1f}; with 2 workers the `bench run` process "
+              "is one of them and the spawned one builds its pipeline meanwhile; every process renders in its own "
+              "thread)")
         if corrected:
             print(f"  speedup at equal CPU speed (each round's 2-worker wall scaled by its frames' CPU seconds on 1 "
-                  f"vs 2 workers): {' '.join(f'{c:.2f}x' for c in corrected)}, mean {sum(corrected) / len(corrected):.2f}x")
-        if args.ceiling_rounds > 0:
-            alone, pair, ceiling, per_round = machine_ceiling(args, abstraction, args.ceiling_rounds)
-            line = (f"  machine ceiling: two processes refining frames {list(CEILING_FRAMES)} side by side, pipelines "
-                    f"built (no start-up, no runner), {alone:.2f} s per block alone vs {pair:.2f} s side by side "
-                    f"({args.ceiling_rounds} rounds alone / both / both / alone: "
-                    f"{' '.join(f'{c:.2f}x' for c in per_round)}): x{ceiling:.2f} the frames per second of one; the "
-                    f"runner's best-rate speedup {best:.2f}x is {best / ceiling:.0%} of it")
-            if corrected:
-                mean = sum(corrected) / len(corrected)
-                line += f", at equal CPU speed {mean:.2f}x = {mean / ceiling:.0%}"
-            print(line, flush=True)
+                  f"vs 2 workers): {' '.join(f'{c:.2f}x' for c in corrected)}, mean {sum(corrected) / len(corrected):.2f}x, "
+                  f"median {statistics.median(corrected):.2f}x")
     return 0
 
 
@@ -147,81 +140,6 @@ def speed_corrected_ratio(wall1: float, wall2: float, cpu1: float, cpu2: float) 
     between runs (same frames 64-83 CPU s within minutes) it separates the runner's scaling from the drift;
     both ratios are printed."""
     return wall1 * cpu2 / (wall2 * cpu1)
-
-
-CEILING_FRAMES = (3, 11)
-"""Frame positions of the machine-ceiling blocks (:func:`machine_ceiling`): two frames of the 24-frame default."""
-
-
-def machine_ceiling(args, abstraction: str, rounds: int, frames=CEILING_FRAMES,
-                    ) -> tuple[float, float, float, list[float]]:
-    """What two processes give on this machine for the run's own work, without the runner: two spawned processes
-    (set up like pool workers, :func:`bench.runner.worker.init_worker_process`) build the run's pipeline and
-    refine ``frames`` once (the warm-up: meshes, networks, GL context), then refine them in blocks: process 0
-    alone, both side by side, both side by side, process 1 alone, ``rounds`` times (a linear drift of the host's
-    speed cancels). Returns ``(s per block alone, s per block side by side, 2 * alone / side by side, that ratio
-    per round)``: the frames per second of two processes over one's, what a second worker can give here at most
-    (itself measured on a host whose speed drifts: the rounds show the spread)."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    order = [0, "pair", "pair", 1] * rounds
-    barrier, results = ctx.Barrier(2), ctx.Queue()
-    config = {"init": args.init, "limit": args.frames, "abstraction": abstraction, "iterations": args.iterations}
-    procs = [ctx.Process(target=_ceiling_process, args=(rank, config, list(frames), order, barrier, results),
-                         daemon=True) for rank in (0, 1)]
-    for proc in procs:
-        proc.start()
-    alone, pair = [], []
-    try:
-        for _ in range(sum(2 if who == "pair" else 1 for who in order)):
-            while True:
-                try:
-                    who, seconds = results.get(timeout=1.0)
-                    break
-                except queue.Empty:
-                    dead = [proc.exitcode for proc in procs if proc.exitcode is not None]
-                    if dead:
-                        raise SystemExit(f"bm_runner: a machine-ceiling process exited early (exit code {dead[0]})")
-            if who == "error":
-                raise SystemExit(f"bm_runner: the machine-ceiling process failed: {seconds}")
-            (pair if who == "pair" else alone).append(seconds)
-    finally:
-        for proc in procs:
-            proc.join(timeout=30)
-            if proc.is_alive():
-                proc.kill()
-    a, p = sum(alone) / len(alone), sum(pair) / len(pair)
-    # per round: 2 blocks alone, 2 side by side of 2 processes each
-    per_round = [2.0 * (sum(alone[2 * r:2 * r + 2]) / 2) / (sum(pair[4 * r:4 * r + 4]) / 4) for r in range(rounds)]
-    return a, p, 2.0 * a / p, per_round
-
-
-def _ceiling_process(rank: int, config: dict, frames: list[int], order: list, barrier, results) -> None:
-    """One process of :func:`machine_ceiling`: refine ``frames`` in the blocks of ``order`` that name it or
-    ``"pair"``, and put ``(who, wall seconds)`` of each on ``results`` (``("error", text)`` if it fails)."""
-    try:
-        from bench.datasets import resolve_data_root
-        from bench.runner import RunConfig
-        from bench.runner.worker import frame_rows, frame_threads, init_worker_process, load_factory
-
-        init_worker_process()
-        run_config = RunConfig(data_root=str(resolve_data_root(None).resolve()), **config)
-        pipeline = load_factory(run_config.pipeline)(run_config)
-        with frame_threads():
-            for position in frames:
-                frame_rows(pipeline, position, run_config, "fail")
-            for who in order:
-                barrier.wait(timeout=600)
-                if who in (rank, "pair"):
-                    t0 = time.perf_counter()
-                    for position in frames:
-                        frame_rows(pipeline, position, run_config, "fail")
-                    results.put((who, time.perf_counter() - t0))
-        barrier.wait(timeout=600)
-    except Exception as exc:   # noqa: BLE001  (reported by the parent)
-        results.put(("error", f"{type(exc).__name__}: {exc}"))
-        barrier.abort()
 
 
 def shard_timings(run_dir: Path) -> list[dict] | None:
