@@ -110,7 +110,7 @@ class Reference:
     frame by frame, so that its frames interleave with the in-process variants'."""
 
     def __init__(self, repo: Path, root: Path, preset: str, positions: list[int]):
-        env = {**os.environ, "PYTHONPATH": str(repo), "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        env = {**os.environ, "PYTHONPATH": str(repo), "OMP_NUM_THREADS": "1"}   # LP_NUM_THREADS: this process's
         self.proc = subprocess.Popen([sys.executable, "-c", BASELINE_DRIVER, str(root), preset,
                                       ",".join(map(str, positions))], cwd=repo, env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
