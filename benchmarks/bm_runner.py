@@ -26,9 +26,9 @@ speed 1.75 / 1.75 / 1.75 / 1.71 / 1.77 / 1.78x. At load 4-5 from the other jobs:
 gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
 Those 1-worker runs rendered with llvmpipe's own threads (13 % more CPU, 10 % more wall than in the calling
 thread), which also made the equal-speed correction unfair to the 2-worker runs. Since ``--workers 1`` renders
-in its own thread too (idle machine, seven rounds over two runs): raw 1.87 / 2.00 / 1.97 and 1.71 / 1.96 / 1.82 /
-1.89x (median 1.89x), at equal CPU speed 1.75 / 1.84 / 1.81 and 1.76 / 1.79 / 1.83 / 1.87x (median 1.81x); 1 worker
-59.9-71.6 s, 2 workers 30.3-37.9 s.
+in its own thread too (idle machine, nine rounds over three runs): raw 1.87 / 2.00 / 1.97, 1.71 / 1.96 / 1.82 /
+1.89 and 1.91 / 1.62x (median 1.89x), at equal CPU speed 1.75 / 1.84 / 1.81, 1.76 / 1.79 / 1.83 / 1.87 and 1.77 /
+1.76x (median 1.79x); 1 worker 52.2-71.6 s, 2 workers 30.3-37.9 s.
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
                                    [--workers 1,2] [--repo DIR] [--in-process]
