@@ -6,11 +6,11 @@ directories as ``bench run --init posecnn --limit 24 --workers W`` commands (a f
 calls ``bench.runner.run`` here instead), ``--workers 1`` (in-process) and ``--workers 2`` (the ``bench run``
 process and one spawned worker, one torch thread and one GL context each; the worker starts at once and builds
 its pipeline while the parent builds its own; every process renders in its own thread) ``--repeat`` times, in
-the order 1 2, 2 1, 1 2, ... (a steady drift of the host's speed cancels in pairs of rounds). Wall time includes everything a
-user waits for: imports, pipeline start-up, refinement, scoring, shard writes and the merge. The machine's load
-average is sampled every 5 s during each run and printed (other processes share the cores). After each run its
-timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was ready, its
-busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
+the order 1 2, 2 1, 1 2, ... (a steady drift of the host's speed cancels in pairs of rounds). Wall time includes
+everything a user waits for: imports, pipeline start-up, refinement, scoring, shard writes and the merge. The
+machine's load average is sampled every 5 s during each run and printed (other processes share the cores). After
+each run its timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was
+ready, its busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
 
 Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
 processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
@@ -112,12 +112,12 @@ def main(argv=None) -> int:
                 line = f"  run {r + 1}: speedup 2 vs 1 workers {rates[2][-1] / rates[1][-1]:.2f}x"
                 if costs.get(1) and costs.get(2):
                     (cpu1, _), (cpu2, wall2) = costs[1], costs[2]
+                    corrected.append(speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2))
                     line += (f"; the same frames took {cpu1:.1f} CPU s on 1 worker, {cpu2:.1f} on 2 "
                              f"({cpu2 / cpu1:.2f}x: above 1, a core is slower while both are busy); with the busy "
                              f"time split evenly 2 workers would take {wall2:.1f} s "
                              f"({walls[1] / wall2:.2f}x vs the 1-worker run); at the 1-worker run's CPU speed "
-                             f"{speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2):.2f}x")
-                    corrected.append(speed_corrected_ratio(walls[1], walls[2], cpu1, cpu2))
+                             f"{corrected[-1]:.2f}x")
                 print(line, flush=True)
     if {1, 2} <= set(counts):
         raw = [two / one for one, two in zip(rates[1], rates[2])]
@@ -128,8 +128,8 @@ def main(argv=None) -> int:
               "thread)")
         if corrected:
             print(f"  speedup at equal CPU speed (each round's 2-worker wall scaled by its frames' CPU seconds on 1 "
-                  f"vs 2 workers): {' '.join(f'{c:.2f}x' for c in corrected)}, mean {sum(corrected) / len(corrected):.2f}x, "
-                  f"median {statistics.median(corrected):.2f}x")
+                  f"vs 2 workers): {' '.join(f'{c:.2f}x' for c in corrected)}, mean "
+                  f"{sum(corrected) / len(corrected):.2f}x, median {statistics.median(corrected):.2f}x")
     return 0
 
 

@@ -164,15 +164,16 @@ def run(
                                on_error, progress, quiet, pool, ready)
     finally:
         if pool is not None:
-            pool.kill()                 # workers left unused (nothing to run, an error); no-op once run_local_pool stopped them
+            pool.kill()                 # workers left unused (nothing to run, an error); no-op once
+                                        # run_local_pool stopped them
 
 
 @contextlib.contextmanager
-def _render_threads(n: int | None):
+def _render_threads(n: int):
     """Run the block with ``LP_NUM_THREADS=n`` unless the caller set it: this process refines its frames the way
     pool workers do, alone or beside them (:data:`worker.FRAME_RENDER_THREADS`; Mesa llvmpipe reads it once, when
-    the process's GL context, made at its first frame, gets its screen). ``None``: leave it alone."""
-    if n is None or "LP_NUM_THREADS" in os.environ:
+    the process's GL context, made at its first frame, gets its screen)."""
+    if "LP_NUM_THREADS" in os.environ:
         yield
         return
     os.environ["LP_NUM_THREADS"] = str(n)
