@@ -22,7 +22,8 @@ KEYS = ["0048/000001", "0048/000002"]
 
 
 @pytest.fixture
-def root(tmp_path):
+def root(tmp_path, monkeypatch):
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))   # entries keyed by a temporary path: not the user's
     root = tmp_path / "ds"
     (root / "image_sets").mkdir(parents=True)
     (root / "image_sets" / "classes.txt").write_text("\n".join(CLASSES) + "\n")

@@ -29,9 +29,10 @@ def _no_local_path(path: Path, data: Path) -> bool:
     return str(data) not in path.read_text(encoding="utf-8")
 
 
-def test_bench_eval_console_md_and_csv_provenance(data, tmp_path, capsys):
+def test_bench_eval_console_md_and_csv_provenance(data, tmp_path, capsys, monkeypatch):
     from bench.cli import main
 
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))   # entries keyed by a temporary path: not the user's
     out = tmp_path / "eval"
     assert main(["eval", "--data-root", str(data), "--init", "gt", "--out", str(out)]) == 0
     assert SYNTHETIC_LABEL in capsys.readouterr().out
