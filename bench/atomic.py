@@ -31,6 +31,15 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
 
 
+def mark_used(path: str | Path) -> None:
+    """Set a cache entry's modification time to now: ``bench cache`` removes the least recently used first. A
+    folder that cannot be written is no error."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
 def save_npz_cache(path: str | Path, arrays: dict) -> None:
     """Write a cache ``.npz`` atomically; a folder that cannot be written only costs speed (no error)."""
     import numpy as np

@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("bench.report", "paper-style tables (LaTeX/Markdown/CSV), BOP CSV and figures of a run"),
     "train-descriptors": ("bench.train", "train the dense-descriptor abstraction network"),
     "fuse": ("bench.fuse", "fuse learned descriptors onto the object meshes"),
+    "cache": ("bench.cache", "show the cache folder's entries; remove the least recently used"),
 }
 
 

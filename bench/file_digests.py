@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, save_npz_cache
+from bench.atomic import default_cache_dir, mark_used, save_npz_cache
 
 MEMO_VERSION = b"arc6d-digests-1"
 
@@ -85,6 +85,8 @@ def _folder_digests(folder: str, names: list[str]) -> list[bytes] | None:
             changed = True
     if changed:
         _write_memo(memo_path, memo)
+    elif memo:
+        mark_used(memo_path)
     return out
 
 

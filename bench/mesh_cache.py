@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, save_npz_cache
+from bench.atomic import default_cache_dir, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 from refiner.mesh import Mesh, material_libraries, parse_mesh
 
@@ -52,6 +52,8 @@ def load_refinement_mesh(path: str | Path) -> Mesh:
     if mesh is None:
         mesh = _geometry(parse_mesh(path))   # not load_mesh's memo: it may hold this path before a change
         _write(entry, path, mesh)
+    else:
+        mark_used(entry)
     with _LOCK:
         return _LOADED.setdefault(key, mesh)
 

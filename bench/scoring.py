@@ -62,13 +62,15 @@ def _tree_cache_path(pts: np.ndarray) -> Path:
 def _cached_tree(pts: np.ndarray):
     """A ``metrics.ModelTree`` with its grid on ``pts``: from its cache file when it reads back, else built and
     written there (an unreadable or inconsistent file is rebuilt; an unwritable folder costs only time)."""
-    from bench.atomic import save_npz_cache
+    from bench.atomic import mark_used, save_npz_cache
     from metrics.pose_error import ModelTree
 
     path = _tree_cache_path(pts)
     try:
         with np.load(path, allow_pickle=False) as z:
-            return ModelTree.from_state(pts, _unpack_state({k: z[k] for k in z.files}, pts))
+            tree = ModelTree.from_state(pts, _unpack_state({k: z[k] for k in z.files}, pts))
+        mark_used(path)
+        return tree
     except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile):
         pass
     tree = ModelTree(pts)

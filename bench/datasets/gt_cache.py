@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, save_npz_cache
+from bench.atomic import default_cache_dir, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 
 from bench.datasets.ycbv import Frame, GTObject
@@ -44,6 +44,7 @@ def cached_frames(dataset) -> list[Frame]:
     if path is not None and path.is_file():
         frames = _read(path, dataset)
         if frames is not None:
+            mark_used(path)
             return frames
     frames = [dataset.frame(i) for i in range(len(dataset))]
     if path is not None:

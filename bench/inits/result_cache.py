@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, save_npz_cache
+from bench.atomic import default_cache_dir, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 
 FORMAT_VERSION = b"arc6d-init-cache-2"
@@ -39,6 +39,8 @@ def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list
     if parsed is None:
         parsed = {path: source.read(path) for path in paths}
         _write(cache, [parsed[p] for p in paths])
+    else:
+        mark_used(cache)
     return parsed
 
 

@@ -10,7 +10,7 @@ import fcntl
 import json
 from pathlib import Path
 
-from bench.atomic import default_cache_dir  # noqa: F401  (its home is the light bench.atomic)
+from bench.atomic import default_cache_dir, mark_used  # default_cache_dir: its home is the light bench.atomic
 from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
@@ -69,6 +69,7 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     root = cache / DEFAULT_DATASET_NAME
     if _is_current(root):
+        mark_used(root)                   # bench cache removes the least recently used first
         return root
     models_root = default_models_root()
     if not models_root.is_dir():
