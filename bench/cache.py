@@ -21,6 +21,7 @@ from pathlib import Path
 
 from bench.atomic import default_cache_dir
 from bench.errors import InputError
+from bench.synth import DEFAULT_DATASET_PREFIX, generation_lock
 
 KINDS = {
     "gt": "ground truth of a keyframe list (bench.datasets.gt_cache)",
@@ -32,7 +33,7 @@ KINDS = {
 """Sub-folder -> what its ``.npz`` files hold."""
 DATASETS = "datasets"
 """The kind of the generated default datasets (folders ``synth-mini-v<N>`` in the cache folder itself)."""
-DATASET_FOLDER = re.compile(r"synth-mini-v\d+")
+DATASET_FOLDER = re.compile(re.escape(DEFAULT_DATASET_PREFIX) + r"\d+")
 LEFTOVER_AGE_S = 3600.0
 """A writer's temporary file (``.<name>.*.tmp``, :func:`bench.atomic.atomic_write`) older than this is the
 leftover of a killed process; removed by any trimming."""
@@ -102,21 +103,19 @@ def leftovers(root: str | Path | None = None, now: float | None = None) -> list[
 def to_remove(found: list[Entry], *, older_than_days: float | None = None, max_mib: float | None = None,
               now: float | None = None) -> list[Entry]:
     """Which of ``found`` to remove: those unused for more than ``older_than_days`` days, then the least recently
-    used ones until the rest holds at most ``max_mib`` MiB. Oldest use first."""
+    used ones until the rest holds at most ``max_mib`` MiB. Oldest use first: both rules take the oldest, so the
+    result is the shortest run of oldest entries that leaves none of either kind."""
     now = time.time() if now is None else now
-    ordered = sorted(found, key=lambda e: (e.last_used, str(e.path)))
+    rest = sum(e.size for e in found)
     chosen = []
-    if older_than_days is not None:
-        chosen = [e for e in ordered if now - e.last_used > older_than_days * DAY_S]
-    if max_mib is not None:
-        kept = [e for e in ordered if e not in chosen]
-        total = sum(e.size for e in kept)
-        for e in kept:
-            if total <= max_mib * MIB:
-                break
-            chosen.append(e)
-            total -= e.size
-    return sorted(chosen, key=lambda e: (e.last_used, str(e.path)))
+    for e in sorted(found, key=lambda e: (e.last_used, str(e.path))):
+        too_old = older_than_days is not None and now - e.last_used > older_than_days * DAY_S
+        too_big = max_mib is not None and rest > max_mib * MIB
+        if not (too_old or too_big):
+            break
+        chosen.append(e)
+        rest -= e.size
+    return chosen
 
 
 def remove(entry: Entry) -> bool:
@@ -126,7 +125,7 @@ def remove(entry: Entry) -> bool:
         if entry.kind != DATASETS:
             entry.path.unlink()
             return True
-        with open(entry.path.parent / f".{entry.path.name}.lock", "w") as lock:   # bench.synth's generation lock
+        with open(generation_lock(entry.path), "w") as lock:
             try:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -189,12 +188,15 @@ def main(args) -> int:
         print(f"would remove {len(chosen)} entries ({_size(sum(e.size for e in chosen))}) "
               f"and {len(stale)} leftover temporary files")
         return 0
-    removed = [e for e in chosen if remove(e)]
+    removed = []
+    for e in chosen:
+        if remove(e):
+            removed.append(e)
+        elif e.path.exists():
+            print(f"kept {e.path.relative_to(root)}: its generation is running")
     for path in stale:
         path.unlink(missing_ok=True)
-    for e in chosen:
-        if e not in removed and e.path.exists():
-            print(f"kept {e.path.relative_to(root)}: its generation is running")
-    print(f"removed {len(removed)} entries ({_size(sum(e.size for e in removed))}) and {len(stale)} leftover "
-          f"temporary files; {_size(sum(e.size for e in entries(root)))} left in {root}")
+    freed = sum(e.size for e in removed)
+    print(f"removed {len(removed)} entries ({_size(freed)}) and {len(stale)} leftover temporary files; "
+          f"{_size(sum(e.size for e in found) - freed)} left in {root}")
     return 0

@@ -72,9 +72,8 @@ def test_to_remove_by_age_then_least_recently_used_down_to_the_size(folder):
         [made["dataset"], made["old"], made["mid"]]
 
 
-def run_cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "bench.cli", "cache", *args], capture_output=True, text=True,
-                          env=env or os.environ.copy())
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "bench.cli", "cache", *args], capture_output=True, text=True)
 
 
 def test_cli_reports_dry_runs_and_removes(folder):
@@ -119,7 +118,7 @@ def test_cli_bad_values_are_one_line_exit_2_and_remove_nothing(folder, args, fie
 def test_a_dataset_being_generated_is_kept(folder):
     root, made = folder
     entry = next(e for e in cache.entries(root) if e.kind == cache.DATASETS)
-    with open(root / f".{entry.path.name}.lock", "w") as lock:   # what bench.synth holds while it renders
+    with open(root / f".{entry.path.name}.lock", "w") as lock:   # bench.synth.generation_lock, held while it renders
         fcntl.flock(lock, fcntl.LOCK_EX)
         assert cache.remove(entry) is False
         assert entry.path.is_dir()

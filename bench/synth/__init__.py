@@ -15,12 +15,20 @@ from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
 
-__all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "DEFAULT_DATASET_NAME", "add_arguments", "main", "generate", "ensure_default_dataset"]
+__all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "DEFAULT_DATASET_NAME", "DEFAULT_DATASET_PREFIX", "add_arguments",
+           "main", "generate", "ensure_default_dataset", "generation_lock"]
 
 DEFAULT_DATASET = {"scenes": 3, "frames_per_scene": 8, "seed": 0, "split": "test", "width": 640, "height": 480}
 """The embedded default ``synth-mini``: 3 scenes x 8 frames at 640x480, seed 0, test split."""
-DEFAULT_DATASET_NAME = f"synth-mini-v{GENERATOR_VERSION}"
-"""Its folder in the cache (:func:`ensure_default_dataset`)."""
+DEFAULT_DATASET_PREFIX = "synth-mini-v"
+DEFAULT_DATASET_NAME = f"{DEFAULT_DATASET_PREFIX}{GENERATOR_VERSION}"
+"""Its folder in the cache (:func:`ensure_default_dataset`); older generator versions left theirs under the same
+prefix (``bench cache`` removes them)."""
+
+
+def generation_lock(root: Path) -> Path:
+    """The lock file, beside the default dataset's folder ``root``, held while it is generated."""
+    return root.parent / f".{root.name}.lock"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,7 +84,7 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
         raise InputError(models_root, "no YCB-Video models found to render the default synthetic dataset "
                          "(set ARC6D_MODELS to a models folder or pass --data-root)", "ARC6D_MODELS")
     cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / f".{DEFAULT_DATASET_NAME}.lock", "w") as lock:
+    with open(generation_lock(root), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not _is_current(root):
             # overwrite: a folder without a current manifest is an interrupted or older generation
