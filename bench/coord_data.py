@@ -25,12 +25,13 @@ class CoordinateSamples:
     """``samples(index) -> CoordSample`` at ``width`` x ``height``; ``augment=None`` turns augmentation off."""
 
     def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 augment="default", models_root: str | Path | None = None, antialias_prob: float = 1.0):
+                 augment="default", models_root: str | Path | None = None, antialias_prob: float = 1.0,
+                 appearance: str = "procedural"):
         from refiner.abstraction.augment import AugmentConfig
         from bench.synth.stream import SceneStream
 
         self.seed = int(seed)
-        self.stream = SceneStream(seed, width, height, frames_per_scene, models_root, antialias_prob)
+        self.stream = SceneStream(seed, width, height, frames_per_scene, models_root, antialias_prob, appearance)
         self.augment = AugmentConfig() if augment == "default" else augment
         self._renderer = None
         self._coord_meshes: dict[int, object] = {}
@@ -149,8 +150,12 @@ class CoordinateValidation:
     ``evaluate(net, network_width_px)`` -> ``coord_error_mm_median`` (median over GT object pixels of the distance
     between the decoded predicted and the true object coordinates; coords objective only, else None),
     ``iou`` (mean over frames of the foreground-mask IoU), ``iou_class`` (mean over GT objects of the per-class
-    IoU) and ``boundary_px`` (mean over frames of the mean symmetric contour distance of the foreground masks;
-    frames without predicted foreground are counted in ``boundary_undefined_frames`` instead).
+    IoU), ``iou_object_restricted`` (mean over GT objects of the IoU when the argmax is taken over the background
+    and the frame's own classes only, as the refiner does with an init's classes), ``false_foreground`` (mean over
+    frames of the fraction of background pixels that argmax labels as one of the frame's classes: tables and
+    shelves taken for objects) and ``boundary_px`` (mean over frames of the mean symmetric contour distance of the
+    foreground masks; frames without predicted foreground are counted in ``boundary_undefined_frames`` instead).
+    Works on any YCB-Video-layout dataset with label images, real frames included.
     """
 
     def __init__(self, root: str | Path, limit: int | None = None):
@@ -189,15 +194,22 @@ class CoordinateValidation:
 
         was_training = net.training
         net.eval()
-        errors, ious, class_ious, boundaries = [], [], [], []
+        errors, ious, class_ious, boundaries, restricted_ious, false_fg = [], [], [], [], [], []
         with torch.no_grad():
             for rgb, label, target, valid in self.frames:
                 desc, seg = predict_dense(net, rgb, network_width_px, device)
                 pred_label = seg.argmax(dim=0).cpu().numpy()
                 ious.append(mask_iou(pred_label > 0, label > 0))
                 boundaries.append(boundary_error_px(pred_label > 0, label > 0))
-                for c in np.unique(label[label > 0]):
+                present = np.unique(label[label > 0])
+                for c in present:
                     class_ious.append(mask_iou(pred_label == c, label == c))
+                scores = seg[[0, *[int(c) for c in present]]].argmax(dim=0).cpu().numpy()
+                restricted = np.concatenate([[0], present])[scores]
+                for c in present:
+                    restricted_ious.append(mask_iou(restricted == c, label == c))
+                if (label == 0).any():
+                    false_fg.append(float((restricted[label == 0] > 0).mean()))
                 if coords:
                     pred = desc.permute(1, 2, 0).cpu().numpy()
                     for c in np.unique(label[valid]):
@@ -210,8 +222,112 @@ class CoordinateValidation:
         return {
             "coord_error_mm_median": float(np.median(np.concatenate(errors)) * 1000.0) if errors else None,
             "iou": float(np.mean(ious)), "iou_class": float(np.mean(class_ious)) if class_ious else float("nan"),
+            "iou_object_restricted": float(np.mean(restricted_ious)) if restricted_ious else float("nan"),
+            "false_foreground": float(np.mean(false_fg)) if false_fg else float("nan"),
             "boundary_px": float(np.mean(finite)) if finite else float("nan"),
             "boundary_undefined_frames": len(boundaries) - len(finite),   # no predicted (or no true) foreground
             "frames": len(self.frames),
             "resolution": [int(self.frames[0][1].shape[1]), int(self.frames[0][1].shape[0])] if self.frames else None,
         }
+
+
+STREAM_REAL = 7           # rng stream of the real/synthetic choice and the real frame's draws
+REAL_ZOOM = (1.0, 1.4)
+"""Real training frames are cropped around a random point and scaled back to the network size by a zoom
+drawn from this range, so 40 frames give many object scales (labels and targets resized nearest)."""
+
+
+def real_training_keys(root: str | Path, videos: list[str]) -> list[str]:
+    """The listed frames of ``root`` whose video (``00VV`` of the key) is one of ``videos``; InputError naming
+    ``--real-videos`` if none is."""
+    from bench.datasets import YCBVideo
+    from bench.errors import InputError
+
+    dataset = YCBVideo(root)
+    wanted = {v.zfill(4) for v in videos}
+    keys = [frame.key for frame in dataset if frame.key.split("/")[0] in wanted]
+    if not keys:
+        raise InputError(dataset.root / "image_sets", f"no frames of videos {sorted(wanted)} listed", "--real-videos")
+    return keys
+
+
+class RealFrameSamples:
+    """``samples(index) -> CoordSample`` from annotated real frames: the colour image, ``label.png`` as the
+    segmentation target and ``vertmap`` (the model-frame point of every object pixel) encoded as the
+    coordinate target; a random zoom-crop (:data:`REAL_ZOOM`) and the appearance augmentation; a pure function
+    of ``(seed, index)``. The frames are read once, at ``width`` x ``height``."""
+
+    def __init__(self, root: str | Path, keys: list[str], seed: int, width: int = 320, height: int = 240,
+                 augment="default"):
+        import cv2
+
+        from bench.datasets import YCBVideo
+        from bench.datasets.matfile import load_mat
+        from refiner.abstraction.augment import AugmentConfig
+        from refiner.abstraction.coords import encode_coordinates
+        from refiner.mesh import load_mesh
+
+        self.seed, self.width, self.height = int(seed), int(width), int(height)
+        self.augment = AugmentConfig() if augment == "default" else augment
+        dataset = YCBVideo(root)
+        meshes: dict[int, object] = {}
+        self.frames = []
+        for key in keys:
+            frame = dataset.frame(key)
+            rgb = cv2.resize(frame.color(), (width, height), interpolation=cv2.INTER_AREA)
+            label = cv2.resize(frame.label(), (width, height), interpolation=cv2.INTER_NEAREST).astype(np.int64)
+            vertmap = np.asarray(load_mat(frame.meta_path)["vertmap"], np.float32)
+            vertmap = cv2.resize(vertmap, (width, height), interpolation=cv2.INTER_NEAREST)
+            target = np.zeros((height, width, 3), np.float32)
+            for c in np.unique(label[label > 0]):
+                if int(c) not in meshes:
+                    meshes[int(c)] = load_mesh(dataset.mesh_path(int(c)))
+                sel = label == c
+                target[sel] = encode_coordinates(vertmap[sel], meshes[int(c)])
+            valid = (label > 0) & (np.abs(vertmap).sum(axis=2) > 0)
+            self.frames.append((rgb, label, target, valid))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __call__(self, index: int):
+        import cv2
+
+        from refiner.abstraction.augment import augment_appearance
+        from refiner.abstraction.training import CoordSample
+
+        rng = np.random.default_rng([self.seed, int(index), STREAM_REAL])
+        rgb, label, target, valid = self.frames[int(rng.integers(len(self.frames)))]
+        zoom = rng.uniform(*REAL_ZOOM)
+        cw, ch = int(round(self.width / zoom)), int(round(self.height / zoom))
+        x0, y0 = int(rng.integers(0, self.width - cw + 1)), int(rng.integers(0, self.height - ch + 1))
+        size = (self.width, self.height)
+
+        def crop(a, interpolation):
+            return cv2.resize(a[y0:y0 + ch, x0:x0 + cw], size, interpolation=interpolation)
+
+        rgb, label = crop(rgb, cv2.INTER_LINEAR), crop(label.astype(np.int32), cv2.INTER_NEAREST).astype(np.int64)
+        target, valid = crop(target, cv2.INTER_NEAREST), crop(valid.astype(np.uint8), cv2.INTER_NEAREST) > 0
+        if self.augment is not None:
+            rgb = augment_appearance(rgb, label, rng, self.augment)
+        return CoordSample(rgb, label, target, valid)
+
+
+class MixedSamples:
+    """``samples(index)``: ``real(index)`` with probability ``real_fraction`` (drawn from ``(seed, index)``),
+    else ``synthetic(index)``; both are built lazily by their factories (so the mix pickles for a worker)."""
+
+    def __init__(self, synthetic_factory, real_factory, real_fraction: float, seed: int):
+        self.synthetic_factory, self.real_factory = synthetic_factory, real_factory
+        self.real_fraction, self.seed = float(real_fraction), int(seed)
+        self._synthetic = self._real = None
+
+    def __call__(self, index: int):
+        choice = np.random.default_rng([self.seed, int(index), STREAM_REAL, 1]).uniform()
+        if choice < self.real_fraction:
+            if self._real is None:
+                self._real = self.real_factory()
+            return self._real(index)
+        if self._synthetic is None:
+            self._synthetic = self.synthetic_factory()
+        return self._synthetic(index)

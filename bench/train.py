@@ -76,6 +76,10 @@ class TrainOptions:
     stream_seed: int | None = None
     frames_per_scene: int = 8
     no_augment: bool = False
+    appearance: str = "procedural"
+    real_root: Path | None = None
+    real_videos: str | None = None
+    real_fraction: float = 0.3
     data_workers: int = 1
     schedule: str = hp.DEFAULT_SCHEDULE
     warmup_steps: int | None = None
@@ -150,6 +154,18 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"coords / segmentation: stream frames per sampled scene (default {d.frames_per_scene})")
     parser.add_argument("--no-augment", action="store_true",
                         help="coords / segmentation: no appearance augmentation")
+    parser.add_argument("--appearance", choices=("procedural", "realistic"), default=d.appearance,
+                        help="coords / segmentation: the stream's look (bench synth --appearance; default "
+                             f"{d.appearance})")
+    parser.add_argument("--real-root", type=Path, default=d.real_root,
+                        help="coords / segmentation: also train on the annotated real frames of this YCB-Video-layout "
+                             "root (colour, label.png, meta.mat with vertmap), mixed into the stream")
+    parser.add_argument("--real-videos", default=d.real_videos, metavar="V,V",
+                        help="with --real-root: the videos to train on, e.g. 0001,0002 (keep the validation "
+                             "video out)")
+    parser.add_argument("--real-fraction", type=float, default=d.real_fraction,
+                        help=f"with --real-root: fraction of the samples drawn from the real frames (default "
+                             f"{d.real_fraction:g})")
     parser.add_argument("--data-workers", type=int, default=d.data_workers, choices=[0, 1],
                         help=f"coords / segmentation: processes that render the stream beside the trainer (default "
                              f"{d.data_workers})")
@@ -268,6 +284,14 @@ def _check_arguments(args: TrainOptions) -> None:
                          "--init-weights")
     if args.frames_per_scene < 1:
         raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
+    if (args.real_root is None) != (args.real_videos is None):
+        raise InputError(None, "give --real-root and --real-videos together", "--real-videos")
+    if args.real_root is not None:
+        if args.objective not in STREAM_OBJECTIVES:
+            raise InputError(args.real_root, "real frames are mixed into the coords / segmentation stream only",
+                             "--real-root")
+        if not 0.0 < args.real_fraction <= 1.0:
+            raise InputError(None, f"must be in (0, 1], got {args.real_fraction}", "--real-fraction")
     if args.warmup_steps is not None and not 0 <= args.warmup_steps < args.steps:
         raise InputError(None, f"must be in [0, --steps), got {args.warmup_steps}", "--warmup-steps")
     if args.val_root is not None and not (Path(args.val_root) / "image_sets" / "keyframe.txt").is_file():
@@ -289,14 +313,23 @@ def _coords_source(args: TrainOptions, width: int, height: int, start: int):
 
     from bench.coord_data import CoordinateSamples, Prefetcher
 
+    from bench.coord_data import MixedSamples, RealFrameSamples, real_training_keys
+
     seed = args.effective_stream_seed()
-    factory = functools.partial(CoordinateSamples, seed, width, height, args.frames_per_scene,
-                                None if args.no_augment else "default", antialias_prob=args.antialias_prob)
+    augment = None if args.no_augment else "default"
+    factory = functools.partial(CoordinateSamples, seed, width, height, args.frames_per_scene, augment,
+                                antialias_prob=args.antialias_prob, appearance=args.appearance)
     description = {"kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
                    "stream_seed": seed, "frames_per_scene": args.frames_per_scene,
-                   "antialias_prob": args.antialias_prob,
+                   "antialias_prob": args.antialias_prob, "appearance": args.appearance,
                    "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
                    "data_workers": args.data_workers}
+    if args.real_root is not None:
+        keys = real_training_keys(args.real_root, args.real_videos.split(","))
+        real = functools.partial(RealFrameSamples, str(args.real_root), keys, seed, width, height, augment)
+        factory = functools.partial(MixedSamples, factory, real, args.real_fraction, seed)
+        description["real_frames"] = {"root": str(args.real_root), "videos": args.real_videos.split(","),
+                                      "frames": len(keys), "fraction": args.real_fraction}
     if args.data_workers == 0:
         return factory(), description, lambda: None
     source = Prefetcher(factory, start=start)
@@ -381,7 +414,9 @@ def train_descriptors(args: TrainOptions) -> dict:
         trainer.validation.append(entry)
         err = entry["coord_error_mm_median"]
         print(f"validation at step {trainer.step_count}: " + (f"coord error {err:.1f} mm, " if err is not None else "")
-              + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, boundary {entry['boundary_px']:.2f} px",
+              + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, object IoU (frame's classes) "
+              f"{entry['iou_object_restricted']:.3f}, false foreground {entry['false_foreground']:.3f}, "
+              f"boundary {entry['boundary_px']:.2f} px",
               file=sys.stderr)
         write_validation_curve(trainer.validation, out / CURVE)
         return entry

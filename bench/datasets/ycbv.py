@@ -52,6 +52,22 @@ def _read_png(path: Path, what: str) -> np.ndarray:
     return img
 
 
+LINK_FILE_MAX_BYTES = 4096
+
+
+def _models_folder(path: Path) -> Path:
+    """``root/models``, or where it points when it is a symbolic link stored as a small text file holding a
+    relative path (what git and some copy tools leave of a link, e.g. ``../ycbv/models``)."""
+    if path.is_file() and path.stat().st_size <= LINK_FILE_MAX_BYTES:
+        try:
+            target = path.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError):
+            return path
+        if target and "\n" not in target and (path.parent / target).is_dir():
+            return (path.parent / target).resolve()
+    return path
+
+
 @dataclass
 class Frame:
     """One keyframe: intrinsics, GT objects (meta ``cls_indexes`` order) and paths of its optional images."""
@@ -177,7 +193,7 @@ class YCBVideo:
             raise InputError(self.root, "dataset root is not a directory")
         marker = self.root / SYNTH_MARKER
         self.synthetic = marker.is_file()
-        self.models_root = self.root / "models"
+        self.models_root = _models_folder(self.root / "models")
         if self.synthetic:
             try:
                 info = json.loads(marker.read_text(encoding="utf-8"))

@@ -14,6 +14,7 @@ from bench.atomic import default_cache_dir, mark_used  # default_cache_dir: its 
 from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
+from .realistic import APPEARANCES
 
 __all__ = ["GENERATOR_VERSION", "DEFAULT_DATASET", "DEFAULT_DATASET_NAME", "DEFAULT_DATASET_PREFIX", "add_arguments",
            "main", "generate", "ensure_default_dataset", "generation_lock"]
@@ -43,6 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--height", type=int, default=480, help="image height px (default 480)")
     parser.add_argument("--models-root", type=Path, default=None,
                         help="YCB-Video models folder (default $ARC6D_MODELS or ../shared/ycbv/models)")
+    parser.add_argument("--appearance", choices=APPEARANCES, default="procedural",
+                        help="procedural (random prints on the objects without a texture map; the embedded "
+                             "synth-mini) or realistic (real textures, YCB-Video-like desks, boards and clutter, "
+                             "camera and depth-sensor models)")
+    parser.add_argument("--textures-root", type=Path, default=None,
+                        help="YCB texture maps for --appearance realistic (default $ARC6D_TEXTURES or "
+                             "../shared/ycbv_public/elpis-lab_YCB_Dataset/ycb)")
     parser.add_argument("--preview", action="store_true", help="also write DIR/preview.png (contact sheet)")
     parser.add_argument("--overwrite", action="store_true",
                         help="clear a non-empty --out folder first (without it, a non-empty folder is refused)")
@@ -52,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
     """Run ``bench synth`` from parsed arguments; prints the dataset root."""
     out = generate(args.out, scenes=args.scenes, frames_per_scene=args.frames_per_scene, seed=args.seed,
                    split=args.split, width=args.width, height=args.height, models_root=args.models_root,
-                   preview=args.preview, overwrite=args.overwrite)
+                   preview=args.preview, overwrite=args.overwrite, appearance=args.appearance,
+                   textures_root=args.textures_root)
     print(f"synthetic dataset written to {out}")
     if args.preview:
         print(f"preview: {out / 'preview.png'}")

@@ -27,7 +27,7 @@ import numpy as np
 from bench.errors import InputError
 from refiner.geometry import rot_to_quat
 
-from . import inits, layout, noise, textures, writer
+from . import inits, layout, noise, realistic, textures, writer
 
 GENERATOR_VERSION = 3
 """3: scene ids 9000 + the draw number (were the draw number, colliding with real YCB-Video scenes); same pixels."""
@@ -60,12 +60,16 @@ class SynthParams:
     split: str = "test"
     width: int = 640
     height: int = 480
+    appearance: str = "procedural"
 
     def check(self) -> None:
         """Raise InputError (naming the CLI option) on an impossible parameter."""
         for name in ("scenes", "frames_per_scene", "width", "height"):
             if getattr(self, name) < 1:
                 raise InputError(None, f"must be >= 1, got {getattr(self, name)}", f"--{name.replace('_', '-')}")
+        if self.appearance not in realistic.APPEARANCES:
+            raise InputError(None, f"must be one of {list(realistic.APPEARANCES)}, got {self.appearance!r}",
+                             "--appearance")
         if self.split not in SPLIT_FIRST_SCENE:
             raise InputError(None, f"must be one of {sorted(SPLIT_FIRST_SCENE)}, got {self.split!r}", "--split")
         if self.frames_per_scene > 999999 or scene_id(self.split, self.scenes - 1) > 9999:
@@ -112,11 +116,16 @@ _MESHES: dict[tuple[Path, str], object] = {}
 
 
 class _Models:
-    """Render meshes (with the texture used for rendering) and stable poses per 1-based class id; generated
-    textures are written to ``out/models/<name>/texture_map.png`` as they are first used (not when ``out`` is None)."""
+    """Render meshes (with the texture used for rendering) and stable poses per 1-based class id; textures the
+    models folder lacks (generated ones, or with the ``realistic`` appearance the real maps of
+    ``textures_root``) are written to ``out/models/<name>/texture_map.png`` as they are first used (not when
+    ``out`` is None)."""
 
-    def __init__(self, models_root: Path, out: Path | None, hashes: dict[str, str]):
+    def __init__(self, models_root: Path, out: Path | None, hashes: dict[str, str], appearance: str = "procedural",
+                 textures_root: Path | None = None):
         self.models_root, self.out, self.hashes = models_root, out, hashes
+        self.appearance = appearance
+        self.textures_root = realistic.default_textures_root() if textures_root is None else Path(textures_root)
 
     def mesh(self, class_id: int):
         from refiner.mesh import load_mesh
@@ -125,6 +134,11 @@ class _Models:
         obj = self.models_root / name / "textured.obj"
         real_texture = (self.models_root / name / "texture_map.png").is_file()
         rel = f"models/{name}/texture_map.png"
+        if self.appearance == "realistic":
+            mesh = realistic.real_textured_mesh(self.models_root, self.textures_root, name)
+            if self.out is not None and not real_texture and rel not in self.hashes:
+                self.hashes[rel] = writer.write_png(self.out / rel, mesh.texture)
+            return mesh
         if self.out is not None and not real_texture and rel not in self.hashes:
             self.hashes[rel] = writer.write_png(self.out / rel, _object_texture(name))
         key = (self.models_root, name)
@@ -160,11 +174,12 @@ def _light_spec(sample: noise.LightSample):
     )
 
 
-def _visible_camera(rng, n_frames, target, T_table_obj, K, width, height, tries=20):
-    """A camera path along which every object origin projects inside the image with a 20 px border."""
+def _visible_camera(rng, n_frames, target, T_table_obj, K, width, height, tries=20, **path_ranges):
+    """A camera path along which every object origin projects inside the image with a 20 px border
+    (``path_ranges``: distance / elevation ranges of :func:`layout.sample_camera_path`)."""
     origins = np.concatenate([T_table_obj[:, :3, 3], np.ones((len(T_table_obj), 1))], axis=1)
     for _ in range(tries):
-        path = layout.sample_camera_path(rng, n_frames, target)
+        path = layout.sample_camera_path(rng, n_frames, target, **path_ranges)
         cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
         uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
         if (uv[..., 0] > 20).all() and (uv[..., 0] < width - 20).all() and (uv[..., 1] > 20).all() and (uv[..., 1] < height - 20).all():
@@ -217,7 +232,9 @@ def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, he
                  include_class: int | None = None) -> Scene:
     """Draw a :class:`Scene` of 3-6 distinct classes (``models``: a :class:`_Models`); ``include_class`` (1-based)
     replaces the first drawn class unless already drawn (the draws stay the same, so ``None`` is the generator's
-    scene)."""
+    scene). With ``models.appearance == "realistic"`` the scene is :func:`bench.synth.realistic.sample_scene`'s."""
+    if getattr(models, "appearance", "procedural") == "realistic":
+        return realistic.sample_scene(rng, models, K, width, height, n_frames, include_class)
     n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
     candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
     if include_class is not None and include_class not in candidates:
@@ -257,16 +274,20 @@ def generate(
     preview: bool = False,
     progress: bool = True,
     overwrite: bool = False,
+    appearance: str = "procedural",
+    textures_root: str | Path | None = None,
 ) -> Path:
     """Render a synthetic YCB-Video-layout dataset into ``out`` (see the module docstring); returns ``out``.
 
     ``scenes`` arrangements of 3-6 objects, ``frames_per_scene`` camera poses each, ``width`` x ``height`` px
     (the YCB-Video intrinsics are scaled for sizes other than 640x480). ``preview`` also writes
-    ``out/preview.png``. A non-empty ``out`` is refused (InputError naming ``--out``) unless ``overwrite``,
+    ``out/preview.png``. ``appearance``: ``procedural`` (the embedded synth-mini's) or ``realistic``
+    (:mod:`bench.synth.realistic`: real textures from ``textures_root``, YCB-Video-like context, camera and depth
+    sensor models). A non-empty ``out`` is refused (InputError naming ``--out``) unless ``overwrite``,
     which clears it first, so no stale file of an earlier dataset survives. The manifest ``arc6d_synth.json``
     is written last.
     """
-    params = SynthParams(scenes, frames_per_scene, seed, split, width, height)
+    params = SynthParams(scenes, frames_per_scene, seed, split, width, height, appearance)
     params.check()
     models_root = check_models_root(default_models_root() if models_root is None else Path(models_root))
     out = Path(out).expanduser().resolve()
@@ -276,7 +297,7 @@ def generate(
     K[0] *= width / 640.0
     K[1] *= height / 480.0
     hashes: dict[str, str] = {}
-    models = _Models(models_root, out, hashes)
+    models = _Models(models_root, out, hashes, appearance, textures_root)
     keys: list[str] = []
     sheet_frames = []
     first = SPLIT_FIRST_SCENE[split]
@@ -351,18 +372,26 @@ def _write_manifest(out: Path, params: SynthParams, models_root: Path, K: np.nda
         "synthetic": True,
         "generator": "arc6d bench synth",
         "generator_version": GENERATOR_VERSION,
+        **({"appearance": params.appearance} if params.appearance != "procedural" else {}),
         "models_root": str(models_root),
         "seed": params.seed,
         "parameters": {
             "scenes": params.scenes, "frames_per_scene": params.frames_per_scene, "split": params.split,
             "width": params.width, "height": params.height, "first_scene_id": scene_id(params.split, 0),
             "first_scene_draw": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
-            "camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0],
+            **_camera_ranges(params.appearance),
             "intrinsic_matrix": K.tolist(), "factor_depth": FACTOR_DEPTH,
         },
         "init_error_model": {"poses": inits.POSECNN_RGB.describe(), "poses_icp": inits.POSECNN_ICP.describe()},
         "sha256": dict(sorted(hashes.items())),
     })
+
+
+def _camera_ranges(appearance: str) -> dict:
+    if appearance == "realistic":
+        return {"camera_distance_m": list(realistic.CAMERA_DISTANCE_M),
+                "camera_elevation_deg": list(realistic.CAMERA_ELEVATION_DEG)}
+    return {"camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0]}
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:

@@ -41,10 +41,12 @@ class StreamFrame:
 
 class SceneStream:
     """``stream(index) -> StreamFrame`` at ``width`` x ``height`` (YCB-Video intrinsics scaled); a frame's colour
-    gets 4x MSAA with probability ``antialias_prob`` (without: ~2x faster on llvmpipe, hard edges)."""
+    gets 4x MSAA with probability ``antialias_prob`` (without: ~2x faster on llvmpipe, hard edges);
+    ``appearance``: the generator's (``procedural`` or ``realistic``, :mod:`bench.synth.realistic`)."""
 
     def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 models_root: str | Path | None = None, antialias_prob: float = 1.0):
+                 models_root: str | Path | None = None, antialias_prob: float = 1.0, appearance: str = "procedural",
+                 textures_root: str | Path | None = None):
         if frames_per_scene < 1:
             raise ValueError(f"frames_per_scene must be >= 1, got {frames_per_scene}")
         self.seed, self.width, self.height, self.frames_per_scene = int(seed), int(width), int(height), int(frames_per_scene)
@@ -53,7 +55,8 @@ class SceneStream:
         self.K = YCBV_K.copy()
         self.K[0] *= width / 640.0
         self.K[1] *= height / 480.0
-        self._models = _Models(self.models_root, None, {})
+        self.appearance = appearance
+        self._models = _Models(self.models_root, None, {}, appearance, textures_root)
         self._scene_key, self._scene = None, None
 
     def scene(self, scene_index: int):
