@@ -12,7 +12,7 @@ import pandas as pd
 
 from bench.errors import InputError, RunFailed
 from bench.runner.config import CONFIG_FILE
-from bench.runner.shards import planned_shards, read_header, read_rows, shard_path, write_shard
+from bench.runner.shards import check_shard, planned_shards, read_header, read_rows, shard_path, write_shard
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
 from bench.scoring import auc_tables
 from bench.tables_io import caption_spec, data_label
@@ -83,17 +83,25 @@ def load_instances(run_dir: str | Path, info: dict | None = None, allow_partial:
     run_dir = Path(run_dir)
     info = info or read_run_info(run_dir)
     shards = planned_shards(info["plan"])
-    frames, missing = [], []
+    frames, missing, seen = [], [], {}
     for shard in shards:
         path = shard_path(run_dir, shard.index)
         if not path.is_file():
             missing.append(shard.index)
             continue
         header = read_header(path)
-        if header.get("config_hash") != info["config_hash"]:
-            raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
-                                   f"{info['config_hash']})", "config_hash")
-        frames.append(read_rows(path, header, require_checksum=True))
+        check_shard(path, header, info["config_hash"], shard)
+        rows = read_rows(path, header, require_checksum=True)
+        frames.append(rows)
+        keys = list(dict.fromkeys(rows["key"])) if "key" in rows else []
+        if len(keys) > len(shard.positions):
+            raise InputError(path, f"{len(keys)} frames in a shard planned for {len(shard.positions)}; delete it "
+                                   "and resume to recompute it", "key")
+        for key in keys:                       # each planned frame in exactly one shard
+            if key in seen:
+                raise InputError(path, f"frame {key} is also in shard {seen[key]:04d}; the shards are of different "
+                                       "plans: delete them and resume", "key")
+            seen[key] = shard.index
     if missing and not allow_partial:
         shown = ", ".join(f"{i:04d}" for i in missing[:10]) + (" ..." if len(missing) > 10 else "")
         raise InputError(run_dir / "shards", f"{len(missing)} of {len(shards)} shards not finished yet ({shown}); "
@@ -178,10 +186,30 @@ def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")
               if k in info}
     header["caption"] = method_caption(info)
+    header["plan"] = info["plan"]
     write_shard(run_dir / INSTANCES_FILE, instances, header)
     if not quiet:
         print(summary_text(instances, init_table, refined_table, info))
     return MergedRun(run_dir, instances, init_table, refined_table, info)
+
+
+def read_merged_instances(run_dir: str | Path, info: dict) -> pd.DataFrame:
+    """The rows of ``RUN_DIR/instances.parquet``, checked to belong to this run: its header's run hash and plan
+    are ``config.json``'s (files of older versions have no plan: the hash decides), it is a merge (not a shard),
+    and its rows match their checksum. :class:`InputError` naming the file otherwise."""
+    path = Path(run_dir) / INSTANCES_FILE
+    header = read_header(path)
+    if header.get("config_hash") != info["config_hash"]:
+        raise InputError(path, f"not this run's merge (run {header.get('config_hash')}, config.json says "
+                               f"{info['config_hash']}); delete it and run `bench merge {run_dir}`", "config_hash")
+    if "shard" in header or ("plan" in header and header["plan"] != info["plan"]):
+        raise InputError(path, "not the merge of this run's planned shards (a shard file, or another plan); "
+                               f"delete it and run `bench merge {run_dir}`", "plan")
+    rows = read_rows(path, header)
+    missing = [c for c in COLUMNS if c not in rows.columns]
+    if missing:
+        raise InputError(path, f"missing columns {missing}; delete it and run `bench merge {run_dir}`", "columns")
+    return rows
 
 
 def instance_key_columns() -> list[str]:

@@ -130,21 +130,39 @@ def write_shard(path: Path, rows: pd.DataFrame, header: dict) -> None:
     meta[HEADER_KEY] = json.dumps({**header, CHECKSUM_FIELD: rows_sha256(rows)}, sort_keys=True).encode()
     table = table.replace_schema_metadata(meta)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:                 # a full disk: no half file left behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_header(path: Path) -> dict:
-    """The JSON header of a shard (or merged) Parquet file."""
+    """The JSON header of a shard (or merged) Parquet file; :class:`InputError` naming the file when it cannot be
+    read or its header is not a JSON object (a damaged file is an error, never a traceback)."""
     try:
         meta = pq.read_schema(path).metadata or {}
-    except (OSError, pa.ArrowInvalid) as exc:
-        raise InputError(path, f"unreadable Parquet file ({exc})") from None
+    except Exception as exc:   # noqa: BLE001  (OSError, ArrowException, UnicodeDecodeError... on damaged bytes)
+        raise InputError(path, f"unreadable Parquet file ({type(exc).__name__}: {_first_line(exc)})") from None
     if HEADER_KEY not in meta:
         raise InputError(path, "no arc6d header in the Parquet metadata", "arc6d")
-    return json.loads(meta[HEADER_KEY])
+    try:
+        header = json.loads(meta[HEADER_KEY])
+    except ValueError as exc:                            # JSONDecodeError, UnicodeDecodeError
+        raise InputError(path, f"damaged header, not JSON ({_first_line(exc)}); delete the file and resume",
+                         "arc6d") from None
+    if not isinstance(header, dict) or not isinstance(header.get("config_hash"), str):
+        raise InputError(path, "damaged header (not a JSON object with a config_hash); delete the file and resume",
+                         "arc6d")
+    return header
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def read_rows(path: Path, header: dict | None = None, require_checksum: bool = False) -> pd.DataFrame:
@@ -153,18 +171,38 @@ def read_rows(path: Path, header: dict | None = None, require_checksum: bool = F
     header = read_header(path) if header is None else header
     try:
         rows = pq.read_table(path).to_pandas()
-    except (OSError, pa.ArrowInvalid) as exc:
-        raise InputError(path, f"unreadable Parquet file ({exc})") from None
+    except Exception as exc:   # noqa: BLE001  (pyarrow raises OSError, ArrowException, ValueError... on bad bytes)
+        raise InputError(path, f"unreadable Parquet file ({type(exc).__name__}: {_first_line(exc)}); delete it "
+                               "and resume to recompute it") from None
     expected = header.get(CHECKSUM_FIELD)
     if expected is None:
         if not require_checksum:
             return rows
         raise InputError(path, "no row checksum in the header (written by an older arc6d); recompute it: delete "
                                "the file and resume", CHECKSUM_FIELD)
-    if rows_sha256(rows) != expected:
+    try:
+        actual = rows_sha256(rows)
+    except Exception:   # noqa: BLE001  (a damaged column type: not the rows that were written)
+        actual = None
+    if actual != expected:
         raise InputError(path, "the rows do not match the checksum in the header (damaged file); delete it and "
                                "resume to recompute that shard", CHECKSUM_FIELD)
     return rows
+
+
+def check_shard(path: Path, header: dict, run_hash: str, shard: Shard) -> None:
+    """:class:`InputError` unless the shard file at ``path`` belongs to this run: its header's run hash is
+    ``run_hash`` and it covers exactly the planned frames of ``shard`` (index, first and last position; a shard of
+    another plan of the same configuration, or a copy of another shard, holds other frames)."""
+    if header.get("config_hash") != run_hash:
+        raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != {run_hash}); use "
+                               "a new --out", "config_hash")
+    planned = (shard.index, shard.start, shard.stop)
+    found = tuple(header.get(k) for k in ("shard", "start", "stop"))
+    if found != planned:
+        raise InputError(path, f"shard of another plan (shard {found[0]}, frames {found[1]}..{found[2]}; this run "
+                               f"plans shard {shard.index} as frames {shard.start}..{shard.stop}); delete "
+                               f"{path.parent} to recompute, or use a new --out", "start")
 
 
 def rows_sha256(rows: pd.DataFrame) -> str:
@@ -197,16 +235,26 @@ def remove_leftovers(run_dir: Path, shard_indices) -> list[Path]:
     return removed
 
 
-def finished_shards(run_dir: Path, config_hash: str) -> set[int]:
-    """Indices of shard files present in ``run_dir`` whose header matches ``config_hash``.
+def finished_shards(run_dir: Path, config_hash: str, plan: list[Shard] | None = None) -> set[int]:
+    """Indices of shard files present in ``run_dir`` whose header matches ``config_hash`` (and, given the run's
+    ``plan``, its planned frames: :func:`check_shard`).
 
-    A shard of another configuration is an error (never mixed, never silently overwritten).
+    A shard of another configuration or plan is an error (never mixed, never silently overwritten); so is a shard
+    file the plan has no place for.
     """
+    by_index = {s.index: s for s in plan} if plan is not None else None
     done = set()
     for path in sorted((Path(run_dir) / "shards").glob("[0-9][0-9][0-9][0-9].parquet")):
         header = read_header(path)
-        if header.get("config_hash") != config_hash:
-            raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
-                                   f"{config_hash}); use a new --out", "config_hash")
-        done.add(int(path.stem))
+        index = int(path.stem)
+        if by_index is None:
+            if header.get("config_hash") != config_hash:
+                raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
+                                       f"{config_hash}); use a new --out", "config_hash")
+        elif index not in by_index:
+            raise InputError(path, f"shard of another plan (this run plans {len(by_index)} shards); delete it, or "
+                                   "use a new --out", "shard")
+        else:
+            check_shard(path, header, config_hash, by_index[index])
+        done.add(index)
     return done
