@@ -76,6 +76,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "are shards of 6 5 4 3 2 1 1 1 1; at most 8; equal shards for --shard i/N)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip shards already finished for the same config (default); --no-resume recomputes")
+    p.add_argument("--keep-failed", action="store_true",
+                   help="on resume, keep the finished shards whose frames failed (default: compute them again)")
     p.add_argument("--on-error", choices=("skip", "fail"), default="skip",
                    help="a failing frame is recorded and the run goes on (skip) or stops with status 1 (fail)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -132,7 +134,8 @@ def default_abstraction() -> str:
 
 def execution_from_args(args) -> dict:
     return {"workers": args.workers, "executor": args.executor, "address": args.address, "resume": args.resume,
-            "on_error": args.on_error, "progress": not args.no_progress}
+            "on_error": args.on_error, "progress": not args.no_progress,
+            "keep_failed": bool(getattr(args, "keep_failed", False))}
 
 
 def run_main(args) -> int:
@@ -166,5 +169,14 @@ def add_merge_arguments(p: argparse.ArgumentParser) -> None:
 
 def merge_main(args) -> int:
     """Exit status as ``bench run``: 0, 4 (some frames failed) or 1 (none succeeded)."""
-    outcome = merge(args.run_dir).info["outcome"]
-    return _frames_status(outcome["frames"], outcome["frames_failed"])
+    from bench.runner.lock import run_lock
+    from bench.runner.merge import read_run_info
+    from bench.runner.processes import terminated_status
+
+    def body() -> int:
+        read_run_info(args.run_dir)                 # a run directory, before the lock creates anything
+        with run_lock(args.run_dir, command="merge", field="RUN_DIR"):
+            outcome = merge(args.run_dir).info["outcome"]
+        return _frames_status(outcome["frames"], outcome["frames_failed"])
+
+    return terminated_status("merge", body, "the shards are kept; rerun to merge")

@@ -5,6 +5,7 @@ import contextlib
 import json
 import os
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -125,12 +126,14 @@ def run(
     on_error: str = "skip",
     progress: bool = True,
     quiet: bool = False,
+    keep_failed: bool = False,
 ) -> RunResult:
     """Refine ``config.init`` on ``config``'s dataset into the run directory ``out`` (shards, then merge).
 
     ``workers``: local processes (default all cores; 1 = in this process). ``part=(i, N)`` runs only the
     shards ``j`` with ``j % N == i`` (Slurm arrays; merge later with :func:`bench.runner.merge`).
-    ``resume`` skips shards already finished for the same config (``False`` recomputes them). Under
+    ``resume`` skips shards already finished for the same config (``False`` recomputes them), except those with
+    failed frames, which are computed again unless ``keep_failed`` (one line on stderr says so). Under
     ``on_error="fail"`` the first failing frame stops the run with :class:`RunFailed` after the running
     shards finish; finished shards are kept. :class:`RunFailed` also when no frame succeeded.
 
@@ -161,7 +164,7 @@ def run(
         info = _run_info(config, pipeline, workers, sliced=part is not None)
         with run_lock(run_dir, part):   # also checks that --out can be written, before any work
             return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume,
-                               on_error, progress, quiet, pool, ready)
+                               on_error, progress, quiet, pool, ready, keep_failed)
     finally:
         if pool is not None:
             pool.kill()                 # workers left unused (nothing to run, an error); no-op once
@@ -184,13 +187,19 @@ def _render_threads(n: int):
 
 
 def _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error, progress,
-                quiet, pool=None, ready=None) -> RunResult:
+                quiet, pool=None, ready=None, keep_failed=False) -> RunResult:
     info = _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
     all_shards = planned_shards(info["plan"])
     mine = select_slice(all_shards, part)
     removed = remove_leftovers(run_dir, [s.index for s in mine])
-    done = finished_shards(run_dir, run_hash) if resume else set()
+    done = finished_shards(run_dir, run_hash, all_shards) if resume else set()
+    if done and not keep_failed:
+        retried = _failed_shards(run_dir, [s for s in mine if s.index in done])
+        if retried:
+            done -= set(retried)
+            print(f"bench run: retrying {sum(retried.values())} failed frame(s) of {len(retried)} finished shard(s) "
+                  "(--keep-failed keeps them)", file=sys.stderr)
     jobs = [s for s in mine if s.index not in done]
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
     common = {"run_dir": str(run_dir), "config_dict": config.to_dict(), "run_hash": run_hash, "header": header,
@@ -225,7 +234,7 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
         bar.close()
     if failure:
         raise RunFailed(f"{failure} (finished shards kept in {run_dir / 'shards'}; fix and rerun to resume)")
-    finished = finished_shards(run_dir, run_hash)
+    finished = finished_shards(run_dir, run_hash, all_shards)
     merged = None
     if len(finished) == len(all_shards):
         merged = merge(run_dir, quiet=quiet)
@@ -240,6 +249,20 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
                             f"{outcome['frames']} failed; first error: {outcome['first_error']})")
     return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"],
                      outcome["frames_failed"])
+
+
+def _failed_shards(run_dir: Path, shards: list) -> dict[int, int]:
+    """Shard index -> frames with an error row, of the finished ``shards`` that hold any (a resume recomputes them:
+    the cause may be fixed by now)."""
+    from bench.runner.worker import STATUS_ERROR
+
+    out = {}
+    for s in shards:
+        rows = read_rows(shard_path(run_dir, s.index), require_checksum=True)
+        failed = int(rows.loc[rows["status"] == STATUS_ERROR, "key"].nunique())
+        if failed:
+            out[s.index] = failed
+    return out
 
 
 def _slice_outcome(run_dir: Path, mine: list) -> dict:
