@@ -186,9 +186,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args) -> int:
     from bench.runner import config_from_args, execution_from_args
 
+    from bench.runner.lock import run_lock
+    from bench.runner.processes import terminated_status
+
     config = config_from_args(args, init=init_spec(args.axis, args.seed))
     out = Path(args.out) if args.out else Path("runs") / f"basin-{args.axis}"
-    res = basin(args.axis, out, config, samples_per_object=args.samples_per_object, **execution_from_args(args))
+
+    def body():
+        with run_lock(out, command="basin"):        # one sweep per --out (each run also locks its own folder)
+            return basin(args.axis, out, config, samples_per_object=args.samples_per_object,
+                         **execution_from_args(args))
+
+    res = terminated_status("basin", body, "finished shards are kept; rerun the same command to resume")
+    if isinstance(res, int):
+        return res
     print(res.caption)
     print(res.table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")

@@ -396,7 +396,12 @@ def train_descriptors(args: TrainOptions) -> dict:
         try:
             trainer.load(last)
         except ValueError as err:
-            raise InputError(last, str(err), "--resume") from None
+            raise InputError(last, str(err).removeprefix(f"{last}: "), "--resume") from None
+        except Exception as exc:  # noqa: BLE001  (torch: RuntimeError, EOFError, UnpicklingError... on bad bytes)
+            from bench.checkpoint import _reason
+
+            raise InputError(last, f"damaged or not a training checkpoint ({_reason(exc, last)}); delete it to start "
+                                   "over", "--resume") from None
     validation = None
     if args.val_root is not None:
         from bench.coord_data import CoordinateValidation
@@ -644,5 +649,10 @@ def _training_record(args, trainer, cfg, net, dataset, split, data_description, 
 
 
 def main(args: argparse.Namespace) -> int:
-    record = train_descriptors(TrainOptions.from_args(args))
+    from bench.runner.lock import run_lock
+
+    options = TrainOptions.from_args(args)
+    _check_arguments(options)
+    with run_lock(Path(options.out), command="train-descriptors"):   # one training per --out
+        record = train_descriptors(options)
     return 0 if math.isfinite(record["final_loss_mean_last_50"]["total"]) else 1

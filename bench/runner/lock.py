@@ -67,30 +67,43 @@ def _conflicts(run_dir: Path, part: tuple[int, int] | None) -> list[Path]:
 
 
 @contextlib.contextmanager
-def run_lock(run_dir: Path, part: tuple[int, int] | None = None):
-    """Hold the lock of ``run_dir`` (created if needed) for the block; :class:`InputError` (``--out``) when the
-    directory cannot be written or another live run holds it."""
-    run_dir = ensure_out_dir(run_dir, "--out")
+def run_lock(run_dir: Path, part: tuple[int, int] | None = None, *, command: str = "run", field: str = "--out"):
+    """Hold the lock of ``run_dir`` (created if needed) for the block; :class:`InputError` (``field``) when the
+    directory cannot be written or another live process holds it. ``command`` names the holder in notes
+    (``bench merge``, ``bench basin``, ... take the same lock as ``bench run``)."""
+    run_dir = ensure_out_dir(run_dir, field)
     for path in _conflicts(run_dir, part):
+        if path.is_dir() or (path.exists() and not path.is_file()):
+            raise InputError(path, "is not a lock file (a folder?); remove it if no run uses this directory", field)
         owner = _read_owner(path)
         if owner and _alive(owner):
             raise InputError(path, f"run directory in use by PID {owner.get('pid')} on {owner.get('host')} "
-                             f"(since {owner.get('started', '?')}); wait for it, use another --out, or delete "
-                             "this file if that process is gone", "--out")
-        print(f"bench run: removed a stale lock {path} (PID {owner.get('pid', '?')} is gone)", file=sys.stderr)
-        with contextlib.suppress(FileNotFoundError):
+                             f"(since {owner.get('started', '?')}); wait for it, use another {field}, or delete "
+                             "this file if that process is gone", field)
+        print(f"bench {command}: removed a stale lock {path} (PID {owner.get('pid', '?')} is gone)", file=sys.stderr)
+        try:
             path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise InputError(path, f"cannot remove the stale lock ({exc.strerror or exc})", field) from None
     path = run_dir / lock_name(part)
     me = {"pid": os.getpid(), "host": socket.gethostname(), "start_time": _start_time(os.getpid()),
-          "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+          "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "command": command}
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except FileExistsError:
-        raise InputError(path, "run directory was just locked by another run; use another --out", "--out") from None
+        raise InputError(path, f"run directory was just locked by another process; use another {field}",
+                         field) from None
     except OSError as exc:
-        raise InputError(run_dir, f"cannot write the run directory ({exc.strerror or exc})", "--out") from None
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(json.dumps(me) + "\n")
+        raise InputError(run_dir, f"cannot write the run directory ({exc.strerror or exc})", field) from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(json.dumps(me) + "\n")
+    except OSError as exc:                               # a full disk
+        with contextlib.suppress(OSError):
+            path.unlink()
+        raise InputError(path, f"cannot write the lock ({exc.strerror or exc})", field) from None
     try:
         yield path
     finally:

@@ -52,3 +52,15 @@ def sigterm_as_interrupt():
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def terminated_status(command: str, body, kept: str = "finished files are kept") -> int:
+    """``body()`` with SIGTERM raising :class:`Terminated`; on SIGTERM one line on stderr and
+    :data:`SIGTERM_EXIT_STATUS` (Ctrl-C is the CLI's: 130). Locks taken inside ``body`` are released on the way
+    out, and children started with :func:`die_with_parent` or killed in ``finally`` blocks die with it."""
+    with sigterm_as_interrupt():
+        try:
+            return body()
+        except Terminated:
+            print(f"bench {command}: terminated (SIGTERM); {kept}", file=sys.stderr)
+            return SIGTERM_EXIT_STATUS
