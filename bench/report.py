@@ -40,13 +40,17 @@ class ReportRun:
 
 def load_run(run_dir: str | Path) -> ReportRun:
     """A finished run (merged on the fly when ``instances.parquet`` is missing)."""
-    from bench.runner.merge import INSTANCES_FILE, merge, read_run_info
-    from bench.runner.shards import read_rows
+    from bench.runner.merge import INSTANCES_FILE, merge, read_merged_instances, read_run_info
 
     run_dir = Path(run_dir)
     info = read_run_info(run_dir)
-    path = run_dir / INSTANCES_FILE
-    instances = read_rows(path) if path.is_file() else merge(run_dir, quiet=True).instances
+    if (run_dir / INSTANCES_FILE).is_file():
+        instances = read_merged_instances(run_dir, info)     # refused unless it is this run's merge
+    else:
+        from bench.runner.lock import run_lock
+
+        with run_lock(run_dir, command="report", field="RUN_DIR"):
+            instances = merge(run_dir, quiet=True).instances
     return ReportRun(run_dir, run_label(info), info, instances)
 
 
@@ -68,9 +72,7 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
 
     class_names = runs[0].info["class_names"]
     classes = sorted({int(c) for r in runs for c in r.instances["class_id"] if c > 0})
-    labels = [r.label for r in runs]
-    if len(set(labels)) != len(labels):
-        labels = [f"{lab} ({i + 1})" for i, lab in enumerate(labels)]
+    labels = unique_labels(runs)
     out = None
     for run, label in zip(runs, labels):
         if run.info["class_names"] != class_names:
@@ -83,6 +85,15 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
         part = delta.rename(columns={k: f"{label} | {k}" for k in ALL_KEYS})
         out = part if out is None else out.merge(part, on="object", sort=False)
     return out
+
+
+def unique_labels(runs: list[ReportRun]) -> list[str]:
+    """The runs' labels, numbered ``label (1)``, ``label (2)``, ... when two runs share one: table columns and
+    output file names (BOP CSV, figure) are then one per run, never overwritten."""
+    labels = [r.label for r in runs]
+    if len(set(labels)) != len(labels) or len({_safe(lab) for lab in labels}) != len(labels):
+        labels = [f"{lab} ({i + 1})" for i, lab in enumerate(labels)]
+    return labels
 
 
 def _labels(table: pd.DataFrame) -> list[str]:
@@ -306,11 +317,10 @@ def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 
     atomic_write_text(paths["md"], f"{caption}\n\n" + table_one_markdown(table))
     atomic_write_text(paths["tex"], table_one_latex(table, caption))
     paths["provenance"] = write_provenance(paths["csv"], caption)
-    for r in runs:
-        paths[f"bop:{r.label}"] = export_bop(r, out / "bop" / bop_file_name(r.label))
+    for r, label in zip(runs, unique_labels(runs)):
+        paths[f"bop:{label}"] = export_bop(r, out / "bop" / bop_file_name(label))
         if figure_frames > 0:
-            paths[f"figure:{r.label}"] = qualitative_figure(r, out / f"qualitative_{_safe(r.label)}.png",
-                                                            figure_frames)
+            paths[f"figure:{label}"] = qualitative_figure(r, out / f"qualitative_{_safe(label)}.png", figure_frames)
     return paths
 
 
@@ -321,7 +331,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
-    paths = report(args.run_dirs, args.out, figure_frames=args.figure_frames)
+    from bench.runner.lock import run_lock
+    from bench.runner.processes import terminated_status
+
+    def body():
+        with run_lock(Path(args.out), command="report"):    # one report per --out at a time
+            return report(args.run_dirs, args.out, figure_frames=args.figure_frames)
+
+    paths = terminated_status("report", body, "files written so far are complete (each is written atomically)")
+    if isinstance(paths, int):
+        return paths
     print((Path(args.out) / "table1.md").read_text())
     print("bench report: wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
