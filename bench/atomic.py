@@ -4,6 +4,7 @@ not ``mkstemp``'s 0600."""
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import BinaryIO, Callable
@@ -50,3 +51,28 @@ def save_npz_cache(path: str | Path, arrays: dict) -> None:
         atomic_write(path, lambda fh: np.savez(fh, **arrays))
     except OSError:
         pass
+
+
+def load_npz_cache(path: str | Path, names: tuple[str, ...] | None = None) -> dict | None:
+    """The arrays of the cache ``.npz`` at ``path`` (all, or ``names``), or None when it is missing. An entry
+    that cannot be read (truncated, flipped bytes, empty, an array missing) is no error: one note on stderr, the
+    entry is removed and None returned, so the caller rebuilds it from its inputs."""
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ValueError("not an .npz archive")
+            return {k: z[k] for k in (z.files if names is None else names)}
+    except Exception as exc:   # noqa: BLE001  (BadZipFile, EOFError, ValueError, KeyError, OSError, zlib.error...)
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {reason})",
+              file=sys.stderr)
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None

@@ -34,6 +34,11 @@ KINDS = {
 DATASETS = "datasets"
 """The kind of the generated default datasets (folders ``synth-mini-v<N>`` in the cache folder itself)."""
 DATASET_FOLDER = re.compile(re.escape(DEFAULT_DATASET_PREFIX) + r"\d+")
+ENTRY_NAME = re.compile(r"[0-9a-f]{64}\.npz")
+"""An entry's file name: the sha256 of its inputs (every cache of :data:`KINDS` names its files so). Other files in
+those folders are not arc6d's and are never listed or removed."""
+LEFTOVER_NAME = re.compile(r"\.[0-9a-f]{64}\.npz\..+\.tmp")
+"""A killed writer's temporary file of an entry (:func:`bench.atomic.atomic_write`)."""
 LEFTOVER_AGE_S = 3600.0
 """A writer's temporary file (``.<name>.*.tmp``, :func:`bench.atomic.atomic_write`) older than this is the
 leftover of a killed process; removed by any trimming."""
@@ -65,11 +70,11 @@ def entries(root: str | Path | None = None) -> list[Entry]:
     not arc6d's are left out."""
     root = Path(root) if root is not None else default_cache_dir()
     out = []
-    for kind in KINDS:
+    for kind in _kind_folders(root):
         try:
             with os.scandir(root / kind) as it:
                 for e in it:
-                    if e.is_file(follow_symlinks=False) and e.name.endswith(".npz") and not e.name.startswith("."):
+                    if ENTRY_NAME.fullmatch(e.name) and e.is_file(follow_symlinks=False):
                         st = e.stat(follow_symlinks=False)
                         out.append(Entry(kind, Path(e.path), st.st_size, st.st_mtime))
         except OSError:
@@ -85,15 +90,22 @@ def entries(root: str | Path | None = None) -> list[Entry]:
     return sorted(out, key=lambda e: (e.last_used, str(e.path)))
 
 
+def _kind_folders(root: Path) -> list[str]:
+    """The :data:`KINDS` sub-folders of ``root`` that are real folders in it: a symbolic link (to a folder
+    elsewhere) is never followed, so nothing outside the cache folder is listed or removed."""
+    return [kind for kind in KINDS if (root / kind).is_dir() and not (root / kind).is_symlink()]
+
+
 def leftovers(root: str | Path | None = None, now: float | None = None) -> list[Path]:
     """Temporary files of killed writers in the cache's sub-folders (older than :data:`LEFTOVER_AGE_S`)."""
     root = Path(root) if root is not None else default_cache_dir()
     now = time.time() if now is None else now
     out = []
-    for kind in KINDS:
+    for kind in _kind_folders(root):
         for path in sorted((root / kind).glob(".*.tmp")):
             try:
-                if path.is_file() and now - path.stat().st_mtime > LEFTOVER_AGE_S:
+                if (LEFTOVER_NAME.fullmatch(path.name) and not path.is_symlink() and path.is_file()
+                        and now - path.stat().st_mtime > LEFTOVER_AGE_S):
                     out.append(path)
             except OSError:
                 pass

@@ -16,12 +16,11 @@ from __future__ import annotations
 import hashlib
 import os
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, mark_used, save_npz_cache
+from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
 
 MEMO_VERSION = b"arc6d-digests-1"
 
@@ -96,12 +95,11 @@ def _hash_file(path: str) -> bytes:
 
 
 def _read_memo(path: Path) -> dict[str, tuple[tuple[int, ...], bytes]]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            names, stat, sha = z["names"], z["stat"], z["sha256"]
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+    arrays = load_npz_cache(path, ("names", "stat", "sha256"))
+    if arrays is None:
         return {}
-    if stat.shape != (len(names), 5) or sha.shape != (len(names), 32):
+    names, stat, sha = arrays["names"], arrays["stat"], arrays["sha256"]
+    if names.ndim != 1 or stat.shape != (len(names), 5) or sha.shape != (len(names), 32):
         return {}
     stat_rows = [tuple(r) for r in stat.tolist()]
     sha_bytes = sha.tobytes()

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import hashlib
 import threading
-import zipfile
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, mark_used, save_npz_cache
+from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 from refiner.mesh import Mesh, material_libraries, parse_mesh
 
@@ -79,16 +79,23 @@ def _material_digests(folder: Path, names: list[str]) -> bytes:
 
 
 def _read(entry: Path, obj: Path) -> Mesh | None:
+    arrays = load_npz_cache(entry)
+    if arrays is None:
+        return None
     try:
-        with np.load(entry, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
         names = [str(n) for n in arrays["materials"].tolist()]
         stored = arrays["material_sha256"].tobytes()
+        vertices, faces, uv = arrays["vertices"], arrays["faces"], arrays.get("uv")
+        if (vertices.ndim != 2 or vertices.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,)
+                or (uv is not None and uv.shape != (len(vertices), 2))
+                or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))):
+            raise ValueError("arrays of the wrong shape")
         if _material_digests(obj.parent, names) != stored:
             return None                  # a material file changed: parse again
-        return Mesh(name=str(arrays["name"]), vertices=arrays["vertices"], faces=arrays["faces"],
-                    uv=arrays.get("uv"))
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return Mesh(name=str(arrays["name"]), vertices=vertices, faces=faces, uv=uv)
+    except (ValueError, KeyError, TypeError) as exc:
+        print(f"bench: rebuilding the unreadable cache entry {entry} ({type(exc).__name__}: {exc})", file=sys.stderr)
+        entry.unlink(missing_ok=True)
         return None
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-import zipfile
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,17 +62,19 @@ def _tree_cache_path(pts: np.ndarray) -> Path:
 def _cached_tree(pts: np.ndarray):
     """A ``metrics.ModelTree`` with its grid on ``pts``: from its cache file when it reads back, else built and
     written there (an unreadable or inconsistent file is rebuilt; an unwritable folder costs only time)."""
-    from bench.atomic import mark_used, save_npz_cache
+    from bench.atomic import load_npz_cache, mark_used, save_npz_cache
     from metrics.pose_error import ModelTree
 
     path = _tree_cache_path(pts)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            tree = ModelTree.from_state(pts, _unpack_state({k: z[k] for k in z.files}, pts))
-        mark_used(path)
-        return tree
-    except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile):
-        pass
+    arrays = load_npz_cache(path)
+    if arrays is not None:
+        try:
+            tree = ModelTree.from_state(pts, _unpack_state(arrays, pts))
+            mark_used(path)
+            return tree
+        except (ValueError, KeyError, IndexError, TypeError) as exc:
+            print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {exc})",
+                  file=sys.stderr)
     tree = ModelTree(pts)
     tree.build_grid()
     save_npz_cache(path, _pack_state(tree.state(), pts))

@@ -3,6 +3,7 @@ that mark what they use."""
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import subprocess
 import sys
@@ -22,6 +23,11 @@ NOW = time.time()
 """The fixture's entries are aged relative to this (days do not pass during a test run)."""
 
 
+def hashed(name: str) -> str:
+    """A cache entry's file stem: a sha256 in hex, as every cache names its files."""
+    return hashlib.sha256(name.encode()).hexdigest()
+
+
 @pytest.fixture
 def folder(tmp_path, monkeypatch):
     """A cache folder with entries of known size and age: gt/old (40 days), trees/mid (10), meshes/new (1),
@@ -31,7 +37,7 @@ def folder(tmp_path, monkeypatch):
     made = {}
     for kind, name, size, age in [("gt", "old", 3000, 40), ("trees", "mid", 2_000_000, 10),
                                   ("meshes", "new", 1_000_000, 1)]:
-        path = root / kind / f"{name}.npz"
+        path = root / kind / f"{hashed(name)}.npz"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(b"x" * size)
         os.utime(path, (NOW - age * DAY, NOW - age * DAY))
@@ -78,10 +84,10 @@ def run_cli(*args):
 
 def test_cli_reports_dry_runs_and_removes(folder):
     root, made = folder
-    old_tmp = root / "trees" / ".x.npz.abc.tmp"
+    old_tmp = root / "trees" / f".{hashed('x')}.npz.abc.tmp"
     old_tmp.write_bytes(b"t")
     os.utime(old_tmp, (time.time() - 2 * cache.LEFTOVER_AGE_S,) * 2)
-    fresh_tmp = root / "trees" / ".y.npz.abc.tmp"             # a writer at work now: kept
+    fresh_tmp = root / "trees" / f".{hashed('y')}.npz.abc.tmp"             # a writer at work now: kept
     fresh_tmp.write_bytes(b"t")
 
     shown = run_cli()
@@ -92,7 +98,7 @@ def test_cli_reports_dry_runs_and_removes(folder):
 
     dry = run_cli("--older-than", "30", "--dry-run")
     assert dry.returncode == 0, dry.stderr
-    assert "would remove synth-mini-v1" in dry.stdout and "would remove gt/old.npz" in dry.stdout
+    assert "would remove synth-mini-v1" in dry.stdout and f"would remove gt/{made['old'].name}" in dry.stdout
     assert "would remove 2 entries" in dry.stdout and "1 leftover temporary files" in dry.stdout
     assert made["old"].is_file() and made["dataset"].is_dir() and old_tmp.is_file()
 
@@ -169,10 +175,12 @@ def test_an_entry_that_cannot_be_removed_is_a_one_line_error(folder, monkeypatch
 
     from bench.cli import main
 
+    _, made = folder
+
     def refuse(self, missing_ok=False):
         raise PermissionError(13, "Permission denied")
 
     monkeypatch.setattr(Path, "unlink", refuse)
     assert main(["cache", "--older-than", "30"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.endswith("gt/old.npz: cannot remove it: Permission denied") and len(err.splitlines()) == 1
+    assert err.endswith(f"gt/{made['old'].name}: cannot remove it: Permission denied") and len(err.splitlines()) == 1

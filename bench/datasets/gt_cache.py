@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, mark_used, save_npz_cache
+from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 
 from bench.datasets.ycbv import Frame, GTObject
@@ -53,12 +53,13 @@ def cached_frames(dataset) -> list[Frame]:
 
 
 def _read(path: Path, dataset) -> list[Frame] | None:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            counts, class_ids, T, K, factor = (z[n] for n in ("counts", "class_ids", "T", "K", "factor_depth"))
-    except (OSError, ValueError, KeyError):
+    arrays = load_npz_cache(path, ("counts", "class_ids", "T", "K", "factor_depth"))
+    if arrays is None:
         return None                                   # unreadable: read the meta files again
-    if len(counts) != len(dataset) or counts.sum() != len(class_ids) or len(T) != len(class_ids):
+    counts, class_ids, T, K, factor = (arrays[n] for n in ("counts", "class_ids", "T", "K", "factor_depth"))
+    F = len(dataset)
+    if (counts.shape != (F,) or counts.dtype.kind not in "iu" or (counts < 0).any() or K.shape != (F, 3, 3)
+            or factor.shape != (F,) or class_ids.shape != (int(counts.sum()),) or T.shape != (len(class_ids), 4, 4)):
         return None
     T.setflags(write=False)
     frames = []

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.atomic import default_cache_dir, mark_used, save_npz_cache
+from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 
 FORMAT_VERSION = b"arc6d-init-cache-2"
@@ -45,12 +45,13 @@ def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list
 
 
 def _read(cache: Path, paths: list[Path]):
-    try:
-        with np.load(cache, allow_pickle=False) as z:
-            counts, class_ids, T, miss = (z[n] for n in ("counts", "class_ids", "T", "miss"))
-    except (OSError, ValueError, KeyError):
+    arrays = load_npz_cache(cache, ("counts", "class_ids", "T", "miss"))
+    if arrays is None:
         return None
-    if len(counts) != len(paths) or counts.sum() != len(class_ids) or not len(T) == len(miss) == len(class_ids):
+    counts, class_ids, T, miss = (arrays[n] for n in ("counts", "class_ids", "T", "miss"))
+    if (counts.shape != (len(paths),) or counts.dtype.kind not in "iu" or (counts < 0).any()
+            or class_ids.shape != (int(counts.sum()),) or T.shape != (len(class_ids), 4, 4)
+            or miss.shape != class_ids.shape):
         return None
     out, start = {}, 0
     for path, n in zip(paths, counts):
