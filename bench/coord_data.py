@@ -63,7 +63,11 @@ class CoordinateSamples:
         return CoordSample(rgb, label, target, valid)
 
 
-def _worker(factory, start: int, out_queue, stop_event) -> None:
+def _worker(factory, start: int, out_queue, stop_event, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:              # a killed trainer leaves no worker rendering behind it
+        from bench.runner.processes import die_with_parent
+
+        die_with_parent(parent_pid)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     try:
         import torch
@@ -107,7 +111,8 @@ class Prefetcher:
         self.close()
         self._queue = self._ctx.Queue(maxsize=self.depth)
         self._stop = self._ctx.Event()
-        self._proc = self._ctx.Process(target=_worker, args=(self.factory, start, self._queue, self._stop), daemon=True)
+        self._proc = self._ctx.Process(target=_worker, args=(self.factory, start, self._queue, self._stop, os.getpid()),
+                                      daemon=True)
         self._proc.start()
         self._next = start
         self._worker_cpu = 0.0

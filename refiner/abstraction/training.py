@@ -5,7 +5,9 @@ seed), so resuming at step k replays exactly the pairs an uninterrupted run woul
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,19 +170,17 @@ class DescriptorTrainer:
         }
 
     def save(self, path: str | Path, extra: dict | None = None) -> Path:
-        """Atomic save (write a temporary file, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(self.state(extra), tmp)
-        os.replace(tmp, path)
-        return path
+        """Atomic save (write a temporary file, then rename), with the payload's checksum
+        (:func:`with_checksum`)."""
+        return _save_atomic(with_checksum(self.state(extra)), path)
 
     def load(self, path: str | Path) -> None:
-        """Resume from a checkpoint written by :meth:`save` (same network config)."""
+        """Resume from a checkpoint written by :meth:`save` (same network config); ``ValueError`` when its checksum
+        does not match (a damaged file)."""
         state = torch.load(Path(path), map_location=self.device, weights_only=True)
-        if state.get("format") != CHECKPOINT_FORMAT:
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path}: not an arc6d descriptor checkpoint")
+        verify_checksum(state, path)
         if dict(state["net_config"]) != dict(self.net.config):
             raise ValueError(f"{path}: network config {state['net_config']} differs from {self.net.config}")
         saved_objective = state.get("objective", "contrastive")
@@ -280,6 +280,7 @@ def checkpoint_objective(path: str | Path) -> str:
     state = torch.load(Path(path), map_location="cpu", weights_only=True)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
+    verify_checksum(state, path)
     objective = state.get("objective") or state.get("extra", {}).get("objective") or "contrastive"
     if objective not in OBJECTIVES:
         raise ValueError(f"{path}: unknown objective {objective!r}")
@@ -294,9 +295,69 @@ def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = t
     out = {"format": CHECKPOINT_FORMAT, "net_config": trainer_state["net_config"], "model": model,
            "step": trainer_state["step"], "objective": trainer_state.get("objective", "contrastive"),
            "extra": trainer_state.get("extra", {})}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(out, tmp)
-    os.replace(tmp, path)
+    return _save_atomic(with_checksum(out), path)
+
+
+CHECKSUM_KEY = "payload_sha256"
+"""A checkpoint's checksum: the hex SHA-256 of everything else in it (:func:`payload_sha256`), checked on every
+load. Checkpoints written before it have none and are accepted as they are."""
+
+
+def payload_sha256(state) -> str:
+    """Hex SHA-256 of a checkpoint's contents (tensors by dtype, shape and bytes; dicts in key order; numbers,
+    strings and None by type and value), without :data:`CHECKSUM_KEY`; the same before saving and after loading
+    onto any device."""
+    h = hashlib.sha256()
+
+    def walk(v) -> None:
+        if isinstance(v, torch.Tensor):
+            t = v.detach().cpu().contiguous().reshape(-1)
+            h.update(f"T{t.dtype}{tuple(v.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(v, dict):
+            items = sorted(((k, x) for k, x in v.items() if k != CHECKSUM_KEY), key=lambda kv: repr(kv[0]))
+            h.update(f"D{len(items)}".encode())
+            for k, x in items:
+                h.update(f"K{type(k).__name__}:{k!r}".encode())
+                walk(x)
+        elif isinstance(v, (list, tuple)):
+            h.update(f"L{len(v)}".encode())
+            for x in v:
+                walk(x)
+        else:
+            h.update(f"V{type(v).__name__}:{v!r}".encode())
+
+    walk(state)
+    return h.hexdigest()
+
+
+def with_checksum(state: dict) -> dict:
+    """``state`` with its :data:`CHECKSUM_KEY`."""
+    return {**state, CHECKSUM_KEY: payload_sha256(state)}
+
+
+def verify_checksum(state: dict, path) -> None:
+    """``ValueError`` naming ``path`` when ``state`` has a checksum that does not match its contents."""
+    stored = state.get(CHECKSUM_KEY)
+    if stored is not None and stored != payload_sha256(state):
+        raise ValueError(f"{path}: damaged checkpoint (its contents do not match the checksum it carries)")
+
+
+def _save_atomic(state: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)                 # the usual permissions, not mkstemp's 0600
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     return path
 
 
@@ -305,6 +366,7 @@ def load_network(path: str | Path, device: str = "cpu") -> DescriptorNet:
     state = torch.load(Path(path), map_location=device, weights_only=True)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
+    verify_checksum(state, path)
     net = DescriptorNet(**state["net_config"])
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
     net.checkpoint_extra = dict(state.get("extra", {}))   # e.g. the training resolution [W, H]
