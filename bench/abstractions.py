@@ -187,10 +187,13 @@ class LearnedFeatures(Abstraction):
                 "mask_refinement": None if mask is None else mask.describe()}
 
     def check_inputs(self, dataset) -> None:
-        """The checkpoint loads, a contrastive one has ``fused/`` beside it, and the frames have colour images."""
+        """The checkpoint (and the segmentation checkpoint, if any) loads, a contrastive one has ``fused/`` beside it,
+        and the frames have colour images."""
         from bench.checkpoint import load_checkpoint_network
 
         load_checkpoint_network(self.checkpoint, "cpu")
+        if self.segmentation_checkpoint is not None:
+            load_checkpoint_network(self.segmentation_checkpoint, "cpu", field="--segmentation-checkpoint")
         if self.objective == "contrastive" and not self.fused_dir.is_dir():
             raise InputError(self.fused_dir, "no fused features beside the checkpoint (make them with "
                              f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import errno
 import importlib
 import os
 import sys
@@ -58,7 +59,12 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except InputError as err:            # raised by an argument's type= parser (e.g. --resolution)
+        command = next((a for a in argv if not a.startswith("-")), "")
+        print(f"bench {command}: error: {err}", file=sys.stderr)
+        return 2
     if args.command is None:
         parser.print_help()
         return 2
@@ -73,7 +79,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"bench {args.command}: interrupted; finished shards are kept", file=sys.stderr)
         return 130
+    except OSError as err:
+        if err.errno not in STORAGE_ERRORS and not any(os.strerror(e) in str(err) for e in STORAGE_ERRORS):
+            raise                         # (pyarrow's OSError carries the reason in its text only)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"bench {args.command}: error: {where}cannot write ({err.strerror or err}); free space or pick a "
+              "writable folder, then rerun (finished shards are kept)", file=sys.stderr)
+        return 2
 
+
+STORAGE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+"""``OSError`` numbers of a full disk or a folder that cannot be written: the command stops with one line (exit 2),
+wherever in it the write happened."""
 
 _STATUS: list[int] = []   # the status of a command that returned (console_main), for _exit_now
 

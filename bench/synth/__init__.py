@@ -92,10 +92,21 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     if not models_root.is_dir():
         raise InputError(models_root, "no YCB-Video models found to render the default synthetic dataset "
                          "(set ARC6D_MODELS to a models folder or pass --data-root)", "ARC6D_MODELS")
-    cache.mkdir(parents=True, exist_ok=True)
-    with open(generation_lock(root), "w") as lock:
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        lock = open(generation_lock(root), "w")
+    except OSError as exc:
+        raise InputError(cache, f"cannot write the cache folder to generate the default synthetic dataset "
+                         f"({exc.strerror or exc}); set ARC6D_CACHE to a writable folder or pass --data-root",
+                         "ARC6D_CACHE") from None
+    with lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not _is_current(root):
             # overwrite: a folder without a current manifest is an interrupted or older generation
-            generate(root, models_root=models_root, progress=False, preview=True, overwrite=True, **DEFAULT_DATASET)
+            try:
+                generate(root, models_root=models_root, progress=False, preview=True, overwrite=True,
+                         **DEFAULT_DATASET)
+            except OSError as exc:          # a full disk: the next command generates it again (no manifest)
+                raise InputError(root, f"cannot write the default synthetic dataset ({exc.strerror or exc}); free "
+                                 "space or set ARC6D_CACHE to another folder", "ARC6D_CACHE") from None
     return root

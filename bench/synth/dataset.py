@@ -72,6 +72,8 @@ class SynthParams:
                              "--appearance")
         if self.split not in SPLIT_FIRST_SCENE:
             raise InputError(None, f"must be one of {sorted(SPLIT_FIRST_SCENE)}, got {self.split!r}", "--split")
+        if not 0 <= self.seed < 2**63:                   # numpy's seed sequences take non-negative integers
+            raise InputError(None, f"must be an integer >= 0, got {self.seed}", "--seed")
         if self.frames_per_scene > 999999 or scene_id(self.split, self.scenes - 1) > 9999:
             raise InputError(None, "too many scenes/frames for the SSSS/FFFFFF layout", "--scenes")
 
@@ -406,7 +408,9 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
                 shutil.rmtree(entry)
             else:
                 entry.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    from bench.tables_io import ensure_out_dir
+
+    ensure_out_dir(out, "--out")          # creatable and writable, or one line naming it
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:
