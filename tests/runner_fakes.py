@@ -48,6 +48,8 @@ class FakePipeline:
         self.sleep_s = float(os.environ.get("ARC6D_FAKE_SLEEP_S", "0"))
         # a folder where each process notes its builds and frames (an environment knob: not part of the results)
         self.trace = os.environ.get("ARC6D_FAKE_TRACE_DIR")
+        # a key whose refinement raises while this is set (an environment knob: a cause that is fixed later)
+        self.fail_key = os.environ.get("ARC6D_FAKE_FAIL_KEY")
         self._note("build")
 
     def _note(self, what: str) -> None:
@@ -68,6 +70,8 @@ class FakePipeline:
             time.sleep(self.sleep_s)
         if self.broken:
             raise RuntimeError("network exploded")
+        if frame.key == self.fail_key:
+            raise RuntimeError("transient failure")
         out = []
         noise = np.random.uniform(0.4, 0.6)  # seeded by the runner per frame
         for obj in frame.objects:
@@ -101,3 +105,12 @@ class FakePipeline:
 
 def build(config):
     return FakePipeline(config)
+
+
+def counting_source():
+    """A picklable training-stream factory for the stream worker tests: sample ``i`` is ``i``."""
+    return _count
+
+
+def _count(index: int) -> int:
+    return index
