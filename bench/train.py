@@ -71,7 +71,7 @@ class TrainOptions:
     out: Path
     objective: str = "contrastive"          # OBJECTIVES: contrastive, coords, segmentation
     data_root: Path | None = None
-    init_weights: Path | None = None        # segmentation: the network to fine-tune (required there)
+    init_weights: Path | None = None        # the network to fine-tune (segmentation: required; coords: optional)
     boundary_weight: float = hp.BOUNDARY_WEIGHT
     stream_seed: int | None = None
     frames_per_scene: int = 8
@@ -141,7 +141,7 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YCB-Video-layout dataset with images (contrastive objective; required there)")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
     parser.add_argument("--init-weights", type=Path, default=d.init_weights, metavar="CKPT",
-                        help="segmentation objective (required there): start from this descriptor checkpoint's "
+                        help="segmentation (required there) or coords: start from this descriptor checkpoint's "
                              "network, weights only (an exported *_net.pt or a training last.pt; its architecture "
                              "replaces --width/--depth/--descriptor-dim)")
     parser.add_argument("--boundary-weight", type=float, default=d.boundary_weight,
@@ -280,8 +280,14 @@ def _check_arguments(args: TrainOptions) -> None:
         if not args.boundary_weight >= 0.0:
             raise InputError(None, f"must be >= 0, got {args.boundary_weight}", "--boundary-weight")
     elif args.init_weights is not None:
-        raise InputError(args.init_weights, "only the segmentation objective starts from a checkpoint",
-                         "--init-weights")
+        if args.objective != "coords":
+            raise InputError(args.init_weights, "only the segmentation and coords objectives start from a checkpoint",
+                             "--init-weights")
+        if not Path(args.init_weights).is_file():
+            raise InputError(args.init_weights, "checkpoint not found", "--init-weights")
+        if args.backbone_weights is not None:
+            raise InputError(args.backbone_weights, "give --init-weights or --backbone-weights, not both",
+                             "--backbone-weights")
     if args.frames_per_scene < 1:
         raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
     if (args.real_root is None) != (args.real_videos is None):
@@ -434,6 +440,8 @@ def train_descriptors(args: TrainOptions) -> dict:
     else:
         extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
                  "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
+        if args.init_weights is not None:
+            extra["init_weights"] = str(args.init_weights)
     data_description, close_source = None, lambda: None
     if stream:      # started last: _run_steps stops its worker process however it ends
         trainer.source, data_description, close_source = _coords_source(
@@ -516,8 +524,11 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
         first = dataset.frame(0)
         if not first.has_images():
             raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-    if args.objective == "segmentation":
+    if args.init_weights is not None:       # segmentation (always) or coords: fine-tune a trained network
         net = _init_network(args.init_weights)
+        if args.objective == "coords" and int(net.config["descriptor_dim"]) != 3:
+            raise InputError(args.init_weights, f"outputs {net.config['descriptor_dim']} channels; the coords objective "
+                             "regresses 3 coordinates", "--init-weights")
     else:
         net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(_class_names(dataset)) + 1,
                             depth=args.depth, width=args.width)

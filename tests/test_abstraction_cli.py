@@ -222,6 +222,30 @@ def test_init_weights_are_the_segmentation_trainers_weights_at_step_0(tmp_path, 
     again = _build_trainer(opts, opts.effective_lr(), 64, 48)[0].net.state_dict()
     assert any(not torch.equal(again[k], mine[k]) for k in mine if mine[k].is_floating_point())
 
+def test_coords_objective_fine_tunes_init_weights(tmp_path):
+    """--objective coords with --init-weights starts from exactly that network; one of another output width is
+    refused (it could not regress 3 coordinates)."""
+    import torch
+
+    from bench.errors import InputError
+    from bench.train import TrainOptions, _build_trainer
+    from refiner.abstraction.network import DescriptorNet
+    from refiner.abstraction.training import export_weights
+
+    init = _export_net(tmp_path / "init.pt")
+    opts = TrainOptions(out=tmp_path / "o", objective="coords", init_weights=init, width=64, depth=34)
+    trainer = _build_trainer(opts, opts.effective_lr(), 64, 48)[0]
+    assert type(trainer).__name__ == "CoordinateTrainer" and trainer.net.config["width"] == 8
+    saved = torch.load(init, weights_only=True)["model"]
+    mine = trainer.net.state_dict()
+    assert all(torch.equal(mine[k].float(), v.float()) for k, v in saved.items())
+    wide = DescriptorNet(descriptor_dim=8, num_classes=22, depth=18, width=8)
+    opts.init_weights = export_weights({"net_config": dict(wide.config), "model": wide.state_dict(), "step": 0,
+                                        "extra": {}, "objective": "contrastive"}, tmp_path / "d8.pt")
+    with pytest.raises(InputError, match="regresses 3 coordinates"):
+        _build_trainer(opts, opts.effective_lr(), 64, 48)
+
+
 def test_bad_init_weights_are_a_one_line_error_naming_the_flag(tmp_path, capsys):
     out = str(tmp_path / "o")
     seg = ["train-descriptors", "--objective", "segmentation", "--out", out, "--steps", "2"]
@@ -236,8 +260,10 @@ def test_bad_init_weights_are_a_one_line_error_naming_the_flag(tmp_path, capsys)
         (seg + ["--init-weights", str(garbage)], "torch cannot read it"),
         (seg + ["--init-weights", str(tmp_path / "other_format.pt")], "not an arc6d descriptor checkpoint"),
         (seg + ["--init-weights", str(_export_net(tmp_path / "c4.pt", num_classes=4))], "segments 4 classes"),
-        (["train-descriptors", "--objective", "coords", "--out", out, "--init-weights",
-          str(_export_net(tmp_path / "c22.pt"))], "only the segmentation objective"),
+        (["train-descriptors", "--objective", "contrastive", "--data-root", str(tmp_path), "--out", out,
+          "--init-weights", str(_export_net(tmp_path / "c22.pt"))], "only the segmentation and coords objectives"),
+        (["train-descriptors", "--objective", "coords", "--out", out, "--init-weights", str(tmp_path / "nothing.pt")],
+         "checkpoint not found"),
         (seg + ["--init-weights", str(tmp_path / "c22.pt"), "--boundary-weight", "-1"], "--boundary-weight"),
     ]
     for argv, expected in cases:

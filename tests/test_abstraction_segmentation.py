@@ -215,7 +215,10 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
                               "stream_seed": 2000} and state["step"] == 4
     if SHIPPED.is_file():
         shipped = torch.load(SHIPPED, weights_only=True)
-        assert sorted(state) == sorted(shipped) and sorted(state["extra"]) == sorted(shipped["extra"])
+        from refiner.abstraction.training import CHECKSUM_KEY      # exports made since carry one, older ones not
+
+        assert state[CHECKSUM_KEY] and set(state) - {CHECKSUM_KEY} == set(shipped) - {CHECKSUM_KEY}
+        assert sorted(state["extra"]) == sorted(shipped["extra"])
         assert (state["format"], state["objective"]) == (shipped["format"], shipped["objective"])
     start = torch.load(init, weights_only=True)["model"]
     assert any(not torch.equal(v, start[k]) for k, v in state["model"].items())      # it trained
