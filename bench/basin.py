@@ -5,12 +5,16 @@ A basin sweep is a runner run with a ``perturbed`` initialization and a differen
   the initial rotation angle;
 - ``trans``: GT translated uniformly in ±5 cm per axis (no rotation), AUC per 10 % bin of the pixel overlap
   (IoU, ``metrics.mask_overlap_pct``) of the initial vs GT silhouettes.
-``samples_per_object`` K > 1 runs K sweeps whose perturbation sizes are stratified over the axis' bins
-(``perturbed:...,strata=N,sample=k``: K >= N puts every object in every rotation bin once per N samples).
+Every sweep is stratified (``perturbed:...,strata=N,sample=k``, N = the axis' bins): the objects are dealt over
+the N equal strata of the perturbation size in keyframe order, so one draw per object (the default) puts
+floor(n/N) or ceil(n/N) objects in every rotation bin (12 or 13 of synth-mini's 112), and ``samples_per_object``
+K runs K such sweeps (K = N: every object once in every bin). A bin with fewer than ``min_count`` (default
+:data:`MIN_COUNT`) instances gets no AUC: the CSV leaves its AUC cells empty (NaN) beside its count, the
+Markdown/LaTeX say ``n < 10``, the plot draws no bar but its count, and the rule is printed under the plot.
 Outputs in ``--out DIR``: ``basin_<axis>.csv`` (``bin,count,init ADD,init ADD-S,ADD,ADD-S``, AUC percent of the
 initial and the refined poses; also ``.md``/``.tex`` and ``basin_<axis>.provenance.txt``), ``basin_<axis>.png``
-/ ``.pdf`` (bins with fewer than ``SMALL_BIN`` instances hatched and marked), ``basin_<axis>.parquet`` (per
-instance, with its ``sample``) and the run directories ``run_<axis>/`` (``run_<axis>_sK/`` for K > 1).
+/ ``.pdf``, ``basin_<axis>.parquet`` (per instance, with its ``sample``) and the run directories
+``run_<axis>/`` (``run_<axis>_sK/`` for K > 1). docs/outputs.md describes every column.
 """
 from __future__ import annotations
 
@@ -30,8 +34,10 @@ AXES = {
     "trans": ("perturbed:0,{trans_m:g},{seed}", "overlap_init_pct",
               "Pixel overlap of init and GT silhouettes (IoU) [%]"),
 }
-SMALL_BIN = 10
-"""Bins with fewer instances than this are hatched and marked 'n < 10' in the plot (their AUC is noise)."""
+MIN_COUNT = 10
+"""``--min-count``: a bin with fewer instances shows no AUC (the toolbox's right-endpoint step sum gives one
+instance with an error below 10 cm an AUC of 100: on a handful of instances the number is noise)."""
+AUC_COLUMNS = ["init ADD", "init ADD-S", "ADD", "ADD-S"]
 BASIN_COLUMNS = ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
 
 
@@ -58,22 +64,44 @@ def basin_edges(axis: str) -> np.ndarray:
     return mb.bin_edges_rotation_deg(5.0, PERTURB_ROT_DEG) if axis == "rot" else mb.bin_edges_overlap_pct(10.0)
 
 
-def tabulate(instances: pd.DataFrame, axis: str) -> pd.DataFrame:
+def min_count_rule(min_count: int) -> str:
+    """The sentence every basin output states: what a bin below the minimum count shows."""
+    return (f"Bins with fewer than {min_count} instances show no AUC, only their count (n < {min_count}: "
+            "with few instances the toolbox AUC is noise; one instance below 10 cm scores 100).")
+
+
+def tabulate(instances: pd.DataFrame, axis: str, min_count: int = MIN_COUNT) -> pd.DataFrame:
     """Basin table (:data:`BASIN_COLUMNS`): ADD / ADD-S AUC of the initial and of the refined poses per bin of
-    the axis' initial-error column (GT rows only)."""
+    the axis' initial-error column (GT rows only); NaN AUCs in bins with fewer than ``min_count`` instances."""
     from metrics.basin import basin_table
 
     rows = instances[instances["class_id"] > 0]
     x, edges = rows[AXES[axis][1]].to_numpy(float), basin_edges(axis)
     init = basin_table(x, rows["add_init"].to_numpy(float), rows["adds_init"].to_numpy(float), edges)
     refined = basin_table(x, rows["add_refined"].to_numpy(float), rows["adds_refined"].to_numpy(float), edges)
-    return pd.DataFrame({"bin": refined["bin"], "count": refined["count"], "init ADD": init["ADD"],
+    out = pd.DataFrame({"bin": refined["bin"], "count": refined["count"], "init ADD": init["ADD"],
                          "init ADD-S": init["ADD-S"], "ADD": refined["ADD"], "ADD-S": refined["ADD-S"]})[BASIN_COLUMNS]
+    out = out.copy()
+    out.loc[out["count"] < min_count, AUC_COLUMNS] = np.nan
+    return out
 
 
-def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> list[Path]:
+def display_table(table: pd.DataFrame, min_count: int = MIN_COUNT) -> pd.DataFrame:
+    """The basin table as the Markdown/LaTeX show it: one decimal, and ``n < MIN`` in the AUC cells of a bin
+    below the minimum count."""
+    from bench.tables_io import format_value
+
+    shown = table.copy()
+    small = shown["count"].to_numpy() < min_count
+    for col in AUC_COLUMNS:
+        shown[col] = [f"n < {min_count}" if s else format_value(float(v)) for v, s in zip(table[col], small)]
+    return shown
+
+
+def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path, min_count: int = MIN_COUNT) -> list[Path]:
     """Grouped bars per bin: init ADD / ADD-S (light) beside refined ADD / ADD-S, values on top, counts under
-    the labels, bins with fewer than :data:`SMALL_BIN` instances hatched; legend above the axes; PNG and PDF."""
+    the labels; a bin below ``min_count`` instances gets no bar, only ``n = <count>`` and ``n < MIN`` where its
+    bars would be; the rule (:func:`min_count_rule`) and the caption under the axes; PNG and PDF."""
     import textwrap
 
     import matplotlib
@@ -83,35 +111,35 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     from matplotlib.patches import Patch
 
     x = np.arange(len(table))
-    small = table["count"].to_numpy() < SMALL_BIN
+    counts = table["count"].to_numpy()
+    small = counts < min_count
     series = (("init ADD", "#a9c4e6"), ("init ADD-S", "#f0a8a8"), ("ADD", "#3465a4"), ("ADD-S", "#cc0000"))
     width = 0.2
     fig, ax = plt.subplots(figsize=(8.0, 4.8))
     for k, (col, colour) in enumerate(series):
-        vals = table[col].to_numpy(float)
-        bars = ax.bar(x + (k - 1.5) * width, np.nan_to_num(vals), width, color=colour)
-        for b, v, is_small in zip(bars, vals, small):
-            if is_small:
-                b.set_hatch("///")
-                b.set_edgecolor("#555555")
-            if np.isfinite(v):
-                ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{v:.1f}", ha="center", va="bottom",
-                        fontsize=6, rotation=90)
-    labels = [f"{b}\nn={c}" + ("\n(n<10)" if s else "") for b, c, s in zip(table["bin"], table["count"], small)]
+        vals = np.where(small, np.nan, table[col].to_numpy(float))
+        shown = np.flatnonzero(np.isfinite(vals))
+        bars = ax.bar(x[shown] + (k - 1.5) * width, vals[shown], width, color=colour)
+        for b, v in zip(bars, vals[shown]):
+            ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{v:.1f}", ha="center", va="bottom",
+                    fontsize=6, rotation=90)
+    for i in np.flatnonzero(small):
+        ax.text(x[i], 4, f"n = {counts[i]}\n(n < {min_count}:\nno AUC)", ha="center", va="bottom", fontsize=7,
+                color="#555555")
+    labels = [f"{b}\nn={c}" for b, c in zip(table["bin"], counts)]
     ax.set_xticks(x, labels, fontsize=7)
+    ax.set_xlim(-0.6, len(table) - 0.4)
     ax.set_ylim(0, 118)
     ax.set_ylabel("Area under Curve (AUC) [%]")
     ax.set_xlabel(AXES[axis][2])
-    # explicit handles: a bar container's legend entry would copy its first bar's hatch
     handles = [Patch(facecolor=colour) for _, colour in series]
     names = [col if col.startswith("init") else "refined " + col for col, _ in series]
-    if small.any():
-        handles.append(Patch(facecolor="white", edgecolor="#555555", hatch="///"))
-        names.append(f"bin with n < {SMALL_BIN}")
     ax.legend(handles, names, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(names), fontsize=7,
               frameon=False)
-    fig.text(0.01, 0.01, "\n".join(textwrap.wrap(caption, 150)), fontsize=6, va="bottom")
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    note = min_count_rule(min_count) + " " + caption
+    lines = textwrap.wrap(note, 150)
+    fig.text(0.01, 0.01, "\n".join(lines), fontsize=6, va="bottom")
+    fig.tight_layout(rect=(0, 0.02 + 0.022 * len(lines), 1, 1))
     paths = []
     for suffix in (".png", ".pdf"):
         path = out_stem.with_suffix(suffix)
@@ -121,7 +149,8 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path) -> 
     return paths
 
 
-def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, **run_kwargs) -> BasinResult:
+def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, min_count: int = MIN_COUNT,
+          **run_kwargs) -> BasinResult:
     """Run the ``axis`` sweep with the runner into ``out/run_<axis>`` and tabulate/plot it in ``out``.
 
     Args:
@@ -129,8 +158,9 @@ def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, **
         out: output folder (created).
         config: the :class:`bench.runner.RunConfig` of the method; its ``init`` is replaced by the axis'
             perturbation (:func:`init_spec`, from ``config.seed``) and ``overlap`` set for the trans axis.
-        samples_per_object: K > 1: K runs ``out/run_<axis>_s<k>`` with perturbation sizes stratified over
-            the axis' bins, pooled into one table.
+        samples_per_object: K > 1: K runs ``out/run_<axis>_s<k>`` (each stratified over the axis' bins),
+            pooled into one table.
+        min_count: bins with fewer instances show no AUC (``--min-count``).
         run_kwargs: :func:`bench.runner.run` keywords (workers, executor, resume, progress, quiet, ...).
     Returns:
         a :class:`BasinResult`: the table (:data:`BASIN_COLUMNS`, percent), pooled instances and paths.
@@ -144,10 +174,12 @@ def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, **
 
     if samples_per_object < 1:
         raise InputError(None, f"must be >= 1, got {samples_per_object}", "--samples-per-object")
+    if min_count < 1:
+        raise InputError(None, f"must be >= 1, got {min_count}", "--min-count")
     out = Path(out)
     # Only the translation axis bins by the silhouette overlap, so only it pays for the scoring renders.
     overlap = AXES[axis][1] == "overlap_init_pct"
-    strata = len(basin_edges(axis)) - 1 if samples_per_object > 1 else 0
+    strata = len(basin_edges(axis)) - 1
     parts, infos = [], []
     for k in range(samples_per_object):
         run_dir = out / (f"run_{axis}" if samples_per_object == 1 else f"run_{axis}_s{k}")
@@ -158,15 +190,16 @@ def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, **
         parts.append(result.merged.instances.assign(sample=k))
         infos.append(result.merged.info)
     instances = pd.concat(parts, ignore_index=True)
-    table = tabulate(instances, axis)
+    table = tabulate(instances, axis, min_count)
     caption = f"basin ({axis}): " + method_caption(infos[0])
-    if samples_per_object > 1:
-        caption += f"; {samples_per_object} samples per object, sizes stratified over {strata} strata"
-    paths = write_table(table, out, f"basin_{axis}", caption=caption)
+    caption += (f"; {samples_per_object} sample{'s' if samples_per_object > 1 else ''} per object, sizes "
+                f"stratified over {strata} strata")
+    paths = write_table(table, out, f"basin_{axis}", caption=caption, display=display_table(table, min_count),
+                        note=min_count_rule(min_count))
     parquet = out / f"basin_{axis}.parquet"
     write_shard(parquet, instances, {"caption": caption, "runs": [i["config_hash"] for i in infos]})
     paths["parquet"] = parquet
-    for p in plot_basin(table, axis, caption, out / f"basin_{axis}"):
+    for p in plot_basin(table, axis, caption, out / f"basin_{axis}", min_count):
         paths[p.suffix.lstrip(".")] = p
     return BasinResult(table, instances, paths, caption)
 
@@ -178,8 +211,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rot: ±45° about a random axis, 5° bins; trans: ±5 cm per axis, 10 %% overlap bins")
     p.add_argument("--out", default=None, help="output folder (default runs/basin-<axis>)")
     p.add_argument("--samples-per-object", type=int, default=1, metavar="K",
-                   help="K perturbations per object, sizes stratified over the bins (K runs; default 1: one "
-                        "uniform draw)")
+                   help="K perturbations per object, sizes stratified over the bins (K runs; default 1: the "
+                        "objects dealt evenly over the bins)")
+    p.add_argument("--min-count", type=int, default=MIN_COUNT, metavar="N",
+                   help=f"bins with fewer instances show no AUC, only their count (default {MIN_COUNT})")
     add_common_arguments(p)
 
 
@@ -195,12 +230,13 @@ def main(args) -> int:
     def body():
         with run_lock(out, command="basin"):        # one sweep per --out (each run also locks its own folder)
             return basin(args.axis, out, config, samples_per_object=args.samples_per_object,
-                         **execution_from_args(args))
+                         min_count=args.min_count, **execution_from_args(args))
 
     res = terminated_status("basin", body, "finished shards are kept; rerun the same command to resume")
     if isinstance(res, int):
         return res
     print(res.caption)
-    print(res.table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(display_table(res.table, args.min_count).to_string(index=False))
+    print(min_count_rule(args.min_count))
     print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")
     return 0

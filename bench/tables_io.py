@@ -1,4 +1,4 @@
-"""Write result tables as CSV (full precision), Markdown and LaTeX (booktabs), each file atomically.
+"""Write result tables as CSV (:data:`CSV_DECIMALS` decimals), Markdown and LaTeX (booktabs), each file atomically.
 
 A table is a DataFrame whose first column holds row labels (``object`` for AUC tables, ``bin`` for basin
 tables) and whose other columns are numbers: floats are printed with one decimal in Markdown/LaTeX,
@@ -15,6 +15,10 @@ import tempfile
 from pathlib import Path
 
 SUMMARY_ROWS = ("ALL", "MEAN")
+CSV_DECIMALS = 4
+"""Decimals of every float in a CSV table (AUC percent: 1e-4 points; the per-instance errors in
+``instances.parquet`` keep full precision). Integers stay integers, NaN an empty cell."""
+CSV_FLOAT_FORMAT = f"%.{CSV_DECIMALS}f"
 SYNTHETIC_LABEL = "SYNTHETIC data"
 """How every output made on the embedded/generated synthetic benchmark names its data."""
 GAIN_COLOUR = "green!50!black"
@@ -62,18 +66,23 @@ def caption_spec(spec: str) -> str:
 
 
 def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
-                label: str | None = None, counts: list[int] | None = None) -> dict[str, Path]:
+                label: str | None = None, counts: list[int] | None = None, display: pd.DataFrame | None = None,
+                note: str | None = None) -> dict[str, Path]:
     """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)
     under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file).
     ``counts`` (instances per row) adds an ``n`` column to the Markdown and LaTeX (and :data:`COUNT_NOTE`
-    under the Markdown); the CSV keeps the table's own columns."""
+    under the Markdown); the CSV keeps the table's own columns. ``display`` (same shape, cells already text
+    where they differ, e.g. ``n < 10``) is what the Markdown and LaTeX show instead of ``table``; ``note`` a
+    line under the Markdown."""
     _check_table(table)
-    shown = with_counts(table, counts)
+    shown = with_counts(table if display is None else display, counts)
     cells = [[_fmt_cell(shown[c].iloc[i], shown[c]) for c in shown.columns[1:]] for i in range(len(shown))]
     names = [str(v) for v in shown.iloc[:, 0]]
     md = _md_caption(caption) + _markdown([str(c) for c in shown.columns], names, cells)
     if counts is not None:
         md += "\n" + COUNT_NOTE + "\n"
+    if note:
+        md += "\n" + note.strip() + "\n"
     header = " & ".join(latex_escape(str(c)) for c in shown.columns) + r" \\"
     tex = _latex(names, cells, "l" + "r" * (len(shown.columns) - 1), [header], caption, label)
     return _write_all(table, Path(out_dir), stem, md, tex, caption)
@@ -125,7 +134,7 @@ def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str,
         raise ValueError(f"stem must be a plain file name, got {stem!r}")
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {s: out_dir / f"{stem}.{s}" for s in ("csv", "md", "tex")}
-    atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
+    atomic_write_text(paths["csv"], table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n"))
     atomic_write_text(paths["md"], md)
     atomic_write_text(paths["tex"], tex)
     if caption is not None:

@@ -43,11 +43,15 @@ def test_rot_sweep_outputs(tmp_path):
     assert np.array_equal(inst["add_refined"], inst["add_init"])
     from metrics import vocap_auc
 
+    # the objects are dealt evenly over the 9 bins (15 objects: 1 or 2 per bin), each below --min-count 10,
+    # so no AUC is shown anywhere: empty CSV cells beside the count, "n < 10" in the Markdown
+    assert csv["count"].max() - csv["count"].min() <= 1
+    assert csv[["init ADD", "init ADD-S", "ADD", "ADD-S"]].isna().all().all()
+    md = (tmp_path / "out" / "basin_rot.md").read_text()
+    assert "init ADD" in md and md.count("n < 10") >= 4 * 9 and "fewer than 10 instances show no AUC" in md
+    table = tabulate(inst, "rot", min_count=1)
     sel = inst["rot_init_deg"] <= 5
-    row = csv.iloc[0]
-    if row["count"]:
-        assert row["ADD"] == pytest.approx(100 * vocap_auc(inst.loc[sel, "add_refined"]))
-    assert "init ADD" in (tmp_path / "out" / "basin_rot.md").read_text()
+    assert table.iloc[0]["ADD"] == pytest.approx(100 * vocap_auc(inst.loc[sel, "add_refined"]))
     for suffix in ("png", "pdf", "parquet", "md", "tex"):
         assert (tmp_path / "out" / f"basin_rot.{suffix}").stat().st_size > 0
 
@@ -76,7 +80,46 @@ def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
         basin("rot", tmp_path / "x", RunConfig(init="gt", **cfg), samples_per_object=0, workers=1, quiet=True)
 
 
-def test_small_bins_are_marked_and_init_is_plotted(tmp_path):
+def test_a_one_object_bin_never_shows_100():
+    """One instance with a 7 cm error scored 100 by the toolbox's step sum; below --min-count: no AUC at all."""
+    inst = pd.DataFrame({"class_id": [21] + [1] * 10, "rot_init_deg": [2.0] + [12.0] * 10,
+                         "add_init": [0.073] + [0.01] * 10, "adds_init": [0.073] + [0.01] * 10,
+                         "add_refined": [0.070] + [0.01] * 10, "adds_refined": [0.070] + [0.01] * 10})
+    table = tabulate(inst, "rot").set_index("bin")
+    assert table.loc["(0-5]", "count"] == 1 and table.loc["(0-5]", ["init ADD", "ADD", "ADD-S"]].isna().all()
+    assert table.loc["(10-15]", "count"] == 10 and table.loc["(10-15]", "ADD"] == pytest.approx(91.0)
+    assert np.isfinite(tabulate(inst, "rot", min_count=1).set_index("bin").loc["(0-5]", "ADD"])
+
+
+def test_stratified_perturbation_deals_objects_evenly_over_the_strata():
+    from bench.datasets import YCBVideo
+    from bench.inits import load_init
+    from refiner.geometry import rotation_angle_rad
+
+    ds = YCBVideo(YCBV)
+    keys = ds.keys[:6]
+    angles = []
+    for sample in (0, 1):
+        init = load_init(f"perturbed:45,0,3,strata=9,sample={sample}", ds)
+        per = []
+        for key in keys:
+            frame = ds.frame(key)
+            est = init.estimates(frame)
+            per += [np.rad2deg(rotation_angle_rad(est[o.class_id][:3, :3], o.T_cam_obj[:3, :3]))
+                    for o in {o.class_id: o for o in frame.objects}.values()]
+        angles.append(np.asarray(per))
+    counts = np.histogram(angles[0], bins=np.linspace(0, 45, 10))[0]
+    assert counts.sum() == len(angles[0]) and counts.max() - counts.min() <= 1
+    # the next sample moves every object to another stratum; a later frame read alone gets the same draw
+    assert (np.floor(angles[0] / 5) != np.floor(angles[1] / 5)).all()
+    fresh = load_init("perturbed:45,0,3,strata=9,sample=0", ds)
+    last = ds.frame(keys[-1])
+    np.testing.assert_array_equal(fresh.estimates(last)[last.objects[0].class_id],
+                                  load_init("perturbed:45,0,3,strata=9,sample=0", ds).estimates(last)[
+                                      last.objects[0].class_id])
+
+
+def test_small_bins_show_only_their_count(tmp_path):
     from bench.basin import plot_basin
 
     table = pd.DataFrame({"bin": ["(0-5]", "(5-10]"], "count": [40, 1], "init ADD": [50.0, 100.0],
@@ -98,10 +141,13 @@ def test_small_bins_are_marked_and_init_is_plotted(tmp_path):
         plot_basin(table, "rot", "caption", tmp_path / "b")
     finally:
         plt.Figure.savefig = real_savefig
-    ax = captured["fig"].axes[0]
+    fig = captured["fig"]
+    ax = fig.axes[0]
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert legend[:4] == ["init ADD", "init ADD-S", "refined ADD", "refined ADD-S"] and "bin with n < 10" in legend
-    assert [t.get_text() for t in ax.get_xticklabels()][1].endswith("(n<10)")
-    hatched = [p for p in ax.patches if p.get_hatch()]
-    assert len(hatched) == 4                                # the four bars of the n = 1 bin
+    assert legend == ["init ADD", "init ADD-S", "refined ADD", "refined ADD-S"]
+    bars = [p for p in ax.patches if p.get_height() > 0]
+    assert len(bars) == 4 and all(b.get_x() < 0.5 for b in bars)      # only the n = 40 bin has bars
+    texts = [t.get_text() for t in ax.texts]
+    assert "100.0" not in texts and any(t.startswith("n = 1\n(n < 10") for t in texts)
+    assert any("fewer than 10 instances show no AUC" in t.get_text() for t in fig.texts)
     assert ax.get_legend().get_bbox_to_anchor().y0 >= ax.bbox.y1 - 1   # the legend sits above the bars

@@ -17,12 +17,16 @@ def table() -> pd.DataFrame:
     return auc_table(inst, NAMES, symmetric={2})
 
 
-def test_csv_reads_back_exactly(tmp_path, table):
+def test_csv_has_a_fixed_precision(tmp_path, table):
+    from bench.tables_io import CSV_DECIMALS
+
     paths = write_table(table, tmp_path / "out")
     assert sorted(p.name for p in paths.values()) == ["table.csv", "table.md", "table.tex"]
     back = pd.read_csv(paths["csv"])
     assert list(back.columns) == ["object", "ADD", "ADD-S", "ADD(-S)", "<2cm"]
-    pd.testing.assert_frame_equal(back, table, check_exact=True)
+    pd.testing.assert_frame_equal(back, table, check_exact=False, atol=0.5 * 10 ** -CSV_DECIMALS, rtol=0)
+    for line in paths["csv"].read_text().splitlines()[1:]:       # every number with exactly CSV_DECIMALS decimals
+        assert all(len(cell.split(".")[1]) == CSV_DECIMALS for cell in line.split(",")[1:]), line
     assert not list((tmp_path / "out").glob("*.tmp"))
 
 

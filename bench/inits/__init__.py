@@ -82,7 +82,7 @@ def _make_source(spec: str, dataset) -> InitSource:
             raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and a finite TRANS_M >= 0")
         if strata < 0 or sample < 0:
             raise _spec_error(spec, "strata and sample must be >= 0")
-        return PerturbedGroundTruth(rot, trans, seed, strata, sample)
+        return PerturbedGroundTruth(rot, trans, seed, strata, sample, dataset)
     if kind == "gt":
         if arg:
             raise _spec_error(spec, "'gt' takes no argument")
