@@ -3,13 +3,19 @@
 - ``table1.{csv,md,tex}``: per class (then ``ALL`` pooled and ``MEAN`` class mean), for each run side by side:
   init ADD / ADD-S / ADD(-S) / <2cm (shown once for runs that refine the same init) and refined ADD (Δ) /
   ADD-S (Δ) / ADD(-S) / <2cm, AUC percent (``<2cm``: share of instances with ADD-S below 2 cm). LaTeX uses
-  booktabs and coloured Δ (``xcolor``). Each run is labelled by its init spec, plus its abstraction where that is not the learned one.
-- ``bop/<METHOD>_ycbv-test.csv``: the refined poses of each run as a BOP results CSV (BOP model frame, mm),
-  named as the BOP toolkit expects (``METHOD`` = ``arc6d-`` + the run label, no underscores); ``score`` is the
-  constant 1.0 (the refiner has no confidence; the init's score is not carried), ``time`` the frame's
+  booktabs and coloured Δ (``xcolor``; a comment on its first line names both), the caption above the table.
+  Runs are labelled by what differs between them (:func:`run_labels`: init, abstraction, preset, depth
+  weight, render detail, iterations, checkpoint, data, frames, seed; the run folder's name when nothing does);
+  one run alone by its init spec, plus its abstraction where that is not the learned one.
+- ``bop/<METHOD>_ycbv-<SPLIT>.csv``: the refined poses of each run as a BOP results CSV (BOP model frame, mm),
+  named as the BOP toolkit expects (``METHOD`` = ``arc6d-`` + the run label, no underscores; ``SPLIT`` the
+  frames' split, :func:`bop_split`: ``test`` only for real frames of the test videos 0048-0059); ``score`` is
+  the constant 1.0 (the refiner has no confidence; the init's score is not carried), ``time`` the frame's
   refinement seconds; ``<stem>.provenance.txt`` beside it.
-- ``qualitative_<label>.png``: a few frames: observed image, init and refined silhouette outlines (GT in
-  white), the observed abstract image A_O and the rendered one A_R at the refined poses.
+- ``qualitative_<label>.png``: a few frames: observed image, init (red) and refined (green) silhouette
+  outlines with GT in white (missed objects: GT outline dashed in yellow and listed), the observed abstract
+  image A_O and the rendered one A_R at the refined poses.
+Every file name is unique per run (:func:`run_file_stems`). docs/outputs.md describes every column.
 """
 from __future__ import annotations
 
@@ -22,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from bench.errors import InputError
-from bench.tables_io import format_signed, format_value, latex_delta, latex_escape
+from bench.tables_io import CSV_FLOAT_FORMAT, format_signed, format_value, latex_delta, latex_escape
 
 VALUE_KEYS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
 EXTRA_KEYS = ["ADD(-S)", "<2cm"]
@@ -60,6 +66,56 @@ def run_label(info: dict) -> str:
     return c["init"] + ("" if c["abstraction"] == "learned" else f" [{c['abstraction']}]")
 
 
+def _label_fields(info: dict) -> dict[str, str]:
+    """What tells runs apart, as label words (``preset rgbd``, ``data ycbv_real``, ...), in label order."""
+    from bench.tables_io import caption_spec
+
+    c = info["config"]
+    pipeline = info.get("inputs", {}).get("pipeline") or {}
+    checkpoint = pipeline.get("checkpoint")
+    return {
+        "init": caption_spec(c["init"]),
+        "abstraction": c["abstraction"],
+        "preset": f"preset {c.get('refine_preset', 'paper')}",
+        "depth": f"depth {float(pipeline.get('depth_weight', 0.0) or 0.0):g}",
+        "detail": f"detail {c.get('render_detail', 'full')}",
+        "iterations": f"{c['iterations']} it",
+        "checkpoint": "" if checkpoint is None else
+        f"ckpt {Path(checkpoint).name} {(pipeline.get('checkpoint_sha256') or '')[:8]}".strip(),
+        "data": f"data {Path(c['data_root']).name}",
+        "frames": f"{info['plan']['n_frames']} frames",
+        "seed": f"seed {c['seed']}",
+    }
+
+
+def run_labels(infos: list[dict], run_dirs: list[Path] | None = None) -> list[str]:
+    """One label per run: the fields of :func:`_label_fields` that differ between the runs, joined by
+    ``", "`` (``preset rgb`` / ``preset rgbd``); a single run gets :func:`run_label`. Runs equal in every
+    field are told apart by their folder names (then by their paths)."""
+    if len(infos) == 1:
+        return [run_label(infos[0])]
+    fields = [_label_fields(i) for i in infos]
+    differing = [k for k in fields[0] if len({f[k] for f in fields}) > 1]
+    labels = [", ".join(f[k] for k in differing if f[k]) for f in fields]
+    if len(set(labels)) < len(labels) and run_dirs is not None:
+        for names in ([Path(d).name for d in run_dirs], [str(d) for d in run_dirs]):
+            labels = [f"{lab}, {n}" if lab else n for lab, n in zip(labels, names)] \
+                if len(set(names)) == len(names) else labels
+            if len(set(labels)) == len(labels):
+                break
+    return labels
+
+
+def run_file_stems(labels: list[str]) -> list[str]:
+    """File-name-safe stems of the labels, unique: a stem that two labels share gets ``-2``, ``-3`` ... added."""
+    stems, seen = [], {}
+    for label in labels:
+        stem = _safe(label).replace("_", "-")
+        seen[stem] = seen.get(stem, 0) + 1
+        stems.append(stem if seen[stem] == 1 else f"{stem}-{seen[stem]}")
+    return stems
+
+
 def table_one(runs: list[ReportRun]) -> pd.DataFrame:
     """Wide Table I: ``object`` then, per run, ``<label> | init ADD`` ... ``<label> | delta ADD-S`` and the init
     and refined ``ADD(-S)`` / ``<2cm`` (``<label> | refined <2cm``), percent.
@@ -88,11 +144,12 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
 
 
 def unique_labels(runs: list[ReportRun]) -> list[str]:
-    """The runs' labels, numbered ``label (1)``, ``label (2)``, ... when two runs share one: table columns and
-    output file names (BOP CSV, figure) are then one per run, never overwritten."""
+    """The runs' labels, unique: kept when no two share one, else :func:`run_labels` of the runs (what differs
+    between them, then their folder names); table columns and, through :func:`run_file_stems`, output file
+    names (BOP CSV, figure) are then one per run, never overwritten."""
     labels = [r.label for r in runs]
-    if len(set(labels)) != len(labels) or len({_safe(lab) for lab in labels}) != len(labels):
-        labels = [f"{lab} ({i + 1})" for i, lab in enumerate(labels)]
+    if len(set(labels)) != len(labels):
+        labels = run_labels([r.info for r in runs], [r.run_dir for r in runs])
     return labels
 
 
@@ -142,7 +199,8 @@ def table_one_markdown(table: pd.DataFrame) -> str:
 
 
 def table_one_latex(table: pd.DataFrame, caption: str) -> str:
-    """booktabs LaTeX of :func:`table_one` (needs ``\\usepackage{booktabs,xcolor}``): per run its init block
+    """booktabs LaTeX of :func:`table_one` (needs ``\\usepackage{booktabs,xcolor}``, named in its first line;
+    the caption above the table, as IEEE wants it): per run its init block
     (ADD, ADD-S, ADD(-S), <2cm; once for runs with the same init) and its refined block (ADD, Δ, ADD-S, Δ,
     ADD(-S), <2cm)."""
     labels = _labels(table)
@@ -159,7 +217,8 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
         rules.append(rf"\cmidrule(lr){{{col}-{col + 5}}}")
         names.append(r"ADD & $\Delta$ & ADD-S & $\Delta$ & ADD(-S) & $<$2cm")
         col += 6
-    lines = [r"\begin{table*}", r"\centering", r"\begin{tabular}{l" + "r" * (col - 2) + "}", r"\toprule",
+    lines = [LATEX_REQUIRES, r"\begin{table*}", r"\centering", rf"\caption{{{latex_escape(caption)}}}",
+             r"\begin{tabular}{l" + "r" * (col - 2) + "}", r"\toprule",
              " & " + " & ".join(groups) + r" \\", " ".join(rules), "Object & " + " & ".join(names) + r" \\",
              r"\midrule"]
     for _, row in table.iterrows():
@@ -173,7 +232,7 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
             cells += [format_value(g("refined ADD")), latex_delta(g("delta ADD")), format_value(g("refined ADD-S")),
                       latex_delta(g("delta ADD-S")), format_value(g("refined ADD(-S)")), format_value(g("refined <2cm"))]
         lines.append(" & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{latex_escape(caption)}}}", r"\end{table*}"]
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
 
 
@@ -232,41 +291,56 @@ def _to_rgb(A: np.ndarray | None, shape, value_range=None) -> np.ndarray:
     return out
 
 
+INIT_COLOUR, REFINED_COLOUR, GT_COLOUR, MISSED_COLOUR = (1.0, 0.2, 0.2), (0.2, 1.0, 0.2), (1.0, 1.0, 1.0), (1.0, 0.85, 0.0)
+"""Outline colours of the qualitative figure: init red, refined green, GT white, GT of a missed object yellow."""
+
+
 def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
-    """Rows = frames; columns = observed image, init outlines, refined outlines, A_O, A_R(refined)."""
+    """Rows = frames; columns = observed image, init outlines, refined outlines, A_O, A_R(refined); a colour
+    legend (init red, refined green, GT white) above; a missed object (no estimate) has its GT outline in
+    yellow and is listed under the image."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     from bench.runner.config import RunConfig
     from bench.runner.merge import method_caption
-    from bench.runner.worker import load_factory
+    from bench.runner.worker import STATUS_MISS, load_factory
 
     config = RunConfig.from_dict(run.info["config"])
     pipeline = load_factory(config.pipeline)(config)
-    ok = run.instances[(run.instances["status"] == "ok") & (run.instances["class_id"] > 0)]
+    scored = run.instances[run.instances["class_id"] > 0]
+    ok = scored[scored["status"] == "ok"]
     keys = list(dict.fromkeys(ok["key"]))[:n_frames]
     if not keys:
         raise InputError(run.run_dir, "no refined instance to show")
-    fig, axes = plt.subplots(len(keys), 5, figsize=(15, 2.6 * len(keys)), squeeze=False)
+    fig, axes = plt.subplots(len(keys), 5, figsize=(15, 2.6 * len(keys) + 0.5), squeeze=False)
     for row, key in zip(axes, keys):
         frame = pipeline.dataset.frame(pipeline.dataset.keys.index(key))
         w, h = pipeline.image_size(frame)
         image = frame.color() / 255.0 if frame.has_images() else np.full((h, w, 3), 0.35)
         inst = ok[ok["key"] == key]
+        missed = scored[(scored["key"] == key) & (scored["status"] == STATUS_MISS)]
         cids = inst["class_id"].astype(int).tolist()
         poses = {name: np.stack([np.asarray(v, float).reshape(4, 4) for v in inst[col]])
                  for name, col in (("gt", "T_gt"), ("init", "T_init"), ("refined", "T_refined"))}
-        for ax, which, colour in ((row[1], "init", (1.0, 0.2, 0.2)), (row[2], "refined", (0.2, 1.0, 0.2))):
+        for ax, which, colour in ((row[1], "init", INIT_COLOUR), (row[2], "refined", REFINED_COLOUR)):
             canvas = image.copy()
             for i, c in enumerate(cids):
-                canvas[_outline(pipeline.silhouette(frame, c, poses["gt"][i]))] = (1.0, 1.0, 1.0)
+                canvas[_outline(pipeline.silhouette(frame, c, poses["gt"][i]))] = GT_COLOUR
                 canvas[_outline(pipeline.silhouette(frame, c, poses[which][i]))] = colour
+            for _, m in missed.iterrows():
+                T = np.asarray(m["T_gt"], float).reshape(4, 4)
+                canvas[_outline(pipeline.silhouette(frame, int(m["class_id"]), T))] = MISSED_COLOUR
             ax.imshow(canvas)
-            ax.set_title(f"{which} (GT white)", fontsize=8)
+            ax.set_title(f"{which} ({'red' if which == 'init' else 'green'}; GT white)", fontsize=8)
         row[0].imshow(image)
         row[0].set_title(f"{key}" + ("" if frame.has_images() else " (no image on disk)"), fontsize=8)
+        if len(missed):
+            row[0].text(0.0, -0.04, "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
+                        transform=row[0].transAxes, fontsize=7, va="top", color="#8a6d00")
         A_obs = None
         if config.abstraction != "none":
             A, _ = pipeline.observe(frame, w, h)
@@ -278,12 +352,33 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
         row[4].set_title("A_R at refined poses", fontsize=8)
         for ax in row:
             ax.axis("off")
-    fig.suptitle(method_caption(run.info), fontsize=8)
-    fig.tight_layout()
+    handles = [Patch(facecolor=c, edgecolor="black") for c in (INIT_COLOUR, REFINED_COLOUR, GT_COLOUR, MISSED_COLOUR)]
+    names = ["init pose outline", "refined pose outline", "ground truth outline", "ground truth of a missed object"]
+    fig.legend(handles, names, loc="upper center", ncol=4, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1.0))
+    fig.suptitle(method_caption(run.info), fontsize=8, y=0.005, va="bottom")
+    fig.tight_layout(rect=(0, 0.03, 1, 1 - 0.35 / fig.get_figheight()))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+LATEX_REQUIRES = "% requires \\usepackage{booktabs,xcolor} (\\toprule/\\cmidrule; \\textcolor of the deltas)"
+
+TEST_SCENES = range(48, 60)
+"""The YCB-Video test videos 0048-0059 (BOP's ``ycbv`` test split holds keyframes of these)."""
+
+
+def bop_split(info: dict, keys) -> str:
+    """The BOP split of a run's frames, for the file name: ``test`` when the data is real and every frame is of
+    a test video (:data:`TEST_SCENES`), ``train-real`` for real frames of the training videos, ``synt`` for
+    SYNTHETIC data (BOP's toolkit reads ``ycbv-synt`` as split ``synt``, which no BOP ycbv split is), ``mixed``
+    for real frames of both."""
+    if info.get("synthetic"):
+        return "synt"
+    scenes = {int(str(k).split("/")[0]) for k in keys}
+    test = {s in TEST_SCENES for s in scenes}
+    return "test" if test == {True} else "train-real" if test == {False} else "mixed"
 
 
 BOP_SCORE = 1.0
@@ -291,7 +386,8 @@ BOP_SCORE = 1.0
 
 
 def bop_file_name(label: str, dataset: str = "ycbv", split: str = "test") -> str:
-    """BOP's ``METHOD_DATASET-SPLIT.csv`` for a run label: ``arc6d-<label>`` with no underscore in METHOD."""
+    """BOP's ``METHOD_DATASET-SPLIT.csv`` for a run label (or its stem): ``arc6d-<label>`` with no underscore in
+    METHOD; ``split`` from :func:`bop_split`."""
     return f"arc6d-{_safe(label).replace('_', '-')}_{dataset}-{split}.csv"
 
 
@@ -309,18 +405,26 @@ def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = [load_run(d) for d in run_dirs]
+    resolved = [r.run_dir.resolve() for r in runs]
+    if len(set(resolved)) < len(resolved):
+        raise InputError(next(d for d in resolved if resolved.count(d) > 1), "given twice; give each run once",
+                         "RUN_DIR")
+    for r, label in zip(runs, run_labels([r.info for r in runs], [r.run_dir for r in runs])):
+        r.label = label
+    stems = run_file_stems([r.label for r in runs])
     table = table_one(runs)
     caption = "AUC (percent) of ADD and ADD-S, initial and refined; ALL pools every instance, MEAN is the " \
               "class mean. " + " ".join(f"[{r.label}] {method_caption(r.info)}." for r in runs)
     paths = {"csv": out / "table1.csv", "md": out / "table1.md", "tex": out / "table1.tex"}
-    atomic_write_text(paths["csv"], table.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
+    atomic_write_text(paths["csv"], table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n"))
     atomic_write_text(paths["md"], f"{caption}\n\n" + table_one_markdown(table))
     atomic_write_text(paths["tex"], table_one_latex(table, caption))
     paths["provenance"] = write_provenance(paths["csv"], caption)
-    for r, label in zip(runs, unique_labels(runs)):
-        paths[f"bop:{label}"] = export_bop(r, out / "bop" / bop_file_name(label))
+    for r, stem in zip(runs, stems):
+        split = bop_split(r.info, r.instances["key"].unique())
+        paths[f"bop:{r.label}"] = export_bop(r, out / "bop" / bop_file_name(stem, split=split))
         if figure_frames > 0:
-            paths[f"figure:{label}"] = qualitative_figure(r, out / f"qualitative_{_safe(label)}.png", figure_frames)
+            paths[f"figure:{r.label}"] = qualitative_figure(r, out / f"qualitative_{stem}.png", figure_frames)
     return paths
 
 

@@ -71,7 +71,8 @@ def test_cli_writes_tables_parquet_and_config(root, tmp_path, capsys):
     inst = pd.read_parquet(out / "instances.parquet")
     ds = YCBVideo(root)
     expected = metrics.auc_table(evaluate(ds, load_init(f"simple:{root / 'res'}", ds)), CLASSES)
-    np.testing.assert_allclose(table[["ADD", "ADD-S"]].to_numpy(), expected[["ADD", "ADD-S"]].to_numpy())
+    np.testing.assert_allclose(table[["ADD", "ADD-S"]].to_numpy(), expected[["ADD", "ADD-S"]].to_numpy(),
+                               rtol=0, atol=5e-5)                     # the CSV's four decimals
     assert len(inst) == 3
     config = json.loads((out / "config.json").read_text())
     assert config["init"]["files"] == 2 and len(config["init"]["sha256"]) == 64
