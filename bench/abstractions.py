@@ -57,6 +57,10 @@ class Abstraction:
     def check_inputs(self, dataset) -> None:
         """Raise :class:`InputError` when ``dataset`` cannot feed this abstraction (nothing to check here)."""
 
+    def training_domains(self) -> dict[str, str]:
+        """``{network file name: training domain}`` of the networks this abstraction runs (none here)."""
+        return {}
+
 
 class NoAbstraction(Abstraction):
     """``none``: no features, D = 0, no label map; poses move only under a depth term."""
@@ -186,6 +190,19 @@ class LearnedFeatures(Abstraction):
                 "classes": "the initialization's" if mask is not None else "all",
                 "mask_refinement": None if mask is None else mask.describe()}
 
+    def training_domains(self) -> dict[str, str]:
+        """The recorded training domain of the descriptor network and of the segmentation network (if any)."""
+        from refiner.abstraction.training import checkpoint_training_domain
+
+        out = {}
+        for path, field in ((self.checkpoint, "--checkpoint"), (self.segmentation_checkpoint, "--segmentation-checkpoint")):
+            if path is not None:
+                try:
+                    out[Path(path).name] = checkpoint_training_domain(path)
+                except (ValueError, OSError, RuntimeError) as err:
+                    raise InputError(path, str(err), field) from None
+        return out
+
     def check_inputs(self, dataset) -> None:
         """The checkpoint (and the segmentation checkpoint, if any) loads, a contrastive one has ``fused/`` beside it,
         and the frames have colour images."""
@@ -201,6 +218,28 @@ class LearnedFeatures(Abstraction):
             raise InputError(dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
                              "and this dataset has none (evaluation-only data): use `bench eval` to score the "
                              "initialization, or --abstraction oracle|none")
+
+
+def domain_warning(abstraction: Abstraction, dataset) -> str | None:
+    """One line when a network of ``abstraction`` was trained on another domain than ``dataset``'s frames
+    (synthetic: the dataset has ``arc6d_synth.json``; real otherwise), naming what to use instead; None when
+    every network has seen the data's domain (or the abstraction runs no network)."""
+    from refiner.training_defaults import domain_covers
+
+    data = "synthetic" if dataset.synthetic else "real"
+    unseen = {name: domain for name, domain in abstraction.training_domains().items() if not domain_covers(domain, data)}
+    if not unseen:
+        return None
+    trained = " and ".join(f"{name} ({domain} frames only)" for name, domain in unseen.items())
+    if data == "real":
+        instead = ("use the depth-only baseline (--abstraction none --depth-weight 1) or --refine-preset rgbd, "
+                   "or a network trained on real frames")
+    else:
+        instead = ("use a network trained on synthetic frames (the shipped results/descriptors/descriptor_net.pt) "
+                   "or the depth-only baseline (--abstraction none --depth-weight 1)")
+    shown = "SYNTHETIC" if data == "synthetic" else "real"
+    return (f"warning: these are {shown} frames, but the abstraction was trained on {trained}: expect the "
+            f"poses to get worse; {instead}")
 
 
 def make_abstraction(config, dataset) -> Abstraction:

@@ -432,14 +432,16 @@ def train_descriptors(args: TrainOptions) -> dict:
         write_validation_curve(trainer.validation, out / CURVE)
         return entry
 
+    domain = training_domain(dataset, stream, args.real_root, args.init_weights)
     if args.objective == "segmentation":    # the fields of the shipped results/descriptors/segmentation_net.pt
         extra = {"resolution": [width, height], "objective": args.objective, "init_weights": str(args.init_weights),
-                 "stream_seed": args.effective_stream_seed()}
+                 "stream_seed": args.effective_stream_seed(), "training_domain": domain}
         if trainer.step_count == 0:
             validate()                        # the warm start's figures: the curve's first point
     else:
         extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
-                 "data_root": None if dataset is None else str(dataset.root), "seed": args.seed}
+                 "data_root": None if dataset is None else str(dataset.root), "seed": args.seed,
+                 "training_domain": domain}
         if args.init_weights is not None:
             extra["init_weights"] = str(args.init_weights)
     data_description, close_source = None, lambda: None
@@ -454,6 +456,7 @@ def train_descriptors(args: TrainOptions) -> dict:
     exported = export_weights(trainer.state(extra), out / exported_name(args.objective))
     record = _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
                               exported, lr, width, height, wall0)
+    record["training_domain"] = domain
     if record["command"] is None:
         record["command"] = "train_descriptors(" + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items())
                                                              if not k.startswith("_")) + ")"
@@ -606,6 +609,26 @@ def _run_steps(args: TrainOptions, trainer, validate, extra: dict, last: Path, c
     if stop_signal:
         raise SystemExit(128 + stop_signal[0])
     return wall0
+
+
+def training_domain(dataset, stream: bool, real_root=None, init_weights=None) -> str:
+    """The ``training_domain`` a network trained here records (:data:`refiner.training_defaults.TRAINING_DOMAINS`):
+    the images it has seen, in this run and before it. The stream is ``synthetic``, plus ``real`` when
+    ``--real-root`` mixes real frames into it; a synthetic dataset (``arc6d_synth.json``) is ``synthetic``, a
+    real dataset's frames paired with synthetic renders (the contrastive objective) ``synthetic+real``; a
+    network fine-tuned from ``--init-weights`` adds that checkpoint's domain."""
+    from refiner.abstraction.training import checkpoint_training_domain
+    from refiner.training_defaults import DOMAIN_REAL, DOMAIN_SYNTHETIC, domain_union
+
+    seen = {DOMAIN_SYNTHETIC}
+    if (stream and real_root is not None) or not (stream or dataset is None or getattr(dataset, "synthetic", True)):
+        seen.add(DOMAIN_REAL)
+    if init_weights is not None:
+        try:
+            seen.update(checkpoint_training_domain(init_weights).split("+"))
+        except (ValueError, OSError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
+            raise InputError(init_weights, str(err), "--init-weights") from None
+    return domain_union(*seen)
 
 
 def _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,

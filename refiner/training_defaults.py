@@ -11,6 +11,37 @@ OBJECTIVES: tuple[str, ...] = ("contrastive", "coords", "segmentation")
 ``contrastive``: the paper's pixel-wise contrastive loss on real-synthetic pairs (mesh features by fusion);
 ``coords``: dense regression of the normalised object coordinates (:mod:`refiner.abstraction.coords`);
 ``segmentation``: boundary-weighted cross-entropy of the segmentation head (``SegmentationTrainer``)."""
+DOMAIN_SYNTHETIC = "synthetic"
+DOMAIN_REAL = "real"
+DOMAIN_SYNTHETIC_REAL = "synthetic+real"
+TRAINING_DOMAINS: tuple[str, ...] = (DOMAIN_SYNTHETIC, DOMAIN_REAL, DOMAIN_SYNTHETIC_REAL)
+"""What images a network was trained on, recorded as ``training_domain`` in its checkpoint (``extra``) and its
+training record: ``synthetic`` (rendered frames only), ``real`` (camera frames only) or ``synthetic+real``
+(both). A run warns when its data's domain (a dataset with ``arc6d_synth.json`` is synthetic, any other real)
+is not among its networks' (:func:`domain_covers`)."""
+DEFAULT_TRAINING_DOMAIN = DOMAIN_SYNTHETIC
+"""The domain of a checkpoint without the field: every network trained before it was recorded saw only
+synthetic frames."""
+
+
+def domain_covers(training_domain: str, data_domain: str) -> bool:
+    """Whether a network trained on ``training_domain`` has seen data of ``data_domain`` (``synthetic`` or
+    ``real``): ``synthetic+real`` covers both."""
+    if training_domain not in TRAINING_DOMAINS:
+        raise ValueError(f"unknown training domain {training_domain!r}; one of {TRAINING_DOMAINS}")
+    return data_domain in training_domain.split("+")
+
+
+def domain_union(*domains: str) -> str:
+    """The one :data:`TRAINING_DOMAINS` entry that covers every domain given (``synthetic``, ``real`` or a
+    recorded ``synthetic+real``): ``domain_union("synthetic", "real") == "synthetic+real"``."""
+    parts = {p for d in domains for p in d.split("+")}
+    for domain in TRAINING_DOMAINS:
+        if set(domain.split("+")) == parts:
+            return domain
+    raise ValueError(f"unknown training domain(s) {sorted(parts)}; one of {TRAINING_DOMAINS}")
+
+
 MIN_WIDTH = 8
 """Narrowest base width (channels) :class:`refiner.abstraction.network.DescriptorNet` accepts: with widths 2, 4 and 6
 a training step on the CPU aborted the process ("double free or corruption", torch 2.13.0 CPU build, oneDNN on an

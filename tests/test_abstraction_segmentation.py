@@ -212,13 +212,14 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
     assert checkpoint_objective(path) == "segmentation"
     state = torch.load(path, weights_only=True)
     assert state["extra"] == {"resolution": [64, 48], "objective": "segmentation", "init_weights": str(init),
-                              "stream_seed": 2000} and state["step"] == 4
+                              "stream_seed": 2000, "training_domain": "synthetic"} and state["step"] == 4
     if SHIPPED.is_file():
         shipped = torch.load(SHIPPED, weights_only=True)
         from refiner.abstraction.training import CHECKSUM_KEY      # exports made since carry one, older ones not
 
         assert state[CHECKSUM_KEY] and set(state) - {CHECKSUM_KEY} == set(shipped) - {CHECKSUM_KEY}
-        assert sorted(state["extra"]) == sorted(shipped["extra"])
+        # the training domain is recorded since the shipped file was made (absent there: synthetic)
+        assert set(state["extra"]) - {"training_domain"} == set(shipped["extra"]) - {"training_domain"}
         assert (state["format"], state["objective"]) == (shipped["format"], shipped["objective"])
     start = torch.load(init, weights_only=True)["model"]
     assert any(not torch.equal(v, start[k]) for k, v in state["model"].items())      # it trained

@@ -55,6 +55,23 @@ def check_device(device: str) -> None:
                          "--device")
 
 
+GT_DRIFT_NOTE = ("--init gt starts at the ground truth, but the refiner moves every pose to the minimum of its "
+                 "loss, which sits off the ground truth wherever the observed abstraction (the network's features "
+                 "and masks) differs from the rendered one: refined scores below 100 measure that bias; "
+                 "`bench eval --init gt` scores the ground truth itself (100)")
+"""Why refining the ground truth does not score 100 (printed by a ``--init gt`` run that refines)."""
+
+
+def pipeline_domain_warning(pipeline) -> str | None:
+    """:func:`bench.abstractions.domain_warning` of a pipeline that has an abstraction (None otherwise)."""
+    abstraction = getattr(pipeline, "abstraction", None)
+    if abstraction is None or not hasattr(abstraction, "training_domains"):
+        return None
+    from bench.abstractions import domain_warning
+
+    return domain_warning(abstraction, pipeline.dataset)
+
+
 def default_run_dir(init: str, root: Path = Path("runs")) -> Path:
     """``runs/<init>-<UTC timestamp>`` with the init spec made file-name safe."""
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", init).strip("_")[:40] or "run"
@@ -159,6 +176,11 @@ def run(
         pipeline = load_factory(config.pipeline)(config)
         if hasattr(pipeline, "check_inputs"):
             pipeline.check_inputs()
+        warning = pipeline_domain_warning(pipeline)
+        if warning:
+            print(f"bench run: {warning}", file=sys.stderr, flush=True)
+        if config.init == "gt" and getattr(pipeline, "refines", False) and not quiet:
+            print(f"bench run: note: {GT_DRIFT_NOTE}", flush=True)
         ready = time.time()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
         info = _run_info(config, pipeline, workers, sliced=part is not None)

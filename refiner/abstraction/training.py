@@ -21,7 +21,8 @@ from refiner.abstraction.loss import (DEFAULT_BOUNDARY_PX, DEFAULT_BOUNDARY_WEIG
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
-from refiner.training_defaults import LR_BY_OBJECTIVE, OBJECTIVES, PAIRS_PER_STEP, WEIGHT_DECAY
+from refiner.training_defaults import (DEFAULT_TRAINING_DOMAIN, LR_BY_OBJECTIVE, OBJECTIVES, PAIRS_PER_STEP,
+                                      TRAINING_DOMAINS, WEIGHT_DECAY)
 
 CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
@@ -285,6 +286,19 @@ def checkpoint_objective(path: str | Path) -> str:
     if objective not in OBJECTIVES:
         raise ValueError(f"{path}: unknown objective {objective!r}")
     return objective
+
+
+def checkpoint_training_domain(path: str | Path) -> str:
+    """The images a checkpoint's network was trained on (``extra["training_domain"]``, one of
+    :data:`refiner.training_defaults.TRAINING_DOMAINS`); :data:`~refiner.training_defaults.DEFAULT_TRAINING_DOMAIN`
+    (``synthetic``) for checkpoints without the field."""
+    state = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an arc6d descriptor checkpoint (format {CHECKPOINT_FORMAT})")
+    domain = (state.get("extra") or {}).get("training_domain") or DEFAULT_TRAINING_DOMAIN
+    if domain not in TRAINING_DOMAINS:
+        raise ValueError(f"{path}: unknown training domain {domain!r}")
+    return domain
 
 
 def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = torch.float32) -> Path:
