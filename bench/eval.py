@@ -169,7 +169,8 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         from bench.curves import plot_accuracy_curves
 
-        plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves")
+        plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves",
+                             symmetric=metrics.symmetric_set(args.symmetric))
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances, init_description=init_description)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
