@@ -1,16 +1,20 @@
 """``bench basin --axis rot|trans``: basin of attraction of the refinement (the paper's Figs. 8-9).
 
 A basin sweep is a runner run with a ``perturbed`` initialization and a different tabulation:
-- ``rot``: GT rotated about a random axis by an angle uniform in ±45° (no translation), AUC per 5° bin of
-  the initial rotation angle;
-- ``trans``: GT translated uniformly in ±5 cm per axis (no rotation), AUC per 10 % bin of the pixel overlap
-  (IoU, ``metrics.mask_overlap_pct``) of the initial vs GT silhouettes.
+- ``rot``: GT rotated about a random axis by up to 45° (no translation), AUC per 5° bin of the initial
+  rotation angle;
+- ``trans``: GT translated by up to 5 cm along a random direction (no rotation), AUC per bin of the pixel
+  overlap (IoU, ``metrics.mask_overlap_pct``) of the initial vs GT silhouettes: :data:`TRANS_EDGES_PCT`, 10 %
+  bins from 40 % up and one (0-40] bin, since a shift of at most 5 cm rarely takes the IoU below 40 % (16 of
+  synth-mini's 112 objects), so each bin of the default sweep holds at least 10.
 Every sweep is stratified (``perturbed:...,strata=N,sample=k``, N = the axis' bins): the objects are dealt over
 the N equal strata of the perturbation size in keyframe order, so one draw per object (the default) puts
 floor(n/N) or ceil(n/N) objects in every rotation bin (12 or 13 of synth-mini's 112), and ``samples_per_object``
-K runs K such sweeps (K = N: every object once in every bin). A bin with fewer than ``min_count`` (default
-:data:`MIN_COUNT`) instances gets no AUC: the CSV leaves its AUC cells empty (NaN) beside its count, the
-Markdown/LaTeX say ``n < 10``, the plot draws no bar but its count, and the rule is printed under the plot.
+K runs K such sweeps (K = N: every object once in every stratum, so once in every rotation bin; the IoU
+bins are not the strata of the shift length, so the translation bins fill less evenly). A bin with fewer than
+``min_count`` (default :data:`MIN_COUNT`) instances gets no AUC: the CSV leaves its AUC cells empty (NaN)
+beside its count, the Markdown/LaTeX say ``n < 10``, the plot draws no bar but its count, and the rule is
+printed under the plot.
 Outputs in ``--out DIR``: ``basin_<axis>.csv`` (``bin,count,init ADD,init ADD-S,ADD,ADD-S``, AUC percent of the
 initial and the refined poses; also ``.md``/``.tex`` and ``basin_<axis>.provenance.txt``), ``basin_<axis>.png``
 / ``.pdf``, ``basin_<axis>.parquet`` (per instance, with its ``sample``) and the run directories
@@ -34,6 +38,8 @@ AXES = {
     "trans": ("perturbed:0,{trans_m:g},{seed}", "overlap_init_pct",
               "Pixel overlap of init and GT silhouettes (IoU) [%]"),
 }
+TRANS_EDGES_PCT = (0.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
+"""Bin edges of the translation basin (IoU percent), chosen so the default sweep on synth-mini fills every bin."""
 MIN_COUNT = 10
 """``--min-count``: a bin with fewer instances shows no AUC (the toolbox's right-endpoint step sum gives one
 instance with an error below 10 cm an AUC of 100: on a handful of instances the number is noise)."""
@@ -61,7 +67,7 @@ def init_spec(axis: str, seed: int, strata: int = 0, sample: int = 0) -> str:
 def basin_edges(axis: str) -> np.ndarray:
     import metrics.basin as mb
 
-    return mb.bin_edges_rotation_deg(5.0, PERTURB_ROT_DEG) if axis == "rot" else mb.bin_edges_overlap_pct(10.0)
+    return mb.bin_edges_rotation_deg(5.0, PERTURB_ROT_DEG) if axis == "rot" else np.asarray(TRANS_EDGES_PCT)
 
 
 def min_count_rule(min_count: int) -> str:
@@ -208,7 +214,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from bench.runner import add_common_arguments
 
     p.add_argument("--axis", choices=tuple(AXES), required=True,
-                   help="rot: ±45° about a random axis, 5° bins; trans: ±5 cm per axis, 10 %% overlap bins")
+                   help="rot: up to 45° about a random axis, 5° bins; trans: up to 5 cm along a random direction, "
+                        "IoU bins (0-40], then 10 %%")
     p.add_argument("--out", default=None, help="output folder (default runs/basin-<axis>)")
     p.add_argument("--samples-per-object", type=int, default=1, metavar="K",
                    help="K perturbations per object, sizes stratified over the bins (K runs; default 1: the "

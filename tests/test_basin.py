@@ -60,9 +60,14 @@ def test_trans_sweep_bins_by_overlap(tmp_path):
     res = sweep("trans", tmp_path, n=2)
     inst = res.instances
     assert inst["overlap_init_pct"].between(0, 100).all()
-    assert (inst["rot_init_deg"] < 1e-3).all() and (inst["trans_init_m"] <= np.sqrt(3) * 0.05).all()
+    # translation only, by at most 5 cm along a random direction (not per axis: that reaches 8.7 cm), the
+    # lengths dealt over the 7 strata of [0, 5 cm] (one per bin), at most one object apart
+    assert (inst["rot_init_deg"] < 1e-3).all() and (inst["trans_init_m"] <= 0.05 + 1e-9).all()
+    strata = np.histogram(inst["trans_init_m"], bins=np.linspace(0, 0.05, 8))[0]
+    assert strata.sum() == len(inst) and strata.max() - strata.min() <= 1
     table = tabulate(inst, "trans")
     assert table["bin"].iloc[-1] == "(90-100]" and table["count"].sum() == len(inst)
+    assert table["bin"].iloc[0] == "(0-40]" and len(table) == 7       # below 40 % IoU one bin (rarely reached)
 
 
 def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
@@ -151,3 +156,28 @@ def test_small_bins_show_only_their_count(tmp_path):
     assert "100.0" not in texts and any(t.startswith("n = 1\n(n < 10") for t in texts)
     assert any("fewer than 10 instances show no AUC" in t.get_text() for t in fig.texts)
     assert ax.get_legend().get_bbox_to_anchor().y0 >= ax.bbox.y1 - 1   # the legend sits above the bars
+
+
+def test_translation_sweep_shifts_along_random_directions():
+    """``perturbed:0,0.05,...,strata=7`` (the trans sweep's init): rotation untouched, shift length inside its
+    stratum of [0, 5 cm], direction spread over the sphere (not per axis, not along one axis)."""
+    from bench.datasets import YCBVideo
+    from bench.inits import load_init
+
+    ds = YCBVideo(YCBV)
+    init = load_init(init_spec("trans", 0, strata=7, sample=0), ds)
+    shifts = []
+    for key in ds.keys[:4]:
+        frame = ds.frame(key)
+        est = init.estimates(frame)
+        for o in {o.class_id: o for o in frame.objects}.values():
+            np.testing.assert_allclose(est[o.class_id][:3, :3], o.T_cam_obj[:3, :3], atol=1e-12)
+            shifts.append(est[o.class_id][:3, 3] - np.asarray(o.T_cam_obj)[:3, 3])
+    shifts = np.asarray(shifts)
+    lengths = np.linalg.norm(shifts, axis=1)
+    assert len(shifts) >= 14 and lengths.max() <= 0.05 + 1e-12
+    counts = np.histogram(lengths, bins=np.linspace(0, 0.05, 8))[0]
+    assert counts.max() - counts.min() <= 1
+    directions = shifts / lengths[:, None]
+    assert (np.abs(directions) > 1e-3).sum(axis=1).min() >= 2         # not along a camera axis
+    assert np.abs(directions.mean(axis=0)).max() < 0.6                 # spread, not one direction
