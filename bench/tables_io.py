@@ -163,16 +163,16 @@ def _latex(names, cells, colspec, header_lines, caption, label) -> str:
     for i, (name, row) in enumerate(zip(names, cells)):
         if name in SUMMARY_ROWS and i > 0 and names[i - 1] not in SUMMARY_ROWS:
             body.append(r"\midrule")
-        body.append(" & ".join([latex_escape(name), *row]) + r" \\")
+        body.append(" & ".join(latex_escape(text) for text in (name, *row)) + r" \\")
     body += [r"\bottomrule", r"\end{tabular}"]
     if caption is None and label is None:
-        return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(body) + "\n"
+        return "% requires \\usepackage{booktabs}\n" + "\n".join(body) + "\n"
     wrapped = [r"\begin{table}", r"\centering"]
     if caption is not None:
         wrapped.append(r"\caption{" + latex_escape(caption) + "}")
     if label is not None:
         wrapped.append(r"\label{" + label + "}")
-    return "% requires \\usepackage{booktabs,xcolor}\n" + "\n".join(wrapped + body + [r"\end{table}"]) + "\n"
+    return "% requires \\usepackage{booktabs}\n" + "\n".join(wrapped + body + [r"\end{table}"]) + "\n"
 
 
 def latex_escape(text: str) -> str:

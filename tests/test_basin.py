@@ -49,6 +49,8 @@ def test_rot_sweep_outputs(tmp_path):
     assert csv[["init ADD", "init ADD-S", "ADD", "ADD-S"]].isna().all().all()
     md = (tmp_path / "out" / "basin_rot.md").read_text()
     assert "init ADD" in md and md.count("n < 10") >= 4 * 9 and "fewer than 10 instances show no AUC" in md
+    tex = (tmp_path / "out" / "basin_rot.tex").read_text()      # "<" in LaTeX text mode prints as an inverted "!"
+    assert tex.count("n $<$ 10") == 4 * 9 and "n < 10" not in tex and tex.startswith("% requires")
     table = tabulate(inst, "rot", min_count=1)
     sel = inst["rot_init_deg"] <= 5
     assert table.iloc[0]["ADD"] == pytest.approx(100 * vocap_auc(inst.loc[sel, "add_refined"]))
