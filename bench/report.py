@@ -13,7 +13,7 @@
   the constant 1.0 (the refiner has no confidence; the init's score is not carried), ``time`` the frame's
   refinement seconds; ``<stem>.provenance.txt`` beside it.
 - ``qualitative_<label>.png``: a few frames: observed image, init (red) and refined (green) silhouette
-  outlines with GT in white (missed objects: GT outline dashed in yellow and listed), the observed abstract
+  outlines with GT in white (missed objects: GT outline in yellow, listed under the image), the observed abstract
   image A_O and the rendered one A_R at the refined poses.
 Every file name is unique per run (:func:`run_file_stems`). docs/outputs.md describes every column.
 """
@@ -91,11 +91,15 @@ def _label_fields(info: dict) -> dict[str, str]:
 def run_labels(infos: list[dict], run_dirs: list[Path] | None = None) -> list[str]:
     """One label per run: the fields of :func:`_label_fields` that differ between the runs, joined by
     ``", "`` (``preset rgb`` / ``preset rgbd``); a single run gets :func:`run_label`. Runs equal in every
-    field are told apart by their folder names (then by their paths)."""
+    field are told apart by their folder names (then by their paths). A depth weight that only follows from
+    the preset (no run set ``--depth-weight``: ``rgbd`` implies 0.1) is left to the preset's word."""
     if len(infos) == 1:
         return [run_label(infos[0])]
     fields = [_label_fields(i) for i in infos]
     differing = [k for k in fields[0] if len({f[k] for f in fields}) > 1]
+    explicit_depth = any("depth_weight" in (i["config"].get("extra") or {}) for i in infos)
+    if "preset" in differing and "depth" in differing and not explicit_depth:
+        differing.remove("depth")
     labels = [", ".join(f[k] for k in differing if f[k]) for f in fields]
     if len(set(labels)) < len(labels) and run_dirs is not None:
         for names in ([Path(d).name for d in run_dirs], [str(d) for d in run_dirs]):

@@ -120,6 +120,16 @@ def test_runs_differing_only_by_preset_are_labelled_by_preset(two_runs):
     infos = [{"config": {"init": "gt", "abstraction": "none", "iterations": 0, "data_root": "/d/x", "seed": 0},
               "plan": {"n_frames": 2}}] * 2
     assert run_labels(infos, [Path("/a/run1"), Path("/b/run2")]) == ["run1", "run2"]
+    # the rgbd preset's own depth weight is said by the preset; a --depth-weight that was set is named
+    def info(preset, depth, extra):
+        return {"config": {**infos[0]["config"], "refine_preset": preset, "extra": extra},
+                "plan": {"n_frames": 2}, "inputs": {"pipeline": {"depth_weight": depth}}}
+
+    assert run_labels([info("rgb", 0.0, {}), info("rgbd", 0.1, {})]) == ["preset rgb", "preset rgbd"]
+    assert run_labels([info("rgb", 0.1, {"depth_weight": 0.1}), info("rgbd", 0.1, {})]) == ["preset rgb",
+                                                                                            "preset rgbd"]
+    assert run_labels([info("rgb", 0.5, {"depth_weight": 0.5}), info("rgbd", 0.1, {})]) == [
+        "preset rgb, depth 0.5", "preset rgbd, depth 0.1"]
     from bench.errors import InputError
 
     with pytest.raises(InputError, match="given twice"):
