@@ -1,13 +1,13 @@
 """Benchmark: full 2949-keyframe evaluation of the PoseCNN+ICP results on ../shared/ycbv, today's
-implementation against the reference (the implementation of ae421ea), measured in one run.
+implementation against the reference implementation (the straightforward one it replaced), measured in one run.
 
 - reference: every ``meta.mat`` read through ``YCBVideo.frame``, classes scored one after another, ADD-S
-  nearest neighbours from pykdtree (in KD-tree leaf order), exactly as ``bench.eval`` did at ae421ea;
+  nearest neighbours from pykdtree (in KD-tree leaf order), as ``bench.eval`` did before its caches and grids;
 - now: ``bench.eval.evaluate`` (columnar GT and result-file caches validated through the file-digest memo,
   grid and box-tree nearest neighbours, ADD and ADD-S tasks on threads), first with empty caches (it writes
   them, in a fresh ``ARC6D_CACHE``), then with the caches warm;
 - the ``bench eval`` command itself (a fresh process: imports, evaluation, tables and parquet written), with
-  the caches warm (GT, result files, model grids): the figure the README's target (<= 5 s) is about; run
+  the caches warm (GT, result files, model grids): the figure the speed target (<= 5 s) is about; run
   ``--command-repeat`` times, printed against the target with the ratio.
 
 Every variant's per-instance table must be identical to the reference's, bit for bit (checked, printed).
@@ -31,11 +31,11 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 POSECNN_ICP = SHARED / "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/posecnn"
 TARGET_S = 5.0
-"""Issue 12's target for the `bench eval` command (wall seconds, caches warm)."""
+"""The speed target for the `bench eval` command (wall seconds, caches warm)."""
 
 
 class PykdtreeIndex:
-    """The ADD-S index of ae421ea: pykdtree on the model points, queried in a scipy KD-tree's leaf order."""
+    """The reference ADD-S index: pykdtree on the model points, queried in a scipy KD-tree's leaf order."""
 
     def __init__(self, pts: np.ndarray):
         from pykdtree.kdtree import KDTree
@@ -53,13 +53,13 @@ class PykdtreeIndex:
 
 
 def reference_evaluate(ds, init):
-    """``bench.eval.evaluate`` as of ae421ea (no GT cache, one class after another, pykdtree)."""
+    """The reference ``bench.eval.evaluate``: no GT cache, one class after another, pykdtree."""
 
     import metrics
     from bench.eval import INSTANCE_COLUMNS, POSE_COLUMNS, collect_instances
     from refiner.geometry import rot_to_quat
 
-    # Explicit keyframes: the per-frame reads of ae421ea, neither the GT cache nor the result-file cache.
+    # Explicit keyframes: the reference's per-frame reads, neither the GT cache nor the result-file cache.
     table, T_gt, T_est = collect_instances(ds, init, range(len(ds)))
     cls = table["class_id"].to_numpy()
     out = {k: np.full(len(cls), np.inf) for k in ("add", "adds", "rot_err_deg", "trans_err_m")}
@@ -120,7 +120,7 @@ def main() -> None:
         reference, w, c = timed(lambda: reference_evaluate(ds, init))
         ref_walls.append(w)
         ref_cpus.append(c)
-        print(f"reference (ae421ea)               {w:7.2f}  {c:7.2f}")
+        print(f"reference                         {w:7.2f}  {c:7.2f}")
         for label in (("now, caches empty (writes them)" if r == 0 else None), "now, caches warm"):
             if label is None:
                 continue

@@ -5,7 +5,7 @@ the feature-annotated meshes), initial poses perturbed by 5° / 1 cm. One iterat
 loss + occlusion test + dilation + pose gradient + AdaGrad update (``refine_scene``), broken down into
 render / gradient / update. Torch threads are set explicitly (1 and 2); on CUDA (when available) the
 maths runs on the GPU (render stays OpenGL), synchronised before every timestamp, warm-up excluded. Targets:
-60 ms per iteration on the CPU; 10 ms on CUDA (issue 12, goal 4). The GL renderer string is printed first: on a
+60 ms per iteration on the CPU; 10 ms on CUDA. The GL renderer string is printed first: on a
 GPU machine it must name the GPU, else the render figures are Mesa llvmpipe (CPU) figures.
 
 The depth term (``RefineConfig.depth_weight``, :mod:`refiner.depth`; observed depth = the GT render's depth)

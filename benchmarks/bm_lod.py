@@ -9,8 +9,7 @@ Then the float G-buffer render (``refiner.gbuffer.GBufferRenderer``, D = 3 featu
 threads; ``LP_NUM_THREADS=1`` for one) of ``benchmarks/bm_lightdr.py``'s scene (YCB-Video keyframe 0048/000001,
 5 objects) with the full and the decimated meshes at 640×480, 320×240 and 160×120, median ms over ``--reps``
 interleaved rounds: llvmpipe pays per triangle, so at the coarse levels of the coarse-to-fine schedule the full
-meshes cost more than half as much as at full resolution (idle machine, 2026-12-18: 33.0 / 24.0 / 18.1 ms full,
-15.6 / 7.4 / 4.2 ms with 2048 faces).
+meshes cost more than half as much as at full resolution (figures: docs/benchmarks.md).
 
     LP_NUM_THREADS=1 python benchmarks/bm_lod.py [--faces 1024 2048] [--points 200000] [--reps 20]
 """

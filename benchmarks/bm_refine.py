@@ -1,4 +1,4 @@
-"""Benchmark: refinement ms per frame at 640×480, the full-frame path against today's default (issue 12, goal 2).
+"""Benchmark: refinement ms per frame at 640×480, the full-frame path against today's default.
 
 Frames: ``--frames`` keyframes spread over the embedded synthetic set ``synth-mini`` (``bench.synth``, 640×480,
 generated on first use), PoseCNN-like init (``--init posecnn``), ``--abstraction oracle``, 50 iterations, one
@@ -15,17 +15,17 @@ Variants, interleaved frame by frame in every round (each frame runs every varia
 - ``default``: today's defaults (the crop, and render detail ``lod``: coarse-to-fine 1/4, 1/2, full resolution,
   meshes decimated to 2048 faces);
 - ``cull`` (``--cull``): the default plus ``cull_back_faces=True`` (opt-in, not exact);
-- earlier commits (``--refs``, default ``ae421ea`` and ``78fea83``): an export of each (``git archive``) in a
-  subprocess started once per preset it has (``ae421ea``, the issue's baseline, has no ``robust``) and asked
-  frame by frame, in turn with the in-process variants; its pipeline's own ``refine_frame`` is timed (start-up
-  and one warm-up frame excluded). ``78fea83`` is the code before this work (its robust
-  gradient still made dense passes); ``--no-refs`` skips them (the ``full`` path then stands in).
+- earlier revisions (``--refs REV ...``; none by default): an export of each (``git archive``) in a subprocess
+  started once per preset it has (an old revision may lack a preset: it is not asked for it) and asked frame by
+  frame, in turn with the in-process variants; its pipeline's own ``refine_frame`` is timed (start-up and one
+  warm-up frame excluded). The first one given is the baseline of the speed target; without any, the ``full``
+  path on today's code stands in for it. CHANGELOG.md names the revision the published figures compare with.
 
 For every variant: median ms per frame over the frames and rounds (process time is not used: the subprocess
 and this process would not compare), the ratio to ``full`` and to each reference, and the refined ADD / ADD-S
 AUC (VOCAP, 0.1 m, percent; misses count as failures) over the frames, with the initial poses' AUC.
 
-    python benchmarks/bm_refine.py [--frames 12] [--rounds 2] [--presets paper robust] [--cull] [--refs ...]
+    python benchmarks/bm_refine.py [--frames 12] [--rounds 2] [--presets paper robust] [--cull] [--refs REV ...]
 """
 from __future__ import annotations
 
@@ -46,11 +46,9 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-BASELINE_COMMIT = "ae421ea"
-BEFORE_COMMIT = "78fea83"
-"""main before the crop and the sparse robust gradient (the commit this benchmark's branch started from)."""
 TARGET_RATIO = 2.5
-"""Issue 12's goal: refinement >= 2.5x faster per frame than ae421ea; the refined AUC may drop by <= 1 point."""
+"""The speed target: refinement >= 2.5x faster per frame than the baseline (the first ``--refs``); the refined AUC
+may drop by <= 1 point."""
 
 BASELINE_DRIVER = r"""
 import json, os, sys, time
@@ -170,9 +168,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (default 2)")
     ap.add_argument("--presets", nargs="+", default=["paper", "robust"])
     ap.add_argument("--cull", action="store_true", help="also time cull_back_faces=True (opt-in, not exact)")
-    ap.add_argument("--refs", nargs="*", default=[BASELINE_COMMIT, BEFORE_COMMIT],
-                    help="earlier commits to time in a subprocess (git archive into a temporary folder), or "
-                         "NAME=DIR for an export at hand")
+    ap.add_argument("--refs", nargs="*", default=[],
+                    help="earlier revisions to time in a subprocess (git archive into a temporary folder), or "
+                         "NAME=DIR for an export at hand; the first is the speed target's baseline")
     ap.add_argument("--no-refs", action="store_true", help="skip the reference subprocesses")
     args = ap.parse_args()
 
@@ -195,8 +193,9 @@ def main() -> None:
         else:
             refs[name] = path
     known = {r: presets_of(path) for r, path in refs.items()}
-    if BASELINE_COMMIT not in refs:
-        print(f"{BASELINE_COMMIT} is not run: the full-frame path on today's code stands in for it")
+    baseline = next(iter(refs), None)
+    if baseline is None:
+        print("no baseline revision (--refs): the full-frame path on today's code stands in for it")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; data {root}; "
           f"torch threads 1, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}")
     full_detail = RENDER_DETAILS["full"]
@@ -245,9 +244,9 @@ def main() -> None:
                 np.array_equal(poses[v][p][c], poses["full"][p][c]) for p in poses[v] for c in poses[v][p]) else ""
             print(f"  {v:8s} {med[v]:7.0f} ms/frame (refine_scene {1000 * statistics.median(refine_secs[v]):6.0f} ms)"
                   f"  {ratios}  refined ADD AUC {a[0]:.2f}  ADD-S AUC {a[1]:.2f}{same}")
-        goal = BASELINE_COMMIT if BASELINE_COMMIT in med else "full"
+        goal = baseline if baseline in med else "full"
         best = min(variants, key=lambda v: med[v])
-        print(f"  issue 12 goal: {goal} / default = {med[goal] / med['default']:.2f}x "
+        print(f"  speed target: {goal} / default = {med[goal] / med['default']:.2f}x "
               f"(target >= {TARGET_RATIO}x; fastest variant {best}: {med[goal] / med[best]:.2f}x)")
     tmp.cleanup()
 

@@ -12,23 +12,11 @@ machine's load average is sampled every 5 s during each run and printed (other p
 each run its timeline (:func:`timeline`, from the shard headers' ``timing``): per process when its pipeline was
 ready, its busy wall and CPU seconds, its idle time at the end, and the time after the last shard.
 
-Measured (README "## Benchmarks", 2026-12-18, a machine shared with two other jobs): at low load (1.7-1.9, our
-processes included) 136.2 s vs 71.4 s (1.91x) and 119.4 s vs 65.9 s (1.81x), the >= 1.8x target met in both
-rounds; d510dbc's 2-worker run in the same window 78.4 s. With render detail ``lod`` (the default since, frames
-about twice as cheap), on an idle machine: 1.66x, 1.90x, 1.69x, 1.71x (2 workers 44.2-46.6 s): the start-up, the
-tail and the end no longer halve a larger share, so the target is not met (README's issue-12 summary). With the
-mesh cache, the script's fast exit and GrabCut on a crop (frames about 2.0 CPU s), idle machine: 1.92x, 1.78x,
-1.71x (1 worker 46.0-57.5 s, 2 workers 26.2-30.0 s; with the busy time split evenly 1.92x / 1.83x / 1.75x);
-``4e1a86c`` in the same window 83.8 s vs 44.6 s (1.88x). Later that day, a host about 1.5x slower whose speed
-drifted between runs (the same frames 64-83 CPU s): raw 1.65 / 1.58 / 2.14 / 2.07 / 1.68 / 1.70x, at equal CPU
-speed 1.75 / 1.75 / 1.75 / 1.71 / 1.77 / 1.78x. At load 4-5 from the other jobs: d510dbc 192.9 s vs
-238.8 s (0.81x), this version 153.6 s vs 166.4 s (0.92x) and 187.7 s vs 180.4 s (1.04x): each process then
-gets about half a core. An earlier quiet-machine measurement, before these changes: 155.5 s vs 101.4 s (1.53x).
-Those 1-worker runs rendered with llvmpipe's own threads (13 % more CPU, 10 % more wall than in the calling
-thread), which also made the equal-speed correction unfair to the 2-worker runs. Since ``--workers 1`` renders
-in its own thread too (idle machine, nine rounds over three runs): raw 1.87 / 2.00 / 1.97, 1.71 / 1.96 / 1.82 /
-1.89 and 1.91 / 1.62x (median 1.89x), at equal CPU speed 1.75 / 1.84 / 1.81, 1.76 / 1.79 / 1.83 / 1.87 and 1.77 /
-1.76x (median 1.79x); 1 worker 52.2-71.6 s, 2 workers 30.3-37.9 s.
+Each round prints the raw ratio (1-worker wall / 2-worker wall) and the ratio at equal CPU speed (the 2-worker
+wall scaled by the frames' CPU seconds on 1 vs 2 workers), since the host's speed can drift between runs; the
+medians over the rounds follow. The ratio is only meaningful on an otherwise idle machine: beside other jobs each
+process gets a share of the cores, not a core. The current figures and the machine they were taken on are in
+docs/benchmarks.md.
 
     python benchmarks/bm_runner.py [--frames 24] [--iterations 50] [--abstraction oracle] [--shard-size S] [--repeat 2]
                                    [--workers 1,2] [--repo DIR] [--in-process]

@@ -19,8 +19,8 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
   and GrabCut masks (``results/descriptors/README.md``); never on synth-mini or the reported seeds.
 - ``rgbd``: ``arc6d``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
   costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
-  --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini): README
-  "RGB-D refinement".
+  --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini):
+  docs/refinement.md, "RGB-D refinement".
 """
 from __future__ import annotations
 

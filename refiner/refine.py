@@ -72,7 +72,7 @@ class RefineConfig:
     abstract render only: a render-abstraction variant's colours keep the full mesh). llvmpipe pays per
     triangle, and a YCB-Video model has 16384 faces, about one per covered pixel; 2048 faces stay within about
     1 mm of the surface (p99 0.4-1.7 mm over the 21 models, ``benchmarks/bm_lod.py``). With ``coarse_to_fine`` it makes the refinement
-    about 2.5x faster on the CPU (README "Benchmarks"); ``refiner.presets.RENDER_DETAILS["full"]`` switches
+    about 2.5x faster on the CPU (docs/benchmarks.md); ``refiner.presets.RENDER_DETAILS["full"]`` switches
     both off. ``crop`` (default True) renders and differentiates only the region of interest of every iteration
     (:func:`crop_box`: the projected bounds of the meshes at the current poses, the observed mask, LightDR's
     margins, aligned to the loss pyramid's coarsest block); the result is the full-frame one (same pixels,

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12 goal 4 in ONE device call: `--device cuda` measured end to end (LightDR ms/iteration at 640x480 with
+# The GPU measurements in ONE device call: `--device cuda` measured end to end (LightDR ms/iteration at 640x480 with
 # 5 objects vs the 10 ms target, the learned network's keyframe pass fp32 vs bf16, `bench run --device cuda` on
 # synth-mini against the committed CPU run), with the CUDA tests. Build the kit first, here:
 #     python scripts/device_kit.py        (prints the carry list and this command)

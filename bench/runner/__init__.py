@@ -63,7 +63,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
-                        "the preset's (rgbd: see README, others 0). With --abstraction none it refines with the "
+                        "the preset's (rgbd: see docs/refinement.md, others 0). With --abstraction none it refines with the "
                         "depth alone (the depth-only baseline)")
     p.add_argument("--device", default=RunConfig.device, help="cpu or cuda")
     p.add_argument("--seed", type=int, default=RunConfig.seed, help="seed of every RNG (per frame: seed and frame index)")

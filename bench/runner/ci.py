@@ -8,7 +8,7 @@ refined − init at least ``RGB_MIN_GAIN`` on MEAN and ALL, so CI fails when the
 
 A second run guards the RGB-D method's gain on the main job's init (``RGBD_RUN``: ``bench run --init posecnn
 --limit 12 --refine-preset rgbd``): its refined AUCs stay within ``tolerance_auc`` of the baseline's
-``rgbd_posecnn`` block and refined − init stays at least ``RGBD_MIN_GAIN`` (issue 15's goal) on MEAN and ALL.
+``rgbd_posecnn`` block and refined − init stays at least ``RGBD_MIN_GAIN`` on MEAN and ALL.
 
 Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
 """
@@ -32,8 +32,8 @@ CI_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "sha
 RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0,
              "refine_preset": "rgbd"}
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
-"""Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the issue-10 goal's ADD
-(+5); the baseline gains +8.3 / +9.7 ADD and +2.6 / +3.3 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
+"""Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the
+method's required ADD gain (+5); the baseline gains +8.3 / +9.7 ADD and +2.6 / +3.3 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
 at least +1 (per-parameter AdaGrad, the previous default `robust`, gave +4.9 / +5.3 ADD and +0.8 / +0.35 ADD-S
 here)."""
 RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}

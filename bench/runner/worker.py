@@ -90,11 +90,9 @@ count, so a frame's numbers are the same with ``--workers 1`` (in-process) and w
 FRAME_RENDER_THREADS = 0
 """``LP_NUM_THREADS`` of every process that refines frames (pool workers, the ``bench run`` process beside them or
 alone with ``--workers 1``), unless the user set it: 0 = Mesa llvmpipe rasterises in the calling thread. Its
-default, one render thread per core, hands every draw and read-back to those threads and waits for them: on 2
-cores that cost a lone process 13 % more CPU and 10 % more wall for the same frames (24-frame ``--workers 1``
-runs alternated unset / 0 / 0 / unset: 78.7 / 69.5 / 69.4 / 76.0 s; in-process, the same frames alternated
-between two processes: 16-24 % more wall), and beside other workers it only adds hand-offs (0 vs 1, a single
-render thread, at load 5.4-6.2: 9.46 / 9.26 s vs 9.80 / 10.73 s per frame). The poses are the same bit for bit."""
+default, one render thread per core, hands every draw and read-back to those threads and waits for them, which
+costs a lone process more CPU and wall time for the same frames, and beside other workers only adds hand-offs
+(docs/benchmarks.md has the measurement). The poses are the same bit for bit."""
 
 _PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
 

@@ -1,6 +1,6 @@
 """From the network's segmentation logits to the observed label map that the refiner compares against.
 
-The refiner breaks on a silhouette a few pixels off (issue 10's mask-error table), while the network's head has
+The refiner breaks on a silhouette a few pixels off (``results/mask_error_curve/``), while the network's head has
 output stride 4 at its input scale (320 px wide for the shipped checkpoint: 8 px at 640x480). Two steps close
 most of that gap without retraining:
 
