@@ -41,6 +41,21 @@ def load_manifest(name: str = DEFAULT_MANIFEST) -> dict:
     return json.loads(json.dumps(_load_json(name)))
 
 
+def class_names(name: str = DEFAULT_MANIFEST) -> list[str]:
+    """The 21 YCB-Video class names in class-id order (class id = position + 1)."""
+    return list(_load_json(name)["classes"])
+
+
+def symmetric_classes(set_name: str, name: str = DEFAULT_MANIFEST) -> frozenset[int]:
+    """The 1-based class ids of a symmetric set of the manifest (``"posecnn"`` or ``"bop"``)."""
+    sets = _load_json(name)["symmetric"]
+    if set_name not in sets or not isinstance(sets[set_name], list):
+        from bench.errors import InputError
+
+        raise InputError(manifest_path(name), f"no symmetric set {set_name!r}", field="symmetric")
+    return frozenset(int(c) for c in sets[set_name])
+
+
 def camera_for_video(video: int, name: str = DEFAULT_MANIFEST) -> tuple[np.ndarray, float]:
     """Default intrinsics ``K`` (3, 3) in pixels and depth factor (PNG units per metre) of a YCB-Video video.
 

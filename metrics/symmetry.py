@@ -1,10 +1,13 @@
 """Which YCB-Video classes (1-based ids) are scored with ADD-S in the ADD(-S) column."""
 from __future__ import annotations
 
-POSECNN_SYMMETRIC = frozenset({13, 16, 19, 20, 21})
-"""PoseCNN / PVNet / DeepIM / CosyPose: bowl, wood block, large clamp, extra large clamp, foam brick."""
+from data_manifests import symmetric_classes
 
-BOP_SYMMETRIC = frozenset({1, 13, 14, 16, 18, 19, 20, 21})
+POSECNN_SYMMETRIC = symmetric_classes("posecnn")
+"""PoseCNN / PVNet / DeepIM / CosyPose: bowl, wood block, large clamp, extra large clamp, foam brick
+(``data_manifests/ycbv_test.json``, the sets' one home)."""
+
+BOP_SYMMETRIC = symmetric_classes("bop")
 """bop_toolkit's set: the PoseCNN set plus master chef can, mug and large marker."""
 
 SYMMETRIC_SETS = {"posecnn": POSECNN_SYMMETRIC, "bop": BOP_SYMMETRIC}

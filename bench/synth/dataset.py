@@ -25,21 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError
+from data_manifests import camera_for_video, class_names
 from refiner.geometry import rot_to_quat
 
 from . import inits, layout, noise, realistic, textures, writer
 
 GENERATOR_VERSION = 3
 """3: scene ids 9000 + the draw number (were the draw number, colliding with real YCB-Video scenes); same pixels."""
-YCBV_CLASSES = (
-    "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
-    "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can", "011_banana",
-    "019_pitcher_base", "021_bleach_cleanser", "024_bowl", "025_mug", "035_power_drill", "036_wood_block",
-    "037_scissors", "040_large_marker", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick",
-)
-YCBV_K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])
-"""Intrinsics of the first YCB-Video camera (pixels, for 640x480)."""
-FACTOR_DEPTH = 10000.0
+YCBV_CLASSES: tuple[str, ...] = tuple(class_names())
+"""The 21 YCB-Video class names, class id = position + 1 (``data_manifests/classes.txt``)."""
+YCBV_K, FACTOR_DEPTH = camera_for_video(0)
+"""Intrinsics of the first YCB-Video camera (pixels, for 640x480) and the depth PNG units per metre
+(``data_manifests/ycbv_test.json``)."""
 SPLIT_FIRST_SCENE = {"train": 1, "test": 48}
 """First scene *draw number* of a split (seeds the scene's random draws; the real dataset's first scene of it)."""
 SYNTH_SCENE_ID_OFFSET = 9000
