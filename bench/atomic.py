@@ -28,8 +28,10 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
 
 
 def default_cache_dir() -> Path:
-    """``$ARC6D_CACHE`` or ``~/.cache/arc6d`` (the caches of :func:`save_npz_cache` files live under it)."""
-    return Path(os.environ.get("ARC6D_CACHE") or Path.home() / ".cache" / "arc6d").expanduser()
+    """The cache folder, :func:`bench.paths.cache_dir` (the caches of :func:`save_npz_cache` files live under it)."""
+    from bench.paths import cache_dir
+
+    return cache_dir()
 
 
 def mark_used(path: str | Path) -> None:

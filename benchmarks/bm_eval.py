@@ -27,8 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.paths import CACHE_ENV, shared_dir
+
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+SHARED = shared_dir()
 POSECNN_ICP = SHARED / "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/posecnn"
 TARGET_S = 5.0
 """The speed target for the `bench eval` command (wall seconds, caches warm)."""
@@ -97,7 +99,7 @@ def main() -> None:
     # No torch here: the evaluation does not use it, and torch.set_num_threads() would also cap the OpenMP
     # threads of pykdtree (same libgomp).
     cache = Path(tempfile.mkdtemp(prefix="bm_eval_cache_"))
-    os.environ["ARC6D_CACHE"] = str(cache)
+    os.environ[CACHE_ENV] = str(cache)
 
     import metrics
     from bench.datasets import YCBVideo

@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench.datasets.ycbv import YCBVideo  # noqa: E402
+from bench.paths import shared_dir  # noqa: E402
 from refiner.gbuffer import GBufferRenderer  # noqa: E402
 from refiner.geometry import axis_angle_to_rot  # noqa: E402
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels  # noqa: E402
@@ -38,7 +39,7 @@ from refiner.mesh import load_mesh  # noqa: E402
 from refiner.oracle import OracleAbstraction, with_oracle_features  # noqa: E402
 from refiner.refine import REFINE_PRESETS, RefineConfig, refine_scene  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = shared_dir()
 TARGET_MS = 60.0
 CUDA_TARGET_MS = 10.0
 

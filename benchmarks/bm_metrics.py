@@ -20,10 +20,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from bench.paths import shared_dir  # noqa: E402
 from metrics import add, adds, model_tree  # noqa: E402
 from metrics.pose_error import adds_naive  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = shared_dir()
 
 
 def load_models(root: Path) -> dict[str, np.ndarray]:

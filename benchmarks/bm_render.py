@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.paths import shared_dir
+
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+SHARED = shared_dir()
 MODELS = ["002_master_chef_can", "003_cracker_box", "006_mustard_bottle", "011_banana", "035_power_drill"]
 W, H = 640, 480
 K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])

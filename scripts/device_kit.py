@@ -38,9 +38,9 @@ import zipfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from bench.atomic import default_cache_dir  # noqa: E402  (the project's cache folder: $ARC6D_CACHE or ~/.cache/arc6d)
+from bench.paths import shared_dir  # noqa: E402
 from bench.synth import DEFAULT_DATASET_NAME  # noqa: E402
 
 KIT = ".devkit"
@@ -446,7 +446,7 @@ def restore(args) -> int:
         tar.extractall(work, **kwargs)
     with tarfile.open(kit / "data" / "cache.tar.xz") as tar:
         tar.extractall(cache, **kwargs)
-    shared = REPO.parent / "shared"
+    shared = shared_dir()
     if shared.is_symlink() or not shared.exists():
         if shared.is_symlink():
             shared.unlink()
@@ -562,7 +562,7 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("build", help="build .devkit/ here (the default)")
     for p in (ap, b):
         p.add_argument("--python", default=sys.executable, help="interpreter whose pip downloads (default: this)")
-        p.add_argument("--shared", default=str(REPO.parent / "shared"), help="the shared data folder")
+        p.add_argument("--shared", default=str(shared_dir()), help="the shared data folder (bench.paths.shared_dir)")
         p.add_argument("--cache", default=str(default_cache_dir()))
         p.add_argument("--no-debs", action="store_true", help="leave out the GL debs (a dry run needs none)")
         p.add_argument("--no-data", action="store_true", help="leave the data tarballs out (or as they are)")

@@ -12,10 +12,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from data_manifests import MANIFEST_DIR, file_sha256, tree_sha256  # noqa: E402
+from bench.paths import shared_dir
+from data_manifests import MANIFEST_DIR, file_sha256, tree_sha256
 
 POSECNN_SYMMETRIC = [13, 16, 19, 20, 21]
 BOP_SYMMETRIC = [1, 13, 14, 16, 18, 19, 20, 21]
@@ -73,7 +71,7 @@ def build(shared: Path) -> dict[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--shared", type=Path, default=REPO.parent / "shared", help="the ../shared folder")
+    parser.add_argument("--shared", type=Path, default=shared_dir(), help="the shared data folder (bench.paths.shared_dir)")
     parser.add_argument("--check", action="store_true", help="compare with data_manifests/ instead of writing")
     args = parser.parse_args(argv)
     files = build(args.shared)

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread (set before the GL context)
 
 

@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.paths import shared_dir
+
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+SHARED = shared_dir()
 REAL_FRAMES_DIR = SHARED / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
 YCBV_ROOT = SHARED / "ycbv"
 FRAME_NAMES = ("000001", "000002")
@@ -276,7 +278,7 @@ def main(argv=None) -> int:
     write_tables(rows, args.out)
     info = {"init": args.init, "iterations": args.iterations, "abstraction": args.abstraction,
             "refine_preset": args.refine_preset, "render_detail": args.render_detail, "depth_weight": args.depth_weight,
-            "checkpoint": args.checkpoint or "reference (results/descriptors/descriptor_net.pt)",
+            "checkpoint": args.checkpoint or "shipped (bench/networks/descriptor_net.pt)",
             "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
             "git_commit": _git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "wall_s": round(time.time() - t0, 1), "cpu_s": round(time.process_time() - c0, 1)}

@@ -1,4 +1,5 @@
-"""Shared test fixtures. `../shared` sits beside the checkout (locally and in CI)."""
+"""Shared test fixtures. The shared YCB-Video material is :func:`bench.paths.shared_dir` (``$ARC6D_SHARED``, else
+``../shared`` beside the checkout); a test that needs it skips, with the reason, where it is absent."""
 from __future__ import annotations
 
 import os
@@ -6,10 +7,12 @@ from pathlib import Path
 
 import pytest
 
+from bench import paths
+
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+SHARED = paths.shared_dir()
 
 
 def pytest_configure(config):
@@ -44,7 +47,7 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     if not SHARED.is_dir():
-        pytest.fail(f"../shared not found beside the checkout (looked at {SHARED})")
+        pytest.skip(f"needs the shared YCB-Video material: {SHARED} not found (set ${paths.SHARED_ENV})")
     return SHARED
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 
+from bench.paths import ycbv_dir
 from bench.cli import main as bench_main
 from bench.errors import InputError
 from bench.fuse import _class_ids
@@ -50,7 +51,7 @@ def test_fuse_frame_views_need_images(tmp_path, capsys):
 
     from bench.pipeline import default_checkpoint
 
-    ycbv = Path(__file__).resolve().parents[2] / "shared" / "ycbv"
+    ycbv = ycbv_dir()
     if not ycbv.is_dir() or default_checkpoint() is None:
         pytest.skip("needs ../shared/ycbv and the reference checkpoint")
     argv = ["fuse", "--checkpoint", str(default_checkpoint()), "--data-root", str(ycbv), "--classes", "1",

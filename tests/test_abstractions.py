@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from bench.paths import ycbv_dir
 from bench.abstractions import GroundTruthFeatures, LearnedFeatures, NoAbstraction, make_abstraction
 from bench.errors import InputError
 from bench.runner import RunConfig
@@ -16,7 +17,7 @@ from refiner.abstraction.network import DescriptorNet
 from refiner.abstraction.training import export_weights
 from refiner.mesh import Mesh
 
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 CLASSES = SimpleNamespace(class_names=["002_master_chef_can", "003_cracker_box"])
 
 

@@ -8,12 +8,13 @@ import pandas as pd
 import pytest
 import torch
 
+from bench.paths import ycbv_dir
 from bench.basin import basin, init_spec, tabulate
 from bench.errors import InputError
 from bench.runner import RunConfig
 
 torch.set_num_threads(1)
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 
 
 def sweep(axis, tmp_path, n=3):

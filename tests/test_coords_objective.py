@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from bench.paths import ycbv_dir
 from refiner.abstraction.coords import (COORD_LOW, coordinate_features, decode_coordinates, encode_coordinates,
                                         render_coordinate_target)
 from refiner.abstraction.network import DescriptorNet
@@ -16,7 +17,7 @@ from refiner.abstraction.training import (CoordinateTrainer, CoordSample, TrainC
                                           export_weights)
 
 torch.set_num_threads(1)
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 MODELS = YCBV / "models"
 needs_models = pytest.mark.skipif(not MODELS.is_dir(), reason="needs ../shared/ycbv/models")
 

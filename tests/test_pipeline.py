@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import torch
 
+from bench.paths import ycbv_dir
 from bench.errors import InputError
 from bench.pipeline import build_pipeline
 from bench.runner import RunConfig
 
 torch.set_num_threads(1)
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 pytestmark = pytest.mark.gl
 
 

@@ -5,10 +5,11 @@ from pathlib import Path
 
 import pytest
 
+from bench.paths import ycbv_dir
 from refiner.abstraction.network import DescriptorNet
 from refiner.abstraction.training import export_weights
 
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 pytestmark = pytest.mark.skipif(not (YCBV / "models").is_dir(), reason="needs ../shared/ycbv/models")
 
 

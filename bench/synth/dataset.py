@@ -16,7 +16,6 @@ same seed gives byte-identical files and any frame can be reproduced alone. Scen
 """
 from __future__ import annotations
 
-import os
 import shutil
 from dataclasses import dataclass
 from functools import lru_cache
@@ -81,11 +80,10 @@ def scene_id(split: str, s: int) -> int:
 
 
 def default_models_root() -> Path:
-    """``$ARC6D_MODELS`` if set, else ``<repo>/../shared/ycbv/models`` beside the checkout."""
-    env = os.environ.get("ARC6D_MODELS")
-    if env:
-        return Path(env).expanduser()
-    return Path(__file__).resolve().parents[2].parent / "shared" / "ycbv" / "models"
+    """The YCB-Video models, :func:`bench.paths.models_dir` (``$ARC6D_MODELS``, else ``<shared>/ycbv/models``)."""
+    from bench.paths import models_dir
+
+    return models_dir()
 
 
 def check_models_root(models_root: Path) -> Path:
