@@ -135,7 +135,9 @@ class LearnedFeatures(Abstraction):
 
     @property
     def fused_dir(self) -> Path:
-        return self.checkpoint.parent / "fused"
+        from bench.paths import FUSED_DIR_NAME
+
+        return self.checkpoint.parent / FUSED_DIR_NAME
 
     def annotate(self, class_id, mesh):
         if self.objective == "coords":
@@ -257,10 +259,13 @@ def make_abstraction(config, dataset) -> Abstraction:
 def _learned(config, dataset) -> LearnedFeatures:
     from bench import pipeline as p
 
-    ckpt = config.extra_value("checkpoint") or p.default_checkpoint()
-    if ckpt is None or not Path(ckpt).is_file():
-        raise InputError(ckpt or p.REFERENCE_CHECKPOINT_DIR, "learned-abstraction checkpoint not found "
-                         "(train one with `bench train-descriptors`, or pass --abstraction oracle)", "--checkpoint")
+    from bench.paths import GET_A_NETWORK, shipped_network
+
+    ckpt = config.extra_value("checkpoint")
+    if ckpt is None:
+        ckpt = shipped_network()   # InputError when it is missing: never a silent switch to another abstraction
+    elif not Path(ckpt).is_file():
+        raise InputError(ckpt, "learned-abstraction checkpoint not found: " + GET_A_NETWORK, "--checkpoint")
     seg = config.extra_value("segmentation_checkpoint")
     seg = None if seg == "none" else Path(seg) if seg is not None else p.default_segmentation_checkpoint(ckpt)
     if seg is not None and not seg.is_file():

@@ -174,7 +174,9 @@ def fuse(args: FuseConfig) -> dict:
     if objective != "contrastive":
         raise InputError(args.checkpoint, f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
                          "regression target itself (bench run uses them directly)", "--checkpoint")
-    out = Path(args.out) if args.out else Path(args.checkpoint).parent / "fused"
+    from bench.paths import FUSED_DIR_NAME
+
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / FUSED_DIR_NAME
     sha = file_sha256(args.checkpoint)
     width = abstraction.network_width_px or 320
     frame = dataset.frame(0)

@@ -22,11 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError
+from bench.paths import DESCRIPTOR_CHECKPOINT, SEGMENTATION_CHECKPOINT_NAME
 
-REPO = Path(__file__).resolve().parents[1]
-REFERENCE_CHECKPOINT_DIR = REPO / "results" / "descriptors"
-CHECKPOINT_NAME = "descriptor_net.pt"
-SEGMENTATION_CHECKPOINT_NAME = "segmentation_net.pt"   # beside the descriptor checkpoint: the observed label map
 MASK_REFINEMENTS = ("grabcut", "none")
 DEFAULT_MASK_REFINEMENT = "grabcut"
 """Learned abstraction: ``grabcut`` (default) restricts the label map to the init's classes and snaps each mask to
@@ -52,12 +49,9 @@ class ObjectResult:
 
 
 def default_checkpoint() -> Path | None:
-    """The reference learned-abstraction checkpoint: ``results/descriptors/**/descriptor_net.pt`` (the
-    ``bench train-descriptors`` export; its fused features in ``fused/`` beside it), None if not shipped."""
-    if not REFERENCE_CHECKPOINT_DIR.is_dir():
-        return None
-    found = sorted(REFERENCE_CHECKPOINT_DIR.rglob(CHECKPOINT_NAME))
-    return found[0] if found else None
+    """The shipped descriptor network, :data:`bench.paths.DESCRIPTOR_CHECKPOINT` (its fused features in ``fused/``
+    beside it), None if it is missing."""
+    return DESCRIPTOR_CHECKPOINT if DESCRIPTOR_CHECKPOINT.is_file() else None
 
 
 def default_segmentation_checkpoint(descriptor_checkpoint: Path) -> Path | None:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError
-from bench.pipeline import SEGMENTATION_CHECKPOINT_NAME
+from bench.paths import SEGMENTATION_CHECKPOINT_NAME
 from refiner import training_defaults as hp
 
 HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
@@ -271,7 +271,7 @@ def _check_arguments(args: TrainOptions) -> None:
     if args.objective == "segmentation":
         if args.init_weights is None:
             raise InputError(None, "the segmentation objective fine-tunes a trained network: give a descriptor "
-                             "checkpoint (e.g. results/descriptors/descriptor_net.pt)", "--init-weights")
+                             "checkpoint (e.g. bench/networks/descriptor_net.pt)", "--init-weights")
         if not Path(args.init_weights).is_file():
             raise InputError(args.init_weights, "checkpoint not found", "--init-weights")
         if args.backbone_weights is not None:
@@ -433,7 +433,7 @@ def train_descriptors(args: TrainOptions) -> dict:
         return entry
 
     domain = training_domain(dataset, stream, args.real_root, args.init_weights)
-    if args.objective == "segmentation":    # the fields of the shipped results/descriptors/segmentation_net.pt
+    if args.objective == "segmentation":    # the fields of the shipped bench/networks/segmentation_net.pt
         extra = {"resolution": [width, height], "objective": args.objective, "init_weights": str(args.init_weights),
                  "stream_seed": args.effective_stream_seed(), "training_domain": domain}
         if trainer.step_count == 0:

@@ -10,7 +10,7 @@ the small synthetic-benchmark model (ResNet-18, width 16) in fp32 channels_last;
 ``--device cuda``: the same rows on the GPU (bf16 through ``torch.autocast("cuda")``, synchronised before every
 timestamp), plus the small model in bf16 and each bf16 row's ||bf16 - fp32|| / ||fp32|| of the descriptors.
 ``--keyframe`` (on by default with cuda): the shipped pipeline's keyframe pass, ``LearnedAbstraction.predict``
-with ``results/descriptors/{descriptor,segmentation}_net.pt`` on a synth-mini colour frame, fp32 and bf16.
+with the shipped ``bench/networks/{descriptor,segmentation}_net.pt`` on a synth-mini colour frame, fp32 and bf16.
 """
 from __future__ import annotations
 
@@ -76,9 +76,10 @@ def keyframe_rows(device: torch.device, repeats: int) -> list[str]:
     """The shipped pipeline's keyframe pass (descriptor + segmentation networks, no GrabCut) fp32 vs bf16."""
     from bench.atomic import default_cache_dir
     from bench.synth import DEFAULT_DATASET_NAME
+    from bench.paths import NETWORKS_DIR
     from refiner.abstraction import LearnedAbstraction
 
-    ckpt = REPO / "results" / "descriptors"
+    ckpt = NETWORKS_DIR
     frame = default_cache_dir() / DEFAULT_DATASET_NAME / "data" / "9048" / "000001-color.png"
     if frame.is_file():
         import cv2

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from bench.paths import SEGMENTATION_CHECKPOINT, models_dir, shared_dir
 from refiner.abstraction import LearnedAbstraction
 from refiner.abstraction.loss import boundary_band, segmentation_training_loss
 from refiner.abstraction.network import DescriptorNet
@@ -154,7 +155,7 @@ def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoin
     assert set(restricted.unique().tolist()) <= {0, 2}
 
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
+REAL = shared_dir() / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
 
 
 @pytest.mark.skipif(not (REAL / "000002-label.png").is_file(), reason="needs the two real frames of ../shared/ycbv_public")
@@ -174,8 +175,8 @@ def test_grabcut_masks_do_not_depend_on_what_was_segmented_before():
 
 
 # ---- bench train-descriptors --objective segmentation ---------------------------------------------------------
-MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "models"
-SHIPPED = Path(__file__).resolve().parents[1] / "results" / "descriptors" / "segmentation_net.pt"
+MODELS = models_dir()
+SHIPPED = SEGMENTATION_CHECKPOINT
 needs_models = pytest.mark.skipif(not MODELS.is_dir(), reason="needs ../shared/ycbv/models")  # the stream's
 
 

@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from bench import paths
+from bench.cli import main as bench_main
+from bench.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 PATH_VARIABLES = (paths.SHARED_ENV, paths.MODELS_ENV, paths.CACHE_ENV)
@@ -41,3 +44,31 @@ def test_only_bench_paths_reads_the_path_variables():
     readers = [str(f.relative_to(REPO)) for d in ("bench", "refiner", "metrics", "data_manifests", "scripts", "benchmarks")
                for f in sorted((REPO / d).rglob("*.py")) if read.search(f.read_text())]
     assert readers == []
+
+
+def test_a_missing_shipped_network_is_an_error_that_says_how_to_get_one(monkeypatch, tmp_path):
+    monkeypatch.setattr(paths, "NETWORKS_DIR", tmp_path)
+    with pytest.raises(InputError, match="shipped network not found: reinstall arc6d") as err:
+        paths.shipped_network()
+    assert "\n" not in str(err.value) and "bench train-descriptors" in str(err.value)
+
+
+def test_bench_run_without_its_network_exits_2_with_one_line_and_never_runs_the_oracle(monkeypatch, tmp_path,
+                                                                                      capsys, ycbv_root):
+    monkeypatch.setattr(paths, "NETWORKS_DIR", tmp_path / "no_networks")
+    status = bench_main(["run", "--init", "gt", "--limit", "1", "--data-root", str(ycbv_root), "--workers", "1",
+                         "--no-progress", "--out", str(tmp_path / "out")])      # no --abstraction: the default
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2
+    assert len(err) == 1 and err[0].startswith("bench run: error: ") and "shipped network not found" in err[0]
+    assert not (tmp_path / "out" / "shards").exists() or not any((tmp_path / "out" / "shards").iterdir())
+
+
+def test_every_shipped_network_file_is_package_data():
+    """The pyproject globs cover every file of bench/networks/, so a non-editable install carries them all."""
+    globs = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["bench"]
+    shipped = {p.relative_to(REPO / "bench") for p in paths.NETWORKS_DIR.rglob("*") if p.is_file()}
+    covered = {p.relative_to(REPO / "bench") for g in globs for p in (REPO / "bench").glob(g)}
+    assert paths.DESCRIPTOR_CHECKPOINT.is_file() and paths.SEGMENTATION_CHECKPOINT.is_file()
+    assert len(list((paths.NETWORKS_DIR / paths.FUSED_DIR_NAME).glob("*.npz"))) == 21
+    assert shipped and shipped == covered

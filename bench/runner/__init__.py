@@ -34,10 +34,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keyframes", default=None, help="keyframe list file (default: image_sets/keyframe.txt)")
     p.add_argument("--limit", type=int, default=None, metavar="K", help="use only the first K keyframes")
     p.add_argument("--abstraction", choices=ABSTRACTIONS, default=None,
-                   help="learned (the method; default once its checkpoint exists), oracle (GT-rendered "
+                   help="learned (the method, default), oracle (GT-rendered "
                         "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)")
-    p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference "
-                                                      "checkpoint under results/descriptors/)")
+    p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the shipped "
+                                                      "network, bench/networks/descriptor_net.pt)")
     p.add_argument("--segmentation-checkpoint", default=None, metavar="PATH|none",
                    help="learned abstraction: network of the observed label map (default: segmentation_net.pt "
                         "beside the checkpoint, if shipped; none: the descriptor network's own head)")
@@ -121,15 +121,13 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     )
 
 
-def default_abstraction() -> str:
-    """``learned`` when the reference checkpoint is present, else ``oracle`` (said loudly in every output)."""
-    from bench.pipeline import default_checkpoint
+DEFAULT_ABSTRACTION = "learned"
 
-    if default_checkpoint() is not None:
-        return "learned"
-    print("bench: no learned-abstraction checkpoint found; using --abstraction oracle (a diagnostic)",
-          file=sys.stderr)
-    return "oracle"
+
+def default_abstraction() -> str:
+    """The method, ``learned``, always: without its network a run is an error that says how to get one
+    (:func:`bench.paths.shipped_network`), never the oracle, a ground-truth diagnostic, in the method's place."""
+    return DEFAULT_ABSTRACTION
 
 
 def execution_from_args(args) -> dict:
