@@ -6,6 +6,8 @@ The one home of these locations and of the environment variables that move them 
   published result files). Default: ``shared`` beside the checkout (``../shared`` from the repository root)
   when arc6d runs from a checkout, else ``../shared`` from the current folder.
 - ``ARC6D_MODELS``: the YCB-Video models folder. Default: ``<shared>/ycbv/models``.
+- ``ARC6D_TEXTURES``: the YCB texture maps of ``bench synth --appearance realistic``. Default:
+  ``<shared>/ycbv_public/elpis-lab_YCB_Dataset/ycb``.
 - ``ARC6D_CACHE``: the cache folder (synthetic datasets, GT / init / tree / mesh caches, file digests). Default:
   ``~/.cache/arc6d``.
 
@@ -36,6 +38,7 @@ SEGMENTATION_CHECKPOINT = NETWORKS_DIR / SEGMENTATION_CHECKPOINT_NAME
 SHARED_ENV = "ARC6D_SHARED"
 MODELS_ENV = "ARC6D_MODELS"
 CACHE_ENV = "ARC6D_CACHE"
+TEXTURES_ENV = "ARC6D_TEXTURES"
 
 GET_A_NETWORK = ("reinstall arc6d (the networks ship with it), or train one with `bench train-descriptors` and "
                  "`bench fuse` and pass --checkpoint; --abstraction oracle is a ground-truth diagnostic, not the "
@@ -65,6 +68,13 @@ def models_dir() -> Path:
     """The YCB-Video models: ``$ARC6D_MODELS``, else ``<shared>/ycbv/models``."""
     env = _env_path(MODELS_ENV)
     return env if env is not None else ycbv_dir() / "models"
+
+
+def textures_dir() -> Path:
+    """The YCB texture maps (``<name>/texture_map.png``): ``$ARC6D_TEXTURES``, else
+    ``<shared>/ycbv_public/elpis-lab_YCB_Dataset/ycb``."""
+    env = _env_path(TEXTURES_ENV)
+    return env if env is not None else shared_dir() / "ycbv_public" / "elpis-lab_YCB_Dataset" / "ycb"
 
 
 def cache_dir() -> Path:

@@ -12,7 +12,7 @@ from bench.cli import main as bench_main
 from bench.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
-PATH_VARIABLES = (paths.SHARED_ENV, paths.MODELS_ENV, paths.CACHE_ENV)
+PATH_VARIABLES = (paths.SHARED_ENV, paths.MODELS_ENV, paths.CACHE_ENV, paths.TEXTURES_ENV)
 
 
 def test_each_variable_moves_its_folder(monkeypatch, tmp_path):
@@ -21,6 +21,9 @@ def test_each_variable_moves_its_folder(monkeypatch, tmp_path):
     monkeypatch.setenv(paths.SHARED_ENV, str(tmp_path / "s"))
     assert paths.shared_dir() == tmp_path / "s" and paths.ycbv_dir() == tmp_path / "s" / "ycbv"
     assert paths.models_dir() == tmp_path / "s" / "ycbv" / "models"          # follows the shared folder
+    assert paths.textures_dir() == tmp_path / "s" / "ycbv_public" / "elpis-lab_YCB_Dataset" / "ycb"
+    monkeypatch.setenv(paths.TEXTURES_ENV, str(tmp_path / "t"))
+    assert paths.textures_dir() == tmp_path / "t"
     monkeypatch.setenv(paths.MODELS_ENV, str(tmp_path / "m"))
     assert paths.models_dir() == tmp_path / "m"
     monkeypatch.setenv(paths.CACHE_ENV, str(tmp_path / "c"))
@@ -36,7 +39,7 @@ def test_the_shared_folder_defaults_to_beside_the_checkout(monkeypatch):
 
 
 def test_only_bench_paths_reads_the_path_variables():
-    names = "|".join(PATH_VARIABLES) + "|SHARED_ENV|MODELS_ENV|CACHE_ENV"
+    names = "|".join(PATH_VARIABLES) + "|SHARED_ENV|MODELS_ENV|CACHE_ENV|TEXTURES_ENV"
     key = rf"""(?:["'](?:{names})["']|(?:paths\.)?(?:{names}))"""
     read = re.compile(rf"(?:environ\.get|getenv)\(\s*{key}|environ\[{key}\](?!\s*=[^=])")
     assert read.search('os.environ.get("ARC6D_CACHE")') and read.search("os.environ.get(CACHE_ENV, '')")

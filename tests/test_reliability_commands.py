@@ -284,7 +284,11 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path):
 def test_the_shipped_checkpoints_still_load(repo_dir):
     from bench.checkpoint import load_checkpoint_network
 
-    for path in sorted((repo_dir / "results").glob("descriptors*/*_net.pt")):
+    from bench.paths import NETWORKS_DIR
+
+    shipped = sorted(NETWORKS_DIR.glob("*_net.pt")) + sorted((repo_dir / "results").glob("descriptors*/*_net.pt"))
+    assert {p.name for p in shipped[:2]} == {"descriptor_net.pt", "segmentation_net.pt"}
+    for path in shipped:
         assert load_checkpoint_network(path) is not None
 
 

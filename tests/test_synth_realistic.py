@@ -12,13 +12,14 @@ import bench.synth as synth
 from bench.coord_data import MixedSamples, RealFrameSamples, real_training_keys
 from bench.datasets import YCBVideo
 from bench.errors import InputError
+from bench.paths import shared_dir
 from bench.synth import realistic
 from bench.synth.dataset import YCBV_CLASSES
 from bench.synth.image_stats import FIGURES, frame_statistics, noise_sigma
 
 torch.set_num_threads(1)
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = shared_dir()
 MODELS = SHARED / "ycbv" / "models"
 REAL = SHARED / "ycbv_real"
 

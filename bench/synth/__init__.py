@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=640, help="image width px (default 640)")
     parser.add_argument("--height", type=int, default=480, help="image height px (default 480)")
     parser.add_argument("--models-root", type=Path, default=None,
-                        help="YCB-Video models folder (default $ARC6D_MODELS or ../shared/ycbv/models)")
+                        help="YCB-Video models folder (default $ARC6D_MODELS or <shared>/ycbv/models, bench.paths)")
     parser.add_argument("--appearance", choices=APPEARANCES, default="procedural",
                         help="procedural (random prints on the objects without a texture map; the embedded "
                              "synth-mini) or realistic (real textures, YCB-Video-like desks, boards and clutter, "
@@ -80,7 +80,7 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     """Root of the default ``synth-mini`` dataset in ``cache_dir`` (default :func:`default_cache_dir`),
     generating it first when its manifest is missing or from another generator version.
 
-    Models come from ``$ARC6D_MODELS`` or ``<repo>/../shared/ycbv/models``; InputError if none are found.
+    Models come from :func:`bench.paths.models_dir` (``$ARC6D_MODELS`` or ``<shared>/ycbv/models``); InputError if none are found.
     Concurrent callers are serialised by a lock file, so only one process renders.
     """
     cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()

@@ -18,7 +18,6 @@ What differs from the ``procedural`` appearance (the embedded synth-mini's):
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import cv2
 import numpy as np
 
 from bench.errors import InputError
+from bench.paths import TEXTURES_ENV
 
 from . import layout, noise, textures
 
@@ -33,7 +33,6 @@ APPEARANCES = ("procedural", "realistic")
 """The generator's appearances: ``procedural`` (random prints on the 16 objects without a texture map; the
 embedded synth-mini) and ``realistic`` (this module)."""
 
-TEXTURES_ENV = "ARC6D_TEXTURES"
 CAMERA_DISTANCE_M = (0.5, 1.2)
 """Camera distance to the scene centre (metres): YCB-Video's objects are 0.53-1.14 m from the camera."""
 CAMERA_ELEVATION_DEG = (30.0, 75.0)
@@ -46,11 +45,11 @@ occlude each other."""
 
 
 def default_textures_root() -> Path:
-    """``$ARC6D_TEXTURES`` if set, else ``<repo>/../shared/ycbv_public/elpis-lab_YCB_Dataset/ycb``."""
-    env = os.environ.get(TEXTURES_ENV)
-    if env:
-        return Path(env).expanduser()
-    return Path(__file__).resolve().parents[2].parent / "shared" / "ycbv_public" / "elpis-lab_YCB_Dataset" / "ycb"
+    """The YCB texture maps, :func:`bench.paths.textures_dir` (``$ARC6D_TEXTURES``, else
+    ``<shared>/ycbv_public/elpis-lab_YCB_Dataset/ycb``)."""
+    from bench.paths import textures_dir
+
+    return textures_dir()
 
 
 def texture_path(models_root: Path, textures_root: Path, class_name: str) -> Path:
