@@ -5,7 +5,8 @@ from __future__ import annotations
 def version() -> str:
     """The installed arc6d version (``pyproject.toml``), or ``"unknown"`` in a checkout that is not installed."""
     try:
-        from importlib.metadata import PackageNotFoundError, version as dist_version
+        from importlib.metadata import PackageNotFoundError
+        from importlib.metadata import version as dist_version
     except ImportError:  # pragma: no cover
         return "unknown"
     try:

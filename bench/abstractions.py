@@ -258,7 +258,6 @@ def make_abstraction(config, dataset) -> Abstraction:
 
 def _learned(config, dataset) -> LearnedFeatures:
     from bench import pipeline as p
-
     from bench.paths import GET_A_NETWORK, shipped_network
 
     ckpt = config.extra_value("checkpoint")

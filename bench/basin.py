@@ -227,7 +227,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args) -> int:
     from bench.runner import config_from_args, execution_from_args
-
     from bench.runner.lock import run_lock
     from bench.runner.processes import terminated_status
 

@@ -55,7 +55,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from bench.errors import InputError, RunFailed
-    from refiner.mesh import MeshFileError   # the library's own file error (refiner never imports bench)
+    from refiner.mesh import MeshFileError  # the library's own file error (refiner never imports bench)
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)

@@ -27,8 +27,8 @@ class CoordinateSamples:
     def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
                  augment="default", models_root: str | Path | None = None, antialias_prob: float = 1.0,
                  appearance: str = "procedural"):
-        from refiner.abstraction.augment import AugmentConfig
         from bench.synth.stream import SceneStream
+        from refiner.abstraction.augment import AugmentConfig
 
         self.seed = int(seed)
         self.stream = SceneStream(seed, width, height, frames_per_scene, models_root, antialias_prob, appearance)

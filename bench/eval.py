@@ -20,11 +20,15 @@ import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 import bench
 from bench.errors import InputError
+
+if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+    import pandas as pd
 
 POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
 INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds", "rot_err_deg", "trans_err_m", *POSE_COLUMNS]

@@ -155,11 +155,11 @@ def fuse(args: FuseConfig) -> dict:
 
     from bench.checkpoint import load_checkpoint_network
     from bench.datasets import YCBVideo, resolve_data_root
+    from data_manifests import file_sha256
     from refiner.abstraction import LearnedAbstraction, save_fused
     from refiner.abstraction.fusion import fuse_object
     from refiner.abstraction.pairs import dataset_meshes, random_background
     from refiner.geometry import scale_intrinsics
-    from data_manifests import file_sha256
 
     torch.set_num_threads(max(1, args.threads))
     dataset = YCBVideo(resolve_data_root(args.data_root))

@@ -17,8 +17,8 @@ the OBJ has none), ``name`` () str, ``materials`` (M,) str (names relative to th
 from __future__ import annotations
 
 import hashlib
-import threading
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np

@@ -127,7 +127,6 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
     Class rows are the union of the runs' classes (class-id order), then ``ALL`` and ``MEAN``.
     """
     import metrics
-
     from bench.scoring import auc_tables
 
     class_names = runs[0].info["class_names"]
@@ -243,12 +242,11 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
 def export_bop(run: ReportRun, path: Path) -> Path:
     """The run's refined poses (status ok) as a BOP results CSV; ``time`` = the frame's refinement seconds.
     ``<stem>.provenance.txt`` beside it says how they were made (SYNTHETIC on synthetic data)."""
-    from bench.runner.merge import method_caption
-    from bench.tables_io import write_provenance
-
     from bench.datasets import YCBVideo
     from bench.inits import BOPRow, write_bop_csv
     from bench.inits.bop import bop_ids
+    from bench.runner.merge import method_caption
+    from bench.tables_io import write_provenance
 
     dataset = YCBVideo(run.info["config"]["data_root"], run.info["config"]["keyframes"])
     rows = []

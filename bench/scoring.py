@@ -12,8 +12,12 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+    import pandas as pd
 
 ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
 

@@ -13,6 +13,10 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+    import pandas as pd
 
 SUMMARY_ROWS = ("ALL", "MEAN")
 CSV_DECIMALS = 4

@@ -317,9 +317,7 @@ def _coords_source(args: TrainOptions, width: int, height: int, start: int):
     training stream, positioned at sample ``start`` (= step x batch on a resume)."""
     import functools
 
-    from bench.coord_data import CoordinateSamples, Prefetcher
-
-    from bench.coord_data import MixedSamples, RealFrameSamples, real_training_keys
+    from bench.coord_data import CoordinateSamples, MixedSamples, Prefetcher, RealFrameSamples, real_training_keys
 
     seed = args.effective_stream_seed()
     augment = None if args.no_augment else "default"

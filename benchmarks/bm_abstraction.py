@@ -26,7 +26,6 @@ from refiner.abstraction.loss import LossConfig
 from refiner.abstraction.network import DescriptorNet
 from refiner.abstraction.training import DescriptorTrainer, TrainConfig, TrainingPair
 
-
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -75,8 +74,8 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
 def keyframe_rows(device: torch.device, repeats: int) -> list[str]:
     """The shipped pipeline's keyframe pass (descriptor + segmentation networks, no GrabCut) fp32 vs bf16."""
     from bench.atomic import default_cache_dir
-    from bench.synth import DEFAULT_DATASET_NAME
     from bench.paths import NETWORKS_DIR
+    from bench.synth import DEFAULT_DATASET_NAME
     from refiner.abstraction import LearnedAbstraction
 
     ckpt = NETWORKS_DIR

@@ -104,8 +104,8 @@ def main() -> None:
     import metrics
     from bench.datasets import YCBVideo
     from bench.eval import evaluate
-    from bench.scoring import scoring_threads
     from bench.inits import load_init
+    from bench.scoring import scoring_threads
 
     ds = YCBVideo(SHARED / "ycbv")
     init = load_init(f"simple:{POSECNN_ICP}", ds)

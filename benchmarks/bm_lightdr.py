@@ -23,7 +23,6 @@ import argparse
 import os
 import statistics
 import time
-from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 

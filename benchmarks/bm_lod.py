@@ -73,6 +73,7 @@ def main() -> None:
     print("  worst p99 over the models: " + ", ".join(f"{F} faces {worst[F]:.2f} mm" for F in args.faces))
 
     from bm_lightdr import scene
+
     from refiner.gbuffer import GBufferRenderer
     from refiner.geometry import scale_intrinsics
 

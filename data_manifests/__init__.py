@@ -89,7 +89,6 @@ def tree_sha256(root: str | Path, pattern: str = "**/*", digests=None) -> tuple[
     ``digests(paths)``, when given, returns the files' sha256 (32 bytes each, or None when one cannot be read)
     in place of reading every file here."""
     import hashlib
-
     import os
 
     root = Path(root)

@@ -42,7 +42,7 @@ class ModelTree:
         # A spatially coherent order of the model points (leaf order of a scipy KD-tree); the ADD-S mean over
         # points does not depend on it.
         if query_order is None:
-            from scipy.spatial import cKDTree   # only here: importing scipy.spatial costs a few tenths of a second
+            from scipy.spatial import cKDTree  # only here: importing scipy.spatial costs a few tenths of a second
 
             query_order = cKDTree(self.data).indices
         self.query_order = np.asarray(query_order, dtype=np.int64)

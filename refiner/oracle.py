@@ -12,7 +12,6 @@ import torch
 
 from refiner.abstraction.coords import COORD_LOW, coordinate_features
 
-
 ORACLE_LOW = COORD_LOW
 """Smallest oracle descriptor value per channel (background renders as 0)."""
 

@@ -27,8 +27,8 @@ import torch
 from refiner.depth import DEPTH_OUTLIER_M, DEPTH_SCALE_M, as_depth_tensor, depth_loss_and_gradient, downsample_depth
 from refiner.gbuffer import NEAR_M
 from refiner.geometry import rotation_angle_rad, scale_intrinsics
-from refiner.lod import decimated
 from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels
+from refiner.lod import decimated
 from refiner.loss import Targets, observation_targets, pyramid_loss, value_and_grad  # noqa: F401 (re-exported)
 from refiner.optim import AdaGrad, object_radius, optimiser_basis, ray_frame  # noqa: F401 (re-exported)
 from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, REFINE_PRESETS

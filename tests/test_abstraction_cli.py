@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import pytest
 
-from bench.paths import ycbv_dir
 from bench.cli import main as bench_main
 from bench.errors import InputError
 from bench.fuse import _class_ids
+from bench.paths import ycbv_dir
 from bench.train import _split_frames, parse_resolution
 
 
@@ -47,7 +47,6 @@ def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
 
 def test_fuse_frame_views_need_images(tmp_path, capsys):
     """--frame-views on evaluation-only data (../shared/ycbv has no images) names the missing colour file."""
-    from pathlib import Path
 
     from bench.pipeline import default_checkpoint
 

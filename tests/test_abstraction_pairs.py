@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from refiner.abstraction.pairs import PairConfig, PairSampler, random_background
-from refiner.geometry import scale_intrinsics
-from refiner.geometry import make_T, rotation_angle_rad
+from refiner.geometry import make_T, rotation_angle_rad, scale_intrinsics
 
 W, H = 64, 48
 K = np.array([[80.0, 0, 31.5], [0, 80.0, 23.5], [0, 0, 1]])

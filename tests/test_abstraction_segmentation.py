@@ -216,7 +216,7 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
                               "stream_seed": 2000, "training_domain": "synthetic"} and state["step"] == 4
     if SHIPPED.is_file():
         shipped = torch.load(SHIPPED, weights_only=True)
-        from refiner.abstraction.training import CHECKSUM_KEY      # exports made since carry one, older ones not
+        from refiner.abstraction.training import CHECKSUM_KEY  # exports made since carry one, older ones not
 
         assert state[CHECKSUM_KEY] and set(state) - {CHECKSUM_KEY} == set(shipped) - {CHECKSUM_KEY}
         # the training domain is recorded since the shipped file was made (absent there: synthetic)

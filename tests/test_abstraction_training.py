@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from refiner.abstraction.loss import LossConfig
 from refiner.abstraction.network import DescriptorNet
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.training import (
@@ -16,7 +17,6 @@ from refiner.abstraction.training import (
     export_weights,
     load_network,
 )
-from refiner.abstraction.loss import LossConfig
 
 torch.set_num_threads(1)
 H, W = 32, 40

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from bench.paths import ycbv_dir
 from bench.abstractions import GroundTruthFeatures, LearnedFeatures, NoAbstraction, make_abstraction
 from bench.errors import InputError
+from bench.paths import ycbv_dir
 from bench.runner import RunConfig
 from refiner.abstraction.coords import coordinate_features
 from refiner.abstraction.network import DescriptorNet

@@ -1,16 +1,14 @@
 """bench basin: a runner run with a perturbed init, tabulated per bin (rot: angle, trans: pixel overlap)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from bench.paths import ycbv_dir
 from bench.basin import basin, init_spec, tabulate
 from bench.errors import InputError
+from bench.paths import ycbv_dir
 from bench.runner import RunConfig
 
 torch.set_num_threads(1)

@@ -2,19 +2,28 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from bench.paths import ycbv_dir
-from refiner.abstraction.coords import (COORD_LOW, coordinate_features, decode_coordinates, encode_coordinates,
-                                        render_coordinate_target)
+from refiner.abstraction.coords import (
+    COORD_LOW,
+    coordinate_features,
+    decode_coordinates,
+    encode_coordinates,
+    render_coordinate_target,
+)
 from refiner.abstraction.network import DescriptorNet
 from refiner.abstraction.schedule import LRSchedule
-from refiner.abstraction.training import (CoordinateTrainer, CoordSample, TrainConfig, checkpoint_objective,
-                                          export_weights)
+from refiner.abstraction.training import (
+    CoordinateTrainer,
+    CoordSample,
+    TrainConfig,
+    checkpoint_objective,
+    export_weights,
+)
 
 torch.set_num_threads(1)
 YCBV = ycbv_dir()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from lightdr_scenes import RaycastRenderer, Shape, raycast
+
 from refiner.depth import DEPTH_SCALE_M, depth_loss_and_gradient, downsample_depth, huber
 from refiner.geometry import axis_angle_to_rot, make_T, rotation_angle_rad
 from refiner.lightdr import apply_delta, gbuffer_pixels

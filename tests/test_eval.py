@@ -14,7 +14,7 @@ from bench.datasets import YCBVideo
 from bench.datasets.ycbv_write import write_meta_mat
 from bench.eval import INSTANCE_COLUMNS, evaluate
 from bench.inits import load_init
-from refiner.geometry import axis_angle_to_rot, make_T, rot_to_quat
+from refiner.geometry import axis_angle_to_rot, rot_to_quat
 
 K = np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1.0]])
 CLASSES = ["002_master_chef_can", "003_cracker_box", "004_sugar_box"]

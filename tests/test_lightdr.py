@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from lightdr_scenes import Shape, raycast
+
 from refiner.geometry import axis_angle_to_rot, is_rotation, make_T
 from refiner.lightdr import (
     apply_delta,

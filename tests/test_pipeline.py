@@ -2,14 +2,12 @@
 learned abstraction on CUDA against the CPU on synth-mini (it has images)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
-from bench.paths import ycbv_dir
 from bench.errors import InputError
+from bench.paths import ycbv_dir
 from bench.pipeline import build_pipeline
 from bench.runner import RunConfig
 

@@ -1,8 +1,6 @@
 """How the pipeline makes the learned abstraction's observed label map, and that it enters the run hash."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from bench.paths import ycbv_dir

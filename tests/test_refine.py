@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-
 from lightdr_scenes import RaycastRenderer, Shape, two_spheres, ycb_oracle_scene
+
 from refiner.geometry import axis_angle_to_rot, make_T, random_rotation, rotation_angle_rad
 from refiner.lightdr import apply_delta, dilate_masks, occlusion_valid, pose_gradient
 from refiner.presets import RENDER_DETAILS

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from lightdr_scenes import two_spheres, ycb_oracle_scene
+
 from refiner.geometry import make_T
 from refiner.lightdr import apply_delta
 from refiner.presets import RENDER_DETAILS

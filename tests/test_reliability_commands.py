@@ -16,14 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_runner import YCBV, fake_config, keyframe_list, quiet_run
+from test_runner_reliability import FAKE, _alive, _bench, _descendants, _env, _start, _wait_for
 
 from bench.errors import InputError
 from bench.runner import merge
 from bench.runner.merge import same_results
 from bench.runner.shards import read_header, shard_path
-
-from test_runner import YCBV, fake_config, keyframe_list, quiet_run
-from test_runner_reliability import FAKE, _alive, _bench, _descendants, _env, _start, _wait_for
 
 TESTS = Path(__file__).resolve().parent
 
@@ -260,8 +259,7 @@ def _tiny_state():
 def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path):
     import torch
 
-    from refiner.abstraction.training import (CHECKSUM_KEY, _save_atomic, payload_sha256, verify_checksum,
-                                              with_checksum)
+    from refiner.abstraction.training import CHECKSUM_KEY, _save_atomic, payload_sha256, verify_checksum, with_checksum
 
     state = with_checksum(_tiny_state())
     path = _save_atomic(state, tmp_path / "last.pt")
@@ -283,7 +281,6 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path):
 
 def test_the_shipped_checkpoints_still_load(repo_dir):
     from bench.checkpoint import load_checkpoint_network
-
     from bench.paths import NETWORKS_DIR
 
     shipped = sorted(NETWORKS_DIR.glob("*_net.pt")) + sorted((repo_dir / "results").glob("descriptors*/*_net.pt"))

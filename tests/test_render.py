@@ -6,8 +6,8 @@ import pytest
 from scipy.ndimage import maximum_filter, minimum_filter
 from scipy.spatial import cKDTree
 
-from refiner.geometry import axis_angle_to_rot, make_T
 from refiner.gbuffer import GBufferRenderer
+from refiner.geometry import axis_angle_to_rot, make_T
 from refiner.mesh import load_mesh
 from refiner.render import LightSpec, _scene, render_rgb
 

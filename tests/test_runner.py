@@ -18,8 +18,17 @@ import torch
 from bench.errors import InputError
 from bench.runner import RunConfig, RunFailed, merge, run
 from bench.runner.merge import same_results
-from bench.runner.shards import (guided_shard_sizes, make_plan, parse_slice, plan_shards, planned_shards, read_header,
-                                 select_slice, shard_path, slice_shard_size)
+from bench.runner.shards import (
+    guided_shard_sizes,
+    make_plan,
+    parse_slice,
+    plan_shards,
+    planned_shards,
+    read_header,
+    select_slice,
+    shard_path,
+    slice_shard_size,
+)
 
 torch.set_num_threads(1)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"

@@ -10,11 +10,10 @@ import time
 from pathlib import Path
 
 import torch
+from test_runner import YCBV, fake_config, keyframe_list, quiet_run
 
 from bench.runner.merge import same_results
 from bench.runner.shards import shard_path
-
-from test_runner import YCBV, fake_config, keyframe_list, quiet_run
 
 torch.set_num_threads(1)
 TESTS = Path(__file__).resolve().parent

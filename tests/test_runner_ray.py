@@ -6,11 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_runner import fake_config, keyframe_list, quiet_run
 
 from bench.runner import run
 from bench.runner.merge import same_results
-
-from test_runner import fake_config, keyframe_list, quiet_run
 
 torch.set_num_threads(1)
 TESTS = Path(__file__).resolve().parent

@@ -14,12 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_runner import YCBV, fake_config, keyframe_list, quiet_run, root_with_extra_keys
 
 from bench.errors import InputError
 from bench.runner.merge import same_results
 from bench.runner.shards import read_header, shard_path
-
-from test_runner import YCBV, fake_config, keyframe_list, quiet_run, root_with_extra_keys
 
 TESTS = Path(__file__).resolve().parent
 FAKE = ["--init", "fake", "--data-root", str(YCBV), "--abstraction", "none", "--iterations", "3", "--no-progress",

@@ -133,7 +133,6 @@ def test_same_seed_is_byte_identical_other_seed_differs(dataset, tmp_path):
 
 def test_preview_is_a_contact_sheet(dataset):
     import cv2
-
     from PIL import Image
 
     img = cv2.imread(str(dataset / "preview.png"))

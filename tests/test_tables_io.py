@@ -48,7 +48,7 @@ def test_latex_uses_booktabs_escapes_and_rules_before_all(tmp_path, table):
         assert rule in lines
     assert r"object & ADD & ADD-S & ADD(-S) & $<$2cm \\" in lines
     assert r"002\_master\_chef\_can" in tex and "002_master" not in tex
-    i_all = next(i for i, l in enumerate(lines) if l.startswith("ALL &"))
+    i_all = next(i for i, line in enumerate(lines) if line.startswith("ALL &"))
     assert lines[i_all - 1] == r"\midrule"
     assert lines[i_all + 1].startswith("MEAN &")                 # no rule between ALL and MEAN
     assert lines.count(r"\midrule") == 2

@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
-from bench.file_digests import file_digests
-
 from bench.datasets.ycbv import Frame, GTObject
+from bench.file_digests import file_digests
 
 FORMAT_VERSION = b"arc6d-gt-cache-2"
 

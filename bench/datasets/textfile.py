@@ -5,7 +5,6 @@ from pathlib import Path
 
 from bench.errors import InputError
 
-
 MAX_TEXT_BYTES = 1 << 30
 """Largest text input read (1 GiB; the BOP results CSV of all 2949 YCB-Video keyframes is about 2 MB): a larger
 file is refused before it is read into memory."""

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.errors import InputError
-
-from refiner.presets import (DEFAULT_ITERATIONS, DEFAULT_PRESET, DEFAULT_RENDER_DETAIL, RENDER_DETAILS,  # torch-free
-                             PRESET_NAMES as REFINE_PRESETS)
+from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, DEFAULT_RENDER_DETAIL, RENDER_DETAILS  # torch-free
+from refiner.presets import PRESET_NAMES as REFINE_PRESETS
 
 ABSTRACTIONS = ("learned", "oracle", "none")
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"

@@ -18,8 +18,15 @@ from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, confi
 from bench.runner.executors import LocalPool, run_inprocess, run_local_pool, run_ray
 from bench.runner.lock import run_lock
 from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
-from bench.runner.shards import (finished_shards, make_plan, planned_shards, read_rows, remove_leftovers,
-                                 select_slice, shard_path)
+from bench.runner.shards import (
+    finished_shards,
+    make_plan,
+    planned_shards,
+    read_rows,
+    remove_leftovers,
+    select_slice,
+    shard_path,
+)
 from bench.runner.worker import COLUMNS, FRAME_RENDER_THREADS, load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
 

@@ -25,6 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from refiner.geometry import axis_angle_to_rot, basis_with_z, random_rotation
+
 from .textures import name_seed
 
 

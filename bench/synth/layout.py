@@ -46,7 +46,7 @@ def stable_poses(vertices: np.ndarray, max_poses: int = 8) -> StablePoses:
     Each transform puts the hull's lowest point exactly on z = 0. Poses of negligible probability are dropped and
     the rest re-weighted by their squared probability (objects on a table mostly stand the natural way up).
     """
-    import trimesh   # here, not at the top: `bench run` imports this package (the default dataset) but never
+    import trimesh  # here, not at the top: `bench run` imports this package (the default dataset) but never
     #                  samples a scene, and trimesh with scipy.spatial costs about 0.8 s of every command's start
 
     vertices = np.asarray(vertices, np.float64)

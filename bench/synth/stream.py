@@ -13,8 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import (STREAM_FRAME, STREAM_NOISE, STREAM_SCENE, YCBV_CLASSES, YCBV_K, _Models, _rng,
-                      check_models_root, default_models_root, sample_scene)
+from .dataset import (
+    STREAM_FRAME,
+    STREAM_NOISE,
+    STREAM_SCENE,
+    YCBV_CLASSES,
+    YCBV_K,
+    _Models,
+    _rng,
+    check_models_root,
+    default_models_root,
+    sample_scene,
+)
 
 STREAM_ANTIALIAS = 6           # rng stream of the per-frame MSAA draw (bench.synth uses 1-4, augmentation 5)
 STREAM_SCENE_OFFSET = 1_000_000

@@ -12,8 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from refiner.training_defaults import BACKGROUND_WEIGHT as DEFAULT_BACKGROUND_WEIGHT
-from refiner.training_defaults import BOUNDARY_PX, BOUNDARY_WEIGHT
-from refiner.training_defaults import DEFAULT_NON_MATCH_SCOPE, NON_MATCH_SCOPES
+from refiner.training_defaults import BOUNDARY_PX, BOUNDARY_WEIGHT, DEFAULT_NON_MATCH_SCOPE, NON_MATCH_SCOPES
 from refiner.training_defaults import MARGIN as DEFAULT_MARGIN
 from refiner.training_defaults import NON_MATCHES_PER_MATCH as DEFAULT_NON_MATCHES_PER_MATCH
 

@@ -16,8 +16,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from refiner.abstraction.loss import (DEFAULT_BOUNDARY_PX, DEFAULT_BOUNDARY_WEIGHT, DEFAULT_COORD_BETA, LossConfig,
-                                     coordinate_training_loss, descriptor_training_loss, segmentation_training_loss)
+from refiner.abstraction.loss import (
+    DEFAULT_BOUNDARY_PX,
+    DEFAULT_BOUNDARY_WEIGHT,
+    DEFAULT_COORD_BETA,
+    LossConfig,
+    coordinate_training_loss,
+    descriptor_training_loss,
+    segmentation_training_loss,
+)
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
