@@ -47,7 +47,7 @@ class BoxTree:
         pts = np.array(pts, dtype=np.float64, order="C")   # a writable copy: one kernel type for every caller
         depth = max(0, int(np.ceil(np.log2(len(pts) / TREE_LEAF)))) if len(pts) > TREE_LEAF else 0
         n_nodes = 2 ** (depth + 1) - 1
-        self._perm = np.arange(len(pts), dtype=np.int64)
+        self._perm: np.ndarray = np.arange(len(pts), dtype=np.int64)
         self._lo, self._hi = np.empty((n_nodes, 3)), np.empty((n_nodes, 3))
         self._seg = np.empty((n_nodes, 2), dtype=np.int64)
         _kernels().build_tree(pts, self._perm, self._lo, self._hi, self._seg)
@@ -112,11 +112,11 @@ class PointGrid:
         half_diag = 0.5 * np.sqrt(3.0) * self.cell
         bound = np.where(centre_dist <= self.reach, centre_dist + half_diag + BOUND_MARGIN, -1.0)
         list_cells = int(np.ceil((self.reach + half_diag + BOUND_MARGIN) / self.cell)) + 1
-        self._start = np.zeros(n_cells + 1, dtype=np.int64)
+        self._start: np.ndarray = np.zeros(n_cells + 1, dtype=np.int64)
         k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start, False,
                              np.zeros((0, 4)), BOUND_MARGIN)
         np.cumsum(self._start, out=self._start)
-        self._cand = np.empty((int(self._start[-1]), 4))
+        self._cand: np.ndarray = np.empty((int(self._start[-1]), 4))
         k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start[:-1].copy(),
                              True, self._cand, BOUND_MARGIN)
         k.sort_lists(self._start, self._cand)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -134,7 +135,7 @@ class _GPUMeshCache:
     def __init__(self, ctx):
         self.ctx = ctx
         self._programs: dict[int, object] = {}
-        self._entries: dict[tuple[int, int], tuple[weakref.ref, object, list]] = {}
+        self._entries: dict[tuple[int, int], tuple[weakref.ref, Any, list]] = {}   # (mesh, vertex array, buffers)
         self._dead: list[tuple[int, int]] = []
 
     def program(self, D: int):
@@ -163,7 +164,10 @@ class _GPUMeshCache:
             content.append((fbo, " ".join(["4f"] * groups), *[f"in_feat{g}" for g in range(groups)]))
             buffers.append(fbo)
         vao = ctx.vertex_array(self.program(D), content, index_buffer=ibo, index_element_size=4)
-        self._entries[key] = (weakref.ref(mesh, lambda _ref, key=key: self._dead.append(key)), vao, buffers)
+        def forget(_ref: weakref.ref, key: tuple[int, int] = key) -> None:
+            self._dead.append(key)
+
+        self._entries[key] = (weakref.ref(mesh, forget), vao, buffers)
         return vao
 
     def release_dead(self) -> None:

@@ -82,7 +82,7 @@ def invert_T(T: np.ndarray) -> np.ndarray:
     return make_T(Rt, -np.einsum("...ij,...j->...i", Rt, t))
 
 
-def axis_angle_to_rot(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+def axis_angle_to_rot(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
     """Rodrigues: rotation by ``angle_rad`` (radians, ``(...)``) about unit ``axis`` ``(..., 3)``."""
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)

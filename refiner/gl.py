@@ -56,7 +56,7 @@ def ensure_pyrender_numpy_compat() -> None:
     Idempotent and harmless on numpy 1.x, where the alias still exists.
     """
     if not hasattr(np, "infty"):
-        np.infty = np.inf
+        setattr(np, "infty", np.inf)   # noqa: B010  (an attribute numpy's stubs no longer declare)
     # PyOpenGL 3.1.0 reads pixels with ndarray.tostring(), deprecated (still present) in numpy 2: silence it.
     warnings.filterwarnings("ignore", message=r".*tostring\(\) is deprecated", category=DeprecationWarning)
 

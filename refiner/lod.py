@@ -47,6 +47,8 @@ def _decimate(mesh: Mesh, max_faces: int) -> Mesh:
     Vw = np.zeros((n, 3))
     np.add.at(Vw, weld, V)
     Vw /= np.bincount(weld, minlength=n)[:, None]
+    verts: np.ndarray
+    faces: np.ndarray
     if len(F) <= max_faces:
         verts, faces = Vw, F
     else:

@@ -156,6 +156,7 @@ def value_and_grad(targets: Targets, inst, pixels, image: torch.Tensor, A_R: tor
     inst_t = torch.as_tensor(np.ascontiguousarray(inst), device=device) if (agree or targets.psi is not None) else None
     union_mark.zero_()
     if agree:  # features compared only where the rendered and the observed masks agree
+        assert inst_t is not None and targets.agree_flat is not None   # set for 'agree' (observation_targets)
         union_mark |= (inst_t.reshape(-1) > 0) & targets.agree_flat
     else:
         union_mark[pixels.pix] = True
@@ -186,9 +187,13 @@ def value_and_grad(targets: Targets, inst, pixels, image: torch.Tensor, A_R: tor
     if backward is not None:
         dL_dimage = backward(dL_dA.reshape(H, W, D).permute(2, 0, 1))
         dl = dL_dimage.permute(1, 2, 0).reshape(H * W, -1).index_select(0, pixels.pix)
-    grad_image = fill_ring(image, inst_t) if (agree and backward is None) else image
+    grad_image = image
+    if agree and backward is None:
+        assert inst_t is not None
+        grad_image = fill_ring(image, inst_t)
     if targets.psi is not None:  # the dead-zone silhouette region term (refiner.silhouette)
         ws = config.silhouette_weight * w_level
+        assert inst_t is not None
         S = instance_indicators(inst_t, N, grad_image.dtype)
         loss += ws * float((S.reshape(N, -1) * targets.psi).sum())
         dl_s = torch.zeros((len(pixels.pix), N), dtype=dl.dtype, device=device)

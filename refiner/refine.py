@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 import weakref
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -215,7 +215,7 @@ class _Level:
     (depth term) the observed depth (H, W) in metres, and the bounding box ``(x0, y0, x1, y1)`` (pixels,
     exclusive ends) of the observed pixels the loss compares whatever the render (None: none)."""
 
-    renderer: object
+    renderer: Any
     K: np.ndarray
     targets: Targets
     depth: torch.Tensor | None = None
@@ -383,7 +383,7 @@ def refine_scene(
         lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         t0 = time.perf_counter()
         H, W = lv.targets.height, lv.targets.width
-        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if cropping else None
+        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if hulls is not None else None   # cropping
         gbuf = lv.renderer.render(render_meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
         if box is not None and not crop_holds(gbuf.inst, box, W, H):   # never expected: the bound is conservative
             box, gbuf = None, lv.renderer.render(render_meshes, T, lv.K, **render_kw)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -122,10 +123,10 @@ class _PyrenderScene:
         self.sun_node = self.scene.add(self.sun)
         self.bulb = pyrender.PointLight()
         self.bulb_node = self.scene.add(self.bulb)
-        self._meshes: dict[int, tuple[weakref.ref, object, object]] = {}  # id(Mesh) -> (ref, pyrender mesh, node)
+        self._meshes: dict[int, tuple[weakref.ref, Any, Any]] = {}  # id(Mesh) -> (ref, pyrender mesh, node)
         self._extra_nodes: list = []
 
-    def _pyrender_mesh(self, mesh: Mesh) -> tuple[object, object]:
+    def _pyrender_mesh(self, mesh: Mesh) -> tuple[Any, Any]:
         key = id(mesh)
         entry = self._meshes.get(key)
         if entry is not None and entry[0]() is mesh:

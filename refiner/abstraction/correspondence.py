@@ -76,6 +76,7 @@ def find_correspondences(
     if xyz_obj_a is not None:
         p_obj = xyz_obj_a[uv_a[:, 1], uv_a[:, 0]].astype(np.float64)
     else:
+        assert depth_a is not None                                            # one of the two, checked above
         p_cam = backproject(uv_a.astype(np.float64), depth_a[uv_a[:, 1], uv_a[:, 0]].astype(np.float64), K_a)
         T_obj_cam = np.linalg.inv(T_a[obj])                                  # (M, 4, 4)
         p_obj = np.einsum("mij,mj->mi", T_obj_cam[:, :3, :3], p_cam) + T_obj_cam[:, :3, 3]

@@ -161,7 +161,7 @@ def fuse_object(
     poses = sample_view_poses(rng, num_views, distance_range_m)
     pts, feats = [], []
     has_extra = extra is not None and len(extra[0]) > 0
-    if has_extra:
+    if extra is not None and has_extra:
         pts.append(np.asarray(extra[0], np.float64))
         feats.append(np.asarray(extra[1], np.float64))
     for T in poses:
@@ -176,7 +176,7 @@ def fuse_object(
         raise ValueError(f"mesh {getattr(mesh, 'name', '?')!r}: no view saw the object")
     fused, info = fuse_point_features(np.concatenate(pts), np.concatenate(feats), mesh.vertices, num_voxels)
     info["views"] = len(pts) - int(has_extra)
-    info["extra_points"] = int(len(extra[0])) if has_extra else 0
+    info["extra_points"] = int(len(extra[0])) if extra is not None and has_extra else 0
     return fused, info
 
 

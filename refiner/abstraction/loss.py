@@ -7,6 +7,7 @@ Pixels are given as integer (x, y) coordinates (OpenCV convention), shape (M, 2)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -171,7 +172,7 @@ def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torc
         l_coord = weight * F.smooth_l1_loss(desc[mask], target[mask], beta=beta, reduction="mean")
     else:
         l_coord = desc.sum() * 0.0
-    l_bg = sum(background_loss(desc[i], label[i] == 0, background_weight) for i in range(desc.shape[0]))
+    l_bg = cast(torch.Tensor, sum(background_loss(desc[i], label[i] == 0, background_weight) for i in range(desc.shape[0])))
     l_bg = l_bg / desc.shape[0]
     l_seg = F.cross_entropy(seg, label)
     total = l_coord + l_bg + l_seg

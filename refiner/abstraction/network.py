@@ -22,6 +22,8 @@ class DescriptorNet(nn.Module):
     ``(desc (B, D, H, W), seg (B, C, H, W) logits)``; the stride-4 head is upsampled bilinearly.
     """
 
+    checkpoint_extra: dict   # set by refiner.abstraction.training.load_network (e.g. the training resolution)
+
     def __init__(self, descriptor_dim: int = 3, num_classes: int = 22, depth: int = 34, width: int = 64):
         if width < MIN_WIDTH:
             raise ValueError(f"DescriptorNet width must be >= {MIN_WIDTH}, got {width}: narrower networks corrupt "

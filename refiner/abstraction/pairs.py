@@ -48,6 +48,11 @@ def random_background(rng: np.random.Generator, width: int, height: int) -> np.n
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
+def _vec3(v) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in v)
+    return x, y, z
+
+
 def random_light(rng: np.random.Generator):
     """(LightSpec, ambient RGB) for :func:`refiner.render.render_rgb`: a directional light from the camera's
     half space and a point light near the camera, random colours and intensities."""
@@ -57,11 +62,11 @@ def random_light(rng: np.random.Generator):
     d[2] = abs(d[2]) + 0.3                      # light travels away from the camera, into the scene
     spec = LightSpec(
         directional_intensity=float(rng.uniform(1.0, 5.0)),
-        directional_direction=tuple(float(x) for x in d / np.linalg.norm(d)),
-        directional_color=tuple(float(x) for x in rng.uniform(0.8, 1.0, 3)),
+        directional_direction=_vec3(d / np.linalg.norm(d)),
+        directional_color=_vec3(rng.uniform(0.8, 1.0, 3)),
         point_intensity=float(rng.uniform(0.0, 2.0)),
-        point_position_m=tuple(float(x) for x in rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 0.4])),
-        point_color=tuple(float(x) for x in rng.uniform(0.8, 1.0, 3)),
+        point_position_m=_vec3(rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 0.4])),
+        point_color=_vec3(rng.uniform(0.8, 1.0, 3)),
     )
     ambient = tuple(float(x) for x in np.full(3, rng.uniform(0.1, 0.5)) * rng.uniform(0.9, 1.0, 3))
     return spec, ambient

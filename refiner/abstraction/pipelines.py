@@ -95,6 +95,7 @@ def predict_dense(net, rgb: np.ndarray, network_width_px: int | None = None, dev
     x = uint8_to_input(rgb).to(device)
     resize = network_width_px is not None and network_width_px != w
     if resize:
+        assert network_width_px is not None
         size = (max(32, round(h * network_width_px / w)), network_width_px)
         x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
     if channels_last:
@@ -184,6 +185,6 @@ def save_fused(directory: str | Path, class_name: str, features: np.ndarray, che
         features=np.asarray(features, np.float32),
         vertex_count=np.int64(len(features)),
         checkpoint_sha256=np.str_(checkpoint_sha256),
-        **{k: np.asarray(v) for k, v in info.items()},
+        **{k: np.asarray(v) for k, v in info.items()},  # type: ignore[arg-type]  # numpy's stubs: named arrays
     )
     return path

@@ -7,6 +7,7 @@ is not part of the encoder and is ignored. ``width`` scales every stage (64 = th
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import torch
 from torch import nn
@@ -51,7 +52,7 @@ class ResNetEncoder(nn.Module):
             raise ValueError(f"width must be positive, got {width}")
         self.depth = depth
         self.width = width
-        self.stage_channels = tuple(width * m for m in (1, 2, 4, 8))
+        self.stage_channels: tuple[int, int, int, int] = (width, width * 2, width * 4, width * 8)
         self.conv1 = nn.Conv2d(3, width, 7, stride=2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(width)
         self.relu = nn.ReLU(inplace=True)
@@ -67,7 +68,7 @@ class ResNetEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
         feats = []
-        for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
+        for layer in cast("tuple[nn.Module, ...]", (self.layer1, self.layer2, self.layer3, self.layer4)):
             x = layer(x)
             feats.append(x)
         return feats

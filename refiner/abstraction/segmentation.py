@@ -106,8 +106,8 @@ def _grabcut(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefinement, backgr
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
     cv2.setRNGSeed(0)   # GrabCut's k-means draws from OpenCV's per-thread RNG: seed it, so a mask does not
     try:                # depend on what this process segmented before (runs stay identical across shards)
-        cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), trimap, None, bgd, fgd, settings.iterations,
-                    cv2.GC_INIT_WITH_MASK)
+        cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), trimap, None, bgd, fgd, settings.iterations,  # type: ignore[call-overload]
+                    cv2.GC_INIT_WITH_MASK)   # (cv2's stubs do not accept None for the unused rectangle)
     except cv2.error:   # degenerate colour models (e.g. a flat image): keep the network's mask
         return mask.copy()
     return (trimap == cv2.GC_FGD) | (trimap == cv2.GC_PR_FGD)

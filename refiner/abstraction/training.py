@@ -93,7 +93,7 @@ class DescriptorTrainer:
         self.device = torch.device(device)
         self.net = net.to(self.device)
         if config.channels_last:
-            self.net = self.net.to(memory_format=torch.channels_last)
+            self.net = self.net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # not in torch's stubs
         self.source = source
         self.config = config
         self.optimizer = torch.optim.Adam(
@@ -224,7 +224,7 @@ class CoordinateTrainer(DescriptorTrainer):
 
     def __init__(self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(),
                  device: str = "cpu"):
-        super().__init__(net, source, config, device)
+        super().__init__(net, source, config, device)  # type: ignore[arg-type]  # the loop, with this class's samples
         self._worker_seen = 0.0
 
     def batch(self, samples: list[CoordSample]):
@@ -249,7 +249,7 @@ class CoordinateTrainer(DescriptorTrainer):
         self.optimizer.zero_grad(set_to_none=True)
         k = self.config.pairs_per_step
         samples = [self.source(self.step_count * k + j) for j in range(k)]
-        terms = self.loss_terms(*self.batch(samples))
+        terms = self.loss_terms(*self.batch(samples))  # type: ignore[arg-type]  # self.source gives CoordSamples
         terms["total"].backward()
         sums = {name: float(v.detach()) for name, v in terms.items()}
         sums["lr"] = self._set_lr()
