@@ -24,6 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError
+from bench.paths import DESCRIPTOR_CHECKPOINT, SEGMENTATION_CHECKPOINT_NAME
+
+MASK_REFINEMENTS = ("grabcut", "none")
+DEFAULT_MASK_REFINEMENT = "grabcut"
+"""Learned abstraction: ``grabcut`` (default) restricts the label map to the init's classes and snaps each mask to
+image edges (:mod:`refiner.abstraction.segmentation`); ``none`` keeps the network's plain argmax. Chosen on the
+validation sets of ``results/descriptors/README.md``."""
 
 
 class Abstraction:
@@ -237,17 +244,29 @@ def domain_warning(abstraction: Abstraction, dataset) -> str | None:
         instead = ("use the depth-only baseline (--abstraction none --depth-weight 1) or --refine-preset rgbd, "
                    "or a network trained on real frames")
     else:
-        instead = ("use a network trained on synthetic frames (the shipped results/descriptors/descriptor_net.pt) "
+        instead = ("use a network trained on synthetic frames (the shipped bench/networks/descriptor_net.pt) "
                    "or the depth-only baseline (--abstraction none --depth-weight 1)")
     shown = "SYNTHETIC" if data == "synthetic" else "real"
     return (f"warning: these are {shown} frames, but the abstraction was trained on {trained}: expect the "
             f"poses to get worse; {instead}")
 
 
+def default_checkpoint() -> Path | None:
+    """The shipped descriptor network, :data:`bench.paths.DESCRIPTOR_CHECKPOINT` (its fused features in ``fused/``
+    beside it), None if it is missing."""
+    return DESCRIPTOR_CHECKPOINT if DESCRIPTOR_CHECKPOINT.is_file() else None
+
+
+def default_segmentation_checkpoint(descriptor_checkpoint: Path) -> Path | None:
+    """The ``segmentation``-objective checkpoint shipped beside a descriptor checkpoint, None if there is none."""
+    path = Path(descriptor_checkpoint).parent / SEGMENTATION_CHECKPOINT_NAME
+    return path if path.is_file() else None
+
+
 def make_abstraction(config, dataset) -> Abstraction:
     """The abstraction ``config.abstraction`` names (a :class:`bench.runner.RunConfig`), its learned settings
     read from ``config.extra`` (``checkpoint``, ``segmentation_checkpoint``, ``mask_refinement``) with the
-    defaults of :mod:`bench.pipeline`; ``dataset`` gives the class names. Raises :class:`InputError` for a
+    defaults above; ``dataset`` gives the class names. Raises :class:`InputError` for a
     missing checkpoint or an unknown mask refinement."""
     if config.abstraction == "none":
         return NoAbstraction(config.device)
@@ -257,7 +276,6 @@ def make_abstraction(config, dataset) -> Abstraction:
 
 
 def _learned(config, dataset) -> LearnedFeatures:
-    from bench import pipeline as p
     from bench.paths import GET_A_NETWORK, shipped_network
 
     ckpt = config.extra_value("checkpoint")
@@ -266,10 +284,10 @@ def _learned(config, dataset) -> LearnedFeatures:
     elif not Path(ckpt).is_file():
         raise InputError(ckpt, "learned-abstraction checkpoint not found: " + GET_A_NETWORK, "--checkpoint")
     seg = config.extra_value("segmentation_checkpoint")
-    seg = None if seg == "none" else Path(seg) if seg is not None else p.default_segmentation_checkpoint(ckpt)
+    seg = None if seg == "none" else Path(seg) if seg is not None else default_segmentation_checkpoint(ckpt)
     if seg is not None and not seg.is_file():
         raise InputError(seg, "segmentation checkpoint not found", "--segmentation-checkpoint")
-    refinement = config.extra_value("mask_refinement", p.DEFAULT_MASK_REFINEMENT)
-    if refinement not in p.MASK_REFINEMENTS:
-        raise InputError(None, f"choose one of {p.MASK_REFINEMENTS}, got {refinement!r}", "--mask-refinement")
+    refinement = config.extra_value("mask_refinement", DEFAULT_MASK_REFINEMENT)
+    if refinement not in MASK_REFINEMENTS:
+        raise InputError(None, f"choose one of {MASK_REFINEMENTS}, got {refinement!r}", "--mask-refinement")
     return LearnedFeatures(Path(ckpt), dataset.class_names, config.device, seg, refinement)

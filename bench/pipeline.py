@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.abstractions import (  # noqa: F401  (re-exported: the pipeline's settings of its abstraction)
+    DEFAULT_MASK_REFINEMENT,
+    MASK_REFINEMENTS,
+    default_checkpoint,
+    default_segmentation_checkpoint,
+)
 from bench.errors import InputError
-from bench.paths import DESCRIPTOR_CHECKPOINT, SEGMENTATION_CHECKPOINT_NAME
 
-MASK_REFINEMENTS = ("grabcut", "none")
-DEFAULT_MASK_REFINEMENT = "grabcut"
-"""Learned abstraction: ``grabcut`` (default) restricts the label map to the init's classes and snaps each mask to
-image edges (:mod:`refiner.abstraction.segmentation`); ``none`` keeps the network's plain argmax. Chosen on the
-validation sets of ``results/descriptors/README.md``."""
 DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
 
 
@@ -46,18 +46,6 @@ class ObjectResult:
     iterations: int
     status: str
     error: str = ""
-
-
-def default_checkpoint() -> Path | None:
-    """The shipped descriptor network, :data:`bench.paths.DESCRIPTOR_CHECKPOINT` (its fused features in ``fused/``
-    beside it), None if it is missing."""
-    return DESCRIPTOR_CHECKPOINT if DESCRIPTOR_CHECKPOINT.is_file() else None
-
-
-def default_segmentation_checkpoint(descriptor_checkpoint: Path) -> Path | None:
-    """The ``segmentation``-objective checkpoint shipped beside a descriptor checkpoint, None if there is none."""
-    path = Path(descriptor_checkpoint).parent / SEGMENTATION_CHECKPOINT_NAME
-    return path if path.is_file() else None
 
 
 class Pipeline:

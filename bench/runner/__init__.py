@@ -41,7 +41,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--segmentation-checkpoint", default=None, metavar="PATH|none",
                    help="learned abstraction: network of the observed label map (default: segmentation_net.pt "
                         "beside the checkpoint, if shipped; none: the descriptor network's own head)")
-    from bench.pipeline import MASK_REFINEMENTS  # numpy-only module: the CLI stays torch-free
+    from bench.abstractions import MASK_REFINEMENTS  # numpy-only module: the CLI stays torch-free
 
     p.add_argument("--mask-refinement", choices=MASK_REFINEMENTS, default=None,
                    help="learned abstraction: snap each object's mask to image edges with GrabCut (default) or "

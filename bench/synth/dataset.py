@@ -157,33 +157,6 @@ def table_mesh(texture: np.ndarray):
     return Mesh("table", v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), uv=uv, texture=texture)
 
 
-def _light_spec(sample: noise.LightSample):
-    """Translate a :class:`noise.LightSample` into the renderer's LightSpec."""
-    from refiner.render import LightSpec
-
-    return LightSpec(
-        directional_intensity=sample.intensity,
-        directional_direction=tuple(float(x) for x in sample.direction_cam),
-        directional_color=tuple(float(x) for x in sample.colour),
-        point_intensity=sample.point_intensity,
-        point_position_m=tuple(float(x) for x in sample.point_position_cam),
-        point_color=tuple(float(x) for x in sample.colour),
-    )
-
-
-def _visible_camera(rng, n_frames, target, T_table_obj, K, width, height, tries=20, **path_ranges):
-    """A camera path along which every object origin projects inside the image with a 20 px border
-    (``path_ranges``: distance / elevation ranges of :func:`layout.sample_camera_path`)."""
-    origins = np.concatenate([T_table_obj[:, :3, 3], np.ones((len(T_table_obj), 1))], axis=1)
-    for _ in range(tries):
-        path = layout.sample_camera_path(rng, n_frames, target, **path_ranges)
-        cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
-        uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
-        if (uv[..., 0] > 20).all() and (uv[..., 0] < width - 20).all() and (uv[..., 1] > 20).all() and (uv[..., 1] < height - 20).all():
-            return path
-    return path
-
-
 def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light: noise.LightSample, background,
                  antialias: bool = True):
     """Render objects + table; returns ``(colour (H,W,3) uint8, depth_m (H,W) float32, label_inst (H,W) int32)``,
@@ -191,7 +164,7 @@ def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light:
     from refiner.render import render_rgb
 
     poses = np.concatenate([T_cam_obj, T_cam_table[None]], axis=0)
-    out = render_rgb(list(meshes) + [table], poses, K, width, height, light=_light_spec(light), background=background,
+    out = render_rgb(list(meshes) + [table], poses, K, width, height, light=noise.light_spec(light), background=background,
                      ambient=(light.ambient,) * 3, antialias=antialias)
     inst = np.where(out.inst == len(meshes) + 1, 0, out.inst).astype(np.int32)
     return out.color, out.depth, inst
@@ -240,7 +213,7 @@ def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, he
     table = table_mesh(textures.table_texture(rng))
     background = textures.background_image(rng, width, height)
     target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
-    cams = _visible_camera(rng, n_frames, target, lay.T_table_obj, K, width, height)
+    cams = layout.visible_camera_path(rng, n_frames, target, lay.T_table_obj, K, width, height)
     return Scene(lay, table, background, cams, [models.mesh(int(c)) for c in lay.class_ids], K, width, height)
 
 

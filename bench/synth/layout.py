@@ -185,3 +185,16 @@ def sample_camera_path(
         T_roll = make_T(np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]]), np.zeros(3))
         out.append(T_roll @ look_at(eye, aim))
     return np.stack(out)
+
+
+def visible_camera_path(rng, n_frames, target, T_table_obj, K, width, height, tries=20, **path_ranges):
+    """A camera path along which every object origin projects inside the image with a 20 px border
+    (``path_ranges``: distance / elevation ranges of :func:`sample_camera_path`)."""
+    origins = np.concatenate([T_table_obj[:, :3, 3], np.ones((len(T_table_obj), 1))], axis=1)
+    for _ in range(tries):
+        path = sample_camera_path(rng, n_frames, target, **path_ranges)
+        cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
+        uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+        if (uv[..., 0] > 20).all() and (uv[..., 0] < width - 20).all() and (uv[..., 1] > 20).all() and (uv[..., 1] < height - 20).all():
+            return path
+    return path

@@ -51,3 +51,17 @@ def camera_noise(rgb: np.ndarray, rng: np.random.Generator, vignetting: bool = T
     img *= rng.uniform(0.96, 1.04, size=3).astype(np.float32)
     img += rng.normal(0.0, rng.uniform(1.5, 5.0), size=img.shape).astype(np.float32)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def light_spec(sample: LightSample):
+    """Translate a :class:`LightSample` into the renderer's LightSpec."""
+    from refiner.render import LightSpec
+
+    return LightSpec(
+        directional_intensity=sample.intensity,
+        directional_direction=tuple(float(x) for x in sample.direction_cam),
+        directional_color=tuple(float(x) for x in sample.colour),
+        point_intensity=sample.point_intensity,
+        point_position_m=tuple(float(x) for x in sample.point_position_cam),
+        point_color=tuple(float(x) for x in sample.colour),
+    )

@@ -26,6 +26,7 @@ import numpy as np
 
 from bench.errors import InputError
 from bench.paths import TEXTURES_ENV
+from data_manifests import class_names
 
 from . import layout, noise, textures
 
@@ -223,13 +224,12 @@ class RealisticScene:
         float32 as a depth sensor sees it (0 = no reading), inst (H, W) int32: i + 1 = object i, 0 = rest)``."""
         from refiner.render import render_rgb
 
-        from .dataset import _light_spec
 
         T_cam_obj = self.cams[f] @ self.layout.T_table_obj
         light = sample_light(frame_rng, self.cams[f])
         extra = [item.mesh for item in self.context]
         poses = np.concatenate([T_cam_obj, np.stack([self.cams[f] @ item.T_table_mesh for item in self.context])])
-        out = render_rgb(list(self.meshes) + extra, poses, self.K, self.width, self.height, light=_light_spec(light),
+        out = render_rgb(list(self.meshes) + extra, poses, self.K, self.width, self.height, light=noise.light_spec(light),
                          background=self.background, ambient=(light.ambient,) * 3, antialias=antialias)
         inst = np.where(out.inst > len(self.meshes), 0, out.inst).astype(np.int32)
         colour = camera_response(out.color, noise_rng)
@@ -348,10 +348,9 @@ def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, he
                  include_class: int | None = None) -> RealisticScene:
     """Draw a :class:`RealisticScene` of 3-7 distinct classes (``models``: render meshes and stable poses per
     class id, :class:`bench.synth.dataset._Models`); ``include_class`` (1-based) is always among them."""
-    from .dataset import YCBV_CLASSES, _visible_camera
 
     n_obj = int(rng.integers(OBJECTS[0], OBJECTS[1] + 1))
-    candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
+    candidates = rng.choice(np.arange(1, len(class_names()) + 1), size=n_obj, replace=False)
     if include_class is not None and include_class not in candidates:
         candidates[0] = include_class
     lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj,
@@ -360,7 +359,7 @@ def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, he
     context = _context(rng, kind, lay.T_table_obj[:, :2, 3])
     background = cv2.resize(carpet_texture(rng, 256), (width, height))
     target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
-    cams = _visible_camera(rng, n_frames, target, lay.T_table_obj, K, width, height,
+    cams = layout.visible_camera_path(rng, n_frames, target, lay.T_table_obj, K, width, height,
                            distance_m=CAMERA_DISTANCE_M, elevation_deg=CAMERA_ELEVATION_DEG)
     return RealisticScene(lay, context, background, cams, [models.mesh(int(c)) for c in lay.class_ids], K, width,
                           height, kind)
