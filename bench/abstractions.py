@@ -14,7 +14,7 @@ Kinds:
 - :class:`LearnedFeatures` (``learned``, the method): image -> network -> A_O; mesh features by the
   checkpoint's objective (fused descriptors in ``<checkpoint dir>/fused`` for ``contrastive``,
   :func:`refiner.abstraction.coords.coordinate_features` for ``coords``).
-- :class:`GroundTruthFeatures` (``oracle``, a diagnostic): A_O rendered from the annotated meshes at GT poses.
+- :class:`OracleFeatures` (``oracle``, a diagnostic): A_O rendered from the annotated meshes at GT poses.
 - :class:`NoAbstraction` (``none``): no channels and no label (the depth term alone, or no refinement).
 """
 from __future__ import annotations
@@ -82,7 +82,7 @@ class NoAbstraction(Abstraction):
         return torch.zeros((0, h, w), dtype=torch.float32, device=self.device), None
 
 
-class GroundTruthFeatures(Abstraction):
+class OracleFeatures(Abstraction):
     """``oracle``: meshes with :func:`refiner.oracle.oracle_features`; A_O and the label rendered at GT."""
 
     name = "oracle"
@@ -103,6 +103,10 @@ class GroundTruthFeatures(Abstraction):
             T_gt, frame.K, return_inst=True)
         class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
         return A_obs, class_of[inst]
+
+
+GroundTruthFeatures = OracleFeatures
+"""Deprecated name of :class:`OracleFeatures` (kept so that old imports still work)."""
 
 
 class LearnedFeatures(Abstraction):
@@ -271,7 +275,7 @@ def make_abstraction(config, dataset) -> Abstraction:
     if config.abstraction == "none":
         return NoAbstraction(config.device)
     if config.abstraction == "oracle":
-        return GroundTruthFeatures(config.device)
+        return OracleFeatures(config.device)
     return _learned(config, dataset)
 
 

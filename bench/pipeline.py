@@ -224,10 +224,10 @@ class Pipeline:
 
 def effective_depth_weight(config) -> float:
     """The run's depth weight: ``--depth-weight`` (``extra["depth_weight"]``) if given, else its preset's."""
-    from refiner.presets import REFINE_PRESETS  # torch-free: the run is planned before any torch import
+    from refiner.presets import preset_settings  # torch-free: the run is planned before any torch import
 
     given = config.extra_value("depth_weight")
-    return float(REFINE_PRESETS[config.refine_preset].get("depth_weight", 0.0) if given is None else given)
+    return float(preset_settings(config.refine_preset).get("depth_weight", 0.0) if given is None else given)
 
 
 def build_pipeline(config) -> Pipeline:

@@ -3,11 +3,15 @@
 Each preset is a dict of :class:`refiner.refine.RefineConfig` field overrides; every preset keeps the paper's
 AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
 
-- ``paper``: the paper's setting (AdaGrad on the object-frame δ in metres / radians, plain one-level loss over
-  the union of the dilated masks).
-- ``arc6d``: AdaGrad's state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (a much
-  larger basin with accurate features; a mask a few pixels off breaks it).
-- ``robust``: ``arc6d`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared only where the
+- ``paper``: exactly the paper's setting: AdaGrad per parameter on the object-frame δ in metres / radians, plain
+  one-level loss over the union of the dilated masks, every iteration rendered at full resolution with the full
+  meshes (``--render-detail`` does not change it).
+- ``paper-lod``: the paper's optimiser and loss with the default render schedule (:data:`RENDER_DETAILS`
+  ``lod``: coarse-to-fine with decimated meshes, about 2.5x faster on the CPU).
+- ``ray-pyramid``: AdaGrad's state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (a much
+  larger basin with accurate features; a mask a few pixels off breaks it). Formerly ``arc6d``
+  (:data:`PRESET_ALIASES`).
+- ``robust``: ``ray-pyramid`` with the mask-robust loss (:mod:`refiner.silhouette`): features compared only where the
   rendered and observed masks agree and 2 px inside the observed mask, plus the dead-zone silhouette region term
   (4-px dead zone). Its settings were chosen on a validation set (``bench synth --seed 17``, 6 frames, oracle
   features with 3-px mask errors; ``results/mask_error_curve/``).
@@ -17,25 +21,32 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
   1.6 cm from exact translations) and a 2-px silhouette dead zone. Chosen on the validation sets (seeds 11, 17, 31;
   72 frames, PoseCNN-like init, and the rotation basin on seeds 11 and 31), with the shipped segmentation network
   and GrabCut masks (``results/descriptors/README.md``); never on synth-mini or the reported seeds.
-- ``rgbd``: ``arc6d``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
+- ``rgbd``: ``ray-pyramid``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
   costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
   --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini):
   docs/refinement.md, "RGB-D refinement".
 """
 from __future__ import annotations
 
+import warnings
+
+FULL_RENDER = {"coarse_to_fine": (), "lod_faces": 0}
+"""Every iteration at full resolution with the full meshes, as the paper renders (render detail ``full``)."""
 REFINE_PRESETS: dict[str, dict] = {
-    "paper": {},
-    "arc6d": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
+    "paper": {"adagrad_state": "parameter", **FULL_RENDER},
+    "paper-lod": {},
+    "ray-pyramid": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
     "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
                "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
     "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
 }
 REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block", "silhouette_band_px": 2.0}
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
+PRESET_ALIASES: dict[str, str] = {"arc6d": "ray-pyramid"}
+"""Deprecated preset names -> the preset each now is (the same settings): old commands and records keep working."""
 RENDER_DETAILS: dict[str, dict] = {
     "lod": {},
-    "full": {"coarse_to_fine": (), "lod_faces": 0},
+    "full": dict(FULL_RENDER),
 }
 """How finely every iteration renders, on top of any preset (``bench run --render-detail``): ``lod`` (the default,
 :class:`refiner.refine.RefineConfig`'s own: the coarse-to-fine schedule 1/4, 1/2, then full resolution, a third
@@ -46,3 +57,18 @@ DEFAULT_RENDER_DETAIL = "lod"
 DEFAULT_PRESET = "rgb"
 DEFAULT_ITERATIONS = 50
 """Refinement iterations per frame (the paper's): the default of ``RefineConfig``, ``RunConfig`` and every CLI."""
+
+
+def resolve_preset(name: str) -> str:
+    """The preset ``name`` stands for: itself, or for a deprecated alias (:data:`PRESET_ALIASES`) the preset it
+    was renamed to, with a :class:`DeprecationWarning`. Unknown names are returned as they are (callers check)."""
+    if name in PRESET_ALIASES:
+        warnings.warn(f"refinement preset {name!r} is deprecated; it is {PRESET_ALIASES[name]!r} (the same setting)",
+                      DeprecationWarning, stacklevel=2)
+        return PRESET_ALIASES[name]
+    return name
+
+
+def preset_settings(name: str) -> dict:
+    """The :class:`refiner.refine.RefineConfig` overrides of preset ``name`` (an alias allowed); KeyError if unknown."""
+    return REFINE_PRESETS[resolve_preset(name)]

@@ -5,7 +5,7 @@ rendered abstract image ``A_R`` with the observed one ``A_O`` (the loss, :mod:`r
 loss gradient at LightDR's dilated pixels into a screen-space pose gradient (:mod:`refiner.lightdr`) and
 moves every pose with AdaGrad (:mod:`refiner.optim`).
 
-The defaults (:class:`RefineConfig`, preset ``"paper"``) are the paper's: AdaGrad on the object-frame
+The defaults (:class:`RefineConfig`, preset ``"paper-lod"``; ``"paper"`` also renders as the paper does) are the paper's: AdaGrad on the object-frame
 linearised pose δ in metres and radians, lr 1e-2 decayed by 0.99 per iteration, 50 iterations, and the plain
 one-level loss over the union of the objects' dilated masks. What every preset shares, and the paper does not
 do, is the render schedule: coarse-to-fine (1/4, 1/2, full resolution) with decimated meshes (:mod:`refiner.lod`),
@@ -31,7 +31,7 @@ from refiner.lightdr import gbuffer_pixels, pose_gradient_from_pixels
 from refiner.lod import decimated
 from refiner.loss import Targets, observation_targets, pyramid_loss, value_and_grad  # noqa: F401 (re-exported)
 from refiner.optim import AdaGrad, object_radius, optimiser_basis, ray_frame  # noqa: F401 (re-exported)
-from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, REFINE_PRESETS
+from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, REFINE_PRESETS, resolve_preset
 
 TRANSLATION_FRAMES = ("ray", "camera", "object")
 FEATURE_REGIONS = ("union", "agree")
@@ -45,7 +45,7 @@ AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[
 @dataclass(frozen=True)
 class RefineConfig:
     """Optimiser, loss and render settings of :func:`refine_scene`; the optimiser's and the loss's defaults are
-    the paper's (preset ``"paper"``), the render schedule's are not (``coarse_to_fine``, ``lod_faces``).
+    the paper's (preset ``"paper-lod"``; preset ``"paper"`` adds the paper's full render), the render schedule's are not (``coarse_to_fine``, ``lod_faces``).
 
     Optimiser: ``iterations`` (:data:`refiner.presets.DEFAULT_ITERATIONS`), AdaGrad ``lr`` (1e-2, a step
     bound in the parameters' units), ``lr_decay`` per iteration (0.99), ``eps``. Where AdaGrad keeps its
@@ -155,13 +155,13 @@ class RefineConfig:
 
     @classmethod
     def preset(cls, name: str = DEFAULT_PRESET, **overrides) -> "RefineConfig":
-        """A named configuration: ``"paper"`` (the defaults: AdaGrad on the object-frame δ in metres/radians,
-        plain one-level loss), ``"arc6d"`` (ray-frame translation, radius-unit rotation, 5-level loss
-        pyramid) or ``"rgbd"`` (arc6d plus the depth term), with ``overrides`` applied on top (e.g.
-        ``iterations``)."""
-        if name not in REFINE_PRESETS:
+        """A named configuration of :mod:`refiner.presets` (``"paper"``, ``"paper-lod"``, ``"ray-pyramid"``,
+        ``"robust"``, ``"rgb"``, ``"rgbd"``; a deprecated alias such as ``"arc6d"`` warns and gives its preset),
+        with ``overrides`` applied on top (e.g. ``iterations``)."""
+        resolved = resolve_preset(name)
+        if resolved not in REFINE_PRESETS:
             raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
-        return cls(**{**REFINE_PRESETS[name], **overrides})
+        return cls(**{**REFINE_PRESETS[resolved], **overrides})
 
 
 

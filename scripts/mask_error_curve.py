@@ -6,7 +6,7 @@ on purpose: ``erode:K`` removes a K-px band inside every object's mask (features
 preset refines the same initial poses; the table gives refined − init ADD / ADD-S AUC (MEAN and ALL).
 
     python3 scripts/mask_error_curve.py --data-root DIR --init posecnn --limit 12 \\
-        --errors none,erode:3,bleed:3,bleed:8 --presets paper,arc6d,robust --out OUT
+        --errors none,erode:3,bleed:3,bleed:8 --presets paper,ray-pyramid,robust --out OUT
 
 Writes ``OUT/mask_error_curve.csv`` / ``.md`` (one row per preset and mask error) and prints the table.
 """
@@ -57,7 +57,7 @@ def degrade(A: np.ndarray, inst: np.ndarray, error: str) -> tuple[np.ndarray, np
 
 
 def parse_presets(text: str) -> dict[str, dict]:
-    """``paper,arc6d,robust`` or ``name={json overrides}`` items separated by ``;``."""
+    """``paper,ray-pyramid,robust`` or ``name={json overrides}`` items separated by ``;``."""
     from refiner.refine import REFINE_PRESETS
 
     out = {}
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--init", default="posecnn")
     ap.add_argument("--limit", type=int, default=12)
     ap.add_argument("--errors", default="none,erode:3,bleed:3,bleed:8")
-    ap.add_argument("--presets", default="paper,arc6d,robust")
+    ap.add_argument("--presets", default="paper,ray-pyramid,robust")
     ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)

@@ -20,7 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from refiner.presets import DEFAULT_PRESET, PRESET_NAMES
+from refiner.presets import DEFAULT_PRESET, PRESET_ALIASES, PRESET_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,25 +31,28 @@ RUNS: dict[str, str | None] = {
     "synth_mini_posecnn_learned/rgbd_preset": None,
     "synth_mini_posecnn_depth_only": None,
     "synth_mini_posecnn_oracle": "paper",
-    "synth_mini_posecnn_oracle/arc6d_preset": "arc6d",
+    "synth_mini_posecnn_oracle/arc6d_preset": "ray-pyramid",
 }
 """The runs of ``bench run --init posecnn`` on the embedded synthetic data that the results table lists, in order
 (folders under ``results/``, each with ``config.json``, ``init/table.csv`` and ``refined/table.csv``), each with
 the preset it ran with where its ``config.json`` predates the ``refine_preset`` field (from the run's README)."""
 
 PRESETS: dict[str, tuple[str, str]] = {
-    "paper": ("the paper's setting: AdaGrad per parameter on the object-frame pose, one-level loss over the "
-              "union of the dilated masks",
+    "paper": ("exactly the paper's setting: AdaGrad per parameter on the object-frame pose, one-level loss over "
+              "the union of the dilated masks, full render (full resolution, full meshes)",
               "reproducing the paper"),
-    "arc6d": ("AdaGrad state on ray-frame translation and radius-unit rotation, 5-level loss pyramid",
-              "accurate abstractions and masks (a much larger basin; masks a few pixels off break it)"),
-    "robust": ("`arc6d` + the mask-robust loss: features compared where rendered and observed masks agree, "
+    "paper-lod": ("`paper` with the default render schedule (coarse-to-fine, decimated meshes)",
+                  "the paper's optimiser about 2.5x faster on a CPU"),
+    "ray-pyramid": ("AdaGrad state on ray-frame translation and radius-unit rotation, 5-level loss pyramid "
+                    "(formerly `arc6d`)",
+                    "accurate abstractions and masks (a much larger basin; masks a few pixels off break it)"),
+    "robust": ("`ray-pyramid` + the mask-robust loss: features compared where rendered and observed masks agree, "
                "bounded silhouette term with a 4-px dead zone",
                "imprecise masks with the per-parameter optimiser"),
     "rgb": ("`robust` with block AdaGrad (one accumulator per object for translation, one for rotation) and a "
             "2-px dead zone",
             "RGB only, no registered depth (the default)"),
-    "rgbd": ("`arc6d`'s optimiser + the depth term (weight 0.1)",
+    "rgbd": ("`ray-pyramid`'s optimiser + the depth term (weight 0.1)",
              "every frame has depth and the abstraction is reliable on the images"),
 }
 """What each preset adds and when to use it (the presets table); the keys must be exactly
@@ -91,6 +94,7 @@ def read_run(results: Path, folder: str, unrecorded_preset: str | None = None) -
     info = json.loads((path / "config.json").read_text())
     config = info["config"]
     preset = config.get("refine_preset") or unrecorded_preset
+    preset = PRESET_ALIASES.get(preset, preset)      # a run recorded under a deprecated name: the preset it is
     if preset is None:
         raise SystemExit(f"readme_tables.py: {path / 'config.json'}: field 'refine_preset' missing; name the preset "
                          "the run used in RUNS")

@@ -66,7 +66,7 @@ def main() -> int:
     ap.add_argument("--gain-frames", type=int, default=None,
                     help="only print the gains of existing runs under --out on their first N frames (no new runs)")
     args = ap.parse_args()
-    presets = args.preset or ["paper", "arc6d"]
+    presets = args.preset or ["paper", "ray-pyramid"]
     if args.gain_frames is not None:
         for ckpt in args.checkpoint:
             for preset in presets:

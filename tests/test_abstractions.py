@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.abstractions import GroundTruthFeatures, LearnedFeatures, NoAbstraction, make_abstraction
+from bench.abstractions import LearnedFeatures, NoAbstraction, OracleFeatures, make_abstraction
 from bench.errors import InputError
 from bench.paths import ycbv_dir
 from bench.runner import RunConfig
@@ -38,7 +38,7 @@ def _tetrahedron() -> Mesh:
 
 def test_the_factory_picks_the_class_the_config_names(tmp_path):
     assert type(make_abstraction(_config("none"), CLASSES)) is NoAbstraction
-    assert type(make_abstraction(_config("oracle"), CLASSES)) is GroundTruthFeatures
+    assert type(make_abstraction(_config("oracle"), CLASSES)) is OracleFeatures
     ckpt = _checkpoint(tmp_path, "coords")
     learned = make_abstraction(_config("learned", checkpoint=str(ckpt), mask_refinement="grabcut"), CLASSES)
     assert type(learned) is LearnedFeatures
@@ -61,7 +61,7 @@ def test_the_factory_rejects_missing_checkpoints_and_unknown_refinements(tmp_pat
 def test_describe_entries(tmp_path):
     from data_manifests import file_sha256
 
-    assert NoAbstraction().describe() == {} and GroundTruthFeatures().describe() == {}
+    assert NoAbstraction().describe() == {} and OracleFeatures().describe() == {}
     ckpt = _checkpoint(tmp_path, "contrastive")
     plain = LearnedFeatures(ckpt, CLASSES.class_names)
     assert plain.describe() == {"checkpoint": str(ckpt), "checkpoint_sha256": file_sha256(ckpt),
@@ -73,7 +73,7 @@ def test_describe_entries(tmp_path):
 
 def test_kinds_refine_and_carry_features():
     assert (NoAbstraction.refines, NoAbstraction.has_features) == (False, False)
-    assert GroundTruthFeatures.refines and GroundTruthFeatures.has_features
+    assert OracleFeatures.refines and OracleFeatures.has_features
     assert LearnedFeatures.refines and LearnedFeatures.has_features
 
 
@@ -82,7 +82,7 @@ def test_annotate_follows_the_kind_and_the_objective(tmp_path):
 
     mesh = _tetrahedron()
     assert NoAbstraction().annotate(1, mesh) is mesh
-    assert np.array_equal(GroundTruthFeatures().annotate(1, mesh).features, coordinate_features(mesh))
+    assert np.array_equal(OracleFeatures().annotate(1, mesh).features, coordinate_features(mesh))
     coords = LearnedFeatures(_checkpoint(tmp_path, "coords"), CLASSES.class_names)
     assert np.array_equal(coords.annotate(1, mesh).features, coordinate_features(mesh))
     ckpt = _checkpoint(tmp_path, "contrastive")
@@ -123,7 +123,7 @@ def test_oracle_observes_the_features_rendered_at_gt(tmp_path):
     keys = tmp_path / "keys.txt"
     keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
     p = build_pipeline(RunConfig(init="gt", data_root=str(YCBV), keyframes=str(keys), abstraction="oracle"))
-    assert isinstance(p.abstraction, GroundTruthFeatures)
+    assert isinstance(p.abstraction, OracleFeatures)
     frame = p.dataset.frame(0)
     w, h = p.image_size(frame)
     A, label = p.observe(frame, w, h)
@@ -135,3 +135,15 @@ def test_oracle_observes_the_features_rendered_at_gt(tmp_path):
     assert set(np.unique(label.numpy())) <= {0, *cids} and (label.numpy() > 0).any()
     with pytest.raises(ValueError, match="needs the learned abstraction"):
         p.predict(frame)
+
+
+def test_each_abstraction_has_one_name():
+    """The class of each run abstraction is named after its ``--abstraction`` value; the old oracle name stays as
+    a deprecated alias of the same class."""
+    from bench import abstractions
+    from bench.runner.config import ABSTRACTIONS
+
+    classes = {cls.name: cls for cls in (NoAbstraction, OracleFeatures, LearnedFeatures)}
+    assert tuple(sorted(classes)) == tuple(sorted(ABSTRACTIONS))
+    assert all(cls.__name__.lower().startswith(name) for name, cls in classes.items() if name != "none")
+    assert abstractions.GroundTruthFeatures is OracleFeatures

@@ -100,9 +100,9 @@ def test_refinement_with_box_in_front_converges_only_with_rejection():
         return np.linalg.norm(T[:3, 3] - T_gt[:3, 3]), np.degrees(rotation_angle_rad(T[:3, :3], T_gt[:3, :3]))
 
     t0 = np.linalg.norm(T0[0, :3, 3] - T_gt[:3, 3])
-    cfg = RefineConfig.preset("arc6d", depth_weight=1.0, loss_pyramid=1)
+    cfg = RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1)
     t_rej, r_rej = error(cfg)
-    t_all, _ = error(RefineConfig.preset("arc6d", depth_weight=1.0, loss_pyramid=1, depth_outlier_m=1.0))
+    t_all, _ = error(RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1, depth_outlier_m=1.0))
     assert t0 > 0.02
     assert t_rej < 0.008 and r_rej < 1.0, (t_rej, r_rej)
     assert t_all > 0.04, t_all
@@ -117,7 +117,7 @@ def test_missing_depth_is_ignored():
     holes = depth_obs.clone()
     holes[:, : W // 3] = 0.0
     T = refine_scene(RaycastRenderer(W, H), [target], T0, K, NO_FEATURES,
-                     RefineConfig.preset("arc6d", depth_weight=1.0, loss_pyramid=1), depth_obs=holes).poses[0]
+                     RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1), depth_obs=holes).poses[0]
     assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.01
 
 
@@ -130,7 +130,7 @@ def test_depth_only_refinement_no_occluder_and_coarse_to_fine():
     depth_obs = torch.from_numpy(raycast([target], T_gt[None], K, W, H).depth)
     renderer = RaycastRenderer(W, H)
     for c2f, tol in (((), 0.001), ((2, 1), 0.003)):
-        cfg = RefineConfig.preset("arc6d", depth_weight=1.0, loss_pyramid=1, coarse_to_fine=c2f)
+        cfg = RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1, coarse_to_fine=c2f)
         T = refine_scene(renderer, [target], T0, K, NO_FEATURES, cfg, depth_obs=depth_obs).poses[0]
         assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < tol, c2f
 

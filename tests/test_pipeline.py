@@ -57,13 +57,17 @@ def test_render_detail_reaches_the_refinement(tmp_path):
     """``render_detail``: ``lod`` refines coarse-to-fine with decimated meshes, ``full`` at full resolution with
     the full meshes (the paper's); the preset's own settings stay."""
     for detail, schedule, faces in (("lod", (4, 2, 1), 2048), ("full", (), 0)):
-        p = build_pipeline(config("oracle", tmp_path, refine_preset="paper", render_detail=detail))
+        p = build_pipeline(config("oracle", tmp_path, refine_preset="paper-lod", render_detail=detail))
         frame = p.dataset.frame(0)
         est = p.init.estimates(frame)
         args, _ = p.refine_inputs(frame, [o.class_id for o in frame.objects], est)
         cfg = args[5]
         assert (cfg.coarse_to_fine, cfg.lod_faces, cfg.loss_pyramid) == (schedule, faces, 1)
         assert p.describe()["render_detail"] == detail
+    p = build_pipeline(config("oracle", tmp_path, refine_preset="paper", render_detail="lod"))   # paper: always full
+    frame = p.dataset.frame(0)
+    args, _ = p.refine_inputs(frame, [o.class_id for o in frame.objects], p.init.estimates(frame))
+    assert (args[5].coarse_to_fine, args[5].lod_faces, args[5].adagrad_state) == ((), 0, "parameter")
 
 
 def test_learned_needs_a_checkpoint(tmp_path):

@@ -62,7 +62,7 @@ def test_recursion_on_ray_frame_and_radius_units():
     """Default parametrisation: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ,
     g_θ = Bᵀ g_δ); plain loss so that the gradient is the reference's."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("arc6d", iterations=3, record_history=True, loss_pyramid=1,
+    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("ray-pyramid", iterations=3, record_history=True, loss_pyramid=1,
                                                                          **FULL))
     radius = np.array([0.04, 0.05])
     T, cache = T0.copy(), np.zeros((2, 6))
@@ -291,7 +291,7 @@ def test_arc6d_preset_converges_from_10deg_2cm(ycb_scene):
     objects (median 0.39° / 0.73 mm); three of the rest end 1.6–2.6 cm too far along the ray (RefineConfig)."""
     renderer, meshes, T_gt, Kc, A_obs, mask = ycb_scene
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d"), obs_mask=mask)
+    res = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid"), obs_mask=mask)
     rot, trans = _errors(res.poses, T_gt)
     assert (rot < 1.0).all() and (trans < 0.002).all(), (rot, trans)
     authors = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig(**AUTHORS), obs_mask=mask)
@@ -316,12 +316,12 @@ def test_default_render_schedule_is_coarse_to_fine_with_decimated_meshes(ycb_sce
             return super().render(meshes_, T, K_, **kw)
 
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    lod = refine_scene(Recording(320, 240), meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d", iterations=6),
+    lod = refine_scene(Recording(320, 240), meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid", iterations=6),
                        obs_mask=mask)
     assert seen == [(80, 2048)] * 2 + [(160, 2048)] * 2 + [(320, 2048)] * 2 and lod.iterations == 6
     assert max(len(m.faces) for m in meshes) == 16384
-    lod = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d"), obs_mask=mask)
-    full = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("arc6d", **FULL), obs_mask=mask)
+    lod = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid"), obs_mask=mask)
+    full = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid", **FULL), obs_mask=mask)
     rot, trans = _errors(lod.poses, T_gt)
     rot_f, trans_f = _errors(full.poses, T_gt)
     # measured: lod 0.40 / 0.63 / 0.36° and 1.1 / 0.4 / 1.5 mm; full 0.24 / 0.01 / 0.06° and 1.4 / 0.2 / 0.05 mm
@@ -341,7 +341,7 @@ def test_obs_mask_reaches_the_gradient_only_through_the_pyramid(ycb_scene):
     without = refine_scene(renderer, meshes, T0, Kc, A_obs, plain)
     assert np.allclose(with_mask.poses, without.poses, atol=1e-9)
     assert with_mask.loss[0] > without.loss[0]
-    pyr = RefineConfig.preset("arc6d", iterations=3)
+    pyr = RefineConfig.preset("ray-pyramid", iterations=3)
     with_mask = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr, obs_mask=mask)
     without = refine_scene(renderer, meshes, T0, Kc, A_obs, pyr)
     assert not np.allclose(with_mask.poses, without.poses, atol=1e-6)
@@ -353,9 +353,13 @@ def test_refine_presets():
     paper = RefineConfig.preset("paper", iterations=7)
     assert (paper.translation_frame, paper.rotation_unit, paper.loss_pyramid, paper.iterations) == ("object", "radian", 1, 7)
     assert (paper.lr, paper.lr_decay) == (1e-2, 0.99)
-    assert RefineConfig.preset("paper") == RefineConfig()
-    arc6d = RefineConfig.preset("arc6d")
-    assert (arc6d.translation_frame, arc6d.rotation_unit, arc6d.loss_pyramid) == ("ray", "radius", 5)
+    assert (paper.adagrad_state, paper.coarse_to_fine, paper.lod_faces) == ("parameter", (), 0)   # the paper's render
+    assert RefineConfig.preset("paper-lod") == RefineConfig()
+    assert RefineConfig.preset("paper") == RefineConfig(coarse_to_fine=(), lod_faces=0)
+    ray = RefineConfig.preset("ray-pyramid")
+    assert (ray.translation_frame, ray.rotation_unit, ray.loss_pyramid) == ("ray", "radius", 5)
+    with pytest.warns(DeprecationWarning, match="'arc6d' is deprecated; it is 'ray-pyramid'"):
+        assert RefineConfig.preset("arc6d") == ray                                # the old name: the same setting
     robust = RefineConfig.preset("robust")
     assert (robust.feature_region, robust.feature_margin_px, robust.silhouette_weight, robust.silhouette_band_px) == (
         "agree", 2, 1.0, 4.0)
@@ -403,7 +407,7 @@ def test_robust_preset_survives_an_eroded_mask(ycb_scene):
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
     rob = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("robust"), obs_mask=mask_bad,
                        obs_inst=obs_inst)
-    arc = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("arc6d"), obs_mask=mask_bad)
+    arc = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("ray-pyramid"), obs_mask=mask_bad)
     rot_r, trans_r = _errors(rob.poses, T_gt)
     rot_a, trans_a = _errors(arc.poses, T_gt)
     # measured: robust 0.80 / 0.08 / 0.12° and 5.8 / 0.9 / 1.2 mm; arc6d 4.2 / 3.5 / 0.08° and 23 / 24 / 32 mm

@@ -115,7 +115,7 @@ def test_region_render_is_the_full_render_cut(gl_scene):
 
 
 @pytest.mark.gl
-@pytest.mark.parametrize("preset", ["paper", "arc6d", "robust", "rgbd"])
+@pytest.mark.parametrize("preset", ["paper", "ray-pyramid", "robust", "rgbd"])
 def test_crop_gives_the_full_frame_result(gl_scene, preset):
     renderer, meshes, Kc, T_gt, oracle = gl_scene
     A_obs, mask = oracle.observe(T_gt, Kc, return_mask=True)
@@ -154,7 +154,7 @@ def test_coarse_to_fine_levels_crop_too(gl_scene):
     A_obs, mask = oracle.observe(T_gt, Kc, return_mask=True)
     T0 = _perturbed(T_gt, 7)
     runs = [refine_scene(renderer, meshes, T0, Kc, A_obs,
-                         RefineConfig.preset("arc6d", iterations=6, coarse_to_fine=(2, 1), crop=crop), obs_mask=mask)
+                         RefineConfig.preset("ray-pyramid", iterations=6, coarse_to_fine=(2, 1), crop=crop), obs_mask=mask)
             for crop in (False, True)]
     assert runs[1].crop_fraction < 0.8
     assert np.abs(runs[1].poses - runs[0].poses).max() < 1e-6

@@ -331,10 +331,12 @@ def test_refine_preset_is_part_of_the_config_hash():
 
     assert set(REFINE_PRESETS) == set(LIBRARY_PRESETS)
     default = RunConfig(init="gt", data_root="/d")
-    arc6d = RunConfig(init="gt", data_root="/d", refine_preset="arc6d")
+    arc6d = RunConfig(init="gt", data_root="/d", refine_preset="ray-pyramid")
     assert default.refine_preset == "rgb" and config_hash(default) != config_hash(arc6d)
     with pytest.raises(InputError, match="--refine-preset"):
         RunConfig(init="gt", data_root="/d", refine_preset="fast")
+    old = RunConfig(init="gt", data_root="/d", refine_preset="arc6d")        # a deprecated alias is still accepted
+    assert old.refine_preset == "arc6d"         # as given: the hash of a run made under the old name is unchanged
 
 
 def test_render_detail_is_part_of_the_config_hash():
@@ -384,3 +386,17 @@ def test_refused_config_names_only_what_changed(tmp_path):
     with pytest.raises(InputError) as err:
         _prepare_run_dir(tmp_path, info(50, init_sha="b2"))
     assert "input init changed (sha256)" in err.value.message and "iterations" not in err.value.message
+
+
+def test_a_deprecated_preset_name_runs_with_a_one_line_note(tmp_path, capsys):
+    from bench.cli import build_parser
+    from bench.runner import config_from_args
+
+    argv = ["run", "--init", "gt", "--data-root", str(tmp_path), "--refine-preset", "arc6d", "--abstraction", "none"]
+    config = config_from_args(build_parser(argv).parse_args(argv))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert config.refine_preset == "arc6d"
+    assert err == ["bench: preset 'arc6d' is deprecated; it is 'ray-pyramid' (the same setting): use that name"]
+    argv[argv.index("arc6d")] = "ray-pyramid"
+    assert config_from_args(build_parser(argv).parse_args(argv)).refine_preset == "ray-pyramid"
+    assert capsys.readouterr().err == ""

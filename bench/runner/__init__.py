@@ -18,6 +18,7 @@ from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, 
 from bench.runner.merge import MergedRun, merge
 from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
+from refiner.presets import PRESET_ALIASES
 
 __all__ = ["RunConfig", "RunResult", "RunFailed", "MergedRun", "run", "merge", "add_run_arguments", "run_main",
            "add_common_arguments", "execution_from_args",
@@ -48,18 +49,20 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "use the network's argmax as it is (none)")
     p.add_argument("--iterations", type=int, default=RunConfig.iterations,
                    help=f"refinement iterations per frame (default {RunConfig.iterations})")
-    p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset,
-                   help=f"refinement setting (default {RunConfig.refine_preset}; refiner.presets): paper (AdaGrad lr 1e-2 on "
-                        "the object-frame pose, plain loss), arc6d (AdaGrad on ray-frame translation and radius-unit "
-                        "rotation, 5-level pyramid loss), robust (arc6d with the mask-robust loss: features where "
-                        "the masks agree + a dead-zone silhouette term), rgb (robust with block AdaGrad: each step "
-                        "keeps the gradient's direction within translation and within rotation, so the weakly "
-                        "observed depth drifts less), rgbd (arc6d's optimiser plus the depth term, see "
-                        "--depth-weight)")
+    p.add_argument("--refine-preset", choices=REFINE_PRESETS + tuple(PRESET_ALIASES), default=RunConfig.refine_preset,
+                   help=f"refinement setting (default {RunConfig.refine_preset}; refiner.presets): paper (exactly the "
+                        "paper's: AdaGrad lr 1e-2 per parameter on the object-frame pose, plain loss, full render), "
+                        "paper-lod (paper with the lod render schedule), ray-pyramid (AdaGrad on ray-frame "
+                        "translation and radius-unit rotation, 5-level pyramid loss), robust (ray-pyramid with the "
+                        "mask-robust loss: features where the masks agree + a dead-zone silhouette term), rgb "
+                        "(robust with block AdaGrad: each step keeps the gradient's direction within translation "
+                        "and within rotation, so the weakly observed depth drifts less), rgbd (ray-pyramid's "
+                        "optimiser plus the depth term, see --depth-weight); arc6d: deprecated name of ray-pyramid")
     p.add_argument("--render-detail", choices=RENDER_DETAILS, default=RunConfig.render_detail,
                    help=f"how finely each iteration renders (default {RunConfig.render_detail}): lod (coarse-to-fine, "
                         "1/4, 1/2 then full resolution, with meshes decimated to 2048 faces; about 2.5x faster) or "
-                        "full (every iteration at full resolution with the full meshes, as in the paper)")
+                        "full (every iteration at full resolution with the full meshes, as in the paper; preset "
+                        "paper always renders so)")
     p.add_argument("--depth-weight", type=float, default=None, metavar="W",
                    help="weight of the depth term (refiner.depth: rendered - observed depth over the rendered "
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
@@ -108,6 +111,9 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
         extra["segmentation_checkpoint"] = seg if seg == "none" else os.path.abspath(seg)
     if getattr(args, "mask_refinement", None) is not None:
         extra["mask_refinement"] = args.mask_refinement
+    if args.refine_preset in PRESET_ALIASES:
+        print(f"bench: preset {args.refine_preset!r} is deprecated; it is {PRESET_ALIASES[args.refine_preset]!r} "
+              "(the same setting): use that name", file=sys.stderr)
     if getattr(args, "depth_weight", None) is not None:
         if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
             raise InputError(None, f"must be a finite number >= 0, got {args.depth_weight}", "--depth-weight")

@@ -14,7 +14,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.errors import InputError
-from refiner.presets import DEFAULT_ITERATIONS, DEFAULT_PRESET, DEFAULT_RENDER_DETAIL, RENDER_DETAILS  # torch-free
+from refiner.presets import (  # torch-free
+    DEFAULT_ITERATIONS,
+    DEFAULT_PRESET,
+    DEFAULT_RENDER_DETAIL,
+    PRESET_ALIASES,
+    RENDER_DETAILS,
+)
 from refiner.presets import PRESET_NAMES as REFINE_PRESETS
 
 ABSTRACTIONS = ("learned", "oracle", "none")
@@ -67,7 +73,7 @@ class RunConfig:
             raise InputError(None, "must be >= 1", "--shard-size")
         if self.limit is not None and self.limit < 1:
             raise InputError(None, "must be >= 1", "--limit")
-        if self.refine_preset not in REFINE_PRESETS:
+        if self.refine_preset not in REFINE_PRESETS and self.refine_preset not in PRESET_ALIASES:
             raise InputError(None, f"unknown preset {self.refine_preset!r}; choose one of {REFINE_PRESETS}",
                              "--refine-preset")
         if self.render_detail not in RENDER_DETAILS:
