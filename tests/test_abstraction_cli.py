@@ -167,7 +167,7 @@ def test_segmentation_objective_defaults_have_one_home():
     CLI's objective list is the library's."""
     import inspect
 
-    from bench import pipeline, train
+    from bench import paths, train
     from refiner import training_defaults as hp
     from refiner.abstraction import loss, training
 
@@ -181,7 +181,7 @@ def test_segmentation_objective_defaults_have_one_home():
     assert train.TrainOptions(out="o").effective_stream_seed() is None
     assert train.TrainOptions(out="o", objective="segmentation", stream_seed=7).effective_stream_seed() == 7
     assert train.OBJECTIVES == training.OBJECTIVES
-    assert train.exported_name("segmentation") == pipeline.SEGMENTATION_CHECKPOINT_NAME == "segmentation_net.pt"
+    assert train.exported_name("segmentation") == paths.SEGMENTATION_CHECKPOINT_NAME == "segmentation_net.pt"
     assert train.exported_name("coords") == train.exported_name("contrastive") == "descriptor_net.pt"
 
 

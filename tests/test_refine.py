@@ -383,7 +383,7 @@ def test_presets_module_is_the_one_home_and_torch_free():
     tree = ast.parse(Path(presets.__file__).read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert imported <= {"__future__"}, imported
+    assert imported <= {"__future__", "warnings"}, imported   # the standard library's warnings: the deprecated names
 
 
 def _eroded(A_obs, mask, px):
