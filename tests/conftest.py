@@ -29,7 +29,13 @@ CUDA_SKIP_REASON = ("needs a CUDA GPU: torch.cuda.is_available() is False on thi
 
 
 def pytest_collection_modifyitems(config, items):
-    """Tests marked ``cuda`` skip, with :data:`CUDA_SKIP_REASON`, where torch sees no CUDA device."""
+    """Tests marked ``shared`` skip where the shared YCB-Video material is absent, and tests marked ``cuda`` skip,
+    with :data:`CUDA_SKIP_REASON`, where torch sees no CUDA device; each with the reason."""
+    if not SHARED.is_dir():
+        reason = f"needs the shared YCB-Video material: {SHARED} not found (set ${paths.SHARED_ENV})"
+        for item in items:
+            if item.get_closest_marker("shared"):
+                item.add_marker(pytest.mark.skip(reason=reason))
     cuda_items = [item for item in items if item.get_closest_marker("cuda")]
     if not cuda_items:
         return

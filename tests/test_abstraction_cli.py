@@ -62,6 +62,7 @@ def test_fuse_frame_views_need_images(tmp_path, capsys):
     assert "not both 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
     """A SIGTERM'd training run finishes its step, writes last.pt (not only every --save-every) and exits 143;
     --resume then continues from that step."""

@@ -114,6 +114,7 @@ def test_boundary_band_marks_pixels_near_label_changes_only():
     assert float(bad["boundary"]) > 0 and good["total"].requires_grad is False
 
 
+@pytest.mark.slow
 def test_segmentation_training_on_one_frame_fits_its_label_map():
     rgb, label = _scene(2)
     sample = CoordSample(rgb, label, np.zeros((*label.shape, 3), np.float32), label > 0)
@@ -196,6 +197,7 @@ def _train_segmentation(out: Path, init: Path, *more: str) -> int:
                        "--frames-per-scene", "2", "--threads", "1", "--data-workers", "0", "--no-progress", *more])
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @needs_models
 def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_one(tmp_path):
@@ -245,6 +247,7 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
     assert record["validation_curve"] == "validation.png" and (out / "validation.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @needs_models
 def test_cli_segmentation_run_stopped_by_sigterm_and_resumed_equals_an_uninterrupted_one(tmp_path, monkeypatch):

@@ -13,6 +13,7 @@ from bench.runner import RunConfig
 
 torch.set_num_threads(1)
 YCBV = ycbv_dir()
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
 
 
 def sweep(axis, tmp_path, n=3):

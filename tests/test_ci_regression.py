@@ -12,7 +12,7 @@ import torch
 from bench.runner.ci import BASELINE, RGBD_RUN, ci_config, ci_run, scores
 
 torch.set_num_threads(1)
-pytestmark = [pytest.mark.slow, pytest.mark.gl]
+pytestmark = [pytest.mark.slow, pytest.mark.gl, pytest.mark.shared]
 
 
 def test_ci_regression(tmp_path):

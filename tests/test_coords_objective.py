@@ -42,6 +42,7 @@ def test_encode_decode_are_inverse_and_stay_off_background():
     assert np.allclose(coordinate_features(Box), [[COORD_LOW] * 3, [1.0] * 3])
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @needs_models
 def test_rendered_target_matches_the_gbuffer_at_gt():
@@ -64,6 +65,7 @@ def test_rendered_target_matches_the_gbuffer_at_gt():
             assert np.abs(decode_coordinates(target[sel], mesh) - gbuf.xyz_obj[sel]).max() < 1e-4   # metres
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @needs_models
 def test_stream_is_seeded_unbounded_and_shows_every_class():
@@ -101,6 +103,7 @@ def _coord_trainer(source, schedule=None, lr=3e-3):
     return CoordinateTrainer(net, source, TrainConfig(lr=lr, weight_decay=0.0, pairs_per_step=1, schedule=schedule))
 
 
+@pytest.mark.slow
 def test_training_on_one_frame_drives_its_dense_error_near_zero():
     sample = _one_frame()
     tr = _coord_trainer(lambda i: sample, LRSchedule("cosine", lr=3e-3, steps=250, warmup_steps=10))
@@ -150,6 +153,7 @@ def test_resumed_training_equals_an_uninterrupted_one(tmp_path):
         wider.load(ckpt)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @needs_models
 def test_cli_stream_worker_gives_the_same_training(tmp_path):

@@ -38,6 +38,7 @@ def test_huber_is_quadratic_then_linear_and_continuous():
     assert torch.allclose(drho, torch.tensor([-2.0, -2.0, -1.0, 0.0, 1.0, 2.0, 2.0]))
 
 
+@pytest.mark.slow
 def test_depth_gradient_matches_finite_differences_with_occlusion():
     """A sphere in front of a tilted rectangle (partly hiding it), both off their observed poses by mm and
     a few degrees: LightDR's depth gradient (interior Jacobian + silhouette rule) against central differences
@@ -91,6 +92,7 @@ def test_occluder_in_front_is_rejected():
     assert np.abs(grad).max() < 1e-4 * np.abs(grad_all).max(), (grad, grad_all)
 
 
+@pytest.mark.slow
 def test_refinement_with_box_in_front_converges_only_with_rejection():
     target, T_gt, T0, depth_obs = _box_in_front()
     renderer = RaycastRenderer(W, H)
@@ -108,6 +110,7 @@ def test_refinement_with_box_in_front_converges_only_with_rejection():
     assert t_all > 0.04, t_all
 
 
+@pytest.mark.slow
 def test_missing_depth_is_ignored():
     """Readings of 0 (no depth) cost nothing and pull nowhere: a frame with no readings gives loss 0 and a
     zero gradient; blanking a third of the image still converges from the same init."""
@@ -121,6 +124,7 @@ def test_missing_depth_is_ignored():
     assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.01
 
 
+@pytest.mark.slow
 def test_depth_only_refinement_no_occluder_and_coarse_to_fine():
     """Depth only (A_obs without channels): the unoccluded tilted rectangle converges to the GT, also with a
     coarse-to-fine schedule (the depth is downsampled over its readings)."""

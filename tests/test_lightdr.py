@@ -300,6 +300,7 @@ def _ycb_meshes(ycbv_root, names):
     return with_oracle_features([load_mesh(ycbv_root / "models" / n / "textured.obj") for n in names])
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_sign_of_each_pose_parameter_on_ycb_keyframe(ycbv_root, gl_renderer_cls):
     """Perturb the GT pose of every object of keyframe 0048/000001 by +ε in one parameter (5 mm / 0.02 rad);

@@ -57,6 +57,7 @@ def test_cached_geometry_equals_the_parse_without_texture(cache, ycbv_root, monk
     assert again is not first and _same_geometry(again, parsed)
 
 
+@pytest.mark.slow
 def test_changed_obj_is_parsed_again(cache, model_copy):
     before = mesh_cache.load_refinement_mesh(model_copy)
     lines = model_copy.read_text().splitlines(keepends=True)

@@ -36,6 +36,7 @@ def test_none_is_no_refinement(tmp_path):
     assert p.describe()["refines"] is False
 
 
+@pytest.mark.slow
 def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
     p = build_pipeline(config("oracle", tmp_path, iterations=15))
     frame = p.dataset.frame(0)
@@ -76,6 +77,7 @@ def test_learned_needs_a_checkpoint(tmp_path):
         build_pipeline(cfg)
 
 
+@pytest.mark.slow
 def test_oracle_refinement_is_deterministic(tmp_path):
     poses = []
     for _ in range(2):

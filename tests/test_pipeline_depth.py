@@ -61,6 +61,7 @@ def test_frame_without_depth_image_is_one_clear_line(ycbv_root, tmp_path, capsys
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_depth_only_baseline_refines_on_synthetic_depth(tmp_path):
     """--abstraction none with a depth weight refines (iterations > 0) with the depth term alone and brings

@@ -280,6 +280,7 @@ def _lateral_depth(T, T_gt):
     return np.linalg.norm(d[:, :2], axis=1), np.abs(d[:, 2])
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_arc6d_preset_converges_from_10deg_2cm(ycb_scene):
     """arc6d preset (lr 1e-2, decay 0.99, 50 iterations; ray-frame translation, radius-unit rotation,
@@ -300,6 +301,7 @@ def test_arc6d_preset_converges_from_10deg_2cm(ycb_scene):
     assert res.loss[-1] < authors.loss[-1]
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_default_render_schedule_is_coarse_to_fine_with_decimated_meshes(ycb_scene):
     """The default render detail (``lod``): a third of the iterations each at 1/4, 1/2 and full resolution, every
@@ -395,6 +397,7 @@ def _eroded(A_obs, mask, px):
     return A_obs * keep, keep
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_robust_preset_survives_an_eroded_mask(ycb_scene):
     """The observed masks eroded by 2 px at 320×240 (4 px at 640×480): the arc6d preset (features over the union,
@@ -415,6 +418,7 @@ def test_robust_preset_survives_an_eroded_mask(ycb_scene):
     assert trans_a.max() > 2 * trans_r.max() and rot_a.max() > 2 * rot_r.max(), (rot_a, trans_a)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
     """Rotation-only perturbation (10°, translation exact) against a slightly wrong observation (masks eroded by

@@ -130,6 +130,7 @@ def test_crop_gives_the_full_frame_result(gl_scene, preset):
     assert on.iterations == off.iterations == 10
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 @pytest.mark.parametrize("preset", ["paper", "robust"])
 def test_crop_touching_the_image_border(gl_scene, preset):
@@ -148,6 +149,7 @@ def test_crop_touching_the_image_border(gl_scene, preset):
     np.testing.assert_allclose(on.loss, off.loss, rtol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_coarse_to_fine_levels_crop_too(gl_scene):
     renderer, meshes, Kc, T_gt, oracle = gl_scene

@@ -289,6 +289,7 @@ def test_the_shipped_checkpoints_still_load(repo_dir):
         assert load_checkpoint_network(path) is not None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content", ["truncated", "garbage"])
 def test_train_resume_from_a_damaged_last_pt_is_one_line(tmp_path, content):
     out = tmp_path / "train"
@@ -334,6 +335,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow
 def test_a_killed_trainer_leaves_no_stream_worker(tmp_path):
     script = tmp_path / "trainer.py"
     script.write_text(STREAM_SCRIPT.format(tests=str(TESTS)))
@@ -379,6 +381,7 @@ def _footer_positions(path: Path, n: int) -> list[int]:
     return sorted({start + (k * (footer - 1)) // (n - 1) for k in range(n)})
 
 
+@pytest.mark.slow
 def test_bit_flips_in_shard_and_instances_headers_are_errors_or_harmless(tmp_path):
     from bench.runner.merge import read_merged_instances, read_run_info
 
@@ -407,6 +410,7 @@ def test_bit_flips_in_shard_and_instances_headers_are_errors_or_harmless(tmp_pat
 
 # ---- 9. basin: SIGTERM like bench run ------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_basin_sigterm_is_one_line_and_releases_the_locks(tmp_path):
     keys = keyframe_list(tmp_path, 6)
     out = tmp_path / "basin"
@@ -539,6 +543,7 @@ def test_an_unwritable_cache_or_a_full_disk_while_synth_mini_is_generated_is_one
     assert not synth._is_current(tmp_path / "cache" / synth.DEFAULT_DATASET_NAME)   # generated again next time
 
 
+@pytest.mark.slow
 def test_a_bad_segmentation_checkpoint_is_refused_before_any_work(tmp_path):
     bad = tmp_path / "seg.pt"
     bad.write_bytes(np.random.default_rng(0).bytes(4096))

@@ -33,6 +33,7 @@ from bench.runner.shards import (
 torch.set_num_threads(1)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 YCBV = SHARED / "ycbv"
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
 
 
 def keyframe_list(tmp_path: Path, n: int, extra: list[str] = ()) -> Path:
@@ -126,6 +127,7 @@ def test_shard_headers_record_which_process_ran_them_and_when(tmp_path):
     assert [t["started"] >= u["finished"] for u, t in zip(timings, timings[1:])] == [True, True]   # in order
 
 
+@pytest.mark.slow
 def test_pool_counts_every_frame_and_its_worker_records_its_timing(tmp_path):
     from bench.runner.executors import LocalPool, run_local_pool
 
@@ -263,6 +265,7 @@ def test_local_process_pool_matches_inprocess(tmp_path):
                                               tmp_path / "seed1").merged.instances)
 
 
+@pytest.mark.slow
 def test_two_workers_are_this_process_and_one_spawned_worker_each_building_once(tmp_path, monkeypatch):
     trace = tmp_path / "trace"
     monkeypatch.setenv("ARC6D_FAKE_TRACE_DIR", str(trace))

@@ -9,16 +9,20 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 from test_runner import YCBV, fake_config, keyframe_list, quiet_run
 
 from bench.runner.merge import same_results
 from bench.runner.shards import shard_path
 
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+
 torch.set_num_threads(1)
 TESTS = Path(__file__).resolve().parent
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     keys = keyframe_list(tmp_path, 6)
     out = tmp_path / "killed"

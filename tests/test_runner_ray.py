@@ -11,10 +11,13 @@ from test_runner import fake_config, keyframe_list, quiet_run
 from bench.runner import run
 from bench.runner.merge import same_results
 
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+
 torch.set_num_threads(1)
 TESTS = Path(__file__).resolve().parent
 
 
+@pytest.mark.slow
 def test_ray_executor_matches_inprocess(tmp_path):
     ray = pytest.importorskip("ray")
     cfg = fake_config(keyframe_list(tmp_path, 3), shard_size=1)

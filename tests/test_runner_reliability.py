@@ -20,6 +20,8 @@ from bench.errors import InputError
 from bench.runner.merge import same_results
 from bench.runner.shards import read_header, shard_path
 
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+
 TESTS = Path(__file__).resolve().parent
 FAKE = ["--init", "fake", "--data-root", str(YCBV), "--abstraction", "none", "--iterations", "3", "--no-progress",
         "--pipeline", "runner_fakes:build"]
@@ -81,6 +83,7 @@ def _wait_for(predicate, proc: subprocess.Popen, what: str, timeout: float = 60)
 
 # ---- 1. a failed run must not look finished -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_no_frame_succeeded_exits_1_without_tables(tmp_path):
     root = root_with_extra_keys(tmp_path, ["0099/000001", "0099/000002"])
     keys = tmp_path / "bad_keys.txt"
@@ -95,6 +98,7 @@ def test_no_frame_succeeded_exits_1_without_tables(tmp_path):
     assert (outcome["frames"], outcome["frames_failed"], outcome["frames_ok"]) == (2, 2, 0)
 
 
+@pytest.mark.slow
 def test_checks_before_any_work(tmp_path):
     bad = tmp_path / "random.pt"
     bad.write_bytes(np.random.default_rng(0).bytes(4096))
@@ -125,6 +129,7 @@ def test_refinement_error_stays_first_when_scoring_fails_too(tmp_path):
 
 # ---- 2. no orphan workers, SIGTERM, lock ------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_killed_parent_leaves_no_workers(tmp_path, sig):
     keys = keyframe_list(tmp_path, 8)
@@ -158,6 +163,7 @@ def test_killed_parent_leaves_no_workers(tmp_path, sig):
         assert rc == -signal.SIGKILL
 
 
+@pytest.mark.slow
 def test_second_run_into_the_same_out_is_refused_and_a_stale_lock_is_taken_over(tmp_path):
     keys = keyframe_list(tmp_path, 4)
     out = tmp_path / "run"

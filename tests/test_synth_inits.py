@@ -95,6 +95,7 @@ def _auc(real_gt, model, names):
     return metrics.auc_table(df, names).set_index("object").loc["ALL"]
 
 
+@pytest.mark.slow
 def test_rgb_init_auc_on_real_poses_is_in_the_advertised_band(real_gt):
     names = (YCBV / "image_sets" / "classes.txt").read_text().split()
     rgb = _auc(real_gt, inits.POSECNN_RGB, names)

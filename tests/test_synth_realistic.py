@@ -21,6 +21,7 @@ torch.set_num_threads(1)
 SHARED = shared_dir()
 MODELS = SHARED / "ycbv" / "models"
 REAL = SHARED / "ycbv_real"
+pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
 
 
 def test_every_class_has_a_real_texture():
