@@ -137,6 +137,7 @@ def test_segmentation_training_on_one_frame_fits_its_label_map():
     assert tr.history[-1]["total"] < 0.2 * tr.history[0]["total"]
 
 
+@pytest.mark.slow
 def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoint(tmp_path):
     rgb = np.random.default_rng(0).integers(0, 256, (24, 32, 3), dtype=np.uint8)
     paths = []

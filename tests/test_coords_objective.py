@@ -122,6 +122,7 @@ def test_training_on_one_frame_drives_its_dense_error_near_zero():
     assert after < 0.02 and after < before / 10, (before, after)   # features span 0.2-1.0
 
 
+@pytest.mark.slow
 def test_resumed_training_equals_an_uninterrupted_one(tmp_path):
     """Weights, Adam state, step and schedule (warm-up + cosine) come back: 2 + 2 steps == 4 steps."""
     def source(i):
@@ -201,6 +202,7 @@ def test_objective_is_part_of_the_run_hash_and_picks_the_mesh_features(tmp_path)
     assert hashes["contrastive"] != hashes["coords"]
 
 
+@pytest.mark.slow
 def test_a_constant_lr_may_continue_a_cosine_checkpoint(tmp_path):
     sample = _one_frame()
     tr = _coord_trainer(lambda i: sample, LRSchedule("cosine", lr=1e-3, steps=4, warmup_steps=1))
