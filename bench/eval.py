@@ -20,7 +20,7 @@ import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +29,14 @@ from bench.errors import InputError
 
 if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
     import pandas as pd
+
+@runtime_checkable
+class Preloads(Protocol):
+    """An initialization that reads the estimates of many keyframes at once (the per-keyframe result files,
+    through their columnar cache); others are read frame by frame."""
+
+    def preload(self, frames) -> None: ...
+
 
 POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
 INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds", "rot_err_deg", "trans_err_m", *POSE_COLUMNS]
@@ -87,7 +95,7 @@ def _read_instances(dataset, init, keyframes, progress: bool):
         from bench.datasets.gt_cache import cached_frames
 
         frames = cached_frames(dataset)          # all keyframes: the columnar GT cache
-        if hasattr(init, "preload"):             # per-keyframe result files: their columnar cache
+        if isinstance(init, Preloads):           # per-keyframe result files: their columnar cache
             init.preload(frames)
     else:
         keyframes = list(keyframes)

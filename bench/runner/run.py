@@ -9,6 +9,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import pandas as pd
 from tqdm import tqdm
@@ -34,6 +35,14 @@ EXECUTORS = ("local", "ray")
 ON_ERROR = ("skip", "fail")
 EXIT_SOME_FRAMES_FAILED = 4
 """CLI exit status of a run that finished (tables written) while some frames failed (``--on-error skip``)."""
+
+
+@runtime_checkable
+class ChecksInputs(Protocol):
+    """A pipeline that can refuse its inputs before any frame is refined (:class:`bench.pipeline.Pipeline` is
+    one; a pipeline without the method is run as it is)."""
+
+    def check_inputs(self) -> None: ...
 
 
 @dataclass
@@ -181,7 +190,7 @@ def run(
     pool = LocalPool(workers - 1, config.to_dict()) if executor == "local" and workers > 1 else None
     try:
         pipeline = load_factory(config.pipeline)(config)
-        if hasattr(pipeline, "check_inputs"):
+        if isinstance(pipeline, ChecksInputs):
             pipeline.check_inputs()
         warning = pipeline_domain_warning(pipeline)
         if warning:
