@@ -8,12 +8,13 @@ import pytest
 import torch
 
 import bench.synth as synth
+from bench.paths import DESCRIPTOR_CHECKPOINT, shared_dir
 from refiner.training_defaults import DEFAULT_TRAINING_DOMAIN, TRAINING_DOMAINS, domain_covers
 
 torch.set_num_threads(1)
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = shared_dir()
 REAL_SHARED = SHARED / "ycbv_real"
-SHIPPED = Path(__file__).resolve().parents[1] / "results" / "descriptors" / "descriptor_net.pt"
+SHIPPED = DESCRIPTOR_CHECKPOINT
 
 
 @pytest.fixture(scope="module")

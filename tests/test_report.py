@@ -10,11 +10,12 @@ import torch
 
 from bench.inits import read_bop_csv
 from bench.inits.bop import bop_model_center
+from bench.paths import ycbv_dir
 from bench.report import report
 from bench.runner import RunConfig, run
 
 torch.set_num_threads(1)
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +154,7 @@ def test_latex_names_its_packages_and_puts_the_caption_above(two_runs):
     runs[1].label = "gt"
     tex = table_one_latex(table_one(runs), "a caption").splitlines()
     assert tex[0] == LATEX_REQUIRES and "booktabs" in tex[0] and "xcolor" in tex[0]
-    assert tex.index(r"\caption{a caption}") < next(i for i, l in enumerate(tex) if l.startswith(r"\begin{tabular}"))
+    assert tex.index(r"\caption{a caption}") < next(i for i, line in enumerate(tex) if line.startswith(r"\begin{tabular}"))
     text = "\n".join(tex)
     assert text.count("{") == text.count("}")
     # every command used is LaTeX's own or from the two packages named

@@ -15,13 +15,14 @@ from scipy.spatial import cKDTree
 import bench.synth as synth
 from bench.datasets import YCBVideo
 from bench.errors import InputError
+from bench.paths import models_dir
 from bench.synth import writer
 from refiner.geometry import is_rotation, quat_to_rot
 
 pytestmark = pytest.mark.gl
 torch.set_num_threads(1)
 
-MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "models"
+MODELS = models_dir()
 W, H = 320, 240
 
 

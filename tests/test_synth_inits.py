@@ -1,18 +1,17 @@
 """PoseCNN-like init error model of bench synth: statistics, determinism and the advertised AUC band."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
 
 import metrics
+from bench.paths import ycbv_dir
 from bench.synth import inits
 from refiner.geometry import make_T, random_rotation, rotation_angle_rad
 
-YCBV = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv"
+YCBV = ycbv_dir()
 NAME = "005_tomato_soup_can"
 
 

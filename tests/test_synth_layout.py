@@ -1,16 +1,15 @@
 """Scene sampling of bench synth: resting poses, no interpenetration, cameras looking at the table."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
+from bench.paths import models_dir
 from bench.synth import layout
 from refiner.geometry import is_rotation
 
-MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "models"
+MODELS = models_dir()
 CLASSES = {1: "002_master_chef_can", 2: "003_cracker_box", 13: "024_bowl", 21: "061_foam_brick", 16: "036_wood_block"}
 
 

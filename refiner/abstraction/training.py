@@ -28,8 +28,14 @@ from refiner.abstraction.loss import (
 from refiner.abstraction.network import DescriptorNet, uint8_to_input
 from refiner.abstraction.quality import match_accuracy
 from refiner.abstraction.schedule import LRSchedule
-from refiner.training_defaults import (DEFAULT_TRAINING_DOMAIN, LR_BY_OBJECTIVE, OBJECTIVES, PAIRS_PER_STEP,
-                                      TRAINING_DOMAINS, WEIGHT_DECAY)
+from refiner.training_defaults import (
+    DEFAULT_TRAINING_DOMAIN,
+    LR_BY_OBJECTIVE,
+    OBJECTIVES,
+    PAIRS_PER_STEP,
+    TRAINING_DOMAINS,
+    WEIGHT_DECAY,
+)
 
 CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
