@@ -180,7 +180,7 @@ class LearnedFeatures(Abstraction):
             self._network = LearnedAbstraction(self.checkpoint, device=self.device,
                                                segmentation_checkpoint=self.segmentation_checkpoint,
                                                mask_refinement=self.mask_settings)
-        if not frame.has_images():
+        if not frame.has_color():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
         return self._network.predict(frame.color(), classes if self.mask_settings is not None else None)
 
@@ -218,7 +218,7 @@ class LearnedFeatures(Abstraction):
 
     def check_inputs(self, dataset) -> None:
         """The checkpoint (and the segmentation checkpoint, if any) loads, a contrastive one has ``fused/`` beside it,
-        and the frames have colour images."""
+        and the frames have colour images (labels are not needed: the label map is the segmentation network's)."""
         from bench.checkpoint import load_checkpoint_network
 
         load_checkpoint_network(self.checkpoint, "cpu")
@@ -227,7 +227,7 @@ class LearnedFeatures(Abstraction):
         if self.objective == "contrastive" and not self.fused_dir.is_dir():
             raise InputError(self.fused_dir, "no fused features beside the checkpoint (make them with "
                              f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
-        if len(dataset) and not dataset.frame(0).has_images():
+        if len(dataset) and not dataset.frame(0).has_color():
             raise InputError(dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
                              "and this dataset has none (evaluation-only data): use `bench eval` to score the "
                              "initialization, or --abstraction oracle|none")

@@ -30,14 +30,25 @@ from bench.abstractions import (  # noqa: F401  (re-exported: the pipeline's set
 from bench.errors import InputError
 
 DEFAULT_IMAGE_SIZE = (640, 480)  # (width, height) of YCB-Video frames, used when a frame has no image
+DEFAULT_ACCEPT_CHECK = True
+"""The acceptance check (:mod:`bench.accept`) after every refinement; ``bench run --no-accept-check`` keeps
+every refined pose (``extra["accept_check"] = False``)."""
+NO_OBSERVED_MASK = {"feature_region": "union", "feature_margin_px": 0, "silhouette_weight": 0.0}
+"""RefineConfig overrides when the abstraction observes no label map (``none``, the depth term alone): the loss
+terms that compare with observed object pixels are off, so the depth-only baseline runs with any preset."""
 
 
 @dataclass
 class ObjectResult:
     """Refinement outcome of one GT object of a frame.
 
-    ``T_init`` / ``T_refined``: (4, 4) float64 object-to-camera, metres (None for a miss);
-    ``status``: ``ok`` | ``miss`` (no initial estimate) | ``error`` (with ``error`` text).
+    ``T_init`` / ``T_refined``: (4, 4) float64 object-to-camera, metres (None for a miss); ``T_refined`` is
+    the pose the object keeps: the optimiser's, ``T_optimised``, unless the acceptance check sent it back to
+    ``T_init``;
+    ``status``: ``ok`` | ``miss`` (no initial estimate) | ``error`` (with ``error`` text);
+    the acceptance check (:mod:`bench.accept`; ``accept_basis`` ``""`` when it did not run): ``accepted``,
+    ``accept_basis`` (``depth`` | ``mask`` | ``none``), ``accept_score_init`` / ``accept_score_refined`` (that
+    basis's scores, lower is better) and both bases' scores of both poses (NaN where absent).
     """
 
     class_id: int
@@ -46,6 +57,15 @@ class ObjectResult:
     iterations: int
     status: str
     error: str = ""
+    T_optimised: np.ndarray | None = None
+    accepted: bool = True
+    accept_basis: str = ""
+    accept_score_init: float = float("nan")
+    accept_score_refined: float = float("nan")
+    depth_score_init: float = float("nan")
+    depth_score_refined: float = float("nan")
+    mask_score_init: float = float("nan")
+    mask_score_refined: float = float("nan")
 
 
 class Pipeline:
@@ -66,6 +86,7 @@ class Pipeline:
         self.abstraction = make_abstraction(config, self.dataset)
         self.depth_weight = effective_depth_weight(config)
         self.refines = self.abstraction.refines or self.depth_weight > 0
+        self.accept_check = bool(config.extra_value("accept_check", DEFAULT_ACCEPT_CHECK))
         self._meshes: dict[int, object] = {}
         self._renderers: dict[tuple[int, int], object] = {}
 
@@ -96,6 +117,8 @@ class Pipeline:
              "render_detail": self.config.render_detail}
         if self.depth_weight > 0:  # only then: RGB-only runs keep their hashes
             d["depth_weight"] = self.depth_weight
+        if self.refines:
+            d["accept_check"] = self.accept_check
         d.update(self.abstraction.describe())
         return d
 
@@ -120,7 +143,7 @@ class Pipeline:
 
     @staticmethod
     def image_size(frame) -> tuple[int, int]:
-        if frame.has_images():
+        if frame.has_color():
             return frame.color_size()
         return DEFAULT_IMAGE_SIZE
 
@@ -149,9 +172,10 @@ class Pipeline:
         cids = [o.class_id for o in frame.objects]
         present = [c for c in cids if estimates.get(c) is not None]
         refined: dict[int, np.ndarray] = {}
+        checked: dict[int, dict] = {}
         iterations = 0
         if present and self.refines:
-            refined, iterations = self._refine(frame, present, estimates)
+            refined, iterations, checked = self._refine(frame, present, estimates)
         elif present:
             refined = {c: np.array(estimates[c], dtype=np.float64) for c in present}
         out = []
@@ -159,8 +183,11 @@ class Pipeline:
             T0 = estimates.get(c)
             if T0 is None:
                 out.append(ObjectResult(c, None, None, 0, "miss"))
-            else:
-                out.append(ObjectResult(c, np.asarray(T0, dtype=np.float64), refined[c], iterations, "ok"))
+                continue
+            T0 = np.asarray(T0, dtype=np.float64)
+            extra = checked.get(c, {})
+            kept = refined[c] if extra.get("accepted", True) else T0
+            out.append(ObjectResult(c, T0, kept, iterations, "ok", T_optimised=refined[c], **extra))
         return out
 
     def observe(self, frame, w: int, h: int, classes=None):
@@ -184,13 +211,41 @@ class Pipeline:
         w, h = self.image_size(frame)
         return self.renderer(w, h).render([self.mesh(c) for c in class_ids], np.asarray(T_cam_obj), frame.K).feat
 
-    def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int]:
+    def _refine(self, frame, present: list[int], estimates: dict) -> tuple[dict[int, np.ndarray], int, dict]:
+        """(optimised poses per class, iterations done, the acceptance check's fields per class or {})."""
         from refiner.refine import refine_scene
 
         args, kwargs = self.refine_inputs(frame, present, estimates)
         result = refine_scene(*args, **kwargs)
         poses = np.asarray(result.poses, dtype=np.float64)
-        return {c: poses[i] for i, c in enumerate(present)}, result.iterations   # the updates done
+        checked = self.acceptance(frame, present, args[2], poses, kwargs) if self.accept_check else {}
+        return {c: poses[i] for i, c in enumerate(present)}, result.iterations, checked   # the updates done
+
+    def acceptance(self, frame, present: list[int], T_init: np.ndarray, T_refined: np.ndarray,
+                   refine_kwargs: dict) -> dict[int, dict]:
+        """The acceptance check (:func:`bench.accept.check`) of the jointly refined objects ``present``: per class
+        id, the :class:`ObjectResult` fields ``accepted``, ``accept_basis`` and the scores. The evidence: the
+        frame's depth image where it has one (also in RGB-only runs), else the observed label map."""
+        from bench import accept
+
+        w, h = self.image_size(frame)
+        meshes = [self.mesh(c) for c in present]
+        renderer = self.renderer(w, h)
+        depth = refine_kwargs.get("depth_obs")
+        if depth is None and frame.depth_path.is_file():
+            depth = frame.depth_m()
+        if depth is not None and tuple(np.shape(depth)) != (h, w):
+            depth = None
+        d0, m0 = accept.scene_scores(lambda T: renderer.render(meshes, T, frame.K), T_init, depth,
+                                     refine_kwargs.get("obs_inst"))
+        d1, m1 = accept.scene_scores(lambda T: renderer.render(meshes, T, frame.K), T_refined, depth,
+                                     refine_kwargs.get("obs_inst"))
+        a = accept.decide(d0, d1, m0, m1)
+        return {c: {"accepted": bool(a.accepted[i]), "accept_basis": a.basis[i],
+                    "accept_score_init": float(a.score_init[i]), "accept_score_refined": float(a.score_refined[i]),
+                    "depth_score_init": float(d0[i]), "depth_score_refined": float(d1[i]),
+                    "mask_score_init": float(m0[i]), "mask_score_refined": float(m1[i])}
+                for i, c in enumerate(present)}
 
     def refine_inputs(self, frame, present: list[int], estimates: dict) -> tuple[tuple, dict]:
         """``(args, kwargs)`` of :func:`refiner.refine.refine_scene` for the objects ``present`` (class ids with an
@@ -212,8 +267,10 @@ class Pipeline:
             for i, c in enumerate(present):
                 obs_inst[label == c] = i + 1
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
+        overrides = NO_OBSERVED_MASK if label is None else {}
         cfg = RefineConfig.preset(self.config.refine_preset, iterations=self.config.iterations,
-                                  depth_weight=self.depth_weight, **RENDER_DETAILS[self.config.render_detail])
+                                  depth_weight=self.depth_weight,
+                                  **{**RENDER_DETAILS[self.config.render_detail], **overrides})
         depth = None
         if self.depth_weight > 0:
             self.check_depth(frame)

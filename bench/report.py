@@ -322,7 +322,7 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
     for row, key in zip(axes, keys):
         frame = pipeline.dataset.frame(pipeline.dataset.keys.index(key))
         w, h = pipeline.image_size(frame)
-        image = frame.color() / 255.0 if frame.has_images() else np.full((h, w, 3), 0.35)
+        image = frame.color() / 255.0 if frame.has_color() else np.full((h, w, 3), 0.35)
         inst = ok[ok["key"] == key]
         missed = scored[(scored["key"] == key) & (scored["status"] == STATUS_MISS)]
         cids = inst["class_id"].astype(int).tolist()
@@ -339,7 +339,7 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
             ax.imshow(canvas)
             ax.set_title(f"{which} ({'red' if which == 'init' else 'green'}; GT white)", fontsize=8)
         row[0].imshow(image)
-        row[0].set_title(f"{key}" + ("" if frame.has_images() else " (no image on disk)"), fontsize=8)
+        row[0].set_title(f"{key}" + ("" if frame.has_color() else " (no image on disk)"), fontsize=8)
         if len(missed):
             row[0].text(0.0, -0.04, "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
                         transform=row[0].transAxes, fontsize=7, va="top", color="#8a6d00")

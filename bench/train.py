@@ -138,7 +138,9 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
                              "segmentation: fine-tune --init-weights for the observed label map (boundary-weighted "
                              "cross-entropy on the same kind of stream; writes OUT/segmentation_net.pt)")
     parser.add_argument("--data-root", type=Path, default=d.data_root,
-                        help="YCB-Video-layout dataset with images (contrastive objective; required there)")
+                        help="YCB-Video-layout dataset with images (contrastive objective; required there): an arc6d "
+                             "synthetic dataset, or a YCB-Video copy (image_sets/train.txt frames under data/ plus "
+                             "data_syn/; bench.datasets.ycbv_train)")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
     parser.add_argument("--init-weights", type=Path, default=d.init_weights, metavar="CKPT",
                         help="segmentation (required there) or coords: start from this descriptor checkpoint's "
@@ -173,7 +175,9 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
                         help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
                              "boundary error are logged at every timed checkpoint and at the end")
     parser.add_argument("--val-frames", type=int, default=d.val_frames, help="use only the first N validation frames")
-    parser.add_argument("--keyframes", type=Path, default=d.keyframes, help="frame list (default image_sets/keyframe.txt)")
+    parser.add_argument("--keyframes", type=Path, default=d.keyframes, help="frame list (default: an arc6d dataset's image_sets/keyframe.txt; a YCB-Video copy's "
+                             "image_sets/train.txt, else keyframe.txt, plus every data_syn/ frame; lines 00VV/FFFFFF "
+                             "or data_syn/NNNNNN)")
     parser.add_argument("--resolution", type=parse_resolution, default=d.resolution,
                         help="WIDTHxHEIGHT (default {}x{})".format(*d.resolution))
     parser.add_argument("--num-matches", type=int, default=d.num_matches, help="pixels sampled in A's masks per pair")
@@ -517,9 +521,9 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
 
     dataset = None
     if args.objective == "contrastive":
-        from bench.datasets import YCBVideo
+        from bench.datasets.ycbv_train import open_training_set
 
-        dataset = YCBVideo(args.data_root, args.keyframes)
+        dataset = open_training_set(args.data_root, args.keyframes)   # a full YCB-Video copy: train.txt + data_syn
         if len(dataset) == 0:
             raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
         first = dataset.frame(0)

@@ -106,7 +106,8 @@ def test_learned_check_inputs_needs_fused_features_for_contrastive(tmp_path):
 def test_learned_check_inputs_needs_colour_images(tmp_path):
     class NoImages(list):
         def frame(self, i):
-            return SimpleNamespace(has_images=lambda: False, color_path=tmp_path / "000001-color.png")
+            return SimpleNamespace(has_images=lambda: False, has_color=lambda: False,
+                                   color_path=tmp_path / "000001-color.png")
 
     data = NoImages([0])
     with pytest.raises(InputError, match="needs the colour images"):

@@ -106,6 +106,11 @@ class Frame:
         """True when colour, depth and label PNGs all exist."""
         return self.color_path.is_file() and self.depth_path.is_file() and self.label_path.is_file()
 
+    def has_color(self) -> bool:
+        """True when the colour PNG exists (all that refinement with a learned abstraction reads: an own
+        capture or a dataset copy without ``-label.png`` refines; the depth term reads ``-depth.png``)."""
+        return self.color_path.is_file()
+
     def color_size(self) -> tuple[int, int]:
         """(width, height) in pixels of the colour image, read from its header (no decoding)."""
         if not self.color_path.is_file():
@@ -267,6 +272,10 @@ class YCBVideo:
     def meta_path(self, key: str) -> Path:
         return Path(f"{self.root}/data/{key}-meta.mat")     # one Path from a string: cheaper than '/' (x 2949)
 
+    def video_of(self, key: str) -> int:
+        """The video (scene) number of a key, e.g. 48 for "0048/000001" (its camera when a meta has none)."""
+        return int(key.split("/")[0])
+
     def result_index(self, key: str) -> int:
         """``Frame.index`` of a key without reading its frame (the NNNN of result files)."""
         return self._index[key]
@@ -324,7 +333,7 @@ class YCBVideo:
         T_all = make_T(orthonormalize(poses[:, :, :3]), poses[:, :, 3]) if len(poses) else np.zeros((0, 4, 4))
         T_all.setflags(write=False)
         objects = [GTObject(int(c), T_all[n]) for n, c in enumerate(class_ids)]
-        video = int(key.split("/")[0])
+        video = self.video_of(key)
         if "intrinsic_matrix" in meta:
             K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
             if K.shape != (3, 3) or not np.isfinite(K).all():

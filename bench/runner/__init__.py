@@ -68,6 +68,11 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "masks, truncated Huber, 1 cm of depth = 1 abstract unit; occluders rejected); default: "
                         "the preset's (rgbd: see docs/refinement.md, others 0). With --abstraction none it refines with the "
                         "depth alone (the depth-only baseline)")
+    p.add_argument("--accept-check", action=argparse.BooleanOptionalAction, default=None,
+                   help="after refinement, keep each object's refined pose only where the observation supports it "
+                        "better than the init (depth agreement where the frame has a depth image, else agreement "
+                        "with the observed mask; bench.accept; default on); --no-accept-check keeps every refined "
+                        "pose. Decisions and scores: instances.parquet's accepted / accept_* columns")
     p.add_argument("--device", default=RunConfig.device, help="cpu or cuda")
     p.add_argument("--seed", type=int, default=RunConfig.seed, help="seed of every RNG (per frame: seed and frame index)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes, >= 1 (default: all cores; "
@@ -118,6 +123,8 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
         if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
             raise InputError(None, f"must be a finite number >= 0, got {args.depth_weight}", "--depth-weight")
         extra["depth_weight"] = float(args.depth_weight)
+    if getattr(args, "accept_check", None) is False:     # only when off: default runs keep their config
+        extra["accept_check"] = False
     return RunConfig(
         init=init or args.init, data_root=str(root.resolve()),
         keyframes=None if args.keyframes is None else os.path.abspath(args.keyframes), limit=args.limit,

@@ -218,6 +218,7 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         T_init = estimates.get(cid) if estimates else None
         res = results.get(cid) if results else None
         status, err, T_ref, iters = STATUS_ERROR, error, None, 0
+        checked = {} if res is None else {k: getattr(res, k) for k in ACCEPT_COLUMNS if hasattr(res, k)}
         if res is not None:
             status, err, T_ref, iters = res.status, res.error, res.T_refined, res.iterations
         elif results is not None:
@@ -229,6 +230,9 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         try:
             row = _row(key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters,
                        status, err)
+            row.update(checked)
+            if res is not None and getattr(res, "T_optimised", None) is not None:
+                row["T_optimised"] = _flat(res.T_optimised)
             row["add_init"], row["adds_init"] = _score(dataset, cid, T_init, T_gt)
             row["add_refined"], row["adds_refined"] = _score(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
             if T_init is not None and np.isfinite(T_init).all():
@@ -257,7 +261,16 @@ def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, 
         "add_init": inf, "adds_init": inf, "add_refined": inf, "adds_refined": inf,
         "rot_init_deg": nan, "trans_init_m": nan, "overlap_init_pct": nan,
         "iterations": int(iters), "seconds": float(seconds), "status": status, "error": error or "",
+        "T_optimised": _flat(T_ref), "accepted": True, "accept_basis": "",
+        **{k: nan for k in ACCEPT_COLUMNS if k.endswith(("_init", "_refined"))},
     }
+
+
+ACCEPT_COLUMNS = ("accepted", "accept_basis", "accept_score_init", "accept_score_refined", "depth_score_init",
+                  "depth_score_refined", "mask_score_init", "mask_score_refined")
+"""The acceptance check's columns of ``instances.parquet`` (:class:`bench.pipeline.ObjectResult`,
+:mod:`bench.accept`); ``T_optimised`` beside them is the optimiser's pose (``T_refined`` the one kept).
+``accept_basis`` is ``""`` where no check ran (``--no-accept-check``, no refinement, a miss)."""
 
 
 COLUMNS = list(_row("", 0, 0, "", None, None, None, 0.0, 0, STATUS_OK, "").keys())
