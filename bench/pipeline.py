@@ -66,6 +66,8 @@ class ObjectResult:
     depth_score_refined: float = float("nan")
     mask_score_init: float = float("nan")
     mask_score_refined: float = float("nan")
+    edge_score_init: float = float("nan")
+    edge_score_refined: float = float("nan")
 
 
 class Pipeline:
@@ -225,7 +227,8 @@ class Pipeline:
                    refine_kwargs: dict) -> dict[int, dict]:
         """The acceptance check (:func:`bench.accept.check`) of the jointly refined objects ``present``: per class
         id, the :class:`ObjectResult` fields ``accepted``, ``accept_basis`` and the scores. The evidence: the
-        frame's depth image where it has one (also in RGB-only runs), else the observed label map."""
+        frame's depth image where it has one (also in RGB-only runs), else the observed label map, plus the colour
+        image's edges."""
         from bench import accept
 
         w, h = self.image_size(frame)
@@ -236,15 +239,17 @@ class Pipeline:
             depth = frame.depth_m()
         if depth is not None and tuple(np.shape(depth)) != (h, w):
             depth = None
-        d0, m0 = accept.scene_scores(lambda T: renderer.render(meshes, T, frame.K), T_init, depth,
-                                     refine_kwargs.get("obs_inst"))
-        d1, m1 = accept.scene_scores(lambda T: renderer.render(meshes, T, frame.K), T_refined, depth,
-                                     refine_kwargs.get("obs_inst"))
-        a = accept.decide(d0, d1, m0, m1)
+        rgb = frame.color() if frame.has_color() else None
+
+        def render(T, which):
+            return renderer.render([meshes[i] for i in which], T, frame.K)
+
+        a, s0, s1 = accept.check(render, T_init, T_refined, depth, refine_kwargs.get("obs_inst"), rgb)
         return {c: {"accepted": bool(a.accepted[i]), "accept_basis": a.basis[i],
                     "accept_score_init": float(a.score_init[i]), "accept_score_refined": float(a.score_refined[i]),
-                    "depth_score_init": float(d0[i]), "depth_score_refined": float(d1[i]),
-                    "mask_score_init": float(m0[i]), "mask_score_refined": float(m1[i])}
+                    "depth_score_init": float(s0.depth[i]), "depth_score_refined": float(s1.depth[i]),
+                    "mask_score_init": float(s0.mask[i]), "mask_score_refined": float(s1.mask[i]),
+                    "edge_score_init": float(s0.edge[i]), "edge_score_refined": float(s1.edge[i])}
                 for i, c in enumerate(present)}
 
     def refine_inputs(self, frame, present: list[int], estimates: dict) -> tuple[tuple, dict]:

@@ -34,13 +34,30 @@ def test_mask_scores_are_one_minus_iou():
     assert np.isnan(accept.mask_scores(inst, np.zeros_like(obs), 2, min_pixels=200)).all()
 
 
-def test_decide_uses_depth_then_mask_then_keeps():
+def test_decide_sums_depth_or_mask_and_edge():
     nan = np.nan
-    a = accept.decide(np.array([0.2, 0.2, nan, nan]), np.array([0.5, 0.1, nan, nan]),
-                      np.array([0.9, 0.9, 0.3, nan]), np.array([0.1, 0.1, 0.6, nan]))
-    assert a.accepted.tolist() == [False, True, False, True]
-    assert a.basis == ["depth", "depth", "mask", "none"]
-    assert a.score_init[0] == 0.2 and a.score_refined[2] == 0.6 and np.isnan(a.score_init[3])
+    init = accept.Scores(depth=np.array([0.2, 0.2, nan, nan, nan]), mask=np.array([0.9, 0.9, 0.3, nan, nan]),
+                         edge=np.array([-0.5, -0.5, -0.5, -0.5, nan]))
+    ref = accept.Scores(depth=np.array([0.5, 0.1, nan, nan, nan]), mask=np.array([0.1, 0.1, 0.6, nan, nan]),
+                        edge=np.array([-0.9, -0.5, -0.5, -0.4, nan]))
+    a = accept.decide(init, ref)
+    # 0: depth worse by 0.3 but the outline on edges stronger by 0.4: kept; 1: depth better; 2: mask worse;
+    # 3: edge only, weaker; 4: no evidence, kept
+    assert a.accepted.tolist() == [True, True, False, False, True]
+    assert a.basis == ["depth+edge", "depth+edge", "mask+edge", "edge", "none"]
+    assert a.score_init[0] == pytest.approx(-0.3) and a.score_refined[2] == pytest.approx(0.1)
+    assert np.isnan(a.score_init[4])
+
+
+def test_edge_score_prefers_the_outline_on_the_contour():
+    rgb = np.zeros((40, 40, 3), np.uint8)
+    rgb[10:30, 10:30] = 200                       # a bright square
+    edges = accept.edge_strength(rgb)
+    on = np.zeros((40, 40), np.int32)
+    on[10:30, 10:30] = 1
+    off = np.roll(on, 5, axis=1)                  # slid 5 px to the right
+    assert accept.edge_score(on, edges) < accept.edge_score(off, edges) < 0
+    assert np.isnan(accept.edge_score(np.zeros_like(on), edges))
 
 
 def _args(*argv):
@@ -88,7 +105,7 @@ def test_pipeline_keeps_the_init_where_depth_disagrees(tmp_path, monkeypatch):
     monkeypatch.setattr(refiner.refine, "refine_scene", fake_refine)
     res = {r.class_id: r for r in p.refine_frame(frame, est)}
     first, second = res[present[0]], res[present[1]]
-    assert first.accept_basis == "depth" and not first.accepted
+    assert first.accept_basis == "depth+edge" and not first.accepted
     assert first.accept_score_refined > first.accept_score_init
     np.testing.assert_array_equal(first.T_refined, first.T_init)
     assert not np.array_equal(first.T_optimised, first.T_init)

@@ -75,4 +75,4 @@ def test_frames_without_labels_refine_with_the_learned_abstraction(tmp_path, cap
     assert rc == 0, err
     inst = pd.read_parquet(out / "instances.parquet")
     assert len(inst) == 3 and (inst["status"] == "ok").all() and (inst["iterations"] == 3).all()
-    assert (inst["accept_basis"] == "depth").all()           # the frame's depth image is the evidence
+    assert (inst["accept_basis"] == "depth+edge").all()      # the frame's depth and colour images are the evidence

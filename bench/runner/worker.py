@@ -267,7 +267,8 @@ def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, 
 
 
 ACCEPT_COLUMNS = ("accepted", "accept_basis", "accept_score_init", "accept_score_refined", "depth_score_init",
-                  "depth_score_refined", "mask_score_init", "mask_score_refined")
+                  "depth_score_refined", "mask_score_init", "mask_score_refined", "edge_score_init",
+                  "edge_score_refined")
 """The acceptance check's columns of ``instances.parquet`` (:class:`bench.pipeline.ObjectResult`,
 :mod:`bench.accept`); ``T_optimised`` beside them is the optimiser's pose (``T_refined`` the one kept).
 ``accept_basis`` is ``""`` where no check ran (``--no-accept-check``, no refinement, a miss)."""
