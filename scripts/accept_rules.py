@@ -1,7 +1,7 @@
 """Replay acceptance rules on finished `bench run` directories (offline: no rendering).
 
 Every run with the acceptance check on records, per object, the optimiser's pose (``T_optimised``), the pose
-kept (``T_refined``) and the depth and mask scores of both the init and the optimised pose. This script scores
+kept (``T_refined``) and the depth, mask and edge scores of both the init and the optimised pose. This script scores
 the init, the optimiser's poses (no check) and the poses a candidate rule keeps, as AUC MEAN / ALL:
 
     python scripts/accept_rules.py RUN_DIR [RUN_DIR ...]
@@ -38,6 +38,15 @@ def rules(df) -> dict[str, np.ndarray]:
     out["depth<= and mask<="] = np.where(hasd, d1 <= d0, True) & np.where(hasm, m1 <= m0, True)
     out["depth+mask sum<="] = np.where(hasd & hasm, d1 + m1 <= d0 + m0, np.where(hasd, d1 <= d0,
                                                                                   np.where(hasm, m1 <= m0, True)))
+    if "edge_score_init" in df:
+        e0, e1 = df["edge_score_init"].to_numpy(), df["edge_score_refined"].to_numpy()
+        hase = np.isfinite(e0) & np.isfinite(e1)
+        dm0, dm1 = np.where(hasd, d0, m0), np.where(hasd, d1, m1)
+        hasdm = hasd | hasm
+        out["edge<= only"] = np.where(hase, e1 <= e0, True)
+        out["(depth else mask)<= and edge<="] = np.where(hasdm, dm1 <= dm0, True) & np.where(hase, e1 <= e0, True)
+        out["(depth else mask)+edge sum<= (shipped)"] = np.where(
+            hasdm & hase, dm1 + e1 <= dm0 + e0, np.where(hasdm, dm1 <= dm0, np.where(hase, e1 <= e0, True)))
     return out
 
 
@@ -69,11 +78,11 @@ def main(argv=None) -> int:
         res["check as run"] = {k: round(res["check as run"][k] - init[k], 2) for k in init}
         report[run.name] = res
         print(f"== {run.name}  ({len(df)} objects; init " + ", ".join(f"{k} {v:.1f}" for k, v in init.items()) + ")")
-        print(f"   {'rule':34s} {'ADD M':>7s} {'ADD A':>7s} {'ADDS M':>7s} {'ADDS A':>7s}  kept")
+        print(f"   {'rule':40s} {'ADD M':>7s} {'ADD A':>7s} {'ADDS M':>7s} {'ADDS A':>7s}  kept")
         for name, r in res.items():
             if name == "init":
                 continue
-            print(f"   {name:34s} {r['ADD MEAN']:7.2f} {r['ADD ALL']:7.2f} {r['ADD-S MEAN']:7.2f} "
+            print(f"   {name:40s} {r['ADD MEAN']:7.2f} {r['ADD ALL']:7.2f} {r['ADD-S MEAN']:7.2f} "
                   f"{r['ADD-S ALL']:7.2f}  {r.get('kept', '')}")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

@@ -71,7 +71,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--accept-check", action=argparse.BooleanOptionalAction, default=None,
                    help="after refinement, keep each object's refined pose only where the observation supports it "
                         "better than the init (depth agreement where the frame has a depth image, else agreement "
-                        "with the observed mask; bench.accept; default on); --no-accept-check keeps every refined "
+                        "with the observed mask, plus the outline on the colour image's edges; bench.accept; "
+                        "default on); --no-accept-check keeps every refined "
                         "pose. Decisions and scores: instances.parquet's accepted / accept_* columns")
     p.add_argument("--device", default=RunConfig.device, help="cpu or cuda")
     p.add_argument("--seed", type=int, default=RunConfig.seed, help="seed of every RNG (per frame: seed and frame index)")
