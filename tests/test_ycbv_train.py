@@ -101,3 +101,19 @@ def test_train_descriptors_on_a_ycb_video_copy(tmp_path):
     record = json.loads((out / "training.json").read_text())
     assert (out / "descriptor_net.pt").is_file() and record["steps"] == 2
     assert Path(record["data_root"]) == root
+
+
+@needs_real
+@pytest.mark.gl
+def test_train_descriptors_on_shared_ycbv_real_as_it_is(tmp_path, capsys):
+    """../shared/ycbv_real itself: no train.txt (keyframe.txt fallback, said on stderr), and ``models`` a file
+    holding the relative path of the models folder (what a copy leaves of a symbolic link)."""
+    ds = open_training_set(REAL)
+    assert len(ds) == 60 and ds.models_root.resolve() == MODELS.resolve()
+    out = tmp_path / "ckpt"
+    keys = tmp_path / "train.txt"
+    keys.write_text("0001/000001\n0002/000001\n")            # training videos only
+    assert bench_main(["train-descriptors", "--data-root", str(REAL), "--keyframes", str(keys), "--out", str(out),
+                       "--steps", "1", "--batch", "1", "--resolution", "64x48", "--width", "8", "--num-matches",
+                       "20", "--non-matches", "2", "--eval-pairs", "1", "--threads", "1", "--no-progress"]) == 0
+    assert json.loads((out / "training.json").read_text())["steps"] == 1

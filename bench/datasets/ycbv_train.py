@@ -20,7 +20,7 @@ import os
 import sys
 from pathlib import Path
 
-from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _parse_key, _read_lines
+from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _models_folder, _parse_key, _read_lines
 from bench.datasets.textfile import read_text
 from bench.errors import InputError
 
@@ -83,7 +83,7 @@ class YCBVideoTraining(YCBVideo):
         if not self.root.is_dir():
             raise InputError(self.root, "dataset root is not a directory", "--data-root")
         self.synthetic = False
-        self.models_root = self.root / "models"
+        self.models_root = _models_folder(self.root / "models")   # a link, or a file holding its path
         self.class_names = _read_lines(self.root / "image_sets" / "classes.txt", "class list")
         sets = self.root / "image_sets"
         if frames is not None:
