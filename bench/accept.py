@@ -17,7 +17,9 @@ Each pose gets a score (lower is better), the sum of:
   what a depth residual cannot see: a box slid along its own face stays on the observed surface.
 
 An object keeps its refined pose when ``score_refined <= score_init`` (ties keep the refinement); the basis
-(``depth+edge``, ``mask+edge``, ``edge`` or ``none`` where no term has enough pixels) is recorded. The rule and
+(``depth+edge``, ``mask+edge``, ``edge`` or ``none`` where no term has enough pixels) is recorded. A refined pose
+with no scored pixels of any term the init has (it left the image, or went behind another object) is ``lost``:
+the init stays. The rule and
 its constants were chosen on real validation frames (``docs/real_images.md``, "The acceptance check").
 """
 from __future__ import annotations
@@ -33,7 +35,7 @@ MIN_PIXELS = 20
 object has no evidence of that kind."""
 EDGE_BLUR_SIGMA_PX = 1.5
 EDGE_PERCENTILE = 99.0
-BASES = ("depth+edge", "mask+edge", "edge", "none")
+BASES = ("depth+edge", "mask+edge", "edge", "lost", "none")
 
 
 @dataclass
@@ -129,7 +131,8 @@ def pose_scores(render, T: np.ndarray, depth_obs=None, obs_inst=None, edges=None
 
 def decide(init: Scores, refined: Scores) -> Acceptance:
     """Per object: score = depth (else mask) + edge, each term counted where both poses have it; the refined
-    pose is kept when its score is not higher; ``none`` (no term): kept."""
+    pose is kept when its score is not higher; ``lost`` (the init has some term, the refined pose none): the
+    init stays; ``none`` (neither pose has any term): kept."""
     n = len(init.depth)
     accepted = np.ones(n, dtype=bool)
     basis, s0, s1 = [], np.full(n, np.nan), np.full(n, np.nan)
@@ -145,7 +148,9 @@ def decide(init: Scores, refined: Scores) -> Acceptance:
         if both(init.edge, refined.edge):
             terms.append(("edge", init.edge[i], refined.edge[i]))
         if not terms:
-            basis.append("none")
+            lost = any(np.isfinite(a[i]) for a in (init.depth, init.mask, init.edge))
+            basis.append("lost" if lost else "none")
+            accepted[i] = not lost
             continue
         basis.append("+".join(t[0] for t in terms))
         s0[i], s1[i] = sum(t[1] for t in terms), sum(t[2] for t in terms)

@@ -45,8 +45,9 @@ def rules(df) -> dict[str, np.ndarray]:
         hasdm = hasd | hasm
         out["edge<= only"] = np.where(hase, e1 <= e0, True)
         out["(depth else mask)<= and edge<="] = np.where(hasdm, dm1 <= dm0, True) & np.where(hase, e1 <= e0, True)
-        out["(depth else mask)+edge sum<= (shipped)"] = np.where(
-            hasdm & hase, dm1 + e1 <= dm0 + e0, np.where(hasdm, dm1 <= dm0, np.where(hase, e1 <= e0, True)))
+        lost = np.isfinite(d0) | np.isfinite(m0) | np.isfinite(e0)     # the init has evidence, the refined none
+        out["(depth else mask)+edge sum<=, lost (shipped)"] = np.where(
+            hasdm & hase, dm1 + e1 <= dm0 + e0, np.where(hasdm, dm1 <= dm0, np.where(hase, e1 <= e0, ~lost)))
     return out
 
 

@@ -36,17 +36,17 @@ def test_mask_scores_are_one_minus_iou():
 
 def test_decide_sums_depth_or_mask_and_edge():
     nan = np.nan
-    init = accept.Scores(depth=np.array([0.2, 0.2, nan, nan, nan]), mask=np.array([0.9, 0.9, 0.3, nan, nan]),
-                         edge=np.array([-0.5, -0.5, -0.5, -0.5, nan]))
-    ref = accept.Scores(depth=np.array([0.5, 0.1, nan, nan, nan]), mask=np.array([0.1, 0.1, 0.6, nan, nan]),
-                        edge=np.array([-0.9, -0.5, -0.5, -0.4, nan]))
+    init = accept.Scores(depth=np.array([0.2, 0.2, nan, nan, nan, 0.5]), mask=np.array([0.9, 0.9, 0.3, nan, nan, nan]),
+                         edge=np.array([-0.5, -0.5, -0.5, -0.5, nan, -0.2]))
+    ref = accept.Scores(depth=np.array([0.5, 0.1, nan, nan, nan, nan]), mask=np.array([0.1, 0.1, 0.6, nan, nan, nan]),
+                        edge=np.array([-0.9, -0.5, -0.5, -0.4, nan, nan]))
     a = accept.decide(init, ref)
     # 0: depth worse by 0.3 but the outline on edges stronger by 0.4: kept; 1: depth better; 2: mask worse;
-    # 3: edge only, weaker; 4: no evidence, kept
-    assert a.accepted.tolist() == [True, True, False, False, True]
-    assert a.basis == ["depth+edge", "depth+edge", "mask+edge", "edge", "none"]
+    # 3: edge only, weaker; 4: no evidence for either pose, kept; 5: the refined pose left the image: lost
+    assert a.accepted.tolist() == [True, True, False, False, True, False]
+    assert a.basis == ["depth+edge", "depth+edge", "mask+edge", "edge", "none", "lost"]
     assert a.score_init[0] == pytest.approx(-0.3) and a.score_refined[2] == pytest.approx(0.1)
-    assert np.isnan(a.score_init[4])
+    assert np.isnan(a.score_init[4]) and np.isnan(a.score_refined[5])
 
 
 def test_edge_score_prefers_the_outline_on_the_contour():
