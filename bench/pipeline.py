@@ -47,8 +47,8 @@ class ObjectResult:
     ``T_init``;
     ``status``: ``ok`` | ``miss`` (no initial estimate) | ``error`` (with ``error`` text);
     the acceptance check (:mod:`bench.accept`; ``accept_basis`` ``""`` when it did not run): ``accepted``,
-    ``accept_basis`` (``depth`` | ``mask`` | ``none``), ``accept_score_init`` / ``accept_score_refined`` (that
-    basis's scores, lower is better) and both bases' scores of both poses (NaN where absent).
+    ``accept_basis`` (one of :data:`bench.accept.BASES`), ``accept_score_init`` / ``accept_score_refined`` (the
+    summed score of each pose, lower is better) and each term's score of both poses (NaN where absent).
     """
 
     class_id: int
