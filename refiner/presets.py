@@ -21,10 +21,15 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
   1.6 cm from exact translations) and a 2-px silhouette dead zone. Chosen on the validation sets (seeds 11, 17, 31;
   72 frames, PoseCNN-like init, and the rotation basin on seeds 11 and 31), with the shipped segmentation network
   and GrabCut masks (``results/descriptors/README.md``); never on synth-mini or the reported seeds.
-- ``rgbd``: ``ray-pyramid``'s optimiser plus the depth term of :mod:`refiner.depth` (weight 0.1; 1 cm of depth error
-  costs like one abstract unit), chosen on a validation set of its own seed (``bench synth --scenes 3
-  --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini):
-  docs/refinement.md, "RGB-D refinement".
+- ``rgbd``: ``rgb`` plus the depth term of :mod:`refiner.depth` at weight 1 (1 mm of depth error costs like 0.1
+  abstract units). Chosen on real YCB-Video video 0000 (the validation video of ``../shared/ycbv_real``, init
+  ``perturbed:15,0.02``; weights 0.3, 1 and 3 on ``rgb`` and weight 1 on ``ray-pyramid`` compared): the learned
+  abstraction, trained on synthetic frames, misleads a lightly weighted depth term on real images (the former
+  ``rgbd`` lost 6.4 ADD there). On synthetic frames, where the abstraction is accurate, ``ray-pyramid-depth`` gains
+  more (docs/refinement.md, "RGB-D refinement").
+- ``ray-pyramid-depth``: ``ray-pyramid``'s optimiser plus the depth term at weight 0.1 (the ``rgbd`` preset until
+  the real-image validation), chosen on a synthetic validation set of its own seed (``bench synth --scenes 3
+  --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini).
 """
 from __future__ import annotations
 
@@ -38,9 +43,11 @@ REFINE_PRESETS: dict[str, dict] = {
     "ray-pyramid": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
     "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
                "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
-    "rgbd": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "depth_weight": 0.1},
+    "ray-pyramid-depth": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5,
+                          "depth_weight": 0.1},
 }
 REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block", "silhouette_band_px": 2.0}
+REFINE_PRESETS["rgbd"] = {**REFINE_PRESETS["rgb"], "depth_weight": 1.0}
 PRESET_NAMES: tuple[str, ...] = tuple(REFINE_PRESETS)
 PRESET_ALIASES: dict[str, str] = {"arc6d": "ray-pyramid"}
 """Deprecated preset names -> the preset each now is (the same settings): old commands and records keep working."""

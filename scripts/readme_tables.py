@@ -28,14 +28,15 @@ RUNS: dict[str, str | None] = {
     "synth_mini_posecnn_default": None,
     "synth_mini_posecnn_learned": None,
     "synth_mini_posecnn_learned/arc6d_preset": None,
-    "synth_mini_posecnn_learned/rgbd_preset": None,
-    "synth_mini_posecnn_depth_only": None,
+    "synth_mini_posecnn_learned/rgbd_preset": "ray-pyramid-depth",
+    "synth_mini_posecnn_depth_only": "ray-pyramid-depth",
     "synth_mini_posecnn_oracle": "paper",
     "synth_mini_posecnn_oracle/arc6d_preset": "ray-pyramid",
 }
 """The runs of ``bench run --init posecnn`` on the embedded synthetic data that the results table lists, in order
 (folders under ``results/``, each with ``config.json``, ``init/table.csv`` and ``refined/table.csv``), each with
-the preset it ran with where its ``config.json`` predates the ``refine_preset`` field (from the run's README)."""
+the preset it is today where its ``config.json`` predates the ``refine_preset`` field (from the run's README) or
+names a preset that has since changed (``rgbd`` before it was chosen on real frames: ``ray-pyramid-depth``)."""
 
 PRESETS: dict[str, tuple[str, str]] = {
     "paper": ("exactly the paper's setting: AdaGrad per parameter on the object-frame pose, one-level loss over "
@@ -52,8 +53,11 @@ PRESETS: dict[str, tuple[str, str]] = {
     "rgb": ("`robust` with block AdaGrad (one accumulator per object for translation, one for rotation) and a "
             "2-px dead zone",
             "RGB only, no registered depth (the default)"),
-    "rgbd": ("`ray-pyramid`'s optimiser + the depth term (weight 0.1)",
-             "every frame has depth and the abstraction is reliable on the images"),
+    "ray-pyramid-depth": ("`ray-pyramid`'s optimiser + the depth term (weight 0.1; the `rgbd` preset until it was "
+                          "chosen on real frames)",
+                          "frames with depth and an abstraction that is accurate on them (synthetic frames)"),
+    "rgbd": ("`rgb` + the depth term (weight 1)",
+             "frames with registered depth, real images (the recommended preset there)"),
 }
 """What each preset adds and when to use it (the presets table); the keys must be exactly
 :data:`refiner.presets.PRESET_NAMES`, so a new preset cannot be left out of the README."""
@@ -93,7 +97,7 @@ def read_run(results: Path, folder: str, unrecorded_preset: str | None = None) -
     path = results / folder
     info = json.loads((path / "config.json").read_text())
     config = info["config"]
-    preset = config.get("refine_preset") or unrecorded_preset
+    preset = unrecorded_preset or config.get("refine_preset")
     preset = PRESET_ALIASES.get(preset, preset)      # a run recorded under a deprecated name: the preset it is
     if preset is None:
         raise SystemExit(f"readme_tables.py: {path / 'config.json'}: field 'refine_preset' missing; name the preset "

@@ -51,17 +51,18 @@ run() {  # NAME DATA_ROOT ARGS...
 start=$(date +%s)
 run rgb "$ROOT" --refine-preset rgb "${EXTRA[@]}"
 run robust "$ROOT" --refine-preset robust "${EXTRA[@]}"
-run arc6d "$ROOT" --refine-preset arc6d "${EXTRA[@]}"
+run ray-pyramid "$ROOT" --refine-preset ray-pyramid "${EXTRA[@]}"
 run paper "$ROOT" --refine-preset paper "${EXTRA[@]}"
+run ray-pyramid-depth "$ROOT" --refine-preset ray-pyramid-depth "${EXTRA[@]}"
 run rgbd "$ROOT" --refine-preset rgbd "${EXTRA[@]}"
 run depth_only "$ROOT" --abstraction none --depth-weight 1
-run depth_only_arc6d "$ROOT" --abstraction none --depth-weight 1 --refine-preset arc6d
+run depth_only_ray-pyramid "$ROOT" --abstraction none --depth-weight 1 --refine-preset ray-pyramid
 run oracle_rgb "$ROOT" --abstraction oracle --refine-preset rgb
 run oracle_rgbd "$ROOT" --abstraction oracle --refine-preset rgbd
 run rgb_no_check "$ROOT" --refine-preset rgb --no-accept-check "${EXTRA[@]}"
 run rgb_no_labels "$NOLABEL" --refine-preset rgb "${EXTRA[@]}"
 "$PY" "$REPO/scripts/real_frames_report.py" --out "$OUT" \
-  "$RUNS"/{rgb,robust,arc6d,paper,rgbd,depth_only,depth_only_arc6d,oracle_rgb,oracle_rgbd,rgb_no_check,rgb_no_labels} \
+  "$RUNS"/{rgb,robust,ray-pyramid,paper,ray-pyramid-depth,rgbd,depth_only,depth_only_ray-pyramid,oracle_rgb,oracle_rgbd,rgb_no_check,rgb_no_labels} \
   --pictures rgb rgbd depth_only oracle_rgbd --frames 0000/000001 0000/000011 \
   --same rgb_no_check=rgb:T_optimised rgb_no_labels=rgb:T_refined
 echo "real_frames.sh: $(( $(date +%s) - start )) s wall; report in $OUT/summary.md; CPU (user, system: this shell, then its children):" >&2

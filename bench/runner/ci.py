@@ -33,11 +33,13 @@ RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "s
              "refine_preset": "rgbd"}
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
 """Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the
-method's required ADD gain (+5); the baseline gains +8.3 / +9.7 ADD and +2.6 / +3.3 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
+method's required ADD gain (+5); the baseline gains +8.2 / +9.6 ADD and +2.7 / +3.4 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
 at least +1 (per-parameter AdaGrad, the previous default `robust`, gave +4.9 / +5.3 ADD and +0.8 / +0.35 ADD-S
 here)."""
-RGBD_MIN_GAIN = {"ADD": 15.0, "ADD-S": 8.0}
-"""Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL."""
+RGBD_MIN_GAIN = {"ADD": 12.0, "ADD-S": 6.0}
+"""Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL: the baseline gains +14.8 / +17.3
+ADD and +8.2 / +8.6 ADD-S (MEAN / ALL) on these 12 frames (``rgbd`` is tuned for real frames; the former ``rgbd``,
+now ``ray-pyramid-depth``, gained +18.7 / +22.6 and +8.8 / +11.2 here)."""
 TOLERANCE_AUC = 2.0
 """Allowed |refined AUC - baseline| in percentage points (GL rasterisation and float summation order differ
 slightly between machines and drivers; same machine + seed gives identical numbers)."""
