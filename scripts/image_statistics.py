@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from bench.datasets import YCBVideo
+from bench.errors import InputError
 from bench.synth.image_stats import dataset_statistics, format_table
 
 
@@ -28,7 +30,11 @@ def main() -> int:
         if videos:
             wanted = set(videos.split(","))
             keys = [frame.key for frame in YCBVideo(root) if frame.key.split("/")[0] in wanted]
-        columns[spec] = dataset_statistics(root, keys, args.limit)
+        try:
+            columns[spec] = dataset_statistics(root, keys, args.limit)
+        except InputError as err:
+            print(f"image_statistics.py: error: {err}", file=sys.stderr)
+            return 2
     print(format_table(columns))
     if args.json is not None:
         args.json.write_text(json.dumps(columns, indent=2) + "\n")
