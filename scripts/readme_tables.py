@@ -28,6 +28,7 @@ RUNS: dict[str, str | None] = {
     "synth_mini_posecnn_default": None,
     "synth_mini_posecnn_learned": None,
     "synth_mini_posecnn_learned/arc6d_preset": None,
+    "synth_mini_posecnn_rgbd": None,
     "synth_mini_posecnn_learned/rgbd_preset": "ray-pyramid-depth",
     "synth_mini_posecnn_depth_only": "ray-pyramid-depth",
     "synth_mini_posecnn_oracle": "paper",
@@ -62,8 +63,13 @@ PRESETS: dict[str, tuple[str, str]] = {
 """What each preset adds and when to use it (the presets table); the keys must be exactly
 :data:`refiner.presets.PRESET_NAMES`, so a new preset cannot be left out of the README."""
 
-PRESET_NOTE = ("The measured column is refined − init ADD / ADD-S AUC (MEAN) of the learned abstraction on "
-               "synth-mini from the results table; — where `results/` holds no such run.")
+PRESET_NOTE = ("The measured columns are refined − init ADD / ADD-S AUC (MEAN) of the learned abstraction: on "
+               "synth-mini from the results table, and on real YCB-Video video 0000 (the validation video, 60 "
+               "objects, init `perturbed:15,0.02`, acceptance check on) from `results/real_frames/val0000` "
+               "(`scripts/real_frames.sh`); — where `results/` holds no such run.")
+REAL_SUMMARY = "real_frames/val0000/summary.json"
+"""The real-frame report (``scripts/real_frames.sh``): per run name (a preset's name for its learned run) the
+refined − init AUCs with the acceptance check on and off."""
 
 
 @dataclass(frozen=True)
@@ -121,11 +127,12 @@ def results_table(runs: list[Run]) -> str:
     return "\n".join(lines)
 
 
-def presets_table(runs: list[Run]) -> str:
+def presets_table(runs: list[Run], real: dict) -> str:
     if set(PRESETS) != set(PRESET_NAMES):
         raise SystemExit(f"readme_tables.py: PRESETS names {sorted(PRESETS)}, refiner.presets has "
                          f"{sorted(PRESET_NAMES)}: describe every preset")
-    lines = ["| preset | adds | use when | measured (MEAN, ADD / ADD-S) |", "|---|---|---|---|"]
+    lines = ["| preset | adds | use when | synth-mini (MEAN, ADD / ADD-S) | real video 0000 (MEAN, ADD / ADD-S) |",
+             "|---|---|---|---|---|"]
     for name in PRESET_NAMES:
         adds, when = PRESETS[name]
         learned = [r for r in runs if r.preset == name and r.method.startswith("learned")]
@@ -134,14 +141,18 @@ def presets_table(runs: list[Run]) -> str:
             r = learned[0]
             gains = [r.refined["MEAN"][m] - r.init["MEAN"][m] for m in ("ADD", "ADD-S")]
             measured = f"{gains[0]:+.1f} / {gains[1]:+.1f} ({r.data})"
+        on = real.get(name, {}).get("on")
+        measured_real = f"{on['ADD MEAN']:+.1f} / {on['ADD-S MEAN']:+.1f}" if on else "—"
         label = f"`{name}`" + (" (default)" if name == DEFAULT_PRESET else "")
-        lines.append(f"| {label} | {adds} | {when} | {measured} |")
+        lines.append(f"| {label} | {adds} | {when} | {measured} | {measured_real} |")
     return "\n".join(lines) + "\n\n" + PRESET_NOTE
 
 
 def tables(results: Path) -> dict[str, str]:
     runs = [read_run(results, folder, preset) for folder, preset in RUNS.items()]
-    return {"results": results_table(runs), "presets": presets_table(runs)}
+    summary = results / REAL_SUMMARY
+    real = json.loads(summary.read_text()) if summary.is_file() else {}
+    return {"results": results_table(runs), "presets": presets_table(runs, real)}
 
 
 def render(readme: str, results: Path) -> str:
