@@ -73,7 +73,8 @@ def main(argv=None) -> int:
         init = _auc(df, df["add_init"], df["adds_init"], ds.class_names)
         res = {"init": init, "check as run": _auc(df, df["add_refined"], df["adds_refined"], ds.class_names)}
         for name, keep in rules(df).items():
-            add = np.where(keep, e["add"], df["add_init"]); adds = np.where(keep, e["adds"], df["adds_init"])
+            add = np.where(keep, e["add"], df["add_init"])
+            adds = np.where(keep, e["adds"], df["adds_init"])
             a = _auc(df, add, adds, ds.class_names)
             res[name] = {**{k: round(a[k] - init[k], 2) for k in a}, "kept": f"{int(keep.sum())}/{len(keep)}"}
         res["check as run"] = {k: round(res["check as run"][k] - init[k], 2) for k in init}

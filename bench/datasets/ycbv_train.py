@@ -20,8 +20,8 @@ import os
 import sys
 from pathlib import Path
 
-from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _models_folder, _parse_key, _read_lines
 from bench.datasets.textfile import read_text
+from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _models_folder, _parse_key, _read_lines
 from bench.errors import InputError
 
 DATA_SYN = "data_syn"
