@@ -58,6 +58,7 @@ def default_basin_settings() -> dict:
         "seed": args.seed, "depth_weight": args.depth_weight,
         "checkpoint_sha256": _sha256(checkpoint), "segmentation_checkpoint_sha256": _sha256(segmentation),
         "mask_refinement": _mask_settings(p.DEFAULT_MASK_REFINEMENT),
+        "accept_check": p.DEFAULT_ACCEPT_CHECK,
     }
 
 
@@ -84,6 +85,7 @@ def recorded_basin_settings(results: Path) -> dict:
         "checkpoint_sha256": pipe.get("checkpoint_sha256"),
         "segmentation_checkpoint_sha256": seg.get("checkpoint_sha256"),
         "mask_refinement": seg.get("mask_refinement") or "none",
+        "accept_check": pipe.get("accept_check", False),     # a sweep recorded without it predates the check
     }
 
 
