@@ -1,4 +1,5 @@
 """arc6d benchmark harness: YCB-Video readers, initialization sources, runner, reports and the ``bench`` CLI."""
+
 from __future__ import annotations
 
 

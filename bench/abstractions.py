@@ -17,6 +17,7 @@ Kinds:
 - :class:`OracleFeatures` (``oracle``, a diagnostic): A_O rendered from the annotated meshes at GT poses.
 - :class:`NoAbstraction` (``none``): no channels and no label (the depth term alone, or no refinement).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -97,10 +98,11 @@ class OracleFeatures(Abstraction):
 
         from refiner.oracle import OracleAbstraction
 
-        meshes = [mesh_of(o.class_id) for o in frame.objects]   # every GT object is in the image
+        meshes = [mesh_of(o.class_id) for o in frame.objects]  # every GT object is in the image
         T_gt = np.stack([o.T_cam_obj for o in frame.objects])
         A_obs, inst = OracleAbstraction(renderer_for(w, h), meshes, self.device).observe(
-            T_gt, frame.K, return_inst=True)
+            T_gt, frame.K, return_inst=True
+        )
         class_of = torch.tensor([0] + [int(o.class_id) for o in frame.objects], device=inst.device)
         return A_obs, class_of[inst]
 
@@ -121,15 +123,21 @@ class LearnedFeatures(Abstraction):
 
     name = "learned"
 
-    def __init__(self, checkpoint: Path, class_names, device: str = "cpu", segmentation_checkpoint=None,
-                 mask_refinement: str = "none"):
+    def __init__(
+        self,
+        checkpoint: Path,
+        class_names,
+        device: str = "cpu",
+        segmentation_checkpoint=None,
+        mask_refinement: str = "none",
+    ):
         super().__init__(device)
         self.checkpoint = Path(checkpoint)
         self.class_names = list(class_names)
         self.segmentation_checkpoint = segmentation_checkpoint
         self.mask_refinement = mask_refinement
         self._objective = None
-        self._mask_settings = None   # refiner.abstraction.segmentation.MaskRefinement for "grabcut" (on first use)
+        self._mask_settings = None  # refiner.abstraction.segmentation.MaskRefinement for "grabcut" (on first use)
         self._network = None
 
     @property
@@ -177,9 +185,12 @@ class LearnedFeatures(Abstraction):
         if self._network is None:
             from refiner.abstraction import LearnedAbstraction
 
-            self._network = LearnedAbstraction(self.checkpoint, device=self.device,
-                                               segmentation_checkpoint=self.segmentation_checkpoint,
-                                               mask_refinement=self.mask_settings)
+            self._network = LearnedAbstraction(
+                self.checkpoint,
+                device=self.device,
+                segmentation_checkpoint=self.segmentation_checkpoint,
+                mask_refinement=self.mask_settings,
+            )
         if not frame.has_color():
             raise InputError(frame.color_path, "the learned abstraction needs the colour image (not present)")
         return self._network.predict(frame.color(), classes if self.mask_settings is not None else None)
@@ -187,10 +198,13 @@ class LearnedFeatures(Abstraction):
     def describe(self) -> dict:
         from data_manifests import file_sha256
 
-        d = {"checkpoint": str(self.checkpoint), "checkpoint_sha256": file_sha256(self.checkpoint),
-             "objective": self.objective}
+        d = {
+            "checkpoint": str(self.checkpoint),
+            "checkpoint_sha256": file_sha256(self.checkpoint),
+            "objective": self.objective,
+        }
         if self.segmentation_checkpoint is not None or self.mask_refinement != "none":
-            d["segmentation"] = self._segmentation_settings()   # absent: the network's own argmax
+            d["segmentation"] = self._segmentation_settings()  # absent: the network's own argmax
         return d
 
     def _segmentation_settings(self) -> dict:
@@ -198,17 +212,22 @@ class LearnedFeatures(Abstraction):
         from data_manifests import file_sha256
 
         seg, mask = self.segmentation_checkpoint, self.mask_settings
-        return {"checkpoint": None if seg is None else str(seg),
-                "checkpoint_sha256": None if seg is None else file_sha256(seg),
-                "classes": "the initialization's" if mask is not None else "all",
-                "mask_refinement": None if mask is None else mask.describe()}
+        return {
+            "checkpoint": None if seg is None else str(seg),
+            "checkpoint_sha256": None if seg is None else file_sha256(seg),
+            "classes": "the initialization's" if mask is not None else "all",
+            "mask_refinement": None if mask is None else mask.describe(),
+        }
 
     def training_domains(self) -> dict[str, str]:
         """The recorded training domain of the descriptor network and of the segmentation network (if any)."""
         from refiner.abstraction.training import checkpoint_training_domain
 
         out = {}
-        for path, field in ((self.checkpoint, "--checkpoint"), (self.segmentation_checkpoint, "--segmentation-checkpoint")):
+        for path, field in (
+            (self.checkpoint, "--checkpoint"),
+            (self.segmentation_checkpoint, "--segmentation-checkpoint"),
+        ):
             if path is not None:
                 try:
                     out[Path(path).name] = checkpoint_training_domain(path)
@@ -225,12 +244,18 @@ class LearnedFeatures(Abstraction):
         if self.segmentation_checkpoint is not None:
             load_checkpoint_network(self.segmentation_checkpoint, "cpu", field="--segmentation-checkpoint")
         if self.objective == "contrastive" and not self.fused_dir.is_dir():
-            raise InputError(self.fused_dir, "no fused features beside the checkpoint (make them with "
-                             f"`bench fuse --checkpoint {self.checkpoint}`)", "--checkpoint")
+            raise InputError(
+                self.fused_dir,
+                f"no fused features beside the checkpoint (make them with `bench fuse --checkpoint {self.checkpoint}`)",
+                "--checkpoint",
+            )
         if len(dataset) and not dataset.frame(0).has_color():
-            raise InputError(dataset.frame(0).color_path, "the learned abstraction needs the colour images, "
-                             "and this dataset has none (evaluation-only data): use `bench eval` to score the "
-                             "initialization, or --abstraction oracle|none")
+            raise InputError(
+                dataset.frame(0).color_path,
+                "the learned abstraction needs the colour images, "
+                "and this dataset has none (evaluation-only data): use `bench eval` to score the "
+                "initialization, or --abstraction oracle|none",
+            )
 
 
 def domain_warning(abstraction: Abstraction, dataset) -> str | None:
@@ -240,19 +265,27 @@ def domain_warning(abstraction: Abstraction, dataset) -> str | None:
     from refiner.training_defaults import domain_covers
 
     data = "synthetic" if dataset.synthetic else "real"
-    unseen = {name: domain for name, domain in abstraction.training_domains().items() if not domain_covers(domain, data)}
+    unseen = {
+        name: domain for name, domain in abstraction.training_domains().items() if not domain_covers(domain, data)
+    }
     if not unseen:
         return None
     trained = " and ".join(f"{name} ({domain} frames only)" for name, domain in unseen.items())
     if data == "real":
-        instead = ("use the depth-only baseline (--abstraction none --depth-weight 1) or --refine-preset rgbd, "
-                   "or a network trained on real frames")
+        instead = (
+            "use the depth-only baseline (--abstraction none --depth-weight 1) or --refine-preset rgbd, "
+            "or a network trained on real frames"
+        )
     else:
-        instead = ("use a network trained on synthetic frames (the shipped bench/networks/descriptor_net.pt) "
-                   "or the depth-only baseline (--abstraction none --depth-weight 1)")
+        instead = (
+            "use a network trained on synthetic frames (the shipped bench/networks/descriptor_net.pt) "
+            "or the depth-only baseline (--abstraction none --depth-weight 1)"
+        )
     shown = "SYNTHETIC" if data == "synthetic" else "real"
-    return (f"warning: these are {shown} frames, but the abstraction was trained on {trained}: expect the "
-            f"poses to get worse; {instead}")
+    return (
+        f"warning: these are {shown} frames, but the abstraction was trained on {trained}: expect the "
+        f"poses to get worse; {instead}"
+    )
 
 
 def default_checkpoint() -> Path | None:
@@ -284,7 +317,7 @@ def _learned(config, dataset) -> LearnedFeatures:
 
     ckpt = config.extra_value("checkpoint")
     if ckpt is None:
-        ckpt = shipped_network()   # InputError when it is missing: never a silent switch to another abstraction
+        ckpt = shipped_network()  # InputError when it is missing: never a silent switch to another abstraction
     elif not Path(ckpt).is_file():
         raise InputError(ckpt, "learned-abstraction checkpoint not found: " + GET_A_NETWORK, "--checkpoint")
     seg = config.extra_value("segmentation_checkpoint")

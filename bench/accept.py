@@ -22,6 +22,7 @@ with no scored pixels of any term the init has (it left the image, or went behin
 the init stays. The rule and
 its constants were chosen on real validation frames (``docs/real_images.md``, "The acceptance check").
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -52,8 +53,14 @@ class Acceptance:
     score_refined: np.ndarray
 
 
-def depth_scores(inst: np.ndarray, depth_R: np.ndarray, depth_O: np.ndarray, n: int,
-                 tau: float = DEPTH_TAU_M, min_pixels: int = MIN_PIXELS) -> np.ndarray:
+def depth_scores(
+    inst: np.ndarray,
+    depth_R: np.ndarray,
+    depth_O: np.ndarray,
+    n: int,
+    tau: float = DEPTH_TAU_M,
+    min_pixels: int = MIN_PIXELS,
+) -> np.ndarray:
     """(N,) mean truncated depth residual / ``tau`` over each object's rendered pixels with a depth reading.
 
     inst (H, W) int, ``i + 1`` = object i (the scene render); depth_R (H, W) rendered depth, depth_O (H, W)
@@ -125,7 +132,7 @@ def pose_scores(render, T: np.ndarray, depth_obs=None, obs_inst=None, edges=None
             d = depth_scores(inst, np.asarray(gbuf.depth), depth_obs, n)
         if obs_inst is not None:
             m = mask_scores(inst, obs_inst, n)
-    e = nan.copy() if edges is None else np.array([edge_score(render(T[i:i + 1], [i]).inst, edges) for i in range(n)])
+    e = nan.copy() if edges is None else np.array([edge_score(render(T[i : i + 1], [i]).inst, edges) for i in range(n)])
     return Scores(d, m, e)
 
 
@@ -137,6 +144,7 @@ def decide(init: Scores, refined: Scores) -> Acceptance:
     accepted = np.ones(n, dtype=bool)
     basis, s0, s1 = [], np.full(n, np.nan), np.full(n, np.nan)
     for i in range(n):
+
         def both(a, b):
             return np.isfinite(a[i]) and np.isfinite(b[i])
 
@@ -158,8 +166,9 @@ def decide(init: Scores, refined: Scores) -> Acceptance:
     return Acceptance(accepted, basis, s0, s1)
 
 
-def check(render, T_init: np.ndarray, T_refined: np.ndarray, depth_obs=None, obs_inst=None,
-          rgb=None) -> tuple[Acceptance, Scores, Scores]:
+def check(
+    render, T_init: np.ndarray, T_refined: np.ndarray, depth_obs=None, obs_inst=None, rgb=None
+) -> tuple[Acceptance, Scores, Scores]:
     """The acceptance check of one frame's jointly refined objects (see the module docstring).
 
     render: ``(T (K, 4, 4), which (K,) object indices) -> GBuffer`` at the frame's camera; T_init, T_refined

@@ -1,6 +1,7 @@
 """Atomic file writes: a temporary file in the target's folder, then ``os.replace`` (readers never see a partial
 file; a killed writer leaves only a ``.tmp`` beside it). Files get the usual permissions (0666 less the umask),
 not ``mkstemp``'s 0600."""
+
 from __future__ import annotations
 
 import os
@@ -69,10 +70,9 @@ def load_npz_cache(path: str | Path, names: tuple[str, ...] | None = None) -> di
             if not hasattr(z, "files"):
                 raise ValueError("not an .npz archive")
             return {k: z[k] for k in (z.files if names is None else names)}
-    except Exception as exc:   # noqa: BLE001  (BadZipFile, EOFError, ValueError, KeyError, OSError, zlib.error...)
+    except Exception as exc:  # noqa: BLE001  (BadZipFile, EOFError, ValueError, KeyError, OSError, zlib.error...)
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {reason})",
-              file=sys.stderr)
+        print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {reason})", file=sys.stderr)
         try:
             path.unlink()
         except OSError:

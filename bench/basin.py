@@ -20,6 +20,7 @@ initial and the refined poses; also ``.md``/``.tex`` and ``basin_<axis>.provenan
 / ``.pdf``, ``basin_<axis>.parquet`` (per instance, with its ``sample``) and the run directories
 ``run_<axis>/`` (``run_<axis>_sK/`` for K > 1). docs/outputs.md describes every column.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,8 +36,11 @@ from bench.inits.from_gt import PERTURB_ROT_DEG, PERTURB_TRANS_M
 AXES = {
     # axis: (init spec template, per-instance column binned, x label)
     "rot": ("perturbed:{rot_deg:g},0,{seed}", "rot_init_deg", "Angular perturbation [°]"),
-    "trans": ("perturbed:0,{trans_m:g},{seed}", "overlap_init_pct",
-              "Pixel overlap of init and GT silhouettes (IoU) [%]"),
+    "trans": (
+        "perturbed:0,{trans_m:g},{seed}",
+        "overlap_init_pct",
+        "Pixel overlap of init and GT silhouettes (IoU) [%]",
+    ),
 }
 TRANS_EDGES_PCT = (0.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
 """Bin edges of the translation basin (IoU percent), chosen so the default sweep on synth-mini fills every bin."""
@@ -49,10 +53,10 @@ BASIN_COLUMNS = ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
 
 @dataclass
 class BasinResult:
-    table: pd.DataFrame        # BASIN_COLUMNS (percent)
-    instances: pd.DataFrame    # the run's per-instance rows
+    table: pd.DataFrame  # BASIN_COLUMNS (percent)
+    instances: pd.DataFrame  # the run's per-instance rows
     paths: dict[str, Path]
-    caption: str = ""          # how it was made (says SYNTHETIC on synthetic data)
+    caption: str = ""  # how it was made (says SYNTHETIC on synthetic data)
 
 
 def init_spec(axis: str, seed: int, strata: int = 0, sample: int = 0) -> str:
@@ -72,8 +76,10 @@ def basin_edges(axis: str) -> np.ndarray:
 
 def min_count_rule(min_count: int) -> str:
     """The sentence every basin output states: what a bin below the minimum count shows."""
-    return (f"Bins with fewer than {min_count} instances show no AUC, only their count (n < {min_count}: "
-            "with few instances the toolbox AUC is noise; one instance below 10 cm scores 100).")
+    return (
+        f"Bins with fewer than {min_count} instances show no AUC, only their count (n < {min_count}: "
+        "with few instances the toolbox AUC is noise; one instance below 10 cm scores 100)."
+    )
 
 
 def tabulate(instances: pd.DataFrame, axis: str, min_count: int = MIN_COUNT) -> pd.DataFrame:
@@ -85,8 +91,16 @@ def tabulate(instances: pd.DataFrame, axis: str, min_count: int = MIN_COUNT) -> 
     x, edges = rows[AXES[axis][1]].to_numpy(float), basin_edges(axis)
     init = basin_table(x, rows["add_init"].to_numpy(float), rows["adds_init"].to_numpy(float), edges)
     refined = basin_table(x, rows["add_refined"].to_numpy(float), rows["adds_refined"].to_numpy(float), edges)
-    out = pd.DataFrame({"bin": refined["bin"], "count": refined["count"], "init ADD": init["ADD"],
-                         "init ADD-S": init["ADD-S"], "ADD": refined["ADD"], "ADD-S": refined["ADD-S"]})[BASIN_COLUMNS]
+    out = pd.DataFrame(
+        {
+            "bin": refined["bin"],
+            "count": refined["count"],
+            "init ADD": init["ADD"],
+            "init ADD-S": init["ADD-S"],
+            "ADD": refined["ADD"],
+            "ADD-S": refined["ADD-S"],
+        }
+    )[BASIN_COLUMNS]
     out = out.copy()
     out.loc[out["count"] < min_count, AUC_COLUMNS] = np.nan
     return out
@@ -127,11 +141,25 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path, min
         shown = np.flatnonzero(np.isfinite(vals))
         bars = ax.bar(x[shown] + (k - 1.5) * width, vals[shown], width, color=colour)
         for b, v in zip(bars, vals[shown]):
-            ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{v:.1f}", ha="center", va="bottom",
-                    fontsize=6, rotation=90)
+            ax.text(
+                b.get_x() + b.get_width() / 2,
+                b.get_height() + 1,
+                f"{v:.1f}",
+                ha="center",
+                va="bottom",
+                fontsize=6,
+                rotation=90,
+            )
     for i in np.flatnonzero(small):
-        ax.text(x[i], 4, f"n = {counts[i]}\n(n < {min_count}:\nno AUC)", ha="center", va="bottom", fontsize=7,
-                color="#555555")
+        ax.text(
+            x[i],
+            4,
+            f"n = {counts[i]}\n(n < {min_count}:\nno AUC)",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color="#555555",
+        )
     labels = [f"{b}\nn={c}" for b, c in zip(table["bin"], counts)]
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_xlim(-0.6, len(table) - 0.4)
@@ -140,8 +168,7 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path, min
     ax.set_xlabel(AXES[axis][2])
     handles = [Patch(facecolor=colour) for _, colour in series]
     names = [col if col.startswith("init") else "refined " + col for col, _ in series]
-    ax.legend(handles, names, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(names), fontsize=7,
-              frameon=False)
+    ax.legend(handles, names, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(names), fontsize=7, frameon=False)
     note = min_count_rule(min_count) + " " + caption
     lines = textwrap.wrap(note, 150)
     fig.text(0.01, 0.01, "\n".join(lines), fontsize=6, va="bottom")
@@ -155,8 +182,9 @@ def plot_basin(table: pd.DataFrame, axis: str, caption: str, out_stem: Path, min
     return paths
 
 
-def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, min_count: int = MIN_COUNT,
-          **run_kwargs) -> BasinResult:
+def basin(
+    axis: str, out: str | Path, config, *, samples_per_object: int = 1, min_count: int = MIN_COUNT, **run_kwargs
+) -> BasinResult:
     """Run the ``axis`` sweep with the runner into ``out/run_<axis>`` and tabulate/plot it in ``out``.
 
     Args:
@@ -198,10 +226,18 @@ def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, mi
     instances = pd.concat(parts, ignore_index=True)
     table = tabulate(instances, axis, min_count)
     caption = f"basin ({axis}): " + method_caption(infos[0])
-    caption += (f"; {samples_per_object} sample{'s' if samples_per_object > 1 else ''} per object, sizes "
-                f"stratified over {strata} strata")
-    paths = write_table(table, out, f"basin_{axis}", caption=caption, display=display_table(table, min_count),
-                        note=min_count_rule(min_count))
+    caption += (
+        f"; {samples_per_object} sample{'s' if samples_per_object > 1 else ''} per object, sizes "
+        f"stratified over {strata} strata"
+    )
+    paths = write_table(
+        table,
+        out,
+        f"basin_{axis}",
+        caption=caption,
+        display=display_table(table, min_count),
+        note=min_count_rule(min_count),
+    )
     parquet = out / f"basin_{axis}.parquet"
     write_shard(parquet, instances, {"caption": caption, "runs": [i["config_hash"] for i in infos]})
     paths["parquet"] = parquet
@@ -213,15 +249,29 @@ def basin(axis: str, out: str | Path, config, *, samples_per_object: int = 1, mi
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from bench.runner import add_common_arguments
 
-    p.add_argument("--axis", choices=tuple(AXES), required=True,
-                   help="rot: up to 45° about a random axis, 5° bins; trans: up to 5 cm along a random direction, "
-                        "IoU bins (0-40], then 10 %%")
+    p.add_argument(
+        "--axis",
+        choices=tuple(AXES),
+        required=True,
+        help="rot: up to 45° about a random axis, 5° bins; trans: up to 5 cm along a random direction, "
+        "IoU bins (0-40], then 10 %%",
+    )
     p.add_argument("--out", default=None, help="output folder (default runs/basin-<axis>)")
-    p.add_argument("--samples-per-object", type=int, default=1, metavar="K",
-                   help="K perturbations per object, sizes stratified over the bins (K runs; default 1: the "
-                        "objects dealt evenly over the bins)")
-    p.add_argument("--min-count", type=int, default=MIN_COUNT, metavar="N",
-                   help=f"bins with fewer instances show no AUC, only their count (default {MIN_COUNT})")
+    p.add_argument(
+        "--samples-per-object",
+        type=int,
+        default=1,
+        metavar="K",
+        help="K perturbations per object, sizes stratified over the bins (K runs; default 1: the "
+        "objects dealt evenly over the bins)",
+    )
+    p.add_argument(
+        "--min-count",
+        type=int,
+        default=MIN_COUNT,
+        metavar="N",
+        help=f"bins with fewer instances show no AUC, only their count (default {MIN_COUNT})",
+    )
     add_common_arguments(p)
 
 
@@ -234,9 +284,15 @@ def main(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"basin-{args.axis}"
 
     def body():
-        with run_lock(out, command="basin"):        # one sweep per --out (each run also locks its own folder)
-            return basin(args.axis, out, config, samples_per_object=args.samples_per_object,
-                         min_count=args.min_count, **execution_from_args(args))
+        with run_lock(out, command="basin"):  # one sweep per --out (each run also locks its own folder)
+            return basin(
+                args.axis,
+                out,
+                config,
+                samples_per_object=args.samples_per_object,
+                min_count=args.min_count,
+                **execution_from_args(args),
+            )
 
     res = terminated_status("basin", body, "finished shards are kept; rerun the same command to resume")
     if isinstance(res, int):

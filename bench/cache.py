@@ -8,6 +8,7 @@ last use is its modification time: the readers touch what they use (:func:`bench
 Python API: :func:`entries`, :func:`to_remove`, :func:`remove`. CLI: ``bench cache`` reports;
 ``--older-than DAYS`` / ``--max-size MIB`` remove (``--dry-run`` lists instead).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,10 +49,10 @@ DAY_S = 86400.0
 
 @dataclass(frozen=True)
 class Entry:
-    kind: str          # a KINDS key or DATASETS
+    kind: str  # a KINDS key or DATASETS
     path: Path
-    size: int          # bytes (a dataset: all its files)
-    last_used: float   # modification time, seconds since the epoch
+    size: int  # bytes (a dataset: all its files)
+    last_used: float  # modification time, seconds since the epoch
 
 
 def _tree_size(folder: Path) -> int:
@@ -83,8 +84,9 @@ def entries(root: str | Path | None = None) -> list[Entry]:
         with os.scandir(root) as it:
             for e in it:
                 if e.is_dir(follow_symlinks=False) and DATASET_FOLDER.fullmatch(e.name):
-                    out.append(Entry(DATASETS, Path(e.path), _tree_size(Path(e.path)),
-                                     e.stat(follow_symlinks=False).st_mtime))
+                    out.append(
+                        Entry(DATASETS, Path(e.path), _tree_size(Path(e.path)), e.stat(follow_symlinks=False).st_mtime)
+                    )
     except OSError:
         pass
     return sorted(out, key=lambda e: (e.last_used, str(e.path)))
@@ -104,16 +106,21 @@ def leftovers(root: str | Path | None = None, now: float | None = None) -> list[
     for kind in _kind_folders(root):
         for path in sorted((root / kind).glob(".*.tmp")):
             try:
-                if (LEFTOVER_NAME.fullmatch(path.name) and not path.is_symlink() and path.is_file()
-                        and now - path.stat().st_mtime > LEFTOVER_AGE_S):
+                if (
+                    LEFTOVER_NAME.fullmatch(path.name)
+                    and not path.is_symlink()
+                    and path.is_file()
+                    and now - path.stat().st_mtime > LEFTOVER_AGE_S
+                ):
                     out.append(path)
             except OSError:
                 pass
     return out
 
 
-def to_remove(found: list[Entry], *, older_than_days: float | None = None, max_mib: float | None = None,
-              now: float | None = None) -> list[Entry]:
+def to_remove(
+    found: list[Entry], *, older_than_days: float | None = None, max_mib: float | None = None, now: float | None = None
+) -> list[Entry]:
     """Which of ``found`` to remove: those unused for more than ``older_than_days`` days, then the least recently
     used ones until the rest holds at most ``max_mib`` MiB. Oldest use first: both rules take the oldest, so the
     result is the shortest run of oldest entries that leaves none of either kind."""
@@ -172,10 +179,20 @@ def report(found: list[Entry], root: Path) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``bench cache``."""
-    p.add_argument("--older-than", type=float, default=None, metavar="DAYS",
-                   help="remove the entries not used for more than DAYS days (0: all of them)")
-    p.add_argument("--max-size", type=float, default=None, metavar="MIB",
-                   help="then remove the least recently used entries until the rest holds at most MIB MiB")
+    p.add_argument(
+        "--older-than",
+        type=float,
+        default=None,
+        metavar="DAYS",
+        help="remove the entries not used for more than DAYS days (0: all of them)",
+    )
+    p.add_argument(
+        "--max-size",
+        type=float,
+        default=None,
+        metavar="MIB",
+        help="then remove the least recently used entries until the rest holds at most MIB MiB",
+    )
     p.add_argument("--dry-run", action="store_true", help="list what would be removed; remove nothing")
 
 
@@ -197,8 +214,10 @@ def main(args) -> int:
     if args.dry_run:
         for e in chosen:
             print(f"would remove {e.path.relative_to(root)}  {_size(e.size)}, last used {_when(e.last_used)}")
-        print(f"would remove {len(chosen)} entries ({_size(sum(e.size for e in chosen))}) "
-              f"and {len(stale)} leftover temporary files")
+        print(
+            f"would remove {len(chosen)} entries ({_size(sum(e.size for e in chosen))}) "
+            f"and {len(stale)} leftover temporary files"
+        )
         return 0
     removed = []
     for e in chosen:
@@ -209,6 +228,8 @@ def main(args) -> int:
     for path in stale:
         path.unlink(missing_ok=True)
     freed = sum(e.size for e in removed)
-    print(f"removed {len(removed)} entries ({_size(freed)}) and {len(stale)} leftover temporary files; "
-          f"{_size(sum(e.size for e in found) - freed)} left in {root}")
+    print(
+        f"removed {len(removed)} entries ({_size(freed)}) and {len(stale)} leftover temporary files; "
+        f"{_size(sum(e.size for e in found) - freed)} left in {root}"
+    )
     return 0

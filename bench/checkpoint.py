@@ -1,4 +1,5 @@
 """Opening a descriptor-network checkpoint given on the command line: any failure is one ``InputError`` line."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -21,7 +22,7 @@ def load_checkpoint_network(path: str | Path, device: str = "cpu", field: str = 
 
     try:
         return load_network(path, device)
-    except Exception as exc:   # torch raises RuntimeError, UnpicklingError, EOFError, KeyError... on bad files
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, KeyError... on bad files
         raise InputError(path, f"not a loadable arc6d descriptor checkpoint ({_reason(exc, path)})", field) from None
 
 

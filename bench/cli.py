@@ -5,6 +5,7 @@ User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileErro
 exit with status 2, no traceback; a run without any usable result (:class:`bench.errors.RunFailed`) exits 1.
 The ``bench`` script (:func:`console_main`) ends without the interpreter's teardown once a command has returned.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
-    except InputError as err:            # raised by an argument's type= parser (e.g. --resolution)
+    except InputError as err:  # raised by an argument's type= parser (e.g. --resolution)
         command = next((a for a in argv if not a.startswith("-")), "")
         print(f"bench {command}: error: {err}", file=sys.stderr)
         return 2
@@ -81,10 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except OSError as err:
         if err.errno not in STORAGE_ERRORS and not any(os.strerror(e) in str(err) for e in STORAGE_ERRORS):
-            raise                         # (pyarrow's OSError carries the reason in its text only)
+            raise  # (pyarrow's OSError carries the reason in its text only)
         where = f"{err.filename}: " if err.filename else ""
-        print(f"bench {args.command}: error: {where}cannot write ({err.strerror or err}); free space or pick a "
-              "writable folder, then rerun (finished shards are kept)", file=sys.stderr)
+        print(
+            f"bench {args.command}: error: {where}cannot write ({err.strerror or err}); free space or pick a "
+            "writable folder, then rerun (finished shards are kept)",
+            file=sys.stderr,
+        )
         return 2
 
 
@@ -92,7 +96,7 @@ STORAGE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.E
 """``OSError`` numbers of a full disk or a folder that cannot be written: the command stops with one line (exit 2),
 wherever in it the write happened."""
 
-_STATUS: list[int] = []   # the status of a command that returned (console_main), for _exit_now
+_STATUS: list[int] = []  # the status of a command that returned (console_main), for _exit_now
 
 
 def _exit_now() -> None:

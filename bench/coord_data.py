@@ -9,6 +9,7 @@ validation set.
 - :class:`CoordinateValidation`: dense coordinate error (mm), segmentation IoU and mask boundary error (px) of a
   network on a ``bench synth`` dataset at its full resolution (640x480).
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -18,15 +19,23 @@ from pathlib import Path
 
 import numpy as np
 
-STREAM_AUGMENT = 5        # rng stream of the augmentation draws (apart from bench.synth's streams 1-4)
+STREAM_AUGMENT = 5  # rng stream of the augmentation draws (apart from bench.synth's streams 1-4)
 
 
 class CoordinateSamples:
     """``samples(index) -> CoordSample`` at ``width`` x ``height``; ``augment=None`` turns augmentation off."""
 
-    def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 augment="default", models_root: str | Path | None = None, antialias_prob: float = 1.0,
-                 appearance: str = "procedural"):
+    def __init__(
+        self,
+        seed: int,
+        width: int = 320,
+        height: int = 240,
+        frames_per_scene: int = 4,
+        augment="default",
+        models_root: str | Path | None = None,
+        antialias_prob: float = 1.0,
+        appearance: str = "procedural",
+    ):
         from bench.synth.stream import SceneStream
         from refiner.abstraction.augment import AugmentConfig
 
@@ -40,7 +49,7 @@ class CoordinateSamples:
         from refiner.abstraction.coords import coordinate_features
 
         key = id(mesh)
-        if key not in self._coord_meshes:     # render meshes are cached process-wide, so ids are stable
+        if key not in self._coord_meshes:  # render meshes are cached process-wide, so ids are stable
             self._coord_meshes[key] = mesh.with_features(coordinate_features(mesh))
         return self._coord_meshes[key]
 
@@ -53,18 +62,20 @@ class CoordinateSamples:
         frame = self.stream(index)
         if self._renderer is None:
             self._renderer = GBufferRenderer(self.stream.width, self.stream.height)
-        target, valid = render_coordinate_target(self._renderer, [self._coord_mesh(m) for m in frame.meshes],
-                                                 frame.T_cam_obj, frame.K, frame.inst)
+        target, valid = render_coordinate_target(
+            self._renderer, [self._coord_mesh(m) for m in frame.meshes], frame.T_cam_obj, frame.K, frame.inst
+        )
         label = frame.label
         rgb = frame.rgb
         if self.augment is not None:
-            rgb = augment_appearance(rgb, label, np.random.default_rng([self.seed, int(index), STREAM_AUGMENT]),
-                                     self.augment)
+            rgb = augment_appearance(
+                rgb, label, np.random.default_rng([self.seed, int(index), STREAM_AUGMENT]), self.augment
+            )
         return CoordSample(rgb, label, target, valid)
 
 
 def _worker(factory, start: int, out_queue, stop_event, parent_pid: int | None = None) -> None:
-    if parent_pid is not None:              # a killed trainer leaves no worker rendering behind it
+    if parent_pid is not None:  # a killed trainer leaves no worker rendering behind it
         from bench.runner.processes import die_with_parent
 
         die_with_parent(parent_pid)
@@ -111,8 +122,9 @@ class Prefetcher:
         self.close()
         self._queue = self._ctx.Queue(maxsize=self.depth)
         self._stop = self._ctx.Event()
-        self._proc = self._ctx.Process(target=_worker, args=(self.factory, start, self._queue, self._stop, os.getpid()),
-                                      daemon=True)
+        self._proc = self._ctx.Process(
+            target=_worker, args=(self.factory, start, self._queue, self._stop, os.getpid()), daemon=True
+        )
         self._proc.start()
         self._next = start
         self._worker_cpu = 0.0
@@ -226,17 +238,18 @@ class CoordinateValidation:
         finite = [b for b in boundaries if np.isfinite(b)]
         return {
             "coord_error_mm_median": float(np.median(np.concatenate(errors)) * 1000.0) if errors else None,
-            "iou": float(np.mean(ious)), "iou_class": float(np.mean(class_ious)) if class_ious else float("nan"),
+            "iou": float(np.mean(ious)),
+            "iou_class": float(np.mean(class_ious)) if class_ious else float("nan"),
             "iou_object_restricted": float(np.mean(restricted_ious)) if restricted_ious else float("nan"),
             "false_foreground": float(np.mean(false_fg)) if false_fg else float("nan"),
             "boundary_px": float(np.mean(finite)) if finite else float("nan"),
-            "boundary_undefined_frames": len(boundaries) - len(finite),   # no predicted (or no true) foreground
+            "boundary_undefined_frames": len(boundaries) - len(finite),  # no predicted (or no true) foreground
             "frames": len(self.frames),
             "resolution": [int(self.frames[0][1].shape[1]), int(self.frames[0][1].shape[0])] if self.frames else None,
         }
 
 
-STREAM_REAL = 7           # rng stream of the real/synthetic choice and the real frame's draws
+STREAM_REAL = 7  # rng stream of the real/synthetic choice and the real frame's draws
 REAL_ZOOM = (1.0, 1.4)
 """Real training frames are cropped around a random point and scaled back to the network size by a zoom
 drawn from this range, so 40 frames give many object scales (labels and targets resized nearest)."""
@@ -262,8 +275,9 @@ class RealFrameSamples:
     coordinate target; a random zoom-crop (:data:`REAL_ZOOM`) and the appearance augmentation; a pure function
     of ``(seed, index)``. The frames are read once, at ``width`` x ``height``."""
 
-    def __init__(self, root: str | Path, keys: list[str], seed: int, width: int = 320, height: int = 240,
-                 augment="default"):
+    def __init__(
+        self, root: str | Path, keys: list[str], seed: int, width: int = 320, height: int = 240, augment="default"
+    ):
         import cv2
 
         from bench.datasets import YCBVideo
@@ -309,7 +323,7 @@ class RealFrameSamples:
         size = (self.width, self.height)
 
         def crop(a, interpolation):
-            return cv2.resize(a[y0:y0 + ch, x0:x0 + cw], size, interpolation=interpolation)
+            return cv2.resize(a[y0 : y0 + ch, x0 : x0 + cw], size, interpolation=interpolation)
 
         rgb, label = crop(rgb, cv2.INTER_LINEAR), crop(label.astype(np.int32), cv2.INTER_NEAREST).astype(np.int64)
         target, valid = crop(target, cv2.INTER_NEAREST), crop(valid.astype(np.uint8), cv2.INTER_NEAREST) > 0

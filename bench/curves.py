@@ -5,6 +5,7 @@ for ``ALL`` (every instance pooled), ADD, ADD-S and ADD(-S) (ADD-S for the symme
 Layout (a publication figure): every panel has its x and y tick labels; the grid has as few cells left over
 as the panel count allows (:func:`grid_shape`), and the first left-over cell holds the one shared legend; the
 caption sits in a footer sized to its wrapped lines."""
+
 from __future__ import annotations
 
 import textwrap
@@ -30,9 +31,11 @@ CURVES = (("add", "ADD", "#3465a4", "-"), ("adds", "ADD-S", "#cc0000", "-"), ("a
 """(column, name, colour, line style) of the plotted curves; ``add(-s)`` is made from ``add``/``adds``."""
 
 
-READING_NOTE = ("accuracy: the share of a panel's instances whose error is at most the threshold (misses count as "
-                "failures); AUC: the area under the curve up to 10 cm, percent (YCB_Video_toolbox VOCap); ADD(-S): "
-                "ADD-S for the symmetric classes, ADD otherwise")
+READING_NOTE = (
+    "accuracy: the share of a panel's instances whose error is at most the threshold (misses count as "
+    "failures); AUC: the area under the curve up to 10 cm, percent (YCB_Video_toolbox VOCap); ADD(-S): "
+    "ADD-S for the symmetric classes, ADD otherwise"
+)
 
 
 def grid_shape(n: int, max_cols: int = 6) -> tuple[int, int]:
@@ -50,8 +53,14 @@ def grid_shape(n: int, max_cols: int = 6) -> tuple[int, int]:
     return best[1]
 
 
-def plot_accuracy_curves(instances: pd.DataFrame, class_names: list[str], caption: str, out_stem: Path,
-                         max_threshold: float = 0.1, symmetric=None) -> list[Path]:
+def plot_accuracy_curves(
+    instances: pd.DataFrame,
+    class_names: list[str],
+    caption: str,
+    out_stem: Path,
+    max_threshold: float = 0.1,
+    symmetric=None,
+) -> list[Path]:
     """PNG and PDF (``out_stem``.png/.pdf) of the curves of ``instances`` (columns ``class_id``, ``add``,
     ``adds``, metres); ``symmetric``: the class ids whose ADD(-S) is ADD-S (default: PoseCNN's set, as
     ``bench eval``); returns the paths."""
@@ -64,14 +73,17 @@ def plot_accuracy_curves(instances: pd.DataFrame, class_names: list[str], captio
     from metrics import symmetric_set, vocap_auc
 
     symmetric = set(symmetric_set("posecnn") if symmetric is None else symmetric)
-    instances = instances.assign(**{"add(-s)": np.where(instances["class_id"].isin(symmetric), instances["adds"],
-                                                        instances["add"])})
-    panels = [(class_names[c - 1], instances[instances["class_id"] == c])
-              for c in sorted(int(v) for v in instances["class_id"].unique())]
+    instances = instances.assign(
+        **{"add(-s)": np.where(instances["class_id"].isin(symmetric), instances["adds"], instances["add"])}
+    )
+    panels = [
+        (class_names[c - 1], instances[instances["class_id"] == c])
+        for c in sorted(int(v) for v in instances["class_id"].unique())
+    ]
     panels.append(("ALL", instances))
     rows, cols = grid_shape(len(panels))
     lines = textwrap.wrap(caption, 30 * cols)
-    footer = 0.12 * len(lines) + 0.1                           # inches
+    footer = 0.12 * len(lines) + 0.1  # inches
     fig, axes = plt.subplots(rows, cols, figsize=(2.5 * cols, 2.35 * rows + footer), squeeze=False)
     for ax, (name, part) in zip(axes.ravel(), panels):
         texts = []
@@ -80,8 +92,15 @@ def plot_accuracy_curves(instances: pd.DataFrame, class_names: list[str], captio
             ax.plot(100 * t, 100 * acc, color=colour, ls=style, lw=1.2)
             texts.append((f"{label} {100 * vocap_auc(part[col], max_threshold):.1f}", colour))
         for k, (text, colour) in enumerate(texts):
-            ax.text(0.97, 0.05 + 0.1 * (len(texts) - 1 - k), text, transform=ax.transAxes, ha="right",
-                    fontsize=6, color=colour)
+            ax.text(
+                0.97,
+                0.05 + 0.1 * (len(texts) - 1 - k),
+                text,
+                transform=ax.transAxes,
+                ha="right",
+                fontsize=6,
+                color=colour,
+            )
         ax.set_title(f"{name} (n={len(part)})", fontsize=7, fontweight="bold" if name == "ALL" else None)
         ax.set_xlim(0, 100 * max_threshold)
         ax.set_ylim(0, 100)
@@ -89,15 +108,29 @@ def plot_accuracy_curves(instances: pd.DataFrame, class_names: list[str], captio
         ax.tick_params(labelsize=6)
         ax.set_xlabel("threshold [cm]", fontsize=6, labelpad=1)
         ax.set_ylabel("accuracy [%]", fontsize=6, labelpad=1)
-    spare = axes.ravel()[len(panels):]
+    spare = axes.ravel()[len(panels) :]
     for ax in spare:
         ax.axis("off")
     handles = [Line2D([], [], color=colour, ls=style, lw=1.5) for _, _, colour, style in CURVES]
-    spare[0].legend(handles, [f"{name} (AUC in panel)" for _, name, _, _ in CURVES], loc="center", fontsize=7,
-                    frameon=False, title="accuracy vs threshold", title_fontsize=7)
+    spare[0].legend(
+        handles,
+        [f"{name} (AUC in panel)" for _, name, _, _ in CURVES],
+        loc="center",
+        fontsize=7,
+        frameon=False,
+        title="accuracy vs threshold",
+        title_fontsize=7,
+    )
     if len(spare) > 1:
-        spare[1].text(0.5, 0.5, "\n".join(textwrap.wrap(READING_NOTE, 38)), ha="center", va="center", fontsize=6,
-                      transform=spare[1].transAxes)
+        spare[1].text(
+            0.5,
+            0.5,
+            "\n".join(textwrap.wrap(READING_NOTE, 38)),
+            ha="center",
+            va="center",
+            fontsize=6,
+            transform=spare[1].transAxes,
+        )
     for ax in spare[2:]:
         fig.delaxes(ax)
     fig.text(0.01, 0.02 / fig.get_figheight(), "\n".join(lines), fontsize=6, va="bottom")

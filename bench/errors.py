@@ -1,4 +1,5 @@
 """User-facing input errors: each names the file and the field, and the CLI prints it without a traceback."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -10,6 +10,7 @@ Per-instance columns: ``key, index, class_id, object, found, add, adds, rot_err_
 a miss is ``found = False`` and ``inf`` in the four errors) and the init pose ``init_qw, init_qx, init_qy,
 init_qz, init_tx, init_ty, init_tz`` (NaN for a miss).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,8 +28,9 @@ import numpy as np
 import bench
 from bench.errors import InputError
 
-if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+if TYPE_CHECKING:  # imported where used: loading pandas costs start-up time
     import pandas as pd
+
 
 @runtime_checkable
 class Preloads(Protocol):
@@ -39,7 +41,18 @@ class Preloads(Protocol):
 
 
 POSE_COLUMNS = ["init_qw", "init_qx", "init_qy", "init_qz", "init_tx", "init_ty", "init_tz"]
-INSTANCE_COLUMNS = ["key", "index", "class_id", "object", "found", "add", "adds", "rot_err_deg", "trans_err_m", *POSE_COLUMNS]
+INSTANCE_COLUMNS = [
+    "key",
+    "index",
+    "class_id",
+    "object",
+    "found",
+    "add",
+    "adds",
+    "rot_err_deg",
+    "trans_err_m",
+    *POSE_COLUMNS,
+]
 
 
 def collect_instances(dataset, init, keyframes: Iterable[int | str] | None = None, progress: bool = False):
@@ -66,8 +79,9 @@ class Evaluation:
         from bench.scoring import start_scoring
 
         self.dataset = dataset
-        self._keys, self._indices, self._class_ids, T_gt, self._T_est = _read_instances(dataset, init, keyframes,
-                                                                                        progress)
+        self._keys, self._indices, self._class_ids, T_gt, self._T_est = _read_instances(
+            dataset, init, keyframes, progress
+        )
         self._wait = start_scoring(dataset, self._class_ids, self._T_est, T_gt)
 
     def instances(self) -> pd.DataFrame:
@@ -94,8 +108,8 @@ def _read_instances(dataset, init, keyframes, progress: bool):
     if keyframes is None:
         from bench.datasets.gt_cache import cached_frames
 
-        frames = cached_frames(dataset)          # all keyframes: the columnar GT cache
-        if isinstance(init, Preloads):           # per-keyframe result files: their columnar cache
+        frames = cached_frames(dataset)  # all keyframes: the columnar GT cache
+        if isinstance(init, Preloads):  # per-keyframe result files: their columnar cache
             init.preload(frames)
     else:
         keyframes = list(keyframes)
@@ -103,8 +117,9 @@ def _read_instances(dataset, init, keyframes, progress: bool):
     if progress:
         from tqdm import tqdm
 
-        frames = tqdm(frames, total=len(dataset) if keyframes is None else len(keyframes), desc="bench eval",
-                      unit="keyframe")
+        frames = tqdm(
+            frames, total=len(dataset) if keyframes is None else len(keyframes), desc="bench eval", unit="keyframe"
+        )
     keys, indices, class_ids, T_gt, T_est = [], [], [], [], []
     nan_T = np.full((4, 4), np.nan)
     for frame in frames:
@@ -116,36 +131,54 @@ def _read_instances(dataset, init, keyframes, progress: bool):
             T_gt.append(obj.T_cam_obj)
             T = est.get(obj.class_id)
             T_est.append(nan_T if T is None else T)
-    return (keys, np.asarray(indices, dtype=np.int64), np.asarray(class_ids, dtype=np.int64),
-            np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4), np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4))
+    return (
+        keys,
+        np.asarray(indices, dtype=np.int64),
+        np.asarray(class_ids, dtype=np.int64),
+        np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4),
+        np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4),
+    )
 
 
 def _instance_table(dataset, keys: list[str], indices: np.ndarray, class_ids: np.ndarray, T_est: np.ndarray):
     """The columns ``key, index, class_id, object, found`` (pandas is imported here, not at start-up)."""
     import pandas as pd
 
-    return pd.DataFrame({
-        "key": pd.Series(keys, dtype=object),
-        "index": indices,
-        "class_id": class_ids,
-        "object": [dataset.class_names[c - 1] for c in class_ids],
-        "found": np.isfinite(T_est).all(axis=(1, 2)),
-    })
+    return pd.DataFrame(
+        {
+            "key": pd.Series(keys, dtype=object),
+            "index": indices,
+            "class_id": class_ids,
+            "object": [dataset.class_names[c - 1] for c in class_ids],
+            "found": np.isfinite(T_est).all(axis=(1, 2)),
+        }
+    )
 
 
 # ---- command line -------------------------------------------------------------------------------------------
 
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-root", default=None, help="YCB-Video root (default: the embedded synthetic dataset)")
-    parser.add_argument("--init", required=True, help="initialization spec, e.g. posecnn-icp, simple:DIR, bop:FILE.csv, "
-                        "heatmaps:DIR, perturbed:45,0.05,0, gt")
+    parser.add_argument(
+        "--init",
+        required=True,
+        help="initialization spec, e.g. posecnn-icp, simple:DIR, bop:FILE.csv, heatmaps:DIR, perturbed:45,0.05,0, gt",
+    )
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
     parser.add_argument("--keyframes", default=None, help="keyframe list file (default image_sets/keyframe.txt)")
-    parser.add_argument("--symmetric", default="posecnn", choices=["posecnn", "bop"],
-                        help="symmetric-object set for the ADD(-S) column (default posecnn)")
+    parser.add_argument(
+        "--symmetric",
+        default="posecnn",
+        choices=["posecnn", "bop"],
+        help="symmetric-object set for the ADD(-S) column (default posecnn)",
+    )
     parser.add_argument("--limit", type=int, default=None, metavar="K", help="evaluate only the first K keyframes")
-    parser.add_argument("--plot", action="store_true",
-                        help="also write accuracy_curves.png/.pdf (accuracy vs threshold, per class and ALL)")
+    parser.add_argument(
+        "--plot",
+        action="store_true",
+        help="also write accuracy_curves.png/.pdf (accuracy vs threshold, per class and ALL)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -160,12 +193,12 @@ def main(args: argparse.Namespace) -> int:
     init = load_init(args.init, dataset)
     if args.limit is not None and args.limit < 1:
         raise InputError(None, f"must be >= 1, got {args.limit}", "--limit")
-    out = ensure_out_dir(args.out)   # a bad --out fails before the evaluation, in one line
+    out = ensure_out_dir(args.out)  # a bad --out fails before the evaluation, in one line
     n_keyframes = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     t0 = time.perf_counter()
-    keyframes = None if args.limit is None else range(n_keyframes)   # None: all, through the caches
+    keyframes = None if args.limit is None else range(n_keyframes)  # None: all, through the caches
     evaluation = Evaluation(dataset, init, keyframes, progress=sys.stderr.isatty())
-    init_description = init.describe()     # hashes the init's files while the scoring threads run
+    init_description = init.describe()  # hashes the init's files while the scoring threads run
     instances = evaluation.instances()
     seconds = time.perf_counter() - t0
     import pandas as pd
@@ -181,8 +214,13 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         from bench.curves import plot_accuracy_curves
 
-        plot_accuracy_curves(instances, dataset.class_names, caption, out / "accuracy_curves",
-                             symmetric=metrics.symmetric_set(args.symmetric))
+        plot_accuracy_curves(
+            instances,
+            dataset.class_names,
+            caption,
+            out / "accuracy_curves",
+            symmetric=metrics.symmetric_set(args.symmetric),
+        )
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances, init_description=init_description)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
@@ -209,12 +247,20 @@ def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | Non
     keyframes, symmetric set."""
     from bench.tables_io import caption_spec, data_label
 
-    return (f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
-            f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m")
+    return (
+        f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
+        f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m"
+    )
 
 
-def run_config(dataset, init, args: argparse.Namespace, seconds: float, instances: pd.DataFrame,
-               init_description: dict | None = None) -> dict:
+def run_config(
+    dataset,
+    init,
+    args: argparse.Namespace,
+    seconds: float,
+    instances: pd.DataFrame,
+    init_description: dict | None = None,
+) -> dict:
     """What ``config.json`` records: manifest, data root, keyframe list hash, init provenance
     (``init_description``, else ``init.describe()``), versions."""
     import pandas as pd
@@ -227,8 +273,11 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
     return {
         "command": "bench eval",
         "argv": sys.argv,
-        "manifest": {"name": DEFAULT_MANIFEST, "sha256": file_sha256(manifest_path()),
-                     "keyframes_sha256": manifest["keyframes_sha256"]},
+        "manifest": {
+            "name": DEFAULT_MANIFEST,
+            "sha256": file_sha256(manifest_path()),
+            "keyframes_sha256": manifest["keyframes_sha256"],
+        },
         "data_root": str(Path(dataset.root).resolve()),
         "synthetic": dataset.synthetic,
         "keyframes_file": str(Path(dataset.keyframes_path).resolve()),
@@ -241,7 +290,12 @@ def run_config(dataset, init, args: argparse.Namespace, seconds: float, instance
         "init": init.describe() if init_description is None else init_description,
         "auc": {"max_threshold_m": 0.1, "ALL": "pooled curve over all instances", "MEAN": "mean of per-class AUCs"},
         "seconds": round(seconds, 3),
-        "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-                     "pandas": pd.__version__, "arc6d": bench.version()},
+        "versions": {
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+            "pandas": pd.__version__,
+            "arc6d": bench.version(),
+        },
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

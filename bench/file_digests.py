@@ -11,6 +11,7 @@ hashes again. A file changed within :data:`RACY_NS` of being hashed is not remem
 same timestamp tick could keep its ``stat``; git's "racy" rule), so it hashes again on the next run too.
 Arrays of a memo: ``names`` (N,) str, ``stat`` (N, 5) uint64, ``sha256`` (N, 32) uint8.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -103,13 +104,16 @@ def _read_memo(path: Path) -> dict[str, tuple[tuple[int, ...], bytes]]:
         return {}
     stat_rows = [tuple(r) for r in stat.tolist()]
     sha_bytes = sha.tobytes()
-    return {str(n): (stat_rows[i], sha_bytes[32 * i:32 * i + 32]) for i, n in enumerate(names.tolist())}
+    return {str(n): (stat_rows[i], sha_bytes[32 * i : 32 * i + 32]) for i, n in enumerate(names.tolist())}
 
 
 def _write_memo(path: Path, memo: dict[str, tuple[tuple[int, ...], bytes]]) -> None:
     names = sorted(memo)
-    save_npz_cache(path, {
-        "names": np.asarray(names, dtype=str),
-        "stat": np.asarray([memo[n][0] for n in names], dtype=np.uint64).reshape(-1, 5),
-        "sha256": np.frombuffer(b"".join(memo[n][1] for n in names), dtype=np.uint8).reshape(-1, 32),
-    })
+    save_npz_cache(
+        path,
+        {
+            "names": np.asarray(names, dtype=str),
+            "stat": np.asarray([memo[n][0] for n in names], dtype=np.uint64).reshape(-1, 5),
+            "sha256": np.frombuffer(b"".join(memo[n][1] for n in names), dtype=np.uint8).reshape(-1, 32),
+        },
+    )

@@ -5,6 +5,7 @@ training resolution, descriptors back-projected to the object frame, voxel-grid 
 4-NN inverse-distance interpolation per mesh vertex. Writes ``OUT/<class_name>.npz`` (``features`` (V, D),
 ``vertex_count``, ``checkpoint_sha256``, voxel info), ``OUT/fusion.json`` and ``OUT/fused_meshes.png``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,9 +25,9 @@ class FuseConfig:
     """What ``bench fuse`` is given: one field per option, its default the CLI's."""
 
     checkpoint: Path
-    data_root: Path | None = None      # None: the embedded synthetic benchmark
-    out: Path | None = None            # None: CHECKPOINT_DIR/fused
-    classes: str | None = None         # comma-separated class names or ids; None: all
+    data_root: Path | None = None  # None: the embedded synthetic benchmark
+    out: Path | None = None  # None: CHECKPOINT_DIR/fused
+    classes: str | None = None  # comma-separated class names or ids; None: all
     views: int = hp.FUSION_VIEWS
     frame_views: int = 0
     voxels: int = hp.FUSION_VOXELS
@@ -45,16 +46,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of :class:`FuseConfig`, with its defaults."""
     d = FuseConfig
     parser.add_argument("--checkpoint", required=True, type=Path, help="descriptor network checkpoint (.pt)")
-    parser.add_argument("--data-root", type=Path, default=d.data_root,
-                        help="YCB-Video-layout dataset whose models (and generated textures) are fused "
-                             "(default: the embedded synthetic benchmark)")
+    parser.add_argument(
+        "--data-root",
+        type=Path,
+        default=d.data_root,
+        help="YCB-Video-layout dataset whose models (and generated textures) are fused "
+        "(default: the embedded synthetic benchmark)",
+    )
     parser.add_argument("--out", type=Path, default=d.out, help="output folder (default CHECKPOINT_DIR/fused)")
     parser.add_argument("--classes", default=d.classes, help="comma-separated class names or ids (default all)")
     parser.add_argument("--views", type=int, default=d.views, help=f"rendered views per object (default {d.views})")
-    parser.add_argument("--frame-views", type=int, default=d.frame_views, metavar="N",
-                        help="also fuse the descriptors of the first N annotated frames of --data-root (their "
-                             f"images, depth and GT poses) with the rendered views (default {d.frame_views}: rendered "
-                             "views only, as in the paper)")
+    parser.add_argument(
+        "--frame-views",
+        type=int,
+        default=d.frame_views,
+        metavar="N",
+        help="also fuse the descriptors of the first N annotated frames of --data-root (their "
+        f"images, depth and GT poses) with the rendered views (default {d.frame_views}: rendered "
+        "views only, as in the paper)",
+    )
     parser.add_argument("--voxels", type=int, default=d.voxels, help=f"target occupied voxels (default {d.voxels})")
     parser.add_argument("--seed", type=int, default=d.seed, help="seed of the view poses, light and backgrounds")
     parser.add_argument("--threads", type=int, default=d.threads, help=f"torch CPU threads (default {d.threads})")
@@ -96,7 +106,15 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
         T = sample_view_poses(np.random.default_rng(1), 1, (dist, dist))[0]
         f = 1.4 * size_px
         K = np.array([[f, 0, (size_px - 1) / 2], [0, f, (size_px - 1) / 2], [0, 0, 1]])
-        rgb = render_rgb([mesh], T[None], K, size_px, size_px, light=LightSpec(), background=np.full((size_px, size_px, 3), 255, np.uint8)).color
+        rgb = render_rgb(
+            [mesh],
+            T[None],
+            K,
+            size_px,
+            size_px,
+            light=LightSpec(),
+            background=np.full((size_px, size_px, 3), 255, np.uint8),
+        ).color
         colours = np.clip((feat[:, :3] - lo) / np.maximum(hi - lo, 1e-6), 0, 1).astype(np.float32)
         g = gb.render([mesh.with_features(colours)], T[None], K)
         fimg = np.where(g.inst[..., None] > 0, (np.clip(g.feat, 0, 1) * 255).astype(np.uint8), 255).astype(np.uint8)
@@ -106,7 +124,7 @@ def fused_figure(meshes: list, features: list[np.ndarray], path: Path, size_px: 
     cols = min(7, len(tiles))
     while len(tiles) % cols:
         tiles.append(np.full_like(tiles[0], 255))
-    rows = [np.concatenate(tiles[i:i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
     sheet = np.concatenate(rows, axis=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
@@ -132,8 +150,9 @@ def _frame_points(describe, dataset, num_frames: int, class_ids: set[int]) -> di
     for i in range(min(num_frames, len(dataset))):
         frame = dataset.frame(i)
         if not frame.has_images():
-            raise InputError(frame.color_path, "--frame-views needs the frames' colour, depth and label images",
-                             "--frame-views")
+            raise InputError(
+                frame.color_path, "--frame-views needs the frames' colour, depth and label images", "--frame-views"
+            )
         desc = describe(frame.color())
         objects = [o for o in frame.objects if o.class_id in class_ids]
         for cid, pf in frame_point_features(desc, frame.depth_m(), frame.label(), frame.K, objects).items():
@@ -165,15 +184,19 @@ def fuse(args: FuseConfig) -> dict:
     dataset = YCBVideo(resolve_data_root(args.data_root))
     from refiner.abstraction.training import checkpoint_objective
 
-    load_checkpoint_network(args.checkpoint, "cpu")   # a bad file is one clear line, before any work
+    load_checkpoint_network(args.checkpoint, "cpu")  # a bad file is one clear line, before any work
     try:
         objective = checkpoint_objective(args.checkpoint)
         abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
     except ValueError as err:
         raise InputError(args.checkpoint, str(err), "--checkpoint") from None
     if objective != "contrastive":
-        raise InputError(args.checkpoint, f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
-                         "regression target itself (bench run uses them directly)", "--checkpoint")
+        raise InputError(
+            args.checkpoint,
+            f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
+            "regression target itself (bench run uses them directly)",
+            "--checkpoint",
+        )
     from bench.paths import FUSED_DIR_NAME
 
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / FUSED_DIR_NAME
@@ -183,7 +206,7 @@ def fuse(args: FuseConfig) -> dict:
     K_full = np.asarray(frame.K, np.float64)
     if frame.has_images():
         full_h, full_w = frame.color().shape[:2]
-    else:                                         # assume the principal point at the image centre
+    else:  # assume the principal point at the image centre
         full_w, full_h = 2 * (K_full[0, 2] + 0.5), 2 * (K_full[1, 2] + 0.5)
     scale = width / full_w
     height = int(round(full_h * scale))
@@ -195,24 +218,43 @@ def fuse(args: FuseConfig) -> dict:
 
     class_ids = _class_ids(args.classes, dataset.class_names)
     extra = _frame_points(describe, dataset, args.frame_views, set(class_ids))
-    record = {"checkpoint": str(args.checkpoint), "checkpoint_sha256": sha, "data_root": str(dataset.root),
-              "views": args.views, "frame_views": args.frame_views, "voxels_target": args.voxels, "seed": args.seed,
-              "resolution": [width, height], "objects": {}}
+    record = {
+        "checkpoint": str(args.checkpoint),
+        "checkpoint_sha256": sha,
+        "data_root": str(dataset.root),
+        "views": args.views,
+        "frame_views": args.frame_views,
+        "voxels_target": args.voxels,
+        "seed": args.seed,
+        "resolution": [width, height],
+        "objects": {},
+    }
     meshes, feats = [], []
     t0 = time.time()
     for cid in class_ids:
         name = dataset.class_names[cid - 1]
         mesh = mesh_for(cid)
         rng = np.random.default_rng([args.seed, cid])
-        fused, info = fuse_object(describe, mesh, K, width, height, rng, num_views=args.views,
-                                  num_voxels=args.voxels, background=lambda r: random_background(r, width, height),
-                                  extra=extra.get(cid))
+        fused, info = fuse_object(
+            describe,
+            mesh,
+            K,
+            width,
+            height,
+            rng,
+            num_views=args.views,
+            num_voxels=args.voxels,
+            background=lambda r: random_background(r, width, height),
+            extra=extra.get(cid),
+        )
         save_fused(out, name, fused, sha, info)
         record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
         meshes.append(mesh)
         feats.append(fused)
-        print(f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> "
-              f"{info['voxels']} voxels ({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices")
+        print(
+            f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> "
+            f"{info['voxels']} voxels ({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices"
+        )
     record["seconds"] = round(time.time() - t0, 1)
     if not args.no_figure:
         record["figure"] = str(fused_figure(meshes, feats, out / "fused_meshes.png"))

@@ -14,6 +14,7 @@ Arrays of a file: ``vertices`` (V, 3) float32 metres, ``faces`` (F, 3) int32, ``
 the OBJ has none), ``name`` () str, ``materials`` (M,) str (names relative to the OBJ's folder), ``material_sha256``
 (M, 32) uint8.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -30,7 +31,7 @@ from refiner.mesh import Mesh, material_libraries, parse_mesh
 FORMAT_VERSION = b"arc6d-mesh-cache-1"
 _NO_FILE = bytes(32)
 
-_LOADED: dict[tuple[str, bytes], Mesh] = {}   # this process: one Mesh object per (path, OBJ digest)
+_LOADED: dict[tuple[str, bytes], Mesh] = {}  # this process: one Mesh object per (path, OBJ digest)
 _LOCK = threading.Lock()
 
 
@@ -40,7 +41,7 @@ def load_refinement_mesh(path: str | Path) -> Mesh:
     calls return the same object while the file is unchanged (the renderers cache GPU buffers per Mesh)."""
     path = Path(path).resolve()
     digest = file_digests([path])
-    if digest is None:                   # missing or unreadable: the loader's error names the file
+    if digest is None:  # missing or unreadable: the loader's error names the file
         return _geometry(parse_mesh(path))
     key = (str(path), digest[0])
     with _LOCK:
@@ -50,7 +51,7 @@ def load_refinement_mesh(path: str | Path) -> Mesh:
     entry = cache_file(path, digest[0])
     mesh = _read(entry, path)
     if mesh is None:
-        mesh = _geometry(parse_mesh(path))   # not load_mesh's memo: it may hold this path before a change
+        mesh = _geometry(parse_mesh(path))  # not load_mesh's memo: it may hold this path before a change
         _write(entry, path, mesh)
     else:
         mark_used(entry)
@@ -86,12 +87,17 @@ def _read(entry: Path, obj: Path) -> Mesh | None:
         names = [str(n) for n in arrays["materials"].tolist()]
         stored = arrays["material_sha256"].tobytes()
         vertices, faces, uv = arrays["vertices"], arrays["faces"], arrays.get("uv")
-        if (vertices.ndim != 2 or vertices.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,)
-                or (uv is not None and uv.shape != (len(vertices), 2))
-                or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))):
+        if (
+            vertices.ndim != 2
+            or vertices.shape[1:] != (3,)
+            or faces.ndim != 2
+            or faces.shape[1:] != (3,)
+            or (uv is not None and uv.shape != (len(vertices), 2))
+            or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))
+        ):
             raise ValueError("arrays of the wrong shape")
         if _material_digests(obj.parent, names) != stored:
-            return None                  # a material file changed: parse again
+            return None  # a material file changed: parse again
         return Mesh(name=str(arrays["name"]), vertices=vertices, faces=faces, uv=uv)
     except (ValueError, KeyError, TypeError) as exc:
         print(f"bench: rebuilding the unreadable cache entry {entry} ({type(exc).__name__}: {exc})", file=sys.stderr)
@@ -101,9 +107,13 @@ def _read(entry: Path, obj: Path) -> Mesh | None:
 
 def _write(entry: Path, obj: Path, mesh: Mesh) -> None:
     names = material_libraries(obj)
-    arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "name": np.asarray(mesh.name),
-              "materials": np.asarray(names, dtype=str),
-              "material_sha256": np.frombuffer(_material_digests(obj.parent, names), np.uint8).reshape(-1, 32)}
+    arrays = {
+        "vertices": mesh.vertices,
+        "faces": mesh.faces,
+        "name": np.asarray(mesh.name),
+        "materials": np.asarray(names, dtype=str),
+        "material_sha256": np.frombuffer(_material_digests(obj.parent, names), np.uint8).reshape(-1, 32),
+    }
     if mesh.uv is not None:
         arrays["uv"] = mesh.uv
     save_npz_cache(entry, arrays)

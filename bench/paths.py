@@ -18,6 +18,7 @@ segmentation network beside it. A missing one is an error that says how to get o
 Functions, not constants, for what the environment decides, so a test or a caller that sets a variable later
 is heard.
 """
+
 from __future__ import annotations
 
 import os
@@ -30,8 +31,8 @@ CHECKOUT: Path | None = PACKAGE_DIR.parent if (PACKAGE_DIR.parent / "pyproject.t
 NETWORKS_DIR = PACKAGE_DIR / "networks"
 """The shipped networks (package data): ``descriptor_net.pt``, ``segmentation_net.pt`` and ``fused/<class>.npz``."""
 DESCRIPTOR_CHECKPOINT_NAME = "descriptor_net.pt"
-SEGMENTATION_CHECKPOINT_NAME = "segmentation_net.pt"   # beside the descriptor checkpoint: the observed label map
-FUSED_DIR_NAME = "fused"                               # beside the descriptor checkpoint: the meshes' features
+SEGMENTATION_CHECKPOINT_NAME = "segmentation_net.pt"  # beside the descriptor checkpoint: the observed label map
+FUSED_DIR_NAME = "fused"  # beside the descriptor checkpoint: the meshes' features
 DESCRIPTOR_CHECKPOINT = NETWORKS_DIR / DESCRIPTOR_CHECKPOINT_NAME
 SEGMENTATION_CHECKPOINT = NETWORKS_DIR / SEGMENTATION_CHECKPOINT_NAME
 
@@ -40,14 +41,16 @@ MODELS_ENV = "ARC6D_MODELS"
 CACHE_ENV = "ARC6D_CACHE"
 TEXTURES_ENV = "ARC6D_TEXTURES"
 
-GET_A_NETWORK = ("reinstall arc6d (the networks ship with it), or train one with `bench train-descriptors` and "
-                 "`bench fuse` and pass --checkpoint; --abstraction oracle is a ground-truth diagnostic, not the "
-                 "method")
+GET_A_NETWORK = (
+    "reinstall arc6d (the networks ship with it), or train one with `bench train-descriptors` and "
+    "`bench fuse` and pass --checkpoint; --abstraction oracle is a ground-truth diagnostic, not the "
+    "method"
+)
 """How to get a network, said by every error about a missing one."""
 
 
 def _env_path(name: str) -> Path | None:
-    value = os.environ.get(name, "").strip()     # the only read of the path variables
+    value = os.environ.get(name, "").strip()  # the only read of the path variables
     return Path(value).expanduser() if value else None
 
 

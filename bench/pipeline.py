@@ -14,6 +14,7 @@ Abstractions (``config.abstraction``; the classes of :mod:`bench.abstractions`):
 Depth (``--depth-weight W`` or preset ``rgbd``, :mod:`refiner.depth`): the frame's depth PNG / ``factor_depth``.
 Heavy parts (meshes, GL context, network) are built on first use, so building a pipeline is cheap.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -114,9 +115,14 @@ class Pipeline:
     # ---- provenance -------------------------------------------------------------------------------------
     def describe(self) -> dict:
         """Abstraction, checkpoint hash, LightDR settings (written into run headers)."""
-        d = {"abstraction": self.abstraction.name, "iterations": self.config.iterations,
-             "device": self.config.device, "refines": self.refines, "refine_preset": self.config.refine_preset,
-             "render_detail": self.config.render_detail}
+        d = {
+            "abstraction": self.abstraction.name,
+            "iterations": self.config.iterations,
+            "device": self.config.device,
+            "refines": self.refines,
+            "refine_preset": self.config.refine_preset,
+            "render_detail": self.config.render_detail,
+        }
         if self.depth_weight > 0:  # only then: RGB-only runs keep their hashes
             d["depth_weight"] = self.depth_weight
         if self.refines:
@@ -131,8 +137,9 @@ class Pipeline:
         if class_id not in self._meshes:
             from bench.mesh_cache import load_refinement_mesh
 
-            self._meshes[class_id] = self.abstraction.annotate(class_id,
-                                                               load_refinement_mesh(self.dataset.mesh_path(class_id)))
+            self._meshes[class_id] = self.abstraction.annotate(
+                class_id, load_refinement_mesh(self.dataset.mesh_path(class_id))
+            )
         return self._meshes[class_id]
 
     def renderer(self, width: int, height: int):
@@ -159,8 +166,12 @@ class Pipeline:
     def check_depth(self, frame) -> None:
         """The depth term needs every frame's depth image: a clear error naming the file when it is absent."""
         if not frame.depth_path.is_file():
-            raise InputError(frame.depth_path, f"depth image not found, and the depth term is on (depth weight "
-                             f"{self.depth_weight:g}); run without --depth-weight / preset rgbd", "--depth-weight")
+            raise InputError(
+                frame.depth_path,
+                f"depth image not found, and the depth term is on (depth weight "
+                f"{self.depth_weight:g}); run without --depth-weight / preset rgbd",
+                "--depth-weight",
+            )
 
     # ---- the work ---------------------------------------------------------------------------------------
     def silhouette(self, frame, class_id: int, T_cam_obj: np.ndarray) -> np.ndarray:
@@ -221,10 +232,11 @@ class Pipeline:
         result = refine_scene(*args, **kwargs)
         poses = np.asarray(result.poses, dtype=np.float64)
         checked = self.acceptance(frame, present, args[2], poses, kwargs) if self.accept_check else {}
-        return {c: poses[i] for i, c in enumerate(present)}, result.iterations, checked   # the updates done
+        return {c: poses[i] for i, c in enumerate(present)}, result.iterations, checked  # the updates done
 
-    def acceptance(self, frame, present: list[int], T_init: np.ndarray, T_refined: np.ndarray,
-                   refine_kwargs: dict) -> dict[int, dict]:
+    def acceptance(
+        self, frame, present: list[int], T_init: np.ndarray, T_refined: np.ndarray, refine_kwargs: dict
+    ) -> dict[int, dict]:
         """The acceptance check (:func:`bench.accept.check`) of the jointly refined objects ``present``: per class
         id, the :class:`ObjectResult` fields ``accepted``, ``accept_basis`` and the scores. The evidence: the
         frame's depth image where it has one (also in RGB-only runs), else the observed label map, plus the colour
@@ -245,12 +257,21 @@ class Pipeline:
             return renderer.render([meshes[i] for i in which], T, frame.K)
 
         a, s0, s1 = accept.check(render, T_init, T_refined, depth, refine_kwargs.get("obs_inst"), rgb)
-        return {c: {"accepted": bool(a.accepted[i]), "accept_basis": a.basis[i],
-                    "accept_score_init": float(a.score_init[i]), "accept_score_refined": float(a.score_refined[i]),
-                    "depth_score_init": float(s0.depth[i]), "depth_score_refined": float(s1.depth[i]),
-                    "mask_score_init": float(s0.mask[i]), "mask_score_refined": float(s1.mask[i]),
-                    "edge_score_init": float(s0.edge[i]), "edge_score_refined": float(s1.edge[i])}
-                for i, c in enumerate(present)}
+        return {
+            c: {
+                "accepted": bool(a.accepted[i]),
+                "accept_basis": a.basis[i],
+                "accept_score_init": float(a.score_init[i]),
+                "accept_score_refined": float(a.score_refined[i]),
+                "depth_score_init": float(s0.depth[i]),
+                "depth_score_refined": float(s1.depth[i]),
+                "mask_score_init": float(s0.mask[i]),
+                "mask_score_refined": float(s1.mask[i]),
+                "edge_score_init": float(s0.edge[i]),
+                "edge_score_refined": float(s1.edge[i]),
+            }
+            for i, c in enumerate(present)
+        }
 
     def refine_inputs(self, frame, present: list[int], estimates: dict) -> tuple[tuple, dict]:
         """``(args, kwargs)`` of :func:`refiner.refine.refine_scene` for the objects ``present`` (class ids with an
@@ -268,20 +289,25 @@ class Pipeline:
         if label is not None:
             label = label.cpu().numpy()
             obs_mask = torch.as_tensor(label > 0)
-            obs_inst = np.zeros(label.shape, dtype=np.int32)   # i + 1 = present[i]; other classes count as none
+            obs_inst = np.zeros(label.shape, dtype=np.int32)  # i + 1 = present[i]; other classes count as none
             for i, c in enumerate(present):
                 obs_inst[label == c] = i + 1
         T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         overrides = NO_OBSERVED_MASK if label is None else {}
-        cfg = RefineConfig.preset(self.config.refine_preset, iterations=self.config.iterations,
-                                  depth_weight=self.depth_weight,
-                                  **{**RENDER_DETAILS[self.config.render_detail], **overrides})
+        cfg = RefineConfig.preset(
+            self.config.refine_preset,
+            iterations=self.config.iterations,
+            depth_weight=self.depth_weight,
+            **{**RENDER_DETAILS[self.config.render_detail], **overrides},
+        )
         depth = None
         if self.depth_weight > 0:
             self.check_depth(frame)
             depth = frame.depth_m()
-        return ((self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg),
-                {"obs_mask": obs_mask, "obs_inst": obs_inst, "depth_obs": depth})
+        return (
+            (self.renderer(w, h), [self.mesh(c) for c in present], T_init, frame.K, A_obs, cfg),
+            {"obs_mask": obs_mask, "obs_inst": obs_inst, "depth_obs": depth},
+        )
 
 
 def effective_depth_weight(config) -> float:
@@ -295,5 +321,3 @@ def effective_depth_weight(config) -> float:
 def build_pipeline(config) -> Pipeline:
     """The product's pipeline factory (``RunConfig.pipeline = "bench.pipeline:build_pipeline"``)."""
     return Pipeline(config)
-
-

@@ -17,6 +17,7 @@
   image A_O and the rendered one A_R at the refined poses.
 Every file name is unique per run (:func:`run_file_stems`). docs/outputs.md describes every column.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,7 +52,7 @@ def load_run(run_dir: str | Path) -> ReportRun:
     run_dir = Path(run_dir)
     info = read_run_info(run_dir)
     if (run_dir / INSTANCES_FILE).is_file():
-        instances = read_merged_instances(run_dir, info)     # refused unless it is this run's merge
+        instances = read_merged_instances(run_dir, info)  # refused unless it is this run's merge
     else:
         from bench.runner.lock import run_lock
 
@@ -80,8 +81,9 @@ def _label_fields(info: dict) -> dict[str, str]:
         "depth": f"depth {float(pipeline.get('depth_weight', 0.0) or 0.0):g}",
         "detail": f"detail {c.get('render_detail', 'full')}",
         "iterations": f"{c['iterations']} it",
-        "checkpoint": "" if checkpoint is None else
-        f"ckpt {Path(checkpoint).name} {(pipeline.get('checkpoint_sha256') or '')[:8]}".strip(),
+        "checkpoint": ""
+        if checkpoint is None
+        else f"ckpt {Path(checkpoint).name} {(pipeline.get('checkpoint_sha256') or '')[:8]}".strip(),
         "data": f"data {Path(c['data_root']).name}",
         "frames": f"{info['plan']['n_frames']} frames",
         "seed": f"seed {c['seed']}",
@@ -103,8 +105,11 @@ def run_labels(infos: list[dict], run_dirs: list[Path] | None = None) -> list[st
     labels = [", ".join(f[k] for k in differing if f[k]) for f in fields]
     if len(set(labels)) < len(labels) and run_dirs is not None:
         for names in ([Path(d).name for d in run_dirs], [str(d) for d in run_dirs]):
-            labels = [f"{lab}, {n}" if lab else n for lab, n in zip(labels, names)] \
-                if len(set(names)) == len(names) else labels
+            labels = (
+                [f"{lab}, {n}" if lab else n for lab, n in zip(labels, names)]
+                if len(set(names)) == len(names)
+                else labels
+            )
             if len(set(labels)) == len(labels):
                 break
     return labels
@@ -138,7 +143,7 @@ def table_one(runs: list[ReportRun]) -> pd.DataFrame:
             raise InputError(run.run_dir / "config.json", "runs use different class lists", "class_names")
         init, ref = auc_tables(run.instances, class_names, classes=classes)
         delta = metrics.auc_table_delta(init, ref)
-        for k in EXTRA_KEYS:                                   # ADD(-S) and <2cm, init and refined
+        for k in EXTRA_KEYS:  # ADD(-S) and <2cm, init and refined
             delta[f"init {k}"] = init[k].to_numpy()
             delta[f"refined {k}"] = ref[k].to_numpy()
         part = delta.rename(columns={k: f"{label} | {k}" for k in ALL_KEYS})
@@ -185,8 +190,12 @@ def table_one_markdown(table: pd.DataFrame) -> str:
     for lab, init in zip(labels, show_init):
         if init:
             head += [f"{lab}: {k}" for k in INIT_KEYS]
-        head += [f"{lab}: refined ADD (Δ)", f"{lab}: refined ADD-S (Δ)", f"{lab}: refined ADD(-S)",
-                 f"{lab}: refined <2cm"]
+        head += [
+            f"{lab}: refined ADD (Δ)",
+            f"{lab}: refined ADD-S (Δ)",
+            f"{lab}: refined ADD(-S)",
+            f"{lab}: refined <2cm",
+        ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" + "---:|" * (len(head) - 1)]
     for _, row in table.iterrows():
         cells = [str(row["object"])]
@@ -194,9 +203,12 @@ def table_one_markdown(table: pd.DataFrame) -> str:
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
             if init:
                 cells += [format_value(g(k)) for k in INIT_KEYS]
-            cells += [f"{format_value(g('refined ADD'))} ({format_signed(g('delta ADD'))})",
-                      f"{format_value(g('refined ADD-S'))} ({format_signed(g('delta ADD-S'))})",
-                      format_value(g("refined ADD(-S)")), format_value(g("refined <2cm"))]
+            cells += [
+                f"{format_value(g('refined ADD'))} ({format_signed(g('delta ADD'))})",
+                f"{format_value(g('refined ADD-S'))} ({format_signed(g('delta ADD-S'))})",
+                format_value(g("refined ADD(-S)")),
+                format_value(g("refined <2cm")),
+            ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -220,10 +232,18 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
         rules.append(rf"\cmidrule(lr){{{col}-{col + 5}}}")
         names.append(r"ADD & $\Delta$ & ADD-S & $\Delta$ & ADD(-S) & $<$2cm")
         col += 6
-    lines = [LATEX_REQUIRES, r"\begin{table*}", r"\centering", rf"\caption{{{latex_escape(caption)}}}",
-             r"\begin{tabular}{l" + "r" * (col - 2) + "}", r"\toprule",
-             " & " + " & ".join(groups) + r" \\", " ".join(rules), "Object & " + " & ".join(names) + r" \\",
-             r"\midrule"]
+    lines = [
+        LATEX_REQUIRES,
+        r"\begin{table*}",
+        r"\centering",
+        rf"\caption{{{latex_escape(caption)}}}",
+        r"\begin{tabular}{l" + "r" * (col - 2) + "}",
+        r"\toprule",
+        " & " + " & ".join(groups) + r" \\",
+        " ".join(rules),
+        "Object & " + " & ".join(names) + r" \\",
+        r"\midrule",
+    ]
     for _, row in table.iterrows():
         if row["object"] == "ALL":
             lines.append(r"\midrule")
@@ -232,8 +252,14 @@ def table_one_latex(table: pd.DataFrame, caption: str) -> str:
             g = lambda k: float(row[f"{lab} | {k}"])  # noqa: E731
             if init:
                 cells += [format_value(g(k)) for k in INIT_KEYS]
-            cells += [format_value(g("refined ADD")), latex_delta(g("delta ADD")), format_value(g("refined ADD-S")),
-                      latex_delta(g("delta ADD-S")), format_value(g("refined ADD(-S)")), format_value(g("refined <2cm"))]
+            cells += [
+                format_value(g("refined ADD")),
+                latex_delta(g("delta ADD")),
+                format_value(g("refined ADD-S")),
+                latex_delta(g("delta ADD-S")),
+                format_value(g("refined ADD(-S)")),
+                format_value(g("refined <2cm")),
+            ]
         lines.append(" & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
@@ -252,8 +278,16 @@ def export_bop(run: ReportRun, path: Path) -> Path:
     rows = []
     for _, r in run.instances[run.instances["status"] == "ok"].iterrows():
         scene, im = bop_ids(r["key"])
-        rows.append(BOPRow(scene, im, int(r["class_id"]), BOP_SCORE, np.asarray(r["T_refined"], float).reshape(4, 4),
-                           float(r["seconds"])))
+        rows.append(
+            BOPRow(
+                scene,
+                im,
+                int(r["class_id"]),
+                BOP_SCORE,
+                np.asarray(r["T_refined"], float).reshape(4, 4),
+                float(r["seconds"]),
+            )
+        )
     write_bop_csv(rows, path, dataset)
     write_provenance(path, f"BOP results CSV (refined poses, mm, BOP model frame): {method_caption(run.info)}")
     return path
@@ -293,7 +327,12 @@ def _to_rgb(A: np.ndarray | None, shape, value_range=None) -> np.ndarray:
     return out
 
 
-INIT_COLOUR, REFINED_COLOUR, GT_COLOUR, MISSED_COLOUR = (1.0, 0.2, 0.2), (0.2, 1.0, 0.2), (1.0, 1.0, 1.0), (1.0, 0.85, 0.0)
+INIT_COLOUR, REFINED_COLOUR, GT_COLOUR, MISSED_COLOUR = (
+    (1.0, 0.2, 0.2),
+    (0.2, 1.0, 0.2),
+    (1.0, 1.0, 1.0),
+    (1.0, 0.85, 0.0),
+)
 """Outline colours of the qualitative figure: init red, refined green, GT white, GT of a missed object yellow."""
 
 
@@ -326,8 +365,10 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
         inst = ok[ok["key"] == key]
         missed = scored[(scored["key"] == key) & (scored["status"] == STATUS_MISS)]
         cids = inst["class_id"].astype(int).tolist()
-        poses = {name: np.stack([np.asarray(v, float).reshape(4, 4) for v in inst[col]])
-                 for name, col in (("gt", "T_gt"), ("init", "T_init"), ("refined", "T_refined"))}
+        poses = {
+            name: np.stack([np.asarray(v, float).reshape(4, 4) for v in inst[col]])
+            for name, col in (("gt", "T_gt"), ("init", "T_init"), ("refined", "T_refined"))
+        }
         for ax, which, colour in ((row[1], "init", INIT_COLOUR), (row[2], "refined", REFINED_COLOUR)):
             canvas = image.copy()
             for i, c in enumerate(cids):
@@ -341,8 +382,15 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
         row[0].imshow(image)
         row[0].set_title(f"{key}" + ("" if frame.has_color() else " (no image on disk)"), fontsize=8)
         if len(missed):
-            row[0].text(0.0, -0.04, "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
-                        transform=row[0].transAxes, fontsize=7, va="top", color="#8a6d00")
+            row[0].text(
+                0.0,
+                -0.04,
+                "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
+                transform=row[0].transAxes,
+                fontsize=7,
+                va="top",
+                color="#8a6d00",
+            )
         A_obs = None
         if config.abstraction != "none":
             A, _ = pipeline.observe(frame, w, h)
@@ -409,14 +457,17 @@ def report(run_dirs: list[str | Path], out: str | Path, *, figure_frames: int = 
     runs = [load_run(d) for d in run_dirs]
     resolved = [r.run_dir.resolve() for r in runs]
     if len(set(resolved)) < len(resolved):
-        raise InputError(next(d for d in resolved if resolved.count(d) > 1), "given twice; give each run once",
-                         "RUN_DIR")
+        raise InputError(
+            next(d for d in resolved if resolved.count(d) > 1), "given twice; give each run once", "RUN_DIR"
+        )
     for r, label in zip(runs, run_labels([r.info for r in runs], [r.run_dir for r in runs])):
         r.label = label
     stems = run_file_stems([r.label for r in runs])
     table = table_one(runs)
-    caption = "AUC (percent) of ADD and ADD-S, initial and refined; ALL pools every instance, MEAN is the " \
-              "class mean. " + " ".join(f"[{r.label}] {method_caption(r.info)}." for r in runs)
+    caption = (
+        "AUC (percent) of ADD and ADD-S, initial and refined; ALL pools every instance, MEAN is the "
+        "class mean. " + " ".join(f"[{r.label}] {method_caption(r.info)}." for r in runs)
+    )
     paths = {"csv": out / "table1.csv", "md": out / "table1.md", "tex": out / "table1.tex"}
     atomic_write_text(paths["csv"], table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n"))
     atomic_write_text(paths["md"], f"{caption}\n\n" + table_one_markdown(table))
@@ -441,7 +492,7 @@ def main(args) -> int:
     from bench.runner.processes import terminated_status
 
     def body():
-        with run_lock(Path(args.out), command="report"):    # one report per --out at a time
+        with run_lock(Path(args.out), command="report"):  # one report per --out at a time
             return report(args.run_dirs, args.out, figure_frames=args.figure_frames)
 
     paths = terminated_status("report", body, "files written so far are complete (each is written atomically)")

@@ -5,6 +5,7 @@
 :func:`auc_tables`. Errors are in metres (ADD, ADD-S, translation) and degrees (rotation), ``inf`` for a miss;
 poses are (4, 4) object-to-camera in metres, NaN everywhere for a miss.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+if TYPE_CHECKING:  # imported where used: loading pandas costs start-up time
     import pandas as pd
 
 ERROR_COLUMNS = ("add", "adds", "rot_err_deg", "trans_err_m")
@@ -77,8 +78,7 @@ def _cached_tree(pts: np.ndarray):
             mark_used(path)
             return tree
         except (ValueError, KeyError, IndexError, TypeError) as exc:
-            print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {exc})",
-                  file=sys.stderr)
+            print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {exc})", file=sys.stderr)
     tree = ModelTree(pts)
     tree.build_grid()
     save_npz_cache(path, _pack_state(tree.state(), pts))
@@ -109,7 +109,7 @@ def _unpack_state(state: dict, pts: np.ndarray) -> dict:
     if index.shape != lb2.shape or index.ndim != 1 or (len(index) and index.min() < 0):
         raise ValueError("inconsistent packed candidate rows")
     cand = np.empty((len(index), 4))
-    cand[:, :3] = np.take(np.asarray(pts, dtype=np.float64), index, axis=0)   # 2x faster than pts[index]
+    cand[:, :3] = np.take(np.asarray(pts, dtype=np.float64), index, axis=0)  # 2x faster than pts[index]
     cand[:, 3] = lb2
     return {**state, "grid_cand": cand}
 
@@ -153,7 +153,7 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
 
     def score_add(c: int) -> None:
         if grid[c]:
-            model_tree(dataset, c, grid=True)          # read (or built) now: reading it needs no numba
+            model_tree(dataset, c, grid=True)  # read (or built) now: reading it needs no numba
         sel, Re, te, Rg, tg = poses(c)
         out["add"][sel] = metrics.add(points[c], Re, te, Rg, tg)
         ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
@@ -186,7 +186,7 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
 
         load_kernels()
     futures += [pool.submit(score_adds, c) for c in classes]
-    pool.shutdown(wait=False)                          # its threads end once the tasks are done
+    pool.shutdown(wait=False)  # its threads end once the tasks are done
 
     def wait() -> dict[str, np.ndarray]:
         for future in futures:
@@ -221,6 +221,11 @@ def auc_tables(instances: pd.DataFrame, class_names, classes=None) -> tuple[pd.D
 
     scored = instances[instances["class_id"] > 0]
     class_id = scored["class_id"].astype(int)
-    return tuple(metrics.auc_table(pd.DataFrame({"class_id": class_id, "add": scored[f"add_{part}"],
-                                                 "adds": scored[f"adds_{part}"]}), class_names, classes=classes)
-                 for part in ("init", "refined"))
+    return tuple(
+        metrics.auc_table(
+            pd.DataFrame({"class_id": class_id, "add": scored[f"add_{part}"], "adds": scored[f"adds_{part}"]}),
+            class_names,
+            classes=classes,
+        )
+        for part in ("init", "refined")
+    )

@@ -7,6 +7,7 @@ integer columns as integers, NaN as ``--``. pandas is imported by the functions 
 A caption (how the numbers were made; it says SYNTHETIC for synthetic data) heads the Markdown, is the LaTeX
 caption, and, since CSV has no room for a note, is written to ``<stem>.provenance.txt`` beside the CSV.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:   # imported where used: loading pandas costs start-up time
+if TYPE_CHECKING:  # imported where used: loading pandas costs start-up time
     import pandas as pd
 
 SUMMARY_ROWS = ("ALL", "MEAN")
@@ -27,9 +28,20 @@ SYNTHETIC_LABEL = "SYNTHETIC data"
 """How every output made on the embedded/generated synthetic benchmark names its data."""
 GAIN_COLOUR = "green!50!black"
 LOSS_COLOUR = "red"
-_LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                   "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-                   "<": r"$<$", ">": r"$>$"}
+_LATEX_SPECIALS = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "<": r"$<$",
+    ">": r"$>$",
+}
 
 
 def data_label(synthetic: bool) -> str:
@@ -37,8 +49,10 @@ def data_label(synthetic: bool) -> str:
     return SYNTHETIC_LABEL if synthetic else "real data"
 
 
-COUNT_NOTE = ("n: instances per row. The toolbox AUC (right-endpoint step sum) exceeds the exact area by up to "
-              "1/n, so on small subsets the pooled ALL row can sit below every class row.")
+COUNT_NOTE = (
+    "n: instances per row. The toolbox AUC (right-endpoint step sum) exceeds the exact area by up to "
+    "1/n, so on small subsets the pooled ALL row can sit below every class row."
+)
 
 
 def instance_counts(table: pd.DataFrame, instances: pd.DataFrame, class_names: list[str]) -> list[int]:
@@ -69,9 +83,16 @@ def caption_spec(spec: str) -> str:
     return f"{kind}:.../{'/'.join(parts[-2:])}{comma}{options}"
 
 
-def write_table(table: pd.DataFrame, out_dir, stem: str = "table", caption: str | None = None,
-                label: str | None = None, counts: list[int] | None = None, display: pd.DataFrame | None = None,
-                note: str | None = None) -> dict[str, Path]:
+def write_table(
+    table: pd.DataFrame,
+    out_dir,
+    stem: str = "table",
+    caption: str | None = None,
+    label: str | None = None,
+    counts: list[int] | None = None,
+    display: pd.DataFrame | None = None,
+    note: str | None = None,
+) -> dict[str, Path]:
     """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.tex`` (and ``<stem>.provenance.txt`` with the caption)
     under ``out_dir`` (created); returns paths by suffix (``"provenance"`` for the caption file).
     ``counts`` (instances per row) adds an ``n`` column to the Markdown and LaTeX (and :data:`COUNT_NOTE`
@@ -132,8 +153,9 @@ def _md_caption(caption: str | None) -> str:
     return "" if caption is None else caption.strip() + "\n\n"
 
 
-def _write_all(table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str,
-               caption: str | None = None) -> dict[str, Path]:
+def _write_all(
+    table: pd.DataFrame, out_dir: Path, stem: str, md: str, tex: str, caption: str | None = None
+) -> dict[str, Path]:
     if not stem or "/" in stem or os.sep in stem:
         raise ValueError(f"stem must be a plain file name, got {stem!r}")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ on the same kind of stream (own default seed); its export is the observed label 
 inference weights for :class:`refiner.abstraction.LearnedAbstraction`, with the objective),
 ``OUT/training.json`` and, with ``--val-root``, ``OUT/validation.png``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,14 +36,14 @@ from bench.errors import InputError
 from bench.paths import SEGMENTATION_CHECKPOINT_NAME
 from refiner import training_defaults as hp
 
-HELD_OUT_EVERY = 10          # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
+HELD_OUT_EVERY = 10  # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
 EXPORTED = "descriptor_net.pt"
-EXPORTED_SEGMENTATION = SEGMENTATION_CHECKPOINT_NAME    # segmentation_net.pt: bench run finds it beside descriptor_net.pt
+EXPORTED_SEGMENTATION = SEGMENTATION_CHECKPOINT_NAME  # segmentation_net.pt: bench run finds it beside descriptor_net.pt
 RECORD = "training.json"
 CURVE = "validation.png"
-OBJECTIVES = hp.OBJECTIVES                               # one home: refiner.training_defaults
-STREAM_OBJECTIVES = ("coords", "segmentation")             # trained on the synthetic stream bench.coord_data
+OBJECTIVES = hp.OBJECTIVES  # one home: refiner.training_defaults
+STREAM_OBJECTIVES = ("coords", "segmentation")  # trained on the synthetic stream bench.coord_data
 
 
 def exported_name(objective: str) -> str:
@@ -69,9 +70,9 @@ class TrainOptions:
     ``steps``."""
 
     out: Path
-    objective: str = "contrastive"          # OBJECTIVES: contrastive, coords, segmentation
+    objective: str = "contrastive"  # OBJECTIVES: contrastive, coords, segmentation
     data_root: Path | None = None
-    init_weights: Path | None = None        # the network to fine-tune (segmentation: required; coords: optional)
+    init_weights: Path | None = None  # the network to fine-tune (segmentation: required; coords: optional)
     boundary_weight: float = hp.BOUNDARY_WEIGHT
     stream_seed: int | None = None
     frames_per_scene: int = 8
@@ -132,103 +133,205 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
     d = TrainOptions
-    parser.add_argument("--objective", choices=OBJECTIVES, default=d.objective,
-                        help="contrastive: the paper's pixel-wise contrastive pairs + bench fuse (default); coords: "
-                             "regress normalised object coordinates on an unbounded synthetic stream (D = 3); "
-                             "segmentation: fine-tune --init-weights for the observed label map (boundary-weighted "
-                             "cross-entropy on the same kind of stream; writes OUT/segmentation_net.pt)")
-    parser.add_argument("--data-root", type=Path, default=d.data_root,
-                        help="YCB-Video-layout dataset with images (contrastive objective; required there): an arc6d "
-                             "synthetic dataset, or a YCB-Video copy (image_sets/train.txt frames under data/ plus "
-                             "data_syn/; bench.datasets.ycbv_train)")
+    parser.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=d.objective,
+        help="contrastive: the paper's pixel-wise contrastive pairs + bench fuse (default); coords: "
+        "regress normalised object coordinates on an unbounded synthetic stream (D = 3); "
+        "segmentation: fine-tune --init-weights for the observed label map (boundary-weighted "
+        "cross-entropy on the same kind of stream; writes OUT/segmentation_net.pt)",
+    )
+    parser.add_argument(
+        "--data-root",
+        type=Path,
+        default=d.data_root,
+        help="YCB-Video-layout dataset with images (contrastive objective; required there): an arc6d "
+        "synthetic dataset, or a YCB-Video copy (image_sets/train.txt frames under data/ plus "
+        "data_syn/; bench.datasets.ycbv_train)",
+    )
     parser.add_argument("--out", required=True, type=Path, help="checkpoint folder (created)")
-    parser.add_argument("--init-weights", type=Path, default=d.init_weights, metavar="CKPT",
-                        help="segmentation (required there) or coords: start from this descriptor checkpoint's "
-                             "network, weights only (an exported *_net.pt or a training last.pt; its architecture "
-                             "replaces --width/--depth/--descriptor-dim)")
-    parser.add_argument("--boundary-weight", type=float, default=d.boundary_weight,
-                        help=f"segmentation objective: a pixel within {hp.BOUNDARY_PX} px of a label change weighs "
-                             f"1 + this in the cross-entropy (default {d.boundary_weight:g})")
-    parser.add_argument("--stream-seed", type=int, default=d.stream_seed,
-                        help="coords / segmentation objectives: seed of the training stream (default " + ", ".join(
-                            f"{v} {k}" for k, v in hp.STREAM_SEED_BY_OBJECTIVE.items()) + "; use >= 1000)")
-    parser.add_argument("--frames-per-scene", type=int, default=d.frames_per_scene,
-                        help=f"coords / segmentation: stream frames per sampled scene (default {d.frames_per_scene})")
-    parser.add_argument("--no-augment", action="store_true",
-                        help="coords / segmentation: no appearance augmentation")
-    parser.add_argument("--appearance", choices=("procedural", "realistic"), default=d.appearance,
-                        help="coords / segmentation: the stream's look (bench synth --appearance; default "
-                             f"{d.appearance})")
-    parser.add_argument("--real-root", type=Path, default=d.real_root,
-                        help="coords / segmentation: also train on the annotated real frames of this YCB-Video-layout "
-                             "root (colour, label.png, meta.mat with vertmap), mixed into the stream")
-    parser.add_argument("--real-videos", default=d.real_videos, metavar="V,V",
-                        help="with --real-root: the videos to train on, e.g. 0001,0002 (keep the validation "
-                             "video out)")
-    parser.add_argument("--real-fraction", type=float, default=d.real_fraction,
-                        help=f"with --real-root: fraction of the samples drawn from the real frames (default "
-                             f"{d.real_fraction:g})")
-    parser.add_argument("--data-workers", type=int, default=d.data_workers, choices=[0, 1],
-                        help=f"coords / segmentation: processes that render the stream beside the trainer (default "
-                             f"{d.data_workers})")
-    parser.add_argument("--val-root", type=Path, default=d.val_root,
-                        help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
-                             "boundary error are logged at every timed checkpoint and at the end")
+    parser.add_argument(
+        "--init-weights",
+        type=Path,
+        default=d.init_weights,
+        metavar="CKPT",
+        help="segmentation (required there) or coords: start from this descriptor checkpoint's "
+        "network, weights only (an exported *_net.pt or a training last.pt; its architecture "
+        "replaces --width/--depth/--descriptor-dim)",
+    )
+    parser.add_argument(
+        "--boundary-weight",
+        type=float,
+        default=d.boundary_weight,
+        help=f"segmentation objective: a pixel within {hp.BOUNDARY_PX} px of a label change weighs "
+        f"1 + this in the cross-entropy (default {d.boundary_weight:g})",
+    )
+    parser.add_argument(
+        "--stream-seed",
+        type=int,
+        default=d.stream_seed,
+        help="coords / segmentation objectives: seed of the training stream (default "
+        + ", ".join(f"{v} {k}" for k, v in hp.STREAM_SEED_BY_OBJECTIVE.items())
+        + "; use >= 1000)",
+    )
+    parser.add_argument(
+        "--frames-per-scene",
+        type=int,
+        default=d.frames_per_scene,
+        help=f"coords / segmentation: stream frames per sampled scene (default {d.frames_per_scene})",
+    )
+    parser.add_argument("--no-augment", action="store_true", help="coords / segmentation: no appearance augmentation")
+    parser.add_argument(
+        "--appearance",
+        choices=("procedural", "realistic"),
+        default=d.appearance,
+        help=f"coords / segmentation: the stream's look (bench synth --appearance; default {d.appearance})",
+    )
+    parser.add_argument(
+        "--real-root",
+        type=Path,
+        default=d.real_root,
+        help="coords / segmentation: also train on the annotated real frames of this YCB-Video-layout "
+        "root (colour, label.png, meta.mat with vertmap), mixed into the stream",
+    )
+    parser.add_argument(
+        "--real-videos",
+        default=d.real_videos,
+        metavar="V,V",
+        help="with --real-root: the videos to train on, e.g. 0001,0002 (keep the validation video out)",
+    )
+    parser.add_argument(
+        "--real-fraction",
+        type=float,
+        default=d.real_fraction,
+        help=f"with --real-root: fraction of the samples drawn from the real frames (default {d.real_fraction:g})",
+    )
+    parser.add_argument(
+        "--data-workers",
+        type=int,
+        default=d.data_workers,
+        choices=[0, 1],
+        help=f"coords / segmentation: processes that render the stream beside the trainer (default {d.data_workers})",
+    )
+    parser.add_argument(
+        "--val-root",
+        type=Path,
+        default=d.val_root,
+        help="validation set (a bench synth dataset with its own seed): dense error, IoU and "
+        "boundary error are logged at every timed checkpoint and at the end",
+    )
     parser.add_argument("--val-frames", type=int, default=d.val_frames, help="use only the first N validation frames")
-    parser.add_argument("--keyframes", type=Path, default=d.keyframes, help="frame list (default: an arc6d dataset's image_sets/keyframe.txt; a YCB-Video copy's "
-                             "image_sets/train.txt, else keyframe.txt, plus every data_syn/ frame; lines 00VV/FFFFFF "
-                             "or data_syn/NNNNNN)")
-    parser.add_argument("--resolution", type=parse_resolution, default=d.resolution,
-                        help="WIDTHxHEIGHT (default {}x{})".format(*d.resolution))
+    parser.add_argument(
+        "--keyframes",
+        type=Path,
+        default=d.keyframes,
+        help="frame list (default: an arc6d dataset's image_sets/keyframe.txt; a YCB-Video copy's "
+        "image_sets/train.txt, else keyframe.txt, plus every data_syn/ frame; lines 00VV/FFFFFF "
+        "or data_syn/NNNNNN)",
+    )
+    parser.add_argument(
+        "--resolution",
+        type=parse_resolution,
+        default=d.resolution,
+        help="WIDTHxHEIGHT (default {}x{})".format(*d.resolution),
+    )
     parser.add_argument("--num-matches", type=int, default=d.num_matches, help="pixels sampled in A's masks per pair")
-    parser.add_argument("--antialias-prob", type=float, default=d.antialias_prob,
-                        help=f"probability that a synthetic B frame (contrastive) or a stream frame (coords, "
-                             f"segmentation) gets 4x "
-                             f"MSAA (default {d.antialias_prob:g}; 0 makes pair generation ~2.3x faster on llvmpipe)")
+    parser.add_argument(
+        "--antialias-prob",
+        type=float,
+        default=d.antialias_prob,
+        help=f"probability that a synthetic B frame (contrastive) or a stream frame (coords, "
+        f"segmentation) gets 4x "
+        f"MSAA (default {d.antialias_prob:g}; 0 makes pair generation ~2.3x faster on llvmpipe)",
+    )
 
 
 def _add_optimiser_arguments(parser: argparse.ArgumentParser) -> None:
     d = TrainOptions
-    parser.add_argument("--schedule", choices=hp.SCHEDULES, default=d.schedule,
-                        help="learning rate: linear warm-up then cosine decay over --steps (default), or constant")
-    parser.add_argument("--warmup-steps", type=int, default=d.warmup_steps,
-                        help=f"warm-up steps (default {hp.WARMUP_FRACTION:.0%}% of --steps)")
+    parser.add_argument(
+        "--schedule",
+        choices=hp.SCHEDULES,
+        default=d.schedule,
+        help="learning rate: linear warm-up then cosine decay over --steps (default), or constant",
+    )
+    parser.add_argument(
+        "--warmup-steps",
+        type=int,
+        default=d.warmup_steps,
+        help=f"warm-up steps (default {hp.WARMUP_FRACTION:.0%}% of --steps)",
+    )
     parser.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps in total (default {d.steps})")
-    parser.add_argument("--batch", type=int, default=d.batch, help=f"pairs per step (default {d.batch}, as in the paper)")
-    parser.add_argument("--lr", type=float, default=d.lr, help="Adam (peak) learning rate (default " + ", ".join(
-        f"{v:g} {k}" for k, v in hp.LR_BY_OBJECTIVE.items()) + ")")
-    parser.add_argument("--weight-decay", type=float, default=d.weight_decay,
-                        help=f"Adam weight decay (default {d.weight_decay:g})")
+    parser.add_argument(
+        "--batch", type=int, default=d.batch, help=f"pairs per step (default {d.batch}, as in the paper)"
+    )
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=d.lr,
+        help="Adam (peak) learning rate (default "
+        + ", ".join(f"{v:g} {k}" for k, v in hp.LR_BY_OBJECTIVE.items())
+        + ")",
+    )
+    parser.add_argument(
+        "--weight-decay", type=float, default=d.weight_decay, help=f"Adam weight decay (default {d.weight_decay:g})"
+    )
     parser.add_argument("--width", type=int, default=d.width, help="ResNet base width (64 = standard; 16 = small)")
-    parser.add_argument("--depth", type=int, default=d.depth, choices=[18, 34], help=f"ResNet depth (default {d.depth})")
-    parser.add_argument("--descriptor-dim", type=int, default=d.descriptor_dim,
-                        help=f"descriptor channels D (default {d.descriptor_dim})")
-    parser.add_argument("--non-matches", type=int, default=d.non_matches,
-                        help=f"non-matches per match (default {d.non_matches})")
-    parser.add_argument("--non-match-scope", choices=hp.NON_MATCH_SCOPES, default=d.non_match_scope,
-                        help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
-                             "the match's own object (object)")
+    parser.add_argument(
+        "--depth", type=int, default=d.depth, choices=[18, 34], help=f"ResNet depth (default {d.depth})"
+    )
+    parser.add_argument(
+        "--descriptor-dim",
+        type=int,
+        default=d.descriptor_dim,
+        help=f"descriptor channels D (default {d.descriptor_dim})",
+    )
+    parser.add_argument(
+        "--non-matches", type=int, default=d.non_matches, help=f"non-matches per match (default {d.non_matches})"
+    )
+    parser.add_argument(
+        "--non-match-scope",
+        choices=hp.NON_MATCH_SCOPES,
+        default=d.non_match_scope,
+        help="where a match's non-matches are drawn in B: any object pixel (scene, default) or only "
+        "the match's own object (object)",
+    )
     parser.add_argument("--margin", type=float, default=d.margin, help=f"contrastive margin M (default {d.margin:g})")
     parser.add_argument("--seed", type=int, default=d.seed, help="seed of the pairs, initial weights and sampling")
-    parser.add_argument("--backbone-weights", type=Path, default=d.backbone_weights,
-                        help="torchvision ResNet state dict (not with --objective segmentation: see --init-weights)")
+    parser.add_argument(
+        "--backbone-weights",
+        type=Path,
+        default=d.backbone_weights,
+        help="torchvision ResNet state dict (not with --objective segmentation: see --init-weights)",
+    )
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
     d = TrainOptions
-    parser.add_argument("--save-every-minutes", type=float, default=d.save_every_minutes,
-                        help=f"also checkpoint (and validate) every this many minutes of wall time (default "
-                             f"{d.save_every_minutes:g})")
+    parser.add_argument(
+        "--save-every-minutes",
+        type=float,
+        default=d.save_every_minutes,
+        help=f"also checkpoint (and validate) every this many minutes of wall time (default {d.save_every_minutes:g})",
+    )
     parser.add_argument("--device", default=d.device, choices=["cpu", "cuda"], help="torch device (default cpu)")
     parser.add_argument("--threads", type=int, default=d.threads, help=f"torch CPU threads (default {d.threads})")
-    parser.add_argument("--max-minutes", type=float, default=d.max_minutes,
-                        help="stop (and save, evaluate, export) after this much wall time in this run")
-    parser.add_argument("--save-every", type=int, default=d.save_every,
-                        help=f"checkpoint every N steps (default {d.save_every})")
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        default=d.max_minutes,
+        help="stop (and save, evaluate, export) after this much wall time in this run",
+    )
+    parser.add_argument(
+        "--save-every", type=int, default=d.save_every, help=f"checkpoint every N steps (default {d.save_every})"
+    )
     parser.add_argument("--eval-pairs", type=int, default=d.eval_pairs, help="held-out pairs for the quality figure")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from OUT/last.pt exactly (weights, optimiser, RNG, step, schedule, stream "
-                             "position); the schedule's --lr/--steps/--warmup-steps must match")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/last.pt exactly (weights, optimiser, RNG, step, schedule, stream "
+        "position); the schedule's --lr/--steps/--warmup-steps must match",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -267,46 +370,64 @@ def _check_arguments(args: TrainOptions) -> None:
     if args.objective == "contrastive" and args.data_root is None:
         raise InputError(None, "the contrastive objective trains on a dataset with images", "--data-root")
     if args.width < hp.MIN_WIDTH:
-        raise InputError(None, f"must be at least {hp.MIN_WIDTH}, got {args.width} (narrower networks crash torch's "
-                         "oneDNN backward on some CPUs)", "--width")
+        raise InputError(
+            None,
+            f"must be at least {hp.MIN_WIDTH}, got {args.width} (narrower networks crash torch's "
+            "oneDNN backward on some CPUs)",
+            "--width",
+        )
     if args.objective == "coords" and args.descriptor_dim != 3:
-        raise InputError(None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}",
-                         "--descriptor-dim")
+        raise InputError(
+            None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}", "--descriptor-dim"
+        )
     if args.objective == "segmentation":
         if args.init_weights is None:
-            raise InputError(None, "the segmentation objective fine-tunes a trained network: give a descriptor "
-                             "checkpoint (e.g. bench/networks/descriptor_net.pt)", "--init-weights")
+            raise InputError(
+                None,
+                "the segmentation objective fine-tunes a trained network: give a descriptor "
+                "checkpoint (e.g. bench/networks/descriptor_net.pt)",
+                "--init-weights",
+            )
         if not Path(args.init_weights).is_file():
             raise InputError(args.init_weights, "checkpoint not found", "--init-weights")
         if args.backbone_weights is not None:
-            raise InputError(args.backbone_weights, "the segmentation objective starts from --init-weights",
-                             "--backbone-weights")
+            raise InputError(
+                args.backbone_weights, "the segmentation objective starts from --init-weights", "--backbone-weights"
+            )
         if not args.boundary_weight >= 0.0:
             raise InputError(None, f"must be >= 0, got {args.boundary_weight}", "--boundary-weight")
     elif args.init_weights is not None:
         if args.objective != "coords":
-            raise InputError(args.init_weights, "only the segmentation and coords objectives start from a checkpoint",
-                             "--init-weights")
+            raise InputError(
+                args.init_weights,
+                "only the segmentation and coords objectives start from a checkpoint",
+                "--init-weights",
+            )
         if not Path(args.init_weights).is_file():
             raise InputError(args.init_weights, "checkpoint not found", "--init-weights")
         if args.backbone_weights is not None:
-            raise InputError(args.backbone_weights, "give --init-weights or --backbone-weights, not both",
-                             "--backbone-weights")
+            raise InputError(
+                args.backbone_weights, "give --init-weights or --backbone-weights, not both", "--backbone-weights"
+            )
     if args.frames_per_scene < 1:
         raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
     if (args.real_root is None) != (args.real_videos is None):
         raise InputError(None, "give --real-root and --real-videos together", "--real-videos")
     if args.real_root is not None:
         if args.objective not in STREAM_OBJECTIVES:
-            raise InputError(args.real_root, "real frames are mixed into the coords / segmentation stream only",
-                             "--real-root")
+            raise InputError(
+                args.real_root, "real frames are mixed into the coords / segmentation stream only", "--real-root"
+            )
         if not 0.0 < args.real_fraction <= 1.0:
             raise InputError(None, f"must be in (0, 1], got {args.real_fraction}", "--real-fraction")
     if args.warmup_steps is not None and not 0 <= args.warmup_steps < args.steps:
         raise InputError(None, f"must be in [0, --steps), got {args.warmup_steps}", "--warmup-steps")
     if args.val_root is not None and not (Path(args.val_root) / "image_sets" / "keyframe.txt").is_file():
-        raise InputError(Path(args.val_root) / "image_sets" / "keyframe.txt", "validation set not found "
-                         "(make one with `bench synth --out DIR --seed S`)", "--val-root")
+        raise InputError(
+            Path(args.val_root) / "image_sets" / "keyframe.txt",
+            "validation set not found (make one with `bench synth --out DIR --seed S`)",
+            "--val-root",
+        )
 
 
 def _schedule(args: TrainOptions, lr: float):
@@ -325,19 +446,35 @@ def _coords_source(args: TrainOptions, width: int, height: int, start: int):
 
     seed = args.effective_stream_seed()
     augment = None if args.no_augment else "default"
-    factory = functools.partial(CoordinateSamples, seed, width, height, args.frames_per_scene, augment,
-                                antialias_prob=args.antialias_prob, appearance=args.appearance)
-    description = {"kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
-                   "stream_seed": seed, "frames_per_scene": args.frames_per_scene,
-                   "antialias_prob": args.antialias_prob, "appearance": args.appearance,
-                   "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
-                   "data_workers": args.data_workers}
+    factory = functools.partial(
+        CoordinateSamples,
+        seed,
+        width,
+        height,
+        args.frames_per_scene,
+        augment,
+        antialias_prob=args.antialias_prob,
+        appearance=args.appearance,
+    )
+    description = {
+        "kind": "bench.synth.stream.SceneStream (unbounded, generated on the fly)",
+        "stream_seed": seed,
+        "frames_per_scene": args.frames_per_scene,
+        "antialias_prob": args.antialias_prob,
+        "appearance": args.appearance,
+        "augmentation": None if args.no_augment else "refiner.abstraction.augment.AugmentConfig()",
+        "data_workers": args.data_workers,
+    }
     if args.real_root is not None:
         keys = real_training_keys(args.real_root, args.real_videos.split(","))
         real = functools.partial(RealFrameSamples, str(args.real_root), keys, seed, width, height, augment)
         factory = functools.partial(MixedSamples, factory, real, args.real_fraction, seed)
-        description["real_frames"] = {"root": str(args.real_root), "videos": args.real_videos.split(","),
-                                      "frames": len(keys), "fraction": args.real_fraction}
+        description["real_frames"] = {
+            "root": str(args.real_root),
+            "videos": args.real_videos.split(","),
+            "frames": len(keys),
+            "fraction": args.real_fraction,
+        }
     if args.data_workers == 0:
         return factory(), description, lambda: None
     source = Prefetcher(factory, start=start)
@@ -355,8 +492,12 @@ def write_validation_curve(validation: list[dict], path: Path) -> Path | None:
     import matplotlib.pyplot as plt
 
     steps = [v["step"] for v in validation]
-    panels = [("coord_error_mm_median", "median coordinate error (mm)"), ("iou", "foreground IoU"),
-              ("iou_class", "class IoU (mean over objects)"), ("boundary_px", "mask boundary error (px, 640x480)")]
+    panels = [
+        ("coord_error_mm_median", "median coordinate error (mm)"),
+        ("iou", "foreground IoU"),
+        ("iou_class", "class IoU (mean over objects)"),
+        ("boundary_px", "mask boundary error (px, 640x480)"),
+    ]
     panels = [p for p in panels if any(v.get(p[0]) is not None for v in validation)]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.3))
     for ax, (key, title) in zip(np.atleast_1d(axes), panels):
@@ -408,8 +549,11 @@ def train_descriptors(args: TrainOptions) -> dict:
         except Exception as exc:  # noqa: BLE001  (torch: RuntimeError, EOFError, UnpicklingError... on bad bytes)
             from bench.checkpoint import _reason
 
-            raise InputError(last, f"damaged or not a training checkpoint ({_reason(exc, last)}); delete it to start "
-                                   "over", "--resume") from None
+            raise InputError(
+                last,
+                f"damaged or not a training checkpoint ({_reason(exc, last)}); delete it to start over",
+                "--resume",
+            ) from None
     validation = None
     if args.val_root is not None:
         from bench.coord_data import CoordinateValidation
@@ -422,52 +566,90 @@ def train_descriptors(args: TrainOptions) -> dict:
         if trainer.validation and trainer.validation[-1]["step"] == trainer.step_count:
             return trainer.validation[-1]
         metrics = validation.evaluate(trainer.net, width, coords=coords, device=args.device)
-        entry = {"step": trainer.step_count,
-                 "cpu_seconds": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1), **metrics}
+        entry = {
+            "step": trainer.step_count,
+            "cpu_seconds": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1),
+            **metrics,
+        }
         trainer.validation.append(entry)
         err = entry["coord_error_mm_median"]
-        print(f"validation at step {trainer.step_count}: " + (f"coord error {err:.1f} mm, " if err is not None else "")
-              + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, object IoU (frame's classes) "
-              f"{entry['iou_object_restricted']:.3f}, false foreground {entry['false_foreground']:.3f}, "
-              f"boundary {entry['boundary_px']:.2f} px",
-              file=sys.stderr)
+        print(
+            f"validation at step {trainer.step_count}: "
+            + (f"coord error {err:.1f} mm, " if err is not None else "")
+            + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, object IoU (frame's classes) "
+            f"{entry['iou_object_restricted']:.3f}, false foreground {entry['false_foreground']:.3f}, "
+            f"boundary {entry['boundary_px']:.2f} px",
+            file=sys.stderr,
+        )
         write_validation_curve(trainer.validation, out / CURVE)
         return entry
 
     domain = training_domain(dataset, stream, args.real_root, args.init_weights)
-    if args.objective == "segmentation":    # the fields of the shipped bench/networks/segmentation_net.pt
-        extra = {"resolution": [width, height], "objective": args.objective, "init_weights": str(args.init_weights),
-                 "stream_seed": args.effective_stream_seed(), "training_domain": domain}
+    if args.objective == "segmentation":  # the fields of the shipped bench/networks/segmentation_net.pt
+        extra = {
+            "resolution": [width, height],
+            "objective": args.objective,
+            "init_weights": str(args.init_weights),
+            "stream_seed": args.effective_stream_seed(),
+            "training_domain": domain,
+        }
         if trainer.step_count == 0:
-            validate()                        # the warm start's figures: the curve's first point
+            validate()  # the warm start's figures: the curve's first point
     else:
-        extra = {"resolution": [width, height], "class_names": class_names, "objective": args.objective,
-                 "data_root": None if dataset is None else str(dataset.root), "seed": args.seed,
-                 "training_domain": domain}
+        extra = {
+            "resolution": [width, height],
+            "class_names": class_names,
+            "objective": args.objective,
+            "data_root": None if dataset is None else str(dataset.root),
+            "seed": args.seed,
+            "training_domain": domain,
+        }
         if args.init_weights is not None:
             extra["init_weights"] = str(args.init_weights)
     data_description, close_source = None, lambda: None
-    if stream:      # started last: _run_steps stops its worker process however it ends
+    if stream:  # started last: _run_steps stops its worker process however it ends
         trainer.source, data_description, close_source = _coords_source(
-            args, width, height, start=trainer.step_count * args.batch)
+            args, width, height, start=trainer.step_count * args.batch
+        )
 
     wall0 = _run_steps(args, trainer, validate, extra, last, close_source)
     final_validation = validate()
     trainer.save(last, extra)
     quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
     exported = export_weights(trainer.state(extra), out / exported_name(args.objective))
-    record = _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
-                              exported, lr, width, height, wall0)
+    record = _training_record(
+        args,
+        trainer,
+        cfg,
+        net,
+        dataset,
+        split,
+        data_description,
+        quality,
+        final_validation,
+        exported,
+        lr,
+        width,
+        height,
+        wall0,
+    )
     record["training_domain"] = domain
     if record["command"] is None:
-        record["command"] = "train_descriptors(" + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items())
-                                                             if not k.startswith("_")) + ")"
+        record["command"] = (
+            "train_descriptors("
+            + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items()) if not k.startswith("_"))
+            + ")"
+        )
     (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
     if quality is not None:
-        print(f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
-              f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)")
-    print(f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
-          f"wrote {exported} and {out / RECORD}")
+        print(
+            f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
+            f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)"
+        )
+    print(
+        f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
+        f"wrote {exported} and {out / RECORD}"
+    )
     return record
 
 
@@ -489,18 +671,26 @@ def _init_network(path: Path):
 
     try:
         net = load_network(path)
-    except ValueError as err:                         # a torch file, but not a descriptor checkpoint
-        raise InputError(path, f"not a usable descriptor checkpoint ({str(err).removeprefix(f'{path}: ')})",
-                         "--init-weights") from None
+    except ValueError as err:  # a torch file, but not a descriptor checkpoint
+        raise InputError(
+            path, f"not a usable descriptor checkpoint ({str(err).removeprefix(f'{path}: ')})", "--init-weights"
+        ) from None
     except (OSError, EOFError, RuntimeError, KeyError, TypeError, pickle.UnpicklingError) as err:
-        reason = " ".join(str(err).split())          # one line (torch's unpickling errors span several)
+        reason = " ".join(str(err).split())  # one line (torch's unpickling errors span several)
         reason = reason if len(reason) <= 160 else reason[:157] + "..."
-        raise InputError(path, f"not a usable descriptor checkpoint: torch cannot read it ({type(err).__name__}: "
-                         f"{reason})", "--init-weights") from None
+        raise InputError(
+            path,
+            f"not a usable descriptor checkpoint: torch cannot read it ({type(err).__name__}: {reason})",
+            "--init-weights",
+        ) from None
     classes = int(net.config["num_classes"])
     if classes != len(YCBV_CLASSES) + 1:
-        raise InputError(path, f"segments {classes} classes; the training stream has the {len(YCBV_CLASSES)} "
-                         "YCB-Video classes + background", "--init-weights")
+        raise InputError(
+            path,
+            f"segments {classes} classes; the training stream has the {len(YCBV_CLASSES)} "
+            "YCB-Video classes + background",
+            "--init-weights",
+        )
     return net.train()
 
 
@@ -523,29 +713,43 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
     if args.objective == "contrastive":
         from bench.datasets.ycbv_train import open_training_set
 
-        dataset = open_training_set(args.data_root, args.keyframes)   # a full YCB-Video copy: train.txt + data_syn
+        dataset = open_training_set(args.data_root, args.keyframes)  # a full YCB-Video copy: train.txt + data_syn
         if len(dataset) == 0:
             raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
         first = dataset.frame(0)
         if not first.has_images():
             raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-    if args.init_weights is not None:       # segmentation (always) or coords: fine-tune a trained network
+    if args.init_weights is not None:  # segmentation (always) or coords: fine-tune a trained network
         net = _init_network(args.init_weights)
         if args.objective == "coords" and int(net.config["descriptor_dim"]) != 3:
-            raise InputError(args.init_weights, f"outputs {net.config['descriptor_dim']} channels; the coords objective "
-                             "regresses 3 coordinates", "--init-weights")
+            raise InputError(
+                args.init_weights,
+                f"outputs {net.config['descriptor_dim']} channels; the coords objective regresses 3 coordinates",
+                "--init-weights",
+            )
     else:
-        net = DescriptorNet(descriptor_dim=args.descriptor_dim, num_classes=len(_class_names(dataset)) + 1,
-                            depth=args.depth, width=args.width)
+        net = DescriptorNet(
+            descriptor_dim=args.descriptor_dim,
+            num_classes=len(_class_names(dataset)) + 1,
+            depth=args.depth,
+            width=args.width,
+        )
     if args.backbone_weights is not None:
         try:
             load_backbone_weights(net.encoder, args.backbone_weights)
         except (KeyError, ValueError, RuntimeError, OSError) as err:
             raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
-    cfg = TrainConfig(lr=lr, weight_decay=args.weight_decay, pairs_per_step=args.batch, seed=args.seed,
-                      channels_last=args.device == "cpu", schedule=_schedule(args, lr),
-                      loss=LossConfig(margin=args.margin, non_matches_per_match=args.non_matches,
-                                      non_match_scope=args.non_match_scope))
+    cfg = TrainConfig(
+        lr=lr,
+        weight_decay=args.weight_decay,
+        pairs_per_step=args.batch,
+        seed=args.seed,
+        channels_last=args.device == "cpu",
+        schedule=_schedule(args, lr),
+        loss=LossConfig(
+            margin=args.margin, non_matches_per_match=args.non_matches, non_match_scope=args.non_match_scope
+        ),
+    )
     held = split = None
     if args.objective == "coords":
         trainer = CoordinateTrainer(net, None, cfg, device=args.device)
@@ -555,8 +759,9 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
         from refiner.abstraction.pairs import PairConfig, PairSampler, dataset_meshes
 
         train_idx, held_idx = _split_frames(len(dataset))
-        pair_cfg = PairConfig(width=width, height=height, num_matches=args.num_matches,
-                              antialias_prob=args.antialias_prob)
+        pair_cfg = PairConfig(
+            width=width, height=height, num_matches=args.num_matches, antialias_prob=args.antialias_prob
+        )
         mesh_for = dataset_meshes(dataset)
         source = PairSampler(dataset, mesh_for, train_idx, seed=args.seed, config=pair_cfg)
         held = PairSampler(dataset, mesh_for, held_idx, seed=args.seed + 7919, config=pair_cfg)
@@ -565,8 +770,11 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
     return trainer, dataset, held, split
 
 
-SHOWN_TERMS = {"contrastive": ("match", "non_match"), "coords": ("coords", "segmentation"),
-               "segmentation": ("segmentation", "boundary")}
+SHOWN_TERMS = {
+    "contrastive": ("match", "non_match"),
+    "coords": ("coords", "segmentation"),
+    "segmentation": ("segmentation", "boundary"),
+}
 """Loss terms shown in the progress bar beside the mean total, per objective."""
 
 
@@ -576,26 +784,39 @@ def _run_steps(args: TrainOptions, trainer, validate, extra: dict, last: Path, c
     training stream's worker at the end. Returns the wall-clock start (``time.time()``)."""
     from tqdm import tqdm
 
-    stop_signal: list[int] = []           # SIGTERM: finish the current step, save last.pt, exit 128 + signal
+    stop_signal: list[int] = []  # SIGTERM: finish the current step, save last.pt, exit 128 + signal
     previous_handler = _catch_sigterm(stop_signal)
-    bar = tqdm(total=args.steps, initial=trainer.step_count, desc="train-descriptors", unit="step",
-               disable=args.no_progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=args.steps,
+        initial=trainer.step_count,
+        desc="train-descriptors",
+        unit="step",
+        disable=args.no_progress,
+        dynamic_ncols=True,
+    )
     wall0 = last_save = time.time()
     try:
         while trainer.step_count < args.steps:
             if stop_signal:
-                print(f"stopping at step {trainer.step_count}: SIGTERM (saved {last}; continue with --resume)",
-                      file=sys.stderr)
+                print(
+                    f"stopping at step {trainer.step_count}: SIGTERM (saved {last}; continue with --resume)",
+                    file=sys.stderr,
+                )
                 break
             if args.max_minutes is not None and time.time() - wall0 > 60.0 * args.max_minutes:
-                print(f"stopping at step {trainer.step_count}: --max-minutes {args.max_minutes} reached", file=sys.stderr)
+                print(
+                    f"stopping at step {trainer.step_count}: --max-minutes {args.max_minutes} reached", file=sys.stderr
+                )
                 break
             terms = trainer.step()
             bar.update(1)
             recent = trainer.history[-50:]
             shown = SHOWN_TERMS[trainer.objective]
-            bar.set_postfix(loss=f"{sum(h['total'] for h in recent) / len(recent):.3f}",
-                            **{k: f"{terms[k]:.3f}" for k in shown}, lr=f"{terms['lr']:.1e}")
+            bar.set_postfix(
+                loss=f"{sum(h['total'] for h in recent) / len(recent):.3f}",
+                **{k: f"{terms[k]:.3f}" for k in shown},
+                lr=f"{terms['lr']:.1e}",
+            )
             timed = args.save_every_minutes is not None and time.time() - last_save > 60.0 * args.save_every_minutes
             if timed:
                 validate()
@@ -633,8 +854,22 @@ def training_domain(dataset, stream: bool, real_root=None, init_weights=None) ->
     return domain_union(*seen)
 
 
-def _training_record(args, trainer, cfg, net, dataset, split, data_description, quality, final_validation,
-                     exported: Path, lr: float, width: int, height: int, wall0: float) -> dict:
+def _training_record(
+    args,
+    trainer,
+    cfg,
+    net,
+    dataset,
+    split,
+    data_description,
+    quality,
+    final_validation,
+    exported: Path,
+    lr: float,
+    width: int,
+    height: int,
+    wall0: float,
+) -> dict:
     """The ``training.json`` record of a finished (or stopped) training run."""
     import torch
 
@@ -645,32 +880,51 @@ def _training_record(args, trainer, cfg, net, dataset, split, data_description, 
     finished = trainer.step_count >= args.steps
     record = {
         "command": "bench train-descriptors " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-        if len(sys.argv) > 1 and sys.argv[1] == "train-descriptors" else None,
+        if len(sys.argv) > 1 and sys.argv[1] == "train-descriptors"
+        else None,
         "objective": args.objective,
-        "status": "finished" if finished else f"stopped at step {trainer.step_count} of {args.steps} "
-                                              f"(--max-minutes); continue with --resume",
+        "status": "finished"
+        if finished
+        else f"stopped at step {trainer.step_count} of {args.steps} (--max-minutes); continue with --resume",
         "data_root": None if dataset is None else str(dataset.root),
         "data_generator": None if dataset is None else _synth_description(dataset.root),
         "training_stream": data_description,
         "samples_seen": trainer.step_count * args.batch if args.objective in STREAM_OBJECTIVES else None,
-        "init_weights": None if args.init_weights is None else {
-            "path": str(args.init_weights), "sha256": file_sha256(Path(args.init_weights))},
+        "init_weights": None
+        if args.init_weights is None
+        else {"path": str(args.init_weights), "sha256": file_sha256(Path(args.init_weights))},
         "boundary_weight": args.boundary_weight if args.objective == "segmentation" else None,
-        "frames": None if dataset is None else {"train": len(train_idx), "held_out": len(held_idx),
-                                                "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}"},
+        "frames": None
+        if dataset is None
+        else {
+            "train": len(train_idx),
+            "held_out": len(held_idx),
+            "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}",
+        },
         "network": dict(net.config),
         "resolution": [width, height],
-        "seed": args.seed, "steps": trainer.step_count, "steps_requested": args.steps, "batch": args.batch, "lr": lr,
+        "seed": args.seed,
+        "steps": trainer.step_count,
+        "steps_requested": args.steps,
+        "batch": args.batch,
+        "lr": lr,
         "schedule": cfg.schedule.to_dict(),
-        "weight_decay": args.weight_decay, "margin": args.margin, "non_match_scope": args.non_match_scope,
+        "weight_decay": args.weight_decay,
+        "margin": args.margin,
+        "non_match_scope": args.non_match_scope,
         "non_matches_per_match": args.non_matches,
-        "num_matches": args.num_matches, "antialias_prob": args.antialias_prob, "threads": args.threads,
-        "environment": {k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ}, "device": args.device,
+        "num_matches": args.num_matches,
+        "antialias_prob": args.antialias_prob,
+        "threads": args.threads,
+        "environment": {
+            k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ
+        },
+        "device": args.device,
         "cpu_seconds": round(trainer.cpu_seconds, 1),
         "data_worker_cpu_seconds": round(trainer.data_cpu_seconds, 1),
         "cpu_seconds_total": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1),
         "cpu_seconds_note": "cpu_seconds: the trainer process's time in step() (with --data-workers 0 the stream "
-                            "is rendered there); data_worker_cpu_seconds: the stream's worker process",
+        "is rendered there); data_worker_cpu_seconds: the stream's worker process",
         "wall_seconds_this_run": round(time.time() - wall0, 1),
         "final_loss_mean_last_50": {k: sum(h[k] for h in recent) / len(recent) for k in recent[-1]},
         "descriptor_quality": quality,
@@ -678,8 +932,11 @@ def _training_record(args, trainer, cfg, net, dataset, split, data_description, 
         "validation_final": final_validation,
         "validation": trainer.validation,
         "validation_curve": CURVE if trainer.validation else None,
-        "checkpoint": exported.name, "checkpoint_sha256": file_sha256(exported),
-        "torch": torch.__version__, "python": platform.python_version(), "machine": platform.machine(),
+        "checkpoint": exported.name,
+        "checkpoint_sha256": file_sha256(exported),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
     }
     return record
 
@@ -689,6 +946,6 @@ def main(args: argparse.Namespace) -> int:
 
     options = TrainOptions.from_args(args)
     _check_arguments(options)
-    with run_lock(Path(options.out), command="train-descriptors"):   # one training per --out
+    with run_lock(Path(options.out), command="train-descriptors"):  # one training per --out
         record = train_descriptors(options)
     return 0 if math.isfinite(record["final_loss_mean_last_50"]["total"]) else 1

@@ -12,6 +12,7 @@ timestamp), plus the small model in bf16 and each bf16 row's ||bf16 - fp32|| / |
 ``--keyframe`` (on by default with cuda): the shipped pipeline's keyframe pass, ``LearnedAbstraction.predict``
 with the shipped ``bench/networks/{descriptor,segmentation}_net.pt`` on a synth-mini colour frame, fp32 and bf16.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -86,8 +87,9 @@ def keyframe_rows(device: torch.device, repeats: int) -> list[str]:
         rgb, source = cv2.cvtColor(cv2.imread(str(frame)), cv2.COLOR_BGR2RGB), f"synth-mini {frame.name}"
     else:
         rgb, source = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8), "random image"
-    net = LearnedAbstraction(ckpt / "descriptor_net.pt", device=str(device),
-                             segmentation_checkpoint=ckpt / "segmentation_net.pt")
+    net = LearnedAbstraction(
+        ckpt / "descriptor_net.pt", device=str(device), segmentation_checkpoint=ckpt / "segmentation_net.pt"
+    )
     res = {}
 
     def run(bf16: bool):
@@ -97,10 +99,12 @@ def keyframe_rows(device: torch.device, repeats: int) -> list[str]:
     ms = {bf16: _time_ms(lambda: run(bf16), repeats, device) for bf16 in (False, True)}
     (a32, l32), (a16, l16) = res[False], res[True]
     agree = float((l16 == l32).float().mean()) * 100
-    return [f"keyframe pass, shipped nets ({source}, {rgb.shape[1]}x{rgb.shape[0]}, widths "
-            f"{net.network_width_px}/{net.segmentation_width_px} px): fp32 {ms[False]:.1f} ms, bf16 autocast "
-            f"{ms[True]:.1f} ms ({ms[False] / ms[True]:.2f}x); A_obs rel. diff {_rel(a16, a32):.2e}, "
-            f"labels agree {agree:.2f} %"]
+    return [
+        f"keyframe pass, shipped nets ({source}, {rgb.shape[1]}x{rgb.shape[0]}, widths "
+        f"{net.network_width_px}/{net.segmentation_width_px} px): fp32 {ms[False]:.1f} ms, bf16 autocast "
+        f"{ms[True]:.1f} ms ({ms[False] / ms[True]:.2f}x); A_obs rel. diff {_rel(a16, a32):.2e}, "
+        f"labels agree {agree:.2f} %"
+    ]
 
 
 def toy_pair(width: int, height: int, seed: int = 0) -> TrainingPair:
@@ -119,8 +123,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--device", default="cpu", help="cpu (default) or cuda[:N]")
-    ap.add_argument("--keyframe", action=argparse.BooleanOptionalAction, default=None,
-                    help="time the shipped nets' keyframe pass too (default: with cuda only)")
+    ap.add_argument(
+        "--keyframe",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="time the shipped nets' keyframe pass too (default: with cuda only)",
+    )
     args = ap.parse_args()
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
@@ -135,11 +143,16 @@ def main() -> None:
         ("small ResNet-18/16 fp32 channels_last", inference_ms(small, x, args.repeats, True, False)),
     ]
     if device.type != "cpu":
-        rows.append(("small ResNet-18/16 bf16 autocast channels_last",
-                     inference_ms(small, x, args.repeats, True, True)))
+        rows.append(
+            ("small ResNet-18/16 bf16 autocast channels_last", inference_ms(small, x, args.repeats, True, True))
+        )
     pair = toy_pair(320, 240)
-    trainer = DescriptorTrainer(DescriptorNet(depth=18, width=16), lambda i: pair,
-                                TrainConfig(loss=LossConfig(non_matches_per_match=150)), device=str(device))
+    trainer = DescriptorTrainer(
+        DescriptorNet(depth=18, width=16),
+        lambda i: pair,
+        TrainConfig(loss=LossConfig(non_matches_per_match=150)),
+        device=str(device),
+    )
     step_ms = _time_ms(trainer.step, args.repeats, device)
     base = rows[0][1]
     on = "" if device.type == "cpu" else f", device {device} ({torch.cuda.get_device_name(device)})"
@@ -149,10 +162,11 @@ def main() -> None:
         print(f"{name:48s} {ms:9.1f} {base / ms:7.2f}x")
     print(f"{'training step, small model, 320x240 pair':48s} {step_ms:9.1f}")
     if device.type != "cpu":
-        rel = {name: _rel(descriptors(net, x, True), descriptors(net, x, False))
-               for name, net in (("full", full), ("small", small))}
-        print(f"bf16 vs fp32 descriptors, ||bf16 - fp32|| / ||fp32||: full {rel['full']:.2e}, "
-              f"small {rel['small']:.2e}")
+        rel = {
+            name: _rel(descriptors(net, x, True), descriptors(net, x, False))
+            for name, net in (("full", full), ("small", small))
+        }
+        print(f"bf16 vs fp32 descriptors, ||bf16 - fp32|| / ||fp32||: full {rel['full']:.2e}, small {rel['small']:.2e}")
     if args.keyframe or (args.keyframe is None and device.type == "cuda"):
         for line in keyframe_rows(device, args.repeats):
             print(line)

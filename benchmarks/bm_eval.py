@@ -15,6 +15,7 @@ Threads: ``ARC6D_EVAL_THREADS`` (default: all cores); ``OMP_NUM_THREADS`` for py
 
     python benchmarks/bm_eval.py [--repeat 2] [--command-repeat 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -113,8 +114,10 @@ def main() -> None:
         ds.model_points(c)
     from metrics import _nearest_kernels  # noqa: F401  (compiled or loaded from numba's disk cache once)
 
-    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; {len(ds)} keyframes; "
-          f"scoring threads {scoring_threads()}")
+    print(
+        f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; {len(ds)} keyframes; "
+        f"scoring threads {scoring_threads()}"
+    )
     print("                                   wall s   CPU s (this process; CPU > wall = several cores)")
     ref_walls, now_walls, ref_cpus, now_cpus = [], [], [], []
     reference = None
@@ -129,15 +132,18 @@ def main() -> None:
             inst, w, c = timed(lambda: evaluate(ds, init))
             same = inst.equals(reference) and all(
                 inst[k].to_numpy().tobytes() == reference[k].to_numpy().tobytes()
-                for k in ("add", "adds", "rot_err_deg", "trans_err_m"))
+                for k in ("add", "adds", "rot_err_deg", "trans_err_m")
+            )
             if "warm" in label:
                 now_walls.append(w)
                 now_cpus.append(c)
             print(f"{label:<33} {w:7.2f}  {c:7.2f}   identical to reference: {same}")
     table = metrics.auc_table(reference, ds.class_names).set_index("object")
     print(f"ALL ADD / ADD-S AUC: {table.loc['ALL', 'ADD']:.2f} / {table.loc['ALL', 'ADD-S']:.2f}")
-    print(f"ratio reference / now (caches warm), best of {args.repeat}: "
-          f"{min(ref_walls) / min(now_walls):.2f}x wall, {min(ref_cpus) / min(now_cpus):.2f}x CPU")
+    print(
+        f"ratio reference / now (caches warm), best of {args.repeat}: "
+        f"{min(ref_walls) / min(now_walls):.2f}x wall, {min(ref_cpus) / min(now_cpus):.2f}x CPU"
+    )
 
     walls = []
     for r in range(args.command_repeat):
@@ -145,17 +151,29 @@ def main() -> None:
         walls.append(wall)
         print(f"`bench eval` command, caches warm, run {r + 1}: {wall:.2f} s wall (load average {load:.1f})")
     best = min(walls)
-    print(f"`bench eval` command, best of {len(walls)}: {best:.2f} s wall against the target {TARGET_S:g} s: "
-          f"{best / TARGET_S:.2f}x the target ({'met' if best <= TARGET_S else 'NOT met'}); median "
-          f"{float(np.median(walls)):.2f} s; load average now {os.getloadavg()[0]:.1f}")
+    print(
+        f"`bench eval` command, best of {len(walls)}: {best:.2f} s wall against the target {TARGET_S:g} s: "
+        f"{best / TARGET_S:.2f}x the target ({'met' if best <= TARGET_S else 'NOT met'}); median "
+        f"{float(np.median(walls)):.2f} s; load average now {os.getloadavg()[0]:.1f}"
+    )
 
 
 def command_wall() -> tuple[float, float]:
     """Wall seconds of one ``bench eval`` command (a fresh process; caches as this process left them) and the
     load average when it ended."""
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "bench.cli", "eval", "--data-root", str(SHARED / "ycbv"),
-               "--init", f"simple:{POSECNN_ICP}", "--out", out]
+        cmd = [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "eval",
+            "--data-root",
+            str(SHARED / "ycbv"),
+            "--init",
+            f"simple:{POSECNN_ICP}",
+            "--out",
+            out,
+        ]
         env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=REPO)
@@ -163,6 +181,7 @@ def command_wall() -> tuple[float, float]:
         if proc.returncode != 0:
             raise SystemExit(f"bench eval failed: {proc.stderr.strip()}")
     return wall, os.getloadavg()[0]
+
 
 if __name__ == "__main__":
     main()

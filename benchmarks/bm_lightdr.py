@@ -17,6 +17,7 @@ because they converge less often) against full resolution in the same run, 1 thr
 
     python benchmarks/bm_lightdr.py [--iterations 20] [--repeats 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,8 +48,7 @@ def scene(key: str = "0048/000001"):
     ds = YCBVideo(SHARED / "ycbv")
     frame = ds.frame(key)
     T_gt = np.stack([o.T_cam_obj for o in frame.objects])
-    meshes = with_oracle_features(
-        [load_mesh(ds.mesh_path(o.class_id)) for o in frame.objects])
+    meshes = with_oracle_features([load_mesh(ds.mesh_path(o.class_id)) for o in frame.objects])
     rng = np.random.default_rng(0)
     T0 = T_gt.copy()
     for i in range(len(T0)):
@@ -58,15 +58,24 @@ def scene(key: str = "0048/000001"):
     return meshes, T_gt, T0, frame.K
 
 
-def time_refine(renderer, meshes, T0, K, A_obs, iterations: int, repeats: int,
-                coarse_to_fine: tuple[int, ...] = (), preset: str = "paper", depth_obs=None,
-                **overrides) -> dict[str, float]:
+def time_refine(
+    renderer,
+    meshes,
+    T0,
+    K,
+    A_obs,
+    iterations: int,
+    repeats: int,
+    coarse_to_fine: tuple[int, ...] = (),
+    preset: str = "paper",
+    depth_obs=None,
+    **overrides,
+) -> dict[str, float]:
     """Median over ``repeats`` of the per-iteration ms: wall (total, render, gradient, update) and the
     process CPU time (``cpu``; robust to other processes on a shared machine, sums all threads).
     ``RefineConfig.preset(preset)`` apart from ``iterations``, ``coarse_to_fine`` and ``overrides``."""
     cfg = RefineConfig.preset(preset, iterations=iterations, coarse_to_fine=coarse_to_fine, **overrides)
-    warm = RefineConfig.preset(preset, iterations=len(coarse_to_fine) or 2, coarse_to_fine=coarse_to_fine,
-                               **overrides)
+    warm = RefineConfig.preset(preset, iterations=len(coarse_to_fine) or 2, coarse_to_fine=coarse_to_fine, **overrides)
     refine_scene(renderer, meshes, T0, K, A_obs, warm, depth_obs=depth_obs)  # warm-up
     runs = []
     for _ in range(repeats):
@@ -101,8 +110,12 @@ def time_gradient_parts(renderer, meshes, T0, K, A_obs, repeats: int = 20) -> di
         if i >= 2:
             t_px.append(1000 * (t1 - t0))
             t_grad.append(1000 * (t2 - t1))
-    return {"pixels": int(px.pix.numel()), "ring": int(px.ring.sum()),
-            "occlusion+dilation": statistics.median(t_px), "chain rule": statistics.median(t_grad)}
+    return {
+        "pixels": int(px.pix.numel()),
+        "ring": int(px.ring.sum()),
+        "occlusion+dilation": statistics.median(t_px),
+        "chain rule": statistics.median(t_grad),
+    }
 
 
 def main() -> None:
@@ -128,35 +141,55 @@ def main() -> None:
             torch.set_num_threads(threads)
             it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats)
             parts = time_gradient_parts(renderer, meshes, T0, K, A_obs)
-            print(f"[{dev}, torch threads {threads}] ms/iteration: total {it['total']:.1f}  "
-                  f"render {it['render']:.1f}  gradient {it['gradient']:.1f}  update {it['update']:.1f}  "
-                  f"(process CPU {it['cpu']:.1f}) "
-                  f"-> {it['total'] / target:.2f} x the {target:.0f} ms target")
-            print(f"    backward parts: occlusion+dilation {parts['occlusion+dilation']:.1f} ms, "
-                  f"chain rule + sum {parts['chain rule']:.1f} ms over {parts['pixels']} pixels "
-                  f"({parts['ring']} ring)")
+            print(
+                f"[{dev}, torch threads {threads}] ms/iteration: total {it['total']:.1f}  "
+                f"render {it['render']:.1f}  gradient {it['gradient']:.1f}  update {it['update']:.1f}  "
+                f"(process CPU {it['cpu']:.1f}) "
+                f"-> {it['total'] / target:.2f} x the {target:.0f} ms target"
+            )
+            print(
+                f"    backward parts: occlusion+dilation {parts['occlusion+dilation']:.1f} ms, "
+                f"chain rule + sum {parts['chain rule']:.1f} ms over {parts['pixels']} pixels "
+                f"({parts['ring']} ring)"
+            )
             if dev == "cuda":
-                print(f"    maths on {A_obs.device} ({torch.cuda.get_device_name(A_obs.device)}): peak CUDA memory "
-                      f"{torch.cuda.max_memory_allocated() / 2**20:.0f} MiB")
+                print(
+                    f"    maths on {A_obs.device} ({torch.cuda.get_device_name(A_obs.device)}): peak CUDA memory "
+                    f"{torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
+                )
                 break  # thread count does not matter for the GPU maths
     torch.set_num_threads(1)
     A_obs = OracleAbstraction(renderer, meshes, "cpu").observe(T_gt, K)
     full = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats)
     depth_obs = renderer.render(meshes, T_gt, K).depth
     for preset, weight in (("paper", REFINE_PRESETS["rgbd"]["depth_weight"]), ("rgbd", None)):
-        base = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, preset=preset,
-                           **({"depth_weight": 0.0} if weight is None else {}))
+        base = time_refine(
+            renderer,
+            meshes,
+            T0,
+            K,
+            A_obs,
+            args.iterations,
+            args.repeats,
+            preset=preset,
+            **({"depth_weight": 0.0} if weight is None else {}),
+        )
         extra = {} if weight is None else {"depth_weight": weight}
-        it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, preset=preset,
-                         depth_obs=depth_obs, **extra)
-        print(f"[cpu, torch threads 1, preset {preset}] depth term on / off: process CPU ms/iteration "
-              f"{it['cpu']:.1f} / {base['cpu']:.1f} = {it['cpu'] / base['cpu']:.2f} x (wall total {it['total']:.1f} "
-              f"/ {base['total']:.1f}, gradient {it['gradient']:.1f} / {base['gradient']:.1f})")
+        it = time_refine(
+            renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, preset=preset, depth_obs=depth_obs, **extra
+        )
+        print(
+            f"[cpu, torch threads 1, preset {preset}] depth term on / off: process CPU ms/iteration "
+            f"{it['cpu']:.1f} / {base['cpu']:.1f} = {it['cpu'] / base['cpu']:.2f} x (wall total {it['total']:.1f} "
+            f"/ {base['total']:.1f}, gradient {it['gradient']:.1f} / {base['gradient']:.1f})"
+        )
     for c2f in ((2, 1), (4, 2, 1)):
         it = time_refine(renderer, meshes, T0, K, A_obs, args.iterations, args.repeats, c2f)
-        print(f"[cpu, torch threads 1, coarse_to_fine={c2f}] ms/iteration (mean over the schedule): total "
-              f"{it['total']:.1f}  render {it['render']:.1f}  gradient {it['gradient']:.1f}  "
-              f"-> {full['total'] / it['total']:.2f} x faster than full resolution ({full['total']:.1f} ms, same run)")
+        print(
+            f"[cpu, torch threads 1, coarse_to_fine={c2f}] ms/iteration (mean over the schedule): total "
+            f"{it['total']:.1f}  render {it['render']:.1f}  gradient {it['gradient']:.1f}  "
+            f"-> {full['total'] / it['total']:.2f} x faster than full resolution ({full['total']:.1f} ms, same run)"
+        )
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ meshes cost more than half as much as at full resolution (figures: docs/benchmar
 
     LP_NUM_THREADS=1 python benchmarks/bm_lod.py [--faces 1024 2048] [--points 200000] [--reps 20]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -54,8 +55,10 @@ def main() -> None:
     from refiner.lod import decimated
     from refiner.mesh import load_mesh
 
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; LP_NUM_THREADS="
-          f"{os.environ.get('LP_NUM_THREADS')}")
+    print(
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; LP_NUM_THREADS="
+        f"{os.environ.get('LP_NUM_THREADS')}"
+    )
     print("surface distance (mm, p99 / max), decimated -> original and original -> decimated; decimation ms")
     worst = {F: 0.0 for F in args.faces}
     for path in sorted((SHARED / "ycbv" / "models").glob("*/textured.obj")):
@@ -83,18 +86,20 @@ def main() -> None:
         r = GBufferRenderer(640 // scale, 480 // scale)
         Ks = scale_intrinsics(K, 1.0 / scale)
         for ms in sets.values():
-            r.render(ms, T0, Ks)   # warm-up: uploads, shaders
+            r.render(ms, T0, Ks)  # warm-up: uploads, shaders
         times = {k: [] for k in sets}
         for rep in range(args.reps):
             order = list(sets.items())
-            order = order[rep % len(order):] + order[:rep % len(order)]
+            order = order[rep % len(order) :] + order[: rep % len(order)]
             for k, ms in order:
                 t0 = time.perf_counter()
                 r.render(ms, T0, Ks)
                 times[k].append(1000 * (time.perf_counter() - t0))
         med = {k: statistics.median(v) for k, v in times.items()}
-        print(f"G-buffer {640 // scale}x{480 // scale}, 5 objects: " + ", ".join(
-            f"{k} {v:.1f} ms ({med['full'] / v:.2f}x)" for k, v in med.items()))
+        print(
+            f"G-buffer {640 // scale}x{480 // scale}, 5 objects: "
+            + ", ".join(f"{k} {v:.1f} ms ({med['full'] / v:.2f}x)" for k, v in med.items())
+        )
 
 
 if __name__ == "__main__":

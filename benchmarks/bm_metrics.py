@@ -7,6 +7,7 @@ estimate). Prints wall and CPU times of both methods (same process, one core), t
 largest ADD-S difference. Both methods run the same number of nearest-neighbour queries (one per model
 point per instance), which dominates; the cached tree saves the per-instance tree build.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,7 +61,7 @@ def main() -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     fast = []
     for pts, poses in work:
-        tree = model_tree(pts)                      # built once per model (included in the time)
+        tree = model_tree(pts)  # built once per model (included in the time)
         fast.append((add(pts, *poses), adds(pts, *poses, tree=tree)))
     t_fast, c_fast = time.perf_counter() - t0, time.process_time() - c0
 

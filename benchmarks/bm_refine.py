@@ -27,6 +27,7 @@ AUC (VOCAP, 0.1 m, percent; misses count as failures) over the frames, with the 
 
     python benchmarks/bm_refine.py [--frames 12] [--rounds 2] [--presets paper robust] [--cull] [--refs REV ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -86,8 +87,7 @@ for line in sys.stdin:   # one position per line, answered by one JSON line
 def export_commit(commit: str, dest: Path) -> Path | None:
     """``git archive commit`` of this checkout into ``dest``; None when git or the commit is missing."""
     try:
-        archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], check=True,
-                                 capture_output=True).stdout
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], check=True, capture_output=True).stdout
         dest.mkdir(parents=True, exist_ok=True)
         subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True, capture_output=True)
         return dest
@@ -98,8 +98,14 @@ def export_commit(commit: str, dest: Path) -> Path | None:
 def presets_of(repo: Path) -> set[str]:
     """The refinement presets an exported commit knows (``refiner.refine.REFINE_PRESETS``, asked in a subprocess)."""
     env = {**os.environ, "PYTHONPATH": str(repo)}
-    out = subprocess.run([sys.executable, "-c", "import refiner.refine as r; print(' '.join(r.REFINE_PRESETS))"],
-                         cwd=repo, env=env, check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", "import refiner.refine as r; print(' '.join(r.REFINE_PRESETS))"],
+        cwd=repo,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return set(out.split())
 
 
@@ -108,10 +114,15 @@ class Reference:
     frame by frame, so that its frames interleave with the in-process variants'."""
 
     def __init__(self, repo: Path, root: Path, preset: str, positions: list[int]):
-        env = {**os.environ, "PYTHONPATH": str(repo), "OMP_NUM_THREADS": "1"}   # LP_NUM_THREADS: this process's
-        self.proc = subprocess.Popen([sys.executable, "-c", BASELINE_DRIVER, str(root), preset,
-                                      ",".join(map(str, positions))], cwd=repo, env=env, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
+        env = {**os.environ, "PYTHONPATH": str(repo), "OMP_NUM_THREADS": "1"}  # LP_NUM_THREADS: this process's
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", BASELINE_DRIVER, str(root), preset, ",".join(map(str, positions))],
+            cwd=repo,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         while self.proc.stdout.readline().strip() != "ready":
             if self.proc.poll() is not None:
                 raise RuntimeError(f"the {repo.name} driver exited with status {self.proc.returncode}")
@@ -121,8 +132,11 @@ class Reference:
         self.proc.stdin.write(f"{position}\n")
         self.proc.stdin.flush()
         row = json.loads(self.proc.stdout.readline())
-        return {"seconds": row["seconds"], "refine_seconds": row["refine_seconds"],
-                "poses": {int(c): None if T is None else np.asarray(T) for c, T in row["poses"].items()}}
+        return {
+            "seconds": row["seconds"],
+            "refine_seconds": row["refine_seconds"],
+            "poses": {int(c): None if T is None else np.asarray(T) for c, T in row["poses"].items()},
+        }
 
     def close(self) -> None:
         self.proc.stdin.close()
@@ -141,8 +155,12 @@ def time_frame(pipeline, frame, estimates, transform) -> dict:
     t1 = time.perf_counter()
     res = refine_scene(*args, **kwargs)
     t2 = time.perf_counter()
-    return {"seconds": t2 - t0, "refine_seconds": t2 - t1, "crop_fraction": res.crop_fraction,
-            "poses": {c: res.poses[i] for i, c in enumerate(present)}}
+    return {
+        "seconds": t2 - t0,
+        "refine_seconds": t2 - t1,
+        "crop_fraction": res.crop_fraction,
+        "poses": {c: res.poses[i] for i, c in enumerate(present)},
+    }
 
 
 def aucs(dataset, frames, poses_by_position) -> tuple[float, float]:
@@ -154,8 +172,14 @@ def aucs(dataset, frames, poses_by_position) -> tuple[float, float]:
     add, adds = [], []
     for pos, frame in frames:
         cids = [o.class_id for o in frame.objects]
-        T = np.stack([np.full((4, 4), np.nan) if poses_by_position[pos].get(c) is None
-                      else np.asarray(poses_by_position[pos][c], dtype=np.float64) for c in cids])
+        T = np.stack(
+            [
+                np.full((4, 4), np.nan)
+                if poses_by_position[pos].get(c) is None
+                else np.asarray(poses_by_position[pos][c], dtype=np.float64)
+                for c in cids
+            ]
+        )
         errors = score_instances(dataset, cids, T, np.stack([o.T_cam_obj for o in frame.objects]))
         add += list(errors["add"])
         adds += list(errors["adds"])
@@ -168,9 +192,13 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (default 2)")
     ap.add_argument("--presets", nargs="+", default=["paper", "robust"])
     ap.add_argument("--cull", action="store_true", help="also time cull_back_faces=True (opt-in, not exact)")
-    ap.add_argument("--refs", nargs="*", default=[],
-                    help="earlier revisions to time in a subprocess (git archive into a temporary folder), or "
-                         "NAME=DIR for an export at hand; the first is the speed target's baseline")
+    ap.add_argument(
+        "--refs",
+        nargs="*",
+        default=[],
+        help="earlier revisions to time in a subprocess (git archive into a temporary folder), or "
+        "NAME=DIR for an export at hand; the first is the speed target's baseline",
+    )
     ap.add_argument("--no-refs", action="store_true", help="skip the reference subprocesses")
     args = ap.parse_args()
 
@@ -185,7 +213,7 @@ def main() -> None:
     root = ensure_default_dataset()
     tmp = tempfile.TemporaryDirectory(prefix="bm_refine_")
     refs: dict[str, Path] = {}
-    for ref in ([] if args.no_refs else args.refs):
+    for ref in [] if args.no_refs else args.refs:
         name, _, given = ref.partition("=")
         path = Path(given) if given else export_commit(name, Path(tmp.name) / name)
         if path is None:
@@ -196,22 +224,28 @@ def main() -> None:
     baseline = next(iter(refs), None)
     if baseline is None:
         print("no baseline revision (--refs): the full-frame path on today's code stands in for it")
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; data {root}; "
-          f"torch threads 1, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}")
+    print(
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; data {root}; "
+        f"torch threads 1, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}"
+    )
     full_detail = RENDER_DETAILS["full"]
-    variants = {"full": lambda c: dataclasses.replace(c, crop=False, **full_detail),
-                "detail": lambda c: dataclasses.replace(c, **full_detail), "default": lambda c: c}
+    variants = {
+        "full": lambda c: dataclasses.replace(c, crop=False, **full_detail),
+        "detail": lambda c: dataclasses.replace(c, **full_detail),
+        "default": lambda c: c,
+    }
     if args.cull:
         variants["cull"] = lambda c: dataclasses.replace(c, cull_back_faces=True)
     for preset in args.presets:
-        pipeline = Pipeline(RunConfig(init="posecnn", data_root=str(root), abstraction="oracle",
-                                      refine_preset=preset, iterations=50))
+        pipeline = Pipeline(
+            RunConfig(init="posecnn", data_root=str(root), abstraction="oracle", refine_preset=preset, iterations=50)
+        )
         n = len(pipeline.dataset)
         positions = sorted({int(round(p)) for p in np.linspace(0, n - 1, min(args.frames, n))})
         frames = [(p, pipeline.dataset.frame(p)) for p in positions]
         estimates = {p: pipeline.init.estimates(f) for p, f in frames}
         frames = [(p, f) for p, f in frames if any(v is not None for v in estimates[p].values())]
-        time_frame(pipeline, frames[0][1], estimates[frames[0][0]], lambda c: c)   # warm-up
+        time_frame(pipeline, frames[0][1], estimates[frames[0][0]], lambda c: c)  # warm-up
         run_refs = {r: path for r, path in refs.items() if preset in known[r]}
         names = list(variants) + list(run_refs)
         secs = {v: [] for v in names}
@@ -221,7 +255,7 @@ def main() -> None:
         drivers = {r: Reference(path, root, preset, [p for p, _ in frames]) for r, path in run_refs.items()}
         for rnd in range(args.rounds):
             for k, (p, f) in enumerate(frames):
-                shift = (k + rnd) % len(names)   # every variant takes every place in the order in turn
+                shift = (k + rnd) % len(names)  # every variant takes every place in the order in turn
                 for v in names[shift:] + names[:shift]:
                     r = drivers[v].frame(p) if v in drivers else time_frame(pipeline, f, estimates[p], variants[v])
                     secs[v].append(r["seconds"])
@@ -233,21 +267,32 @@ def main() -> None:
             d.close()
         init_auc = aucs(pipeline.dataset, frames, {p: estimates[p] for p, _ in frames})
         med = {v: 1000 * statistics.median(secs[v]) for v in names}
-        print(f"\n[preset {preset}] {len(frames)} frames x {args.rounds} rounds, 640x480, oracle, posecnn init, "
-              f"50 iterations; default renders {100 * np.mean(crop):.0f} % of the image on average "
-              f"(load average now {os.getloadavg()[0]:.1f})")
+        print(
+            f"\n[preset {preset}] {len(frames)} frames x {args.rounds} rounds, 640x480, oracle, posecnn init, "
+            f"50 iterations; default renders {100 * np.mean(crop):.0f} % of the image on average "
+            f"(load average now {os.getloadavg()[0]:.1f})"
+        )
         print(f"  init: ADD AUC {init_auc[0]:.2f}  ADD-S AUC {init_auc[1]:.2f}")
         for v in names:
             a = aucs(pipeline.dataset, frames, poses[v])
             ratios = ", ".join(f"{r} / this {med[r] / med[v]:.2f}x" for r in ["full", *run_refs])
-            same = " (poses = full's bit for bit)" if v in variants and v != "full" and all(
-                np.array_equal(poses[v][p][c], poses["full"][p][c]) for p in poses[v] for c in poses[v][p]) else ""
-            print(f"  {v:8s} {med[v]:7.0f} ms/frame (refine_scene {1000 * statistics.median(refine_secs[v]):6.0f} ms)"
-                  f"  {ratios}  refined ADD AUC {a[0]:.2f}  ADD-S AUC {a[1]:.2f}{same}")
+            same = (
+                " (poses = full's bit for bit)"
+                if v in variants
+                and v != "full"
+                and all(np.array_equal(poses[v][p][c], poses["full"][p][c]) for p in poses[v] for c in poses[v][p])
+                else ""
+            )
+            print(
+                f"  {v:8s} {med[v]:7.0f} ms/frame (refine_scene {1000 * statistics.median(refine_secs[v]):6.0f} ms)"
+                f"  {ratios}  refined ADD AUC {a[0]:.2f}  ADD-S AUC {a[1]:.2f}{same}"
+            )
         goal = baseline if baseline in med else "full"
         best = min(variants, key=lambda v: med[v])
-        print(f"  speed target: {goal} / default = {med[goal] / med['default']:.2f}x "
-              f"(target >= {TARGET_RATIO}x; fastest variant {best}: {med[goal] / med[best]:.2f}x)")
+        print(
+            f"  speed target: {goal} / default = {med[goal] / med['default']:.2f}x "
+            f"(target >= {TARGET_RATIO}x; fastest variant {best}: {med[goal] / med[best]:.2f}x)"
+        )
     tmp.cleanup()
 
 

@@ -6,6 +6,7 @@ moderngl float G-buffer (inst + depth + xyz, and with D = 3 / 16 features) and t
 Prints the median wall time per pass over ``--reps`` rounds (passes interleaved within each round, after
 warm-up), each pass's ratio to the G-buffer, and the machine load (timings on a shared machine drift). Run: ``python benchmarks/bm_render.py [--reps 20]``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,8 +33,12 @@ def scene_poses() -> np.ndarray:
 
     trans = [(-0.12, 0.04, 0.85), (0.06, -0.05, 0.95), (-0.02, 0.06, 0.75), (0.10, 0.07, 0.80), (0.15, -0.06, 1.0)]
     axes = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1)]
-    return np.stack([make_T(axis_angle_to_rot(np.asarray(a, float) / np.linalg.norm(a), 0.5 + 0.4 * i), np.asarray(t))
-                     for i, (a, t) in enumerate(zip(axes, trans))])
+    return np.stack(
+        [
+            make_T(axis_angle_to_rot(np.asarray(a, float) / np.linalg.norm(a), 0.5 + 0.4 * i), np.asarray(t))
+            for i, (a, t) in enumerate(zip(axes, trans))
+        ]
+    )
 
 
 def time_passes_ms(passes: dict, reps: int, warmup: int = 2) -> dict[str, float]:
@@ -103,16 +108,20 @@ def main(argv=None) -> int:
     }
     print(f"bm_render: {W}x{H}, {len(meshes)} YCB meshes ({faces} faces), median of {args.reps} interleaved rounds")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"GL renderer: {gl_renderer}; CPUs: {os.cpu_count()}; load average {load:.1f}; "
-          f"python {platform.python_version()}")
+    print(
+        f"GL renderer: {gl_renderer}; CPUs: {os.cpu_count()}; load average {load:.1f}; "
+        f"python {platform.python_version()}"
+    )
     results = time_passes_ms(passes, args.reps)
     base = results["G-buffer inst+depth+xyz (D=0)"]
     for name, ms in results.items():
         print(f"  {name:<52s} {ms:8.1f} ms   x{ms / base:5.2f} of G-buffer")
     seg, gb, full = results["pyrender SEG"], base, results["render_rgb (pyrender colour + G-buffer inst/depth)"]
-    print(f"inst/depth source for render_rgb: G-buffer {gb:.1f} ms (inst + pixel-centre depth, the refiner's own "
-          f"maps) vs pyrender SEG {seg:.1f} ms (inst only; depth would stay pyrender's MSAA-sample depth): "
-          f"SEG/G-buffer = {seg / gb:.2f}, difference = {100 * (gb - seg) / full:+.1f}% of render_rgb")
+    print(
+        f"inst/depth source for render_rgb: G-buffer {gb:.1f} ms (inst + pixel-centre depth, the refiner's own "
+        f"maps) vs pyrender SEG {seg:.1f} ms (inst only; depth would stay pyrender's MSAA-sample depth): "
+        f"SEG/G-buffer = {seg / gb:.2f}, difference = {100 * (gb - seg) / full:+.1f}% of render_rgb"
+    )
     print("float G-buffer (xyz, features): moderngl only; pyrender has no float targets (8-bit colour, 1/255 steps)")
     return 0
 

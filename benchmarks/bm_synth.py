@@ -6,6 +6,7 @@ and measures the steady per-frame cost (render + noise + PNG/MAT encoding + init
 
     python benchmarks/bm_synth.py [--scenes 2 --frames-per-scene 8 --width 640 --height 480]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,8 +39,15 @@ def main() -> None:
         times = []
         for run in ("cold", "warm"):
             t0 = time.perf_counter()
-            generate(Path(tmp) / run, scenes=a.scenes, frames_per_scene=a.frames_per_scene, seed=0,
-                     width=a.width, height=a.height, progress=False)
+            generate(
+                Path(tmp) / run,
+                scenes=a.scenes,
+                frames_per_scene=a.frames_per_scene,
+                seed=0,
+                width=a.width,
+                height=a.height,
+                progress=False,
+            )
             times.append(time.perf_counter() - t0)
         size = sum(p.stat().st_size for p in (Path(tmp) / "warm").rglob("*") if p.is_file())
     cold, warm = times

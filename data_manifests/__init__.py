@@ -8,6 +8,7 @@ Files here:
 - ``checksums.sha256``: sha256 of the ``../shared`` files the golden test reads (``sha256sum -c`` format,
   paths relative to ``../shared``).
 """
+
 from __future__ import annotations
 
 import json
@@ -97,7 +98,7 @@ def tree_sha256(root: str | Path, pattern: str = "**/*", digests=None) -> tuple[
 
     def parts(p: Path) -> list[str]:
         s = str(p)
-        return (s[len(prefix):] if s.startswith(prefix) else p.relative_to(root).as_posix()).split("/")
+        return (s[len(prefix) :] if s.startswith(prefix) else p.relative_to(root).as_posix()).split("/")
 
     files = sorted((parts(p), p) for p in root.glob(pattern) if os.path.isfile(p))
     paths = [p for _, p in files]

@@ -13,6 +13,7 @@ points split at the median of the parent box's longest axis; the last level are 
 Squared distances are summed as ``d0 * d0 + d1 * d1 + d2 * d2`` (no fused multiply-add: numba does not
 contract without ``fastmath``), like pykdtree, so distances match it bit for bit.
 """
+
 import math
 
 import numba
@@ -89,8 +90,12 @@ def sort_lists(start, cand):
             r0, r1, r2, r3 = cand[i, 0], cand[i, 1], cand[i, 2], cand[i, 3]
             k = i - 1
             while k >= start[f] and cand[k, 3] > r3:
-                cand[k + 1, 0], cand[k + 1, 1], cand[k + 1, 2], cand[k + 1, 3] = \
-                    cand[k, 0], cand[k, 1], cand[k, 2], cand[k, 3]
+                cand[k + 1, 0], cand[k + 1, 1], cand[k + 1, 2], cand[k + 1, 3] = (
+                    cand[k, 0],
+                    cand[k, 1],
+                    cand[k, 2],
+                    cand[k, 3],
+                )
                 k -= 1
             cand[k + 1, 0], cand[k + 1, 1], cand[k + 1, 2], cand[k + 1, 3] = r0, r1, r2, r3
 

@@ -2,6 +2,7 @@
 
 Distances are metres; a miss is ``inf`` (``NaN`` is treated as a miss too). Misses stay in the denominator.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -3,6 +3,7 @@
 Bins are right-closed ``(a-b]``, ascending; a value equal to the first edge falls in the first bin
 (so an initial error of exactly 0 is counted).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -49,15 +50,16 @@ def basin_table(values, add, adds, edges) -> pd.DataFrame:
         raise ValueError(f"values, add, adds differ in length: {len(values)}, {len(add)}, {len(adds)}")
     if len(edges) < 2 or not (np.diff(edges) > 0).all():
         raise ValueError("edges must be at least two strictly increasing numbers")
-    index = np.searchsorted(edges, values, side="left") - 1       # (a, b] -> bin of b
+    index = np.searchsorted(edges, values, side="left") - 1  # (a, b] -> bin of b
     index[values == edges[0]] = 0
     index[~np.isfinite(values) | (values < edges[0]) | (values > edges[-1])] = -1
     rows = []
     for b, label in enumerate(bin_labels(edges)):
         sel = index == b
         n = int(sel.sum())
-        rows.append([label, n, 100.0 * vocap_auc(add[sel]) if n else np.nan,
-                     100.0 * vocap_auc(adds[sel]) if n else np.nan])
+        rows.append(
+            [label, n, 100.0 * vocap_auc(add[sel]) if n else np.nan, 100.0 * vocap_auc(adds[sel]) if n else np.nan]
+        )
     table = pd.DataFrame(rows, columns=BASIN_COLUMNS)
     table["count"] = table["count"].astype(np.int64)
     return table

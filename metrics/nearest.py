@@ -15,6 +15,7 @@ Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in t
 bit for bit what pykdtree returns: the result is exact, not an approximation (a non-finite query gives ``inf``). The kernels are compiled by numba
 (cached on disk after the first use) and release the GIL, so callers can query from several threads at once.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,14 +45,14 @@ class BoxTree:
     millisecond for 2620 points, read-only after construction (thread-safe)."""
 
     def __init__(self, pts: np.ndarray):
-        pts = np.array(pts, dtype=np.float64, order="C")   # a writable copy: one kernel type for every caller
+        pts = np.array(pts, dtype=np.float64, order="C")  # a writable copy: one kernel type for every caller
         depth = max(0, int(np.ceil(np.log2(len(pts) / TREE_LEAF)))) if len(pts) > TREE_LEAF else 0
         n_nodes = 2 ** (depth + 1) - 1
         self._perm: np.ndarray = np.arange(len(pts), dtype=np.int64)
         self._lo, self._hi = np.empty((n_nodes, 3)), np.empty((n_nodes, 3))
         self._seg = np.empty((n_nodes, 2), dtype=np.int64)
         _kernels().build_tree(pts, self._perm, self._lo, self._hi, self._seg)
-        self._pts = np.ascontiguousarray(pts[self._perm])      # leaves contiguous
+        self._pts = np.ascontiguousarray(pts[self._perm])  # leaves contiguous
 
     STATE_FIELDS = ("perm", "lo", "hi", "seg")
     """The arrays :meth:`state` returns and :meth:`from_state` takes: the point order (P,) int64, the nodes'
@@ -72,9 +73,18 @@ class BoxTree:
         tree._hi = np.ascontiguousarray(state["hi"], dtype=np.float64)
         tree._seg = np.ascontiguousarray(state["seg"], dtype=np.int64)
         m = len(tree._seg)
-        if (tree._perm.shape != (n,) or tree._lo.shape != (m, 3) or tree._hi.shape != (m, 3)
-                or tree._seg.shape != (m, 2) or m < 1 or (m + 1) & m or tuple(tree._seg[0]) != (0, n)
-                or tree._seg.min() < 0 or tree._seg.max() > n or not np.array_equal(np.sort(tree._perm), np.arange(n))):
+        if (
+            tree._perm.shape != (n,)
+            or tree._lo.shape != (m, 3)
+            or tree._hi.shape != (m, 3)
+            or tree._seg.shape != (m, 2)
+            or m < 1
+            or (m + 1) & m
+            or tuple(tree._seg[0]) != (0, n)
+            or tree._seg.min() < 0
+            or tree._seg.max() > n
+            or not np.array_equal(np.sort(tree._perm), np.arange(n))
+        ):
             raise ValueError("inconsistent BoxTree state")
         tree._pts = np.ascontiguousarray(np.asarray(pts, dtype=np.float64)[tree._perm])
         return tree
@@ -113,23 +123,51 @@ class PointGrid:
         bound = np.where(centre_dist <= self.reach, centre_dist + half_diag + BOUND_MARGIN, -1.0)
         list_cells = int(np.ceil((self.reach + half_diag + BOUND_MARGIN) / self.cell)) + 1
         self._start: np.ndarray = np.zeros(n_cells + 1, dtype=np.int64)
-        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start, False,
-                             np.zeros((0, 4)), BOUND_MARGIN)
+        k.scatter_candidates(
+            pts,
+            self.origin,
+            self.cell,
+            self.dims,
+            bound,
+            list_cells,
+            self._start,
+            False,
+            np.zeros((0, 4)),
+            BOUND_MARGIN,
+        )
         np.cumsum(self._start, out=self._start)
         self._cand: np.ndarray = np.empty((int(self._start[-1]), 4))
-        k.scatter_candidates(pts, self.origin, self.cell, self.dims, bound, list_cells, self._start[:-1].copy(),
-                             True, self._cand, BOUND_MARGIN)
+        k.scatter_candidates(
+            pts,
+            self.origin,
+            self.cell,
+            self.dims,
+            bound,
+            list_cells,
+            self._start[:-1].copy(),
+            True,
+            self._cand,
+            BOUND_MARGIN,
+        )
         k.sort_lists(self._start, self._cand)
 
-    STATE_FIELDS = ("reach", "cell", "origin", "dims", "start", "cand") + tuple(f"tree_{k}" for k in BoxTree.STATE_FIELDS)
+    STATE_FIELDS = ("reach", "cell", "origin", "dims", "start", "cand") + tuple(
+        f"tree_{k}" for k in BoxTree.STATE_FIELDS
+    )
     """The arrays :meth:`state` returns and :meth:`from_state` takes (everything but the points)."""
 
     def state(self) -> dict[str, np.ndarray]:
         """The built grid as arrays (:data:`STATE_FIELDS`), e.g. to keep it in a file; :meth:`from_state` on
         the same points gives a grid that answers bit for bit like this one."""
-        return {"reach": np.float64(self.reach), "cell": np.float64(self.cell), "origin": self.origin,
-                "dims": self.dims, "start": self._start, "cand": self._cand,
-                **{f"tree_{k}": v for k, v in self._far.state().items()}}
+        return {
+            "reach": np.float64(self.reach),
+            "cell": np.float64(self.cell),
+            "origin": self.origin,
+            "dims": self.dims,
+            "start": self._start,
+            "cand": self._cand,
+            **{f"tree_{k}": v for k, v in self._far.state().items()},
+        }
 
     @classmethod
     def from_state(cls, pts: np.ndarray, state: dict) -> "PointGrid":
@@ -143,8 +181,13 @@ class PointGrid:
         grid.dims = np.asarray(state["dims"], dtype=np.int64)
         grid._start = np.ascontiguousarray(state["start"], dtype=np.int64)
         grid._cand = np.ascontiguousarray(state["cand"], dtype=np.float64)
-        if (grid.origin.shape != (3,) or grid.dims.shape != (3,) or len(grid._start) != int(np.prod(grid.dims)) + 1
-                or grid._cand.shape != (int(grid._start[-1]), 4) or np.any(np.diff(grid._start) < 0)):
+        if (
+            grid.origin.shape != (3,)
+            or grid.dims.shape != (3,)
+            or len(grid._start) != int(np.prod(grid.dims)) + 1
+            or grid._cand.shape != (int(grid._start[-1]), 4)
+            or np.any(np.diff(grid._start) < 0)
+        ):
             raise ValueError("inconsistent PointGrid state")
         return grid
 

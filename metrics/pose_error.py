@@ -4,6 +4,7 @@ All functions are batch-first: ``pts`` is ``(P, 3)`` model points in metres (obj
 ``(..., 3, 3)``, translations ``(..., 3)`` metres (object-to-camera, ``X_cam = R @ X_obj + t``), and the result
 has the batch shape ``(...)``. An estimate whose rotation or translation is not finite scores ``inf`` (a miss).
 """
+
 from __future__ import annotations
 
 import threading
@@ -47,8 +48,9 @@ class ModelTree:
             query_order = cKDTree(self.data).indices
         self.query_order = np.asarray(query_order, dtype=np.int64)
         self.restore_order = np.argsort(self.query_order)
-        if len(self.query_order) != self.n or not np.array_equal(self.query_order[self.restore_order],
-                                                                 np.arange(self.n)):
+        if len(self.query_order) != self.n or not np.array_equal(
+            self.query_order[self.restore_order], np.arange(self.n)
+        ):
             raise ValueError("query_order must be a permutation of the point indices")
 
     @property
@@ -99,14 +101,14 @@ def add(pts: np.ndarray, R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray,
     """ADD: mean over model points of ``|(R_est p + t_est) - (R_gt p + t_gt)|``, metres, shape ``(...)``."""
     pts = _check_points(pts)
     R_est, t_est, R_gt, t_gt, batch = _broadcast_poses(R_est, t_est, R_gt, t_gt)
-    dR = R_est - R_gt                                            # (N, 3, 3)
-    dt = t_est - t_gt                                            # (N, 3)
+    dR = R_est - R_gt  # (N, 3, 3)
+    dt = t_est - t_gt  # (N, 3)
     out = np.full(len(dR), np.inf)
     ok = _finite_estimates(R_est, t_est)
     for sl in _chunks(len(dR), len(pts)):
         m = ok[sl]
         diff = pts @ dR[sl][m].transpose(0, 2, 1)
-        diff += dt[sl][m][:, None, :]                            # in place: the same sums, one buffer less
+        diff += dt[sl][m][:, None, :]  # in place: the same sums, one buffer less
         out[np.flatnonzero(m) + sl.start] = np.sqrt(np.einsum("npi,npi->np", diff, diff)).mean(axis=-1)
     return out.reshape(batch)
 
@@ -138,8 +140,8 @@ def adds(
     isometry = np.abs(gram - np.eye(3)).max(axis=(-2, -1)) <= ORTHOGONALITY_TOLERANCE
     not_isometry = ok & ~isometry
     ok &= isometry
-    R_rel = np.einsum("nji,njk->nik", R_est, R_gt)              # R_est^T R_gt
-    t_rel = np.einsum("nji,nj->ni", R_est, t_gt - t_est)        # R_est^T (t_gt - t_est)
+    R_rel = np.einsum("nji,njk->nik", R_est, R_gt)  # R_est^T R_gt
+    t_rel = np.einsum("nji,nj->ni", R_est, t_gt - t_est)  # R_est^T (t_gt - t_est)
     out = np.full(len(R_rel), np.inf)
     ordered = pts[tree.query_order]
     for sl in _chunks(len(R_rel), len(pts)):
@@ -181,7 +183,7 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
     R_gt = np.asarray(R_gt, dtype=np.float64)
     if R_est.shape[-2:] != (3, 3) or R_gt.shape[-2:] != (3, 3):
         raise ValueError(f"rotations must be (..., 3, 3), got {R_est.shape} and {R_gt.shape}")
-    trace = np.einsum("...ij,...ij->...", R_est, R_gt)          # trace(R_est R_gt^T)
+    trace = np.einsum("...ij,...ij->...", R_est, R_gt)  # trace(R_est R_gt^T)
     return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
 
 
@@ -206,8 +208,13 @@ def _check_points(pts: np.ndarray) -> np.ndarray:
 def _broadcast_poses(R_est, t_est, R_gt, t_gt):
     """Broadcast the four pose arrays to one batch shape and flatten it: (N,3,3), (N,3), (N,3,3), (N,3), batch."""
     R_est, t_est, R_gt, t_gt = (np.asarray(a, dtype=np.float64) for a in (R_est, t_est, R_gt, t_gt))
-    for name, a, tail in (("R_est", R_est, (3, 3)), ("R_gt", R_gt, (3, 3)), ("t_est", t_est, (3,)), ("t_gt", t_gt, (3,))):
-        if a.shape[a.ndim - len(tail):] != tail:
+    for name, a, tail in (
+        ("R_est", R_est, (3, 3)),
+        ("R_gt", R_gt, (3, 3)),
+        ("t_est", t_est, (3,)),
+        ("t_gt", t_gt, (3,)),
+    ):
+        if a.shape[a.ndim - len(tail) :] != tail:
             raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), got {a.shape}")
     batch = np.broadcast_shapes(R_est.shape[:-2], R_gt.shape[:-2], t_est.shape[:-1], t_gt.shape[:-1])
     R_est = np.broadcast_to(R_est, batch + (3, 3)).reshape(-1, 3, 3)

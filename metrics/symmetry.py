@@ -1,4 +1,5 @@
 """Which YCB-Video classes (1-based ids) are scored with ADD-S in the ADD(-S) column."""
+
 from __future__ import annotations
 
 from data_manifests import symmetric_classes

@@ -5,6 +5,7 @@ Rows: one per class, then ``ALL`` (one pooled curve over every instance, the too
 AUC of ADD, of ADD-S, of ADD(-S) (ADD-S for symmetric classes, ADD otherwise) on [0, 0.1] m, and the
 percentage of instances with ADD-S < 2 cm (misses count in the denominator).
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
@@ -69,8 +70,10 @@ def auc_table(
     per_class = table[METRIC_COLUMNS].to_numpy(dtype=np.float64)
     all_row = [ALL_ROW, *_scores(add, adds, add_or_adds)]
     with np.errstate(invalid="ignore"):
-        mean_row = [MEAN_ROW, *(np.nanmean(per_class, axis=0) if np.isfinite(per_class).any() else
-                                [np.nan] * len(METRIC_COLUMNS))]
+        mean_row = [
+            MEAN_ROW,
+            *(np.nanmean(per_class, axis=0) if np.isfinite(per_class).any() else [np.nan] * len(METRIC_COLUMNS)),
+        ]
     table = pd.concat([table, pd.DataFrame([all_row, mean_row], columns=TABLE_COLUMNS)], ignore_index=True)
     table[METRIC_COLUMNS] = table[METRIC_COLUMNS].astype(np.float64)
     return table
@@ -98,5 +101,9 @@ def auc_table_delta(init_table: pd.DataFrame, refined_table: pd.DataFrame) -> pd
 
 
 def _scores(add: np.ndarray, adds: np.ndarray, add_or_adds: np.ndarray) -> list[float]:
-    return [100.0 * vocap_auc(add), 100.0 * vocap_auc(adds), 100.0 * vocap_auc(add_or_adds),
-            100.0 * fraction_below(adds, 0.02)]
+    return [
+        100.0 * vocap_auc(add),
+        100.0 * vocap_auc(adds),
+        100.0 * vocap_auc(add_or_adds),
+        100.0 * fraction_below(adds, 0.02),
+    ]

@@ -25,6 +25,7 @@ Pose gradient, the two LightDR rules (δ = (a, b, c, α, β, γ) object frame, :
   pulls an edge outward onto observed surface that agrees, and is zero where the ring sees background or
   an occluder — so a correctly placed, partly occluded object feels no spurious pull.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -51,8 +52,12 @@ def _same_instance_neighbours(inst_flat: torch.Tensor, pix: torch.Tensor, H: int
     where the neighbour is outside the image or of another instance."""
     x = pix % W
     own = inst_flat[pix]
-    nbs = [torch.where(x > 0, pix - 1, pix), torch.where(x < W - 1, pix + 1, pix),
-           torch.where(pix >= W, pix - W, pix), torch.where(pix < (H - 1) * W, pix + W, pix)]
+    nbs = [
+        torch.where(x > 0, pix - 1, pix),
+        torch.where(x < W - 1, pix + 1, pix),
+        torch.where(pix >= W, pix - W, pix),
+        torch.where(pix < (H - 1) * W, pix + W, pix),
+    ]
     return [torch.where(inst_flat[nb] != own, pix, nb) for nb in nbs]
 
 
@@ -151,8 +156,9 @@ def downsample_depth(depth: torch.Tensor, scale: int) -> torch.Tensor:
 
 def as_depth_tensor(depth_obs, device) -> torch.Tensor:
     """Observed depth (H, W) numpy or torch, metres -> float32 torch on ``device``; NaN / negative -> 0 (missing)."""
-    d = _as_tensor(np.asarray(depth_obs) if not isinstance(depth_obs, torch.Tensor) else depth_obs, device,
-                   torch.float32)
+    d = _as_tensor(
+        np.asarray(depth_obs) if not isinstance(depth_obs, torch.Tensor) else depth_obs, device, torch.float32
+    )
     if d.ndim != 2:
         raise ValueError(f"depth_obs must be (H, W) metres, got shape {tuple(d.shape)}")
     return torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))

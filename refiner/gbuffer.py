@@ -15,6 +15,7 @@ projection (:func:`opencv_projection`) maps image row v straight to GL window ro
 ``fbo.read`` returns is the image TOP: no flip copy is needed. Near/far clip planes ``NEAR_M`` = 0.01 m and
 ``FAR_M`` = 20 m; the depth buffer only orders fragments, the stored depth is the interpolated camera z.
 """
+
 from __future__ import annotations
 
 import math
@@ -87,11 +88,22 @@ def _shader_sources(D: int) -> tuple[str, str]:
     channels += ["0.0"] * (sum(comps) - len(channels))
     gl_type = {1: "float", 2: "vec2", 4: "vec4"}
     starts = np.cumsum([0] + comps)
-    vs = ["#version 330", "uniform mat4 u_mvp;", "uniform vec4 u_zrow;", "in vec3 in_pos;",
-          "out vec3 v_xyz;", "out float v_z;"]
+    vs = [
+        "#version 330",
+        "uniform mat4 u_mvp;",
+        "uniform vec4 u_zrow;",
+        "in vec3 in_pos;",
+        "out vec3 v_xyz;",
+        "out float v_z;",
+    ]
     vs += [f"in vec4 in_feat{g};\nout vec4 v_feat{g};" for g in range(groups)]
-    vs += ["void main() {", "  vec4 p = vec4(in_pos, 1.0);", "  gl_Position = u_mvp * p;",
-           "  v_xyz = in_pos;", "  v_z = dot(u_zrow, p);"]
+    vs += [
+        "void main() {",
+        "  vec4 p = vec4(in_pos, 1.0);",
+        "  gl_Position = u_mvp * p;",
+        "  v_xyz = in_pos;",
+        "  v_z = dot(u_zrow, p);",
+    ]
     vs += [f"  v_feat{g} = in_feat{g};" for g in range(groups)]
     vs += ["}"]
     fs = ["#version 330", "uniform float u_inst;", "in vec3 v_xyz;", "in float v_z;"]
@@ -99,7 +111,9 @@ def _shader_sources(D: int) -> tuple[str, str]:
     fs += ["layout(location = 0) out vec4 o_xyz_z;"]
     fs += [f"layout(location = {t + 1}) out {gl_type[c]} o_pack{t};" for t, c in enumerate(comps)]
     fs += ["void main() {", "  o_xyz_z = vec4(v_xyz, v_z);"]
-    fs += [f"  o_pack{t} = {gl_type[c]}({', '.join(channels[starts[t]:starts[t + 1]])});" for t, c in enumerate(comps)]
+    fs += [
+        f"  o_pack{t} = {gl_type[c]}({', '.join(channels[starts[t] : starts[t + 1]])});" for t, c in enumerate(comps)
+    ]
     fs += ["}"]
     return "\n".join(vs), "\n".join(fs)
 
@@ -118,7 +132,7 @@ def closed_outward(mesh: Mesh) -> bool:
     V = np.asarray(mesh.vertices, dtype=np.float64)
     ok = False
     if len(mesh.faces) and len(V):
-        _, _, F = welded_faces(V, mesh.faces)   # seams collapse nothing else
+        _, _, F = welded_faces(V, mesh.faces)  # seams collapse nothing else
         n = int(F.max()) + 1 if len(F) else 0
         edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
         closed = len(F) > 0 and bool(np.isin(edges[:, 1] * n + edges[:, 0], edges[:, 0] * n + edges[:, 1]).all())
@@ -135,7 +149,7 @@ class _GPUMeshCache:
     def __init__(self, ctx):
         self.ctx = ctx
         self._programs: dict[int, object] = {}
-        self._entries: dict[tuple[int, int], tuple[weakref.ref, Any, list]] = {}   # (mesh, vertex array, buffers)
+        self._entries: dict[tuple[int, int], tuple[weakref.ref, Any, list]] = {}  # (mesh, vertex array, buffers)
         self._dead: list[tuple[int, int]] = []
 
     def program(self, D: int):
@@ -164,6 +178,7 @@ class _GPUMeshCache:
             content.append((fbo, " ".join(["4f"] * groups), *[f"in_feat{g}" for g in range(groups)]))
             buffers.append(fbo)
         vao = ctx.vertex_array(self.program(D), content, index_buffer=ibo, index_element_size=4)
+
         def forget(_ref: weakref.ref, key: tuple[int, int] = key) -> None:
             self._dead.append(key)
 
@@ -216,8 +231,14 @@ class GBufferRenderer:
             entry = self._fbos[D] = (self._ctx.framebuffer(colors, depth), colors)
         return entry[0]
 
-    def render(self, meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray,
-               region: tuple[int, int, int, int] | None = None, cull_back_faces: bool = False) -> GBuffer:
+    def render(
+        self,
+        meshes: list[Mesh],
+        T_cam_obj: np.ndarray,
+        K: np.ndarray,
+        region: tuple[int, int, int, int] | None = None,
+        cull_back_faces: bool = False,
+    ) -> GBuffer:
         """Render ``meshes`` at poses ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3).
 
         ``region``: optional ``(x0, y0, w, h)`` pixel rectangle inside the ``width`` x ``height`` image; only
@@ -244,10 +265,11 @@ class GBufferRenderer:
             region = (0, 0, self.width, self.height)
         x0, y0, W, H = (int(v) for v in region)
         if not (0 <= x0 and 0 <= y0 and W > 0 and H > 0 and x0 + W <= self.width and y0 + H <= self.height):
-            raise ValueError(f"region {tuple(region)} is not a non-empty rectangle inside the "
-                             f"{self.width} x {self.height} image")
+            raise ValueError(
+                f"region {tuple(region)} is not a non-empty rectangle inside the {self.width} x {self.height} image"
+            )
         full = (x0, y0, W, H) == (0, 0, self.width, self.height)
-        box = (x0, y0, W, H)   # GL window row v = image row v (see opencv_projection): no flip
+        box = (x0, y0, W, H)  # GL window row v = image row v (see opencv_projection): no flip
         with self._ctx as ctx:
             self._cache.release_dead()
             fbo = self._framebuffer(D)
@@ -269,8 +291,12 @@ class GBufferRenderer:
                 prog["u_zrow"].write(T_i[2].astype(np.float32).tobytes())
                 prog["u_inst"].value = float(i + 1)
                 vao.render()
-            reads = [np.frombuffer(fbo.read(viewport=box, components=c, attachment=a, dtype="f4"),
-                                   np.float32).reshape(H, W, c) for a, c in enumerate(comps)]
+            reads = [
+                np.frombuffer(fbo.read(viewport=box, components=c, attachment=a, dtype="f4"), np.float32).reshape(
+                    H, W, c
+                )
+                for a, c in enumerate(comps)
+            ]
             fbo.scissor = None
             if cull_back_faces:
                 ctx.disable(ctx.CULL_FACE)
@@ -279,5 +305,9 @@ class GBufferRenderer:
         packed = reads[1] if len(reads) == 2 else np.concatenate(reads[1:], axis=2)
         inst = np.rint(packed[..., 0]).astype(np.int32)
         feat = np.ascontiguousarray(packed[..., 1 : 1 + D]) if D else None
-        return GBuffer(inst=inst, depth=np.ascontiguousarray(xyz_z[..., 3]),
-                       xyz_obj=np.ascontiguousarray(xyz_z[..., :3]), feat=feat)
+        return GBuffer(
+            inst=inst,
+            depth=np.ascontiguousarray(xyz_z[..., 3]),
+            xyz_obj=np.ascontiguousarray(xyz_z[..., :3]),
+            feat=feat,
+        )

@@ -4,6 +4,7 @@ Conventions: rotations are 3x3 matrices, translations in metres, poses ``T_cam_o
 object-to-camera (``X_cam = R @ X_obj + t``), quaternions are ``(w, x, y, z)`` as PoseCNN writes them.
 All functions accept a single pose or a leading batch dimension (``(..., 3, 3)``, ``(..., 4)``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,9 +23,15 @@ def quat_to_rot(q: np.ndarray) -> np.ndarray:
     w, x, y, z = np.moveaxis(q, -1, 0)
     R = np.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         axis=-1,
     )
@@ -135,9 +142,7 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
     return R[0] if size is None else R
 
 
-def perturb_pose(
-    T: np.ndarray, rng: np.random.Generator, max_angle_rad: float, max_trans_m: float
-) -> np.ndarray:
+def perturb_pose(T: np.ndarray, rng: np.random.Generator, max_angle_rad: float, max_trans_m: float) -> np.ndarray:
     """Perturb a pose ``(4, 4)``: rotation about a uniformly random axis (object centre fixed, camera frame)
     by an angle uniform in ±``max_angle_rad``, translation uniform in ±``max_trans_m`` per axis (metres)."""
     axis = rng.normal(size=3)

@@ -10,6 +10,7 @@ machine EGL normally enumerates the NVIDIA GPU first; on CPU machines Mesa llvmp
 Context switching: pyrender makes its own context current on every ``render`` call; moderngl work must
 therefore run inside ``with moderngl_context():`` (moderngl makes its context current on ``__enter__``).
 """
+
 from __future__ import annotations
 
 import os
@@ -56,7 +57,7 @@ def ensure_pyrender_numpy_compat() -> None:
     Idempotent and harmless on numpy 1.x, where the alias still exists.
     """
     if not hasattr(np, "infty"):
-        setattr(np, "infty", np.inf)   # noqa: B010  (an attribute numpy's stubs no longer declare)
+        setattr(np, "infty", np.inf)  # noqa: B010  (an attribute numpy's stubs no longer declare)
     # PyOpenGL 3.1.0 reads pixels with ndarray.tostring(), deprecated (still present) in numpy 2: silence it.
     warnings.filterwarnings("ignore", message=r".*tostring\(\) is deprecated", category=DeprecationWarning)
 
@@ -151,8 +152,9 @@ def _set_pyrender_msaa_samples(offscreen, samples: int) -> None:
 
     def configure_with_samples():
         allocate = pyrender_renderer.glRenderbufferStorageMultisample
-        pyrender_renderer.glRenderbufferStorageMultisample = (
-            lambda target, _samples, fmt, w, h: allocate(target, samples, fmt, w, h))
+        pyrender_renderer.glRenderbufferStorageMultisample = lambda target, _samples, fmt, w, h: allocate(
+            target, samples, fmt, w, h
+        )
         try:
             configure()
         finally:

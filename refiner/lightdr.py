@@ -23,6 +23,7 @@ where ``∇I`` are central differences ``[-1, 0, 1] / 2`` in pixels, ``J_proj = 
 Everything is torch, batch-first, vectorised over pixels; only the pixels of the dilated masks are
 gathered (sparse flat indices). Works on CPU and CUDA tensors (the device of ``image`` is used).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -34,9 +35,14 @@ import torch.nn.functional as F
 from refiner.geometry import orthonormalize
 
 NEIGHBOUR_OFFSETS: tuple[tuple[int, int], ...] = (
-    (-1, -1), (-1, 0), (-1, 1),
-    (0, -1), (0, 1),
-    (1, -1), (1, 0), (1, 1),
+    (-1, -1),
+    (-1, 0),
+    (-1, 1),
+    (0, -1),
+    (0, 1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
 )
 """The 8 neighbours ``(dy, dx)`` in raster order; ring pixels copy the first in-mask one in this order."""
 
@@ -85,11 +91,11 @@ def image_gradients(image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 class _Boundary:
     """Pixels whose 3×3 window (zero-padded) is not uniform in ``inst``, with their neighbourhoods."""
 
-    pix: torch.Tensor        # (S,) flat index y * W + x
-    q: torch.Tensor          # (S,) flat index in the 1-px padded image
-    own: torch.Tensor        # (S,) int32 instance id
-    nb: torch.Tensor         # (S, 8) int32 neighbour instance ids (0 outside the image)
-    invalid: torch.Tensor    # (S,) bool occlusion test failed
+    pix: torch.Tensor  # (S,) flat index y * W + x
+    q: torch.Tensor  # (S,) flat index in the 1-px padded image
+    own: torch.Tensor  # (S,) int32 instance id
+    nb: torch.Tensor  # (S, 8) int32 neighbour instance ids (0 outside the image)
+    invalid: torch.Tensor  # (S,) bool occlusion test failed
     invalid_pad: torch.Tensor  # (H+2, W+2) bool dense occlusion-invalid mask, padded
 
 
@@ -99,9 +105,9 @@ def _boundary(inst: torch.Tensor, depth: torch.Tensor) -> _Boundary:
     Wp = W + 2
     inst_p = F.pad(inst.to(torch.int32), (1, 1, 1, 1))
     # 3x3 window non-uniform <=> some row of 3 not constant, or the centre column not constant.
-    eh = inst_p[:, 1:] != inst_p[:, :-1]               # (H+2, W+1)
-    row = eh[:, :-1] | eh[:, 1:]                        # (H+2, W): row window at column x not constant
-    ev = inst_p[1:, 1:-1] != inst_p[:-1, 1:-1]          # (H+1, W)
+    eh = inst_p[:, 1:] != inst_p[:, :-1]  # (H+2, W+1)
+    row = eh[:, :-1] | eh[:, 1:]  # (H+2, W): row window at column x not constant
+    ev = inst_p[1:, 1:-1] != inst_p[:-1, 1:-1]  # (H+1, W)
     nonuniform = row[:-2] | row[1:-1] | row[2:] | ev[:-1] | ev[1:]
     pix = torch.nonzero(nonuniform.reshape(-1)).squeeze(1)
     q = (pix // W + 1) * Wp + (pix % W + 1)
@@ -220,7 +226,7 @@ def sparse_image_gradients(image: torch.Tensor, pix: torch.Tensor) -> tuple[torc
         gx = 0.5 * (flat.index_select(0, right) - flat.index_select(0, left))
         gy = 0.5 * (flat.index_select(0, down) - flat.index_select(0, up))
         return gx, gy
-    planes = image.reshape(C, H * W)   # channels-first: differences per plane, one transpose each
+    planes = image.reshape(C, H * W)  # channels-first: differences per plane, one transpose each
     gx = (0.5 * (planes.index_select(1, right) - planes.index_select(1, left))).T.contiguous()
     gy = (0.5 * (planes.index_select(1, down) - planes.index_select(1, up))).T.contiguous()
     return gx, gy
@@ -253,9 +259,9 @@ def pose_gradient_from_pixels(
 
     # Channel-first (k, P) rows below: every op is a contiguous 1-D op over the pixels.
     obj = pixels.obj
-    Rg = T[:, :3, :3].reshape(N, 9).T.contiguous().index_select(1, obj)   # (9, P) row-major R_o
-    tg = T[:, :3, 3].T.contiguous().index_select(1, obj)                  # (3, P)
-    X = pixels.xyz.T.contiguous()                                         # (3, P) object coordinates
+    Rg = T[:, :3, :3].reshape(N, 9).T.contiguous().index_select(1, obj)  # (9, P) row-major R_o
+    tg = T[:, :3, 3].T.contiguous().index_select(1, obj)  # (3, P)
+    X = pixels.xyz.T.contiguous()  # (3, P) object coordinates
     RX = [Rg[3 * i] * X[0] + Rg[3 * i + 1] * X[1] + Rg[3 * i + 2] * X[2] for i in range(3)]  # R_o X
     xc, yc, zc = RX[0] + tg[0], RX[1] + tg[1], RX[2] + tg[2]
     inv_z = 1.0 / zc.clamp(min=1e-6)
@@ -311,10 +317,7 @@ def delta_matrix(delta) -> np.ndarray:
     a, b, c, al, be, ga = d.T
     one, zero = np.ones_like(a), np.zeros_like(a)
     M = np.stack(
-        [one, -ga, be, a,
-         ga, one, -al, b,
-         -be, al, one, c,
-         zero, zero, zero, one],
+        [one, -ga, be, a, ga, one, -al, b, -be, al, one, c, zero, zero, zero, one],
         axis=-1,
     )
     return M.reshape(-1, 4, 4)

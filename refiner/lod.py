@@ -7,6 +7,7 @@ features of the nearest original vertex. With 2048 faces the surfaces of the 21 
 0.4-1.7 mm (p99, both ways; at most 0.6-3.7 mm, the largest at thin parts such as the clamps and the mug's
 handle) of the originals (``benchmarks/bm_lod.py``).
 """
+
 from __future__ import annotations
 
 import weakref
@@ -52,8 +53,9 @@ def _decimate(mesh: Mesh, max_faces: int) -> Mesh:
     if len(F) <= max_faces:
         verts, faces = Vw, F
     else:
-        verts, faces = fast_simplification.simplify(Vw.astype(np.float32), F.astype(np.int32),
-                                                    target_reduction=1.0 - max_faces / len(F))
+        verts, faces = fast_simplification.simplify(
+            Vw.astype(np.float32), F.astype(np.int32), target_reduction=1.0 - max_faces / len(F)
+        )
     verts = np.asarray(verts, dtype=np.float64)
     features = None
     if mesh.features is not None:

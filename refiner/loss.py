@@ -9,6 +9,7 @@ gradient through the coarse levels. ``feature_region="agree"`` compares features
 observed masks agree; ``silhouette_weight`` > 0 adds the dead-zone silhouette term (:mod:`refiner.silhouette`).
 AdaGrad's step is invariant to scaling the loss (up to ``eps``), so the loss stays the plain sum.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,11 +28,11 @@ class Targets:
     scale: int
     height: int
     width: int
-    A_obs_flat: torch.Tensor   # (H*W, D) observed abstract image, channels last
-    obs_flat: torch.Tensor | None   # (H*W,) bool observed object pixels, or None
-    union_mark: torch.Tensor   # (H*W,) bool scratch: the pixels the loss compares this iteration
-    psi: torch.Tensor | None = None   # (N, H*W) silhouette potential (refiner.silhouette), or None
-    agree_flat: torch.Tensor | None = None   # (H*W,) bool observed mask eroded by feature_margin_px (agree)
+    A_obs_flat: torch.Tensor  # (H*W, D) observed abstract image, channels last
+    obs_flat: torch.Tensor | None  # (H*W,) bool observed object pixels, or None
+    union_mark: torch.Tensor  # (H*W,) bool scratch: the pixels the loss compares this iteration
+    psi: torch.Tensor | None = None  # (N, H*W) silhouette potential (refiner.silhouette), or None
+    agree_flat: torch.Tensor | None = None  # (H*W,) bool observed mask eroded by feature_margin_px (agree)
 
     def crop(self, x0: int, y0: int, w: int, h: int) -> "Targets":
         """The same observation restricted to the pixel rectangle ``[y0:y0+h, x0:x0+w]`` (copies, h*w pixels).
@@ -42,21 +43,32 @@ class Targets:
         """
         H, W = self.height, self.width
 
-        def cut(flat):   # (H*W, ...) -> (h*w, ...)
+        def cut(flat):  # (H*W, ...) -> (h*w, ...)
             if flat is None:
                 return None
             rest = flat.shape[1:]
-            return flat.reshape(H, W, *rest)[y0:y0 + h, x0:x0 + w].reshape(h * w, *rest)
+            return flat.reshape(H, W, *rest)[y0 : y0 + h, x0 : x0 + w].reshape(h * w, *rest)
 
-        psi = None if self.psi is None else \
-            self.psi.reshape(-1, H, W)[:, y0:y0 + h, x0:x0 + w].reshape(self.psi.shape[0], h * w)
-        return Targets(self.scale, h, w, cut(self.A_obs_flat), cut(self.obs_flat),
-                       torch.zeros(h * w, dtype=torch.bool, device=self.union_mark.device), psi,
-                       cut(self.agree_flat))
+        psi = (
+            None
+            if self.psi is None
+            else self.psi.reshape(-1, H, W)[:, y0 : y0 + h, x0 : x0 + w].reshape(self.psi.shape[0], h * w)
+        )
+        return Targets(
+            self.scale,
+            h,
+            w,
+            cut(self.A_obs_flat),
+            cut(self.obs_flat),
+            torch.zeros(h * w, dtype=torch.bool, device=self.union_mark.device),
+            psi,
+            cut(self.agree_flat),
+        )
 
 
-def observation_targets(scale: int, A_obs: torch.Tensor, obs_mask, obs_inst=None, config=None,
-                        num_objects: int = 0) -> Targets:
+def observation_targets(
+    scale: int, A_obs: torch.Tensor, obs_mask, obs_inst=None, config=None, num_objects: int = 0
+) -> Targets:
     """The :class:`Targets` of an observation at 1/``scale`` resolution.
 
     Args:
@@ -81,17 +93,28 @@ def observation_targets(scale: int, A_obs: torch.Tensor, obs_mask, obs_inst=None
     obs_flat = None if m is None else m.to(A_obs.device).reshape(-1).bool()
     psi = None
     if obs_inst is not None and config is not None and config.silhouette_weight > 0:
-        inst_l = np.asarray(obs_inst)[scale // 2::scale, scale // 2::scale]
-        psi = torch.as_tensor(silhouette_potential(inst_l, num_objects, config.silhouette_band_px / scale,
-                                                   config.silhouette_ramp_px / scale),
-                              device=A_obs.device).reshape(num_objects, h * w)
+        inst_l = np.asarray(obs_inst)[scale // 2 :: scale, scale // 2 :: scale]
+        psi = torch.as_tensor(
+            silhouette_potential(
+                inst_l, num_objects, config.silhouette_band_px / scale, config.silhouette_ramp_px / scale
+            ),
+            device=A_obs.device,
+        ).reshape(num_objects, h * w)
     agree = obs_flat
     margin = 0 if config is None else -(-config.feature_margin_px // scale)
-    if obs_flat is not None and margin > 0:   # erode: a pixel stays if its (2m+1)² window is all observed object
+    if obs_flat is not None and margin > 0:  # erode: a pixel stays if its (2m+1)² window is all observed object
         win = 2 * margin + 1
         agree = (-F.max_pool2d(-obs_flat.reshape(1, 1, h, w).float(), win, 1, margin) > 0).reshape(-1)
-    return Targets(scale, h, w, A.permute(1, 2, 0).reshape(h * w, D).contiguous(), obs_flat,
-                   torch.zeros(h * w, dtype=torch.bool, device=A_obs.device), psi, agree)
+    return Targets(
+        scale,
+        h,
+        w,
+        A.permute(1, 2, 0).reshape(h * w, D).contiguous(),
+        obs_flat,
+        torch.zeros(h * w, dtype=torch.bool, device=A_obs.device),
+        psi,
+        agree,
+    )
 
 
 def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
@@ -131,8 +154,9 @@ def pyramid_loss(diff, union, union_mark, H: int, W: int, levels: int):
     return loss, at
 
 
-def value_and_grad(targets: Targets, inst, pixels, image: torch.Tensor, A_R: torch.Tensor, backward, config,
-                   num_objects: int) -> tuple[float, torch.Tensor, torch.Tensor]:
+def value_and_grad(
+    targets: Targets, inst, pixels, image: torch.Tensor, A_R: torch.Tensor, backward, config, num_objects: int
+) -> tuple[float, torch.Tensor, torch.Tensor]:
     """The image loss at the rendered poses and its gradient at LightDR's dilated pixels.
 
     Args:
@@ -149,14 +173,19 @@ def value_and_grad(targets: Targets, inst, pixels, image: torch.Tensor, A_R: tor
         differentiates (C', H, W) (``image``, ring-filled with ``agree``, plus N silhouette indicators with
         the silhouette term) and dL/d(grad_image) at the P dilated pixels, (P, C').
     """
-    H, W, A_obs_flat, obs_flat, union_mark = (targets.height, targets.width, targets.A_obs_flat, targets.obs_flat,
-                                              targets.union_mark)
+    H, W, A_obs_flat, obs_flat, union_mark = (
+        targets.height,
+        targets.width,
+        targets.A_obs_flat,
+        targets.obs_flat,
+        targets.union_mark,
+    )
     device, D, N = A_obs_flat.device, A_obs_flat.shape[1], num_objects
     agree = config.feature_region == "agree"
     inst_t = torch.as_tensor(np.ascontiguousarray(inst), device=device) if (agree or targets.psi is not None) else None
     union_mark.zero_()
     if agree:  # features compared only where the rendered and the observed masks agree
-        assert inst_t is not None and targets.agree_flat is not None   # set for 'agree' (observation_targets)
+        assert inst_t is not None and targets.agree_flat is not None  # set for 'agree' (observation_targets)
         union_mark |= (inst_t.reshape(-1) > 0) & targets.agree_flat
     else:
         union_mark[pixels.pix] = True
@@ -197,7 +226,9 @@ def value_and_grad(targets: Targets, inst, pixels, image: torch.Tensor, A_R: tor
         S = instance_indicators(inst_t, N, grad_image.dtype)
         loss += ws * float((S.reshape(N, -1) * targets.psi).sum())
         dl_s = torch.zeros((len(pixels.pix), N), dtype=dl.dtype, device=device)
-        dl_s[torch.arange(len(pixels.pix), device=device), pixels.obj] = ws * targets.psi[pixels.obj, pixels.pix].to(dl.dtype)
+        dl_s[torch.arange(len(pixels.pix), device=device), pixels.obj] = ws * targets.psi[pixels.obj, pixels.pix].to(
+            dl.dtype
+        )
         grad_image = torch.cat([grad_image, S], 0)
         dl = torch.cat([dl, dl_s], 1)
     return loss, grad_image, dl

@@ -3,6 +3,7 @@
 ``Mesh`` has identity semantics (``eq=False``): the renderers cache GPU buffers per Mesh object, so derive a new
 mesh with :meth:`Mesh.with_features` / :meth:`Mesh.with_texture` instead of mutating arrays in place.
 """
+
 from __future__ import annotations
 
 import threading
@@ -40,7 +41,9 @@ class Mesh:
         if self.uv is not None:
             self.uv = np.ascontiguousarray(self.uv, dtype=np.float32)
             if self.uv.shape != (len(self.vertices), 2):
-                raise ValueError(f"mesh {self.name!r}: uv must be (V, 2) = ({len(self.vertices)}, 2), got {self.uv.shape}")
+                raise ValueError(
+                    f"mesh {self.name!r}: uv must be (V, 2) = ({len(self.vertices)}, 2), got {self.uv.shape}"
+                )
         if self.texture is not None:
             self.texture = _as_texture(self.texture, self.name)
         if self.features is not None:
@@ -183,7 +186,9 @@ def _declares_texture(path: Path) -> bool:
         return True
     for lib in material_libraries(path):
         mtl = path.parent / lib
-        if mtl.is_file() and any(line.strip().startswith("map_Kd") for line in mtl.read_text(errors="replace").splitlines()):
+        if mtl.is_file() and any(
+            line.strip().startswith("map_Kd") for line in mtl.read_text(errors="replace").splitlines()
+        ):
             return True
     return False
 

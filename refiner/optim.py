@@ -7,6 +7,7 @@ persists across iterations; δ is re-zeroed after each update (each step lineari
 With ``RefineConfig.adagrad_state="block"`` the cache is shared by each object's three translation parameters and
 by its three rotation parameters (``cache_t += |g_t|²``), so a step keeps the gradient's direction within a block.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -5,6 +5,7 @@ refinement loop can be tested and their basin measured in isolation: the "observ
 the feature-annotated meshes rendered at the ground-truth poses, so it is perfect by construction.
 Any result obtained with it is an upper bound for the method, and must be labelled "oracle".
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -31,6 +31,7 @@ AdaGrad lr 1e-2, decay 0.99 and :data:`DEFAULT_ITERATIONS` (50) iterations.
   the real-image validation), chosen on a synthetic validation set of its own seed (``bench synth --scenes 3
   --frames-per-scene 8 --seed 13``, PoseCNN-like init, learned abstraction; never on synth-mini).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -41,10 +42,21 @@ REFINE_PRESETS: dict[str, dict] = {
     "paper": {"adagrad_state": "parameter", **FULL_RENDER},
     "paper-lod": {},
     "ray-pyramid": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5},
-    "robust": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5, "feature_region": "agree",
-               "feature_margin_px": 2, "silhouette_weight": 1.0, "silhouette_band_px": 4.0},
-    "ray-pyramid-depth": {"translation_frame": "ray", "rotation_unit": "radius", "loss_pyramid": 5,
-                          "depth_weight": 0.1},
+    "robust": {
+        "translation_frame": "ray",
+        "rotation_unit": "radius",
+        "loss_pyramid": 5,
+        "feature_region": "agree",
+        "feature_margin_px": 2,
+        "silhouette_weight": 1.0,
+        "silhouette_band_px": 4.0,
+    },
+    "ray-pyramid-depth": {
+        "translation_frame": "ray",
+        "rotation_unit": "radius",
+        "loss_pyramid": 5,
+        "depth_weight": 0.1,
+    },
 }
 REFINE_PRESETS["rgb"] = {**REFINE_PRESETS["robust"], "adagrad_state": "block", "silhouette_band_px": 2.0}
 REFINE_PRESETS["rgbd"] = {**REFINE_PRESETS["rgb"], "depth_weight": 1.0}
@@ -70,8 +82,11 @@ def resolve_preset(name: str) -> str:
     """The preset ``name`` stands for: itself, or for a deprecated alias (:data:`PRESET_ALIASES`) the preset it
     was renamed to, with a :class:`DeprecationWarning`. Unknown names are returned as they are (callers check)."""
     if name in PRESET_ALIASES:
-        warnings.warn(f"refinement preset {name!r} is deprecated; it is {PRESET_ALIASES[name]!r} (the same setting)",
-                      DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            f"refinement preset {name!r} is deprecated; it is {PRESET_ALIASES[name]!r} (the same setting)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return PRESET_ALIASES[name]
     return name
 

@@ -14,6 +14,7 @@ full resolution with the full meshes). The other presets (:mod:`refiner.presets`
 AdaGrad's state to ray-frame translation and radius-unit rotation and add a loss pyramid, a mask-robust
 feature region with a silhouette term, or a depth term (:mod:`refiner.depth`).
 """
+
 from __future__ import annotations
 
 import time
@@ -122,20 +123,24 @@ class RefineConfig:
 
     def __post_init__(self):
         if self.feature_region not in FEATURE_REGIONS:
-            raise ValueError(f"RefineConfig.feature_region must be one of {FEATURE_REGIONS}, "
-                             f"got {self.feature_region!r}")
+            raise ValueError(
+                f"RefineConfig.feature_region must be one of {FEATURE_REGIONS}, got {self.feature_region!r}"
+            )
         if not (np.isfinite(self.feature_weight) and self.feature_weight >= 0):
             raise ValueError(f"RefineConfig.feature_weight must be finite and >= 0, got {self.feature_weight!r}")
         if not (np.isfinite(self.silhouette_weight) and self.silhouette_weight >= 0):
             raise ValueError(f"RefineConfig.silhouette_weight must be finite and >= 0, got {self.silhouette_weight!r}")
         if not (self.silhouette_band_px >= 0 and self.silhouette_ramp_px > 0):
-            raise ValueError("RefineConfig.silhouette_band_px must be >= 0 and silhouette_ramp_px > 0, got "
-                             f"{self.silhouette_band_px!r}, {self.silhouette_ramp_px!r}")
+            raise ValueError(
+                "RefineConfig.silhouette_band_px must be >= 0 and silhouette_ramp_px > 0, got "
+                f"{self.silhouette_band_px!r}, {self.silhouette_ramp_px!r}"
+            )
         if self.adagrad_state not in ADAGRAD_STATES:
             raise ValueError(f"RefineConfig.adagrad_state must be one of {ADAGRAD_STATES}, got {self.adagrad_state!r}")
         if self.translation_frame not in TRANSLATION_FRAMES:
-            raise ValueError(f"RefineConfig.translation_frame must be one of {TRANSLATION_FRAMES}, "
-                             f"got {self.translation_frame!r}")
+            raise ValueError(
+                f"RefineConfig.translation_frame must be one of {TRANSLATION_FRAMES}, got {self.translation_frame!r}"
+            )
         if self.rotation_unit not in ROTATION_UNITS:
             raise ValueError(f"RefineConfig.rotation_unit must be one of {ROTATION_UNITS}, got {self.rotation_unit!r}")
         if int(self.loss_pyramid) != self.loss_pyramid or self.loss_pyramid < 1:
@@ -143,7 +148,9 @@ class RefineConfig:
         if any(int(s) != s or s < 1 for s in self.coarse_to_fine):
             raise ValueError(f"RefineConfig.coarse_to_fine must be positive integer scales, got {self.coarse_to_fine}")
         if int(self.lod_faces) != self.lod_faces or not (self.lod_faces == 0 or self.lod_faces >= 4):
-            raise ValueError(f"RefineConfig.lod_faces must be 0 (full meshes) or an integer >= 4, got {self.lod_faces!r}")
+            raise ValueError(
+                f"RefineConfig.lod_faces must be 0 (full meshes) or an integer >= 4, got {self.lod_faces!r}"
+            )
         if not (self.depth_weight >= 0 and np.isfinite(self.depth_weight)):
             raise ValueError(f"RefineConfig.depth_weight must be finite and >= 0, got {self.depth_weight!r}")
         if not (self.depth_scale_m > 0 and self.depth_outlier_m > 0):
@@ -162,9 +169,6 @@ class RefineConfig:
         if resolved not in REFINE_PRESETS:
             raise ValueError(f"unknown refinement preset {name!r}; choose one of {sorted(REFINE_PRESETS)}")
         return cls(**{**REFINE_PRESETS[resolved], **overrides})
-
-
-
 
 
 @dataclass
@@ -232,8 +236,9 @@ def _level(scale, renderer, K, A_obs, obs_mask, obs_inst=None, config=None, num_
     if scale == 1:
         return _Level(renderer, np.asarray(K, dtype=np.float64), targets, obs_box=obs_box)
     H, W = A_obs.shape[1:]
-    return _Level(level_renderer(renderer, W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets,
-                  obs_box=obs_box)   # s×s averaged
+    return _Level(
+        level_renderer(renderer, W // scale, H // scale), scale_intrinsics(K, 1.0 / scale), targets, obs_box=obs_box
+    )  # s×s averaged
 
 
 _LEVEL_RENDERERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -266,15 +271,22 @@ def hull_points(mesh) -> np.ndarray:
             from scipy.spatial import ConvexHull
 
             pts = V[ConvexHull(V).vertices]
-        except Exception:   # flat or degenerate meshes (qhull refuses): the vertices themselves bound it
+        except Exception:  # flat or degenerate meshes (qhull refuses): the vertices themselves bound it
             pts = V
         _HULLS[mesh] = pts
     return pts
 
 
-def crop_box(hulls: list[np.ndarray], T: np.ndarray, K: np.ndarray, width: int, height: int,
-             obs_box: tuple[int, int, int, int] | None = None, align: int = 1,
-             margin: int = CROP_MARGIN_PX) -> tuple[int, int, int, int] | None:
+def crop_box(
+    hulls: list[np.ndarray],
+    T: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    obs_box: tuple[int, int, int, int] | None = None,
+    align: int = 1,
+    margin: int = CROP_MARGIN_PX,
+) -> tuple[int, int, int, int] | None:
     """The region of interest ``(x0, y0, w, h)`` (pixels) of one iteration, or None for the whole image.
 
     hulls: per object (K_i, 3) object-frame points bounding the mesh (:func:`hull_points`); T (N, 4, 4)
@@ -297,7 +309,7 @@ def crop_box(hulls: list[np.ndarray], T: np.ndarray, K: np.ndarray, width: int, 
         lo, hi = np.minimum(lo, uv.min(0)), np.maximum(hi, uv.max(0))
     pad = 1 + margin
     x0, y0 = np.floor(lo) - pad
-    x1, y1 = np.ceil(hi) + pad + 1   # exclusive
+    x1, y1 = np.ceil(hi) + pad + 1  # exclusive
     if obs_box is not None:
         x0, y0 = min(x0, obs_box[0]), min(y0, obs_box[1])
         x1, y1 = max(x1, obs_box[2]), max(y1, obs_box[3])
@@ -309,8 +321,9 @@ def crop_box(hulls: list[np.ndarray], T: np.ndarray, K: np.ndarray, width: int, 
     return x0, y0, x1 - x0, y1 - y0
 
 
-def crop_holds(inst: np.ndarray, box: tuple[int, int, int, int], width: int, height: int,
-               margin: int = CROP_MARGIN_PX) -> bool:
+def crop_holds(
+    inst: np.ndarray, box: tuple[int, int, int, int], width: int, height: int, margin: int = CROP_MARGIN_PX
+) -> bool:
     """True when the cropped render ``inst`` (h, w) of ``box`` = (x0, y0, w, h) has no object pixel within
     ``margin`` pixels of a crop side that is not an image side (the check behind :func:`crop_box`)."""
     x0, y0, w, h = box
@@ -319,11 +332,11 @@ def crop_holds(inst: np.ndarray, box: tuple[int, int, int, int], width: int, hei
     if y0 > 0:
         sides.append(m[:margin])
     if y0 + h < height:
-        sides.append(m[h - margin:])
+        sides.append(m[h - margin :])
     if x0 > 0:
         sides.append(m[:, :margin])
     if x0 + w < width:
-        sides.append(m[:, w - margin:])
+        sides.append(m[:, w - margin :])
     return not any(s.any() for s in sides)
 
 
@@ -369,10 +382,14 @@ def refine_scene(
     history = [T.copy()] if config.record_history else None
     best_loss, best_it, best_T = np.inf, 0, T.copy()
     timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
-    cropping = (config.crop and abstract_render is None and getattr(renderer, "supports_region", False)
-                and all(hasattr(m, "vertices") for m in meshes))
+    cropping = (
+        config.crop
+        and abstract_render is None
+        and getattr(renderer, "supports_region", False)
+        and all(hasattr(m, "vertices") for m in meshes)
+    )
     lod = config.lod_faces > 0 and abstract_render is None and all(hasattr(m, "faces") for m in meshes)
-    render_meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)   # every level's
+    render_meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)  # every level's
     hulls = [hull_points(m) for m in render_meshes] if cropping else None
     align = 2 ** (config.loss_pyramid - 1)
     render_kw = {"cull_back_faces": True} if config.cull_back_faces else {}
@@ -383,18 +400,18 @@ def refine_scene(
         lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
         t0 = time.perf_counter()
         H, W = lv.targets.height, lv.targets.width
-        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if hulls is not None else None   # cropping
+        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if hulls is not None else None  # cropping
         gbuf = lv.renderer.render(render_meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
-        if box is not None and not crop_holds(gbuf.inst, box, W, H):   # never expected: the bound is conservative
+        if box is not None and not crop_holds(gbuf.inst, box, W, H):  # never expected: the bound is conservative
             box, gbuf = None, lv.renderer.render(render_meshes, T, lv.K, **render_kw)
         targets, K_it, depth = lv.targets, lv.K, lv.depth
-        if box is not None:   # the crop's pixel (0, 0) is the image's (x0, y0)
+        if box is not None:  # the crop's pixel (0, 0) is the image's (x0, y0)
             x0, y0, w, h = box
             targets = lv.targets.crop(x0, y0, w, h)
             K_it = lv.K.copy()
             K_it[0, 2] -= x0
             K_it[1, 2] -= y0
-            depth = None if lv.depth is None else lv.depth[y0:y0 + h, x0:x0 + w]
+            depth = None if lv.depth is None else lv.depth[y0 : y0 + h, x0 : x0 + w]
         area += 1.0 if box is None else box[2] * box[3] / (W * H)
         if abstract_render is None:
             image, A_R, backward = _default_abstract_render(gbuf, device, A_obs.shape[0])
@@ -408,9 +425,16 @@ def refine_scene(
         grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_it, num_objects=N)
         if depth is not None:
             w_level = float(lv.targets.scale**2)  # a pixel of level s stands for s² full-resolution pixels
-            d_loss, d_grad = depth_loss_and_gradient(gbuf, pixels, depth, T, K_it,
-                                                     weight=config.depth_weight, scale_m=config.depth_scale_m,
-                                                     outlier_m=config.depth_outlier_m)
+            d_loss, d_grad = depth_loss_and_gradient(
+                gbuf,
+                pixels,
+                depth,
+                T,
+                K_it,
+                weight=config.depth_weight,
+                scale_m=config.depth_scale_m,
+                outlier_m=config.depth_outlier_m,
+            )
             loss += w_level * d_loss
             grad = grad + w_level * d_grad.to(grad.dtype)
         g = grad.detach().double().cpu().numpy()
@@ -433,17 +457,26 @@ def refine_scene(
             if still >= config.stop_patience:
                 break
 
-    return RefineResult(poses=T, loss=losses, pose_history=history, best_iteration=best_it, best_poses=best_T,
-                        seconds=time.perf_counter() - t_start, timings=timings, iterations=done,
-                        crop_fraction=area / done if done else 1.0)
+    return RefineResult(
+        poses=T,
+        loss=losses,
+        pose_history=history,
+        best_iteration=best_it,
+        best_poses=best_T,
+        seconds=time.perf_counter() - t_start,
+        timings=timings,
+        iterations=done,
+        crop_fraction=area / done if done else 1.0,
+    )
 
 
 def _checked_inputs(meshes, T_init, A_obs, config: RefineConfig, obs_mask, obs_inst):
     """Validate :func:`refine_scene`'s inputs. Returns ``(T (N, 4, 4) float64 copy, obs_mask as torch or None,
     obs_inst as numpy or None)``; ValueError naming the argument otherwise."""
     if not isinstance(A_obs, torch.Tensor) or A_obs.ndim != 3:
-        raise ValueError(f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} "
-                         f"{tuple(getattr(A_obs, 'shape', ()))}")
+        raise ValueError(
+            f"A_obs must be a (D, H, W) torch tensor, got {type(A_obs).__name__} {tuple(getattr(A_obs, 'shape', ()))}"
+        )
     T_init = np.asarray(T_init, dtype=np.float64)
     if T_init.shape != (len(meshes), 4, 4) or not np.isfinite(T_init).all():
         raise ValueError(f"T_init must be finite (N, 4, 4) with N = {len(meshes)} meshes, got {T_init.shape}")

@@ -17,6 +17,7 @@ pass with its fixed 4x MSAA (``antialias=False`` drops it: ~3.5x faster on llvmp
 pyrender meshes are built once per :class:`~refiner.mesh.Mesh` object and kept in one persistent scene per
 image size (meshes not drawn in a call are hidden, not removed, so their textures stay on the GPU).
 """
+
 from __future__ import annotations
 
 import weakref
@@ -135,13 +136,21 @@ class _PyrenderScene:
         if mesh.texture is not None and mesh.uv is not None:
             material = pyrender.MetallicRoughnessMaterial(
                 baseColorTexture=pyrender.Texture(source=gpu_texture(mesh.texture), source_channels="RGB"),
-                metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
+                metallicFactor=0.0,
+                roughnessFactor=0.8,
+                doubleSided=True,
+            )
             uv = mesh.uv
         else:  # base colour set per call in render()
             material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.8, doubleSided=True)
             uv = None
-        prim = pyrender.Primitive(positions=mesh.vertices, normals=smooth_vertex_normals(mesh.vertices, mesh.faces),
-                                  texcoord_0=uv, indices=mesh.faces, material=material)
+        prim = pyrender.Primitive(
+            positions=mesh.vertices,
+            normals=smooth_vertex_normals(mesh.vertices, mesh.faces),
+            texcoord_0=uv,
+            indices=mesh.faces,
+            material=material,
+        )
         pm = pyrender.Mesh(primitives=[prim], name=mesh.name)
         node = self.scene.add(pm)
         self._meshes[key] = (weakref.ref(mesh), pm, node)
@@ -201,9 +210,19 @@ def _scene(size: tuple[int, int], antialias: bool = True) -> _PyrenderScene:
     return scene
 
 
-def render_rgb(meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int, *,
-               light: LightSpec = LightSpec(), background: np.ndarray | None = None,
-               ambient=DEFAULT_AMBIENT, untextured_rgb=DEFAULT_UNTEXTURED_RGB, antialias: bool = True) -> RGBRender:
+def render_rgb(
+    meshes: list[Mesh],
+    T_cam_obj: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    light: LightSpec = LightSpec(),
+    background: np.ndarray | None = None,
+    ambient=DEFAULT_AMBIENT,
+    untextured_rgb=DEFAULT_UNTEXTURED_RGB,
+    antialias: bool = True,
+) -> RGBRender:
     """Render ``meshes`` at ``T_cam_obj`` (N, 4, 4) object-to-camera (metres) with intrinsics ``K`` (3, 3).
 
     background: optional (height, width, 3) uint8 RGB image composited behind the objects (antialiased edges
@@ -222,8 +241,9 @@ def render_rgb(meshes: list[Mesh], T_cam_obj: np.ndarray, K: np.ndarray, width: 
     if background is not None:
         background = np.asarray(background)
         if background.shape != (size[1], size[0], 3) or background.dtype != np.uint8:
-            raise ValueError(f"background must be ({size[1]}, {size[0]}, 3) uint8, got {background.shape} "
-                             f"{background.dtype}")
+            raise ValueError(
+                f"background must be ({size[1]}, {size[0]}, 3) uint8, got {background.shape} {background.dtype}"
+            )
     rgba, _ = _scene(size, antialias).render(meshes, T, K, light, ambient, untextured_rgb)
     if background is None:
         color = np.ascontiguousarray(rgba[..., :3])

@@ -14,6 +14,7 @@ separates the two sources of information:
   observed boundary (a dead zone, so boundary errors up to ``band`` pixels exert no force), ramping to +1 outside
   and −1 inside the observed mask over ``ramp`` pixels (bounded, so a wrong segment cannot dominate).
 """
+
 from __future__ import annotations
 
 import cv2
@@ -62,20 +63,20 @@ def fill_ring(A_R: torch.Tensor, inst: torch.Tensor) -> torch.Tensor:
     mp = F.pad(m, (1, 1, 1, 1))
     near = torch.zeros_like(m)
     for dy, dx in WINDOW_3X3:
-        near |= mp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+        near |= mp[1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W]
     ring = torch.nonzero((near & ~m).reshape(-1)).squeeze(1)
     out = A_R.clone(memory_format=torch.contiguous_format)
     if len(ring) == 0 or D == 0:
         return out
     y, x = ring // W, ring % W
-    A_flat = out.reshape(D, H * W)   # a view of out; the ring pixels read as background (weight 0) below
+    A_flat = out.reshape(D, H * W)  # a view of out; the ring pixels read as background (weight 0) below
     m_flat = m.reshape(-1)
     num = torch.zeros((D, len(ring)), dtype=A_R.dtype, device=A_R.device)
     cnt = torch.zeros(len(ring), dtype=A_R.dtype, device=A_R.device)
     for dy, dx in WINDOW_3X3:
         yy, xx = y + dy, x + dx
         inside = (yy >= 0) & (yy < H) & (xx >= 0) & (xx < W)
-        q = (yy.clamp(0, H - 1) * W + xx.clamp(0, W - 1))
+        q = yy.clamp(0, H - 1) * W + xx.clamp(0, W - 1)
         w = (m_flat[q] & inside).to(A_R.dtype)
         num += A_flat[:, q] * w
         cnt += w

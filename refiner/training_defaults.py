@@ -4,6 +4,7 @@ arguments without importing torch). :class:`refiner.abstraction.training.TrainCo
 :class:`refiner.abstraction.schedule.LRSchedule`, :func:`refiner.abstraction.fusion.fuse_object`,
 ``bench.train.TrainOptions`` and ``bench.fuse.FuseConfig`` read them from here.
 """
+
 from __future__ import annotations
 
 OBJECTIVES: tuple[str, ...] = ("contrastive", "coords", "segmentation")
@@ -51,29 +52,29 @@ LR_BY_OBJECTIVE: dict[str, float] = {"contrastive": 1e-4, "coords": 1e-3, "segme
 """Adam (peak) learning rate per training objective (``TrainConfig.lr`` is the contrastive one; ``segmentation``
 fine-tunes a trained network, hence the lower rate)."""
 WEIGHT_DECAY = 1e-4
-PAIRS_PER_STEP = 1                 # pairs (contrastive) or stream frames (coords) per optimiser step, as in the paper
-WARMUP_FRACTION = 0.05             # linear warm-up over this fraction of the steps (when not given)
+PAIRS_PER_STEP = 1  # pairs (contrastive) or stream frames (coords) per optimiser step, as in the paper
+WARMUP_FRACTION = 0.05  # linear warm-up over this fraction of the steps (when not given)
 SCHEDULES = ("cosine", "constant")
 DEFAULT_SCHEDULE = "cosine"
 
-MARGIN = 0.5                       # contrastive margin M
-BACKGROUND_WEIGHT = 0.1            # lambda of the background term
+MARGIN = 0.5  # contrastive margin M
+BACKGROUND_WEIGHT = 0.1  # lambda of the background term
 NON_MATCHES_PER_MATCH = 150
 NON_MATCH_SCOPES = ("scene", "object")
 DEFAULT_NON_MATCH_SCOPE = "scene"  # "scene": anywhere on B's objects; "object": on the match's own object
 
-NUM_MATCHES = 1000                 # pixels sampled in A's masks per pair (matches are those visible in B)
-ANTIALIAS_PROB = 1.0               # a synthetic frame gets 4x MSAA with this probability (off: ~3.5x faster)
+NUM_MATCHES = 1000  # pixels sampled in A's masks per pair (matches are those visible in B)
+ANTIALIAS_PROB = 1.0  # a synthetic frame gets 4x MSAA with this probability (off: ~3.5x faster)
 
-BOUNDARY_WEIGHT = 4.0              # segmentation objective: a pixel within BOUNDARY_PX of a label change weighs 1 + this
-BOUNDARY_PX = 2                    # segmentation objective: half-width (px, square window) of the boundary band
+BOUNDARY_WEIGHT = 4.0  # segmentation objective: a pixel within BOUNDARY_PX of a label change weighs 1 + this
+BOUNDARY_PX = 2  # segmentation objective: half-width (px, square window) of the boundary band
 
 STREAM_SEED_BY_OBJECTIVE: dict[str, int] = {"coords": 1000, "segmentation": 2000}
 """First seed of the synthetic training stream per stream objective (``bench synth`` sets use lower seeds; the
 segmentation objective has its own, so a network fine-tuned from a coords checkpoint sees new scenes)."""
 
-FUSION_VIEWS = 50                  # bench fuse: rendered views per object (the paper's)
-FUSION_VOXELS = 5000               # bench fuse: target occupied voxels of the fused point cloud
+FUSION_VIEWS = 50  # bench fuse: rendered views per object (the paper's)
+FUSION_VOXELS = 5000  # bench fuse: target occupied voxels of the fused point cloud
 
 
 def default_lr(objective: str) -> float:

@@ -6,6 +6,7 @@ the init, the optimiser's poses (no check) and the poses a candidate rule keeps,
 
     python scripts/accept_rules.py RUN_DIR [RUN_DIR ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,9 @@ import pandas as pd
 def _auc(df, add, adds, class_names):
     import metrics
 
-    t = metrics.auc_table(pd.DataFrame({"class_id": df["class_id"].astype(int), "add": add, "adds": adds}),
-                          class_names).set_index("object")
+    t = metrics.auc_table(
+        pd.DataFrame({"class_id": df["class_id"].astype(int), "add": add, "adds": adds}), class_names
+    ).set_index("object")
     return {f"{c} {r}": float(t.loc[r, c]) for c in ("ADD", "ADD-S") for r in ("MEAN", "ALL")}
 
 
@@ -36,8 +38,9 @@ def rules(df) -> dict[str, np.ndarray]:
         out[f"depth<=init-{eps}, else mask"] = np.where(hasd, d1 <= d0 - eps, np.where(hasm, m1 <= m0, True))
     out["mask<= only"] = np.where(hasm, m1 <= m0, True)
     out["depth<= and mask<="] = np.where(hasd, d1 <= d0, True) & np.where(hasm, m1 <= m0, True)
-    out["depth+mask sum<="] = np.where(hasd & hasm, d1 + m1 <= d0 + m0, np.where(hasd, d1 <= d0,
-                                                                                  np.where(hasm, m1 <= m0, True)))
+    out["depth+mask sum<="] = np.where(
+        hasd & hasm, d1 + m1 <= d0 + m0, np.where(hasd, d1 <= d0, np.where(hasm, m1 <= m0, True))
+    )
     if "edge_score_init" in df:
         e0, e1 = df["edge_score_init"].to_numpy(), df["edge_score_refined"].to_numpy()
         hase = np.isfinite(e0) & np.isfinite(e1)
@@ -45,9 +48,10 @@ def rules(df) -> dict[str, np.ndarray]:
         hasdm = hasd | hasm
         out["edge<= only"] = np.where(hase, e1 <= e0, True)
         out["(depth else mask)<= and edge<="] = np.where(hasdm, dm1 <= dm0, True) & np.where(hase, e1 <= e0, True)
-        lost = np.isfinite(d0) | np.isfinite(m0) | np.isfinite(e0)     # the init has evidence, the refined none
+        lost = np.isfinite(d0) | np.isfinite(m0) | np.isfinite(e0)  # the init has evidence, the refined none
         out["(depth else mask)+edge sum<=, lost (shipped)"] = np.where(
-            hasdm & hase, dm1 + e1 <= dm0 + e0, np.where(hasdm, dm1 <= dm0, np.where(hase, e1 <= e0, ~lost)))
+            hasdm & hase, dm1 + e1 <= dm0 + e0, np.where(hasdm, dm1 <= dm0, np.where(hase, e1 <= e0, ~lost))
+        )
     return out
 
 
@@ -84,8 +88,10 @@ def main(argv=None) -> int:
         for name, r in res.items():
             if name == "init":
                 continue
-            print(f"   {name:40s} {r['ADD MEAN']:7.2f} {r['ADD ALL']:7.2f} {r['ADD-S MEAN']:7.2f} "
-                  f"{r['ADD-S ALL']:7.2f}  {r.get('kept', '')}")
+            print(
+                f"   {name:40s} {r['ADD MEAN']:7.2f} {r['ADD ALL']:7.2f} {r['ADD-S MEAN']:7.2f} "
+                f"{r['ADD-S ALL']:7.2f}  {r.get('kept', '')}"
+            )
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
     return 0

@@ -9,6 +9,7 @@ as a reference row). Settings run interleaved per object, so their times share t
 
     python scripts/grabcut_context_study.py VAL_ROOT [VAL_ROOT ...] [--contexts none,16,32,64]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,11 @@ def main(argv=None) -> int:
     settings = {c: MaskRefinement(context_px=None if c == "none" else int(c)) for c in args.contexts.split(",")}
     checkpoint = default_checkpoint()
     learned = LearnedAbstraction(checkpoint, segmentation_checkpoint=default_segmentation_checkpoint(checkpoint))
-    net, width = ((learned.seg_net, learned.segmentation_width_px) if learned.seg_net is not None
-                  else (learned.net, learned.network_width_px))
+    net, width = (
+        (learned.seg_net, learned.segmentation_width_px)
+        if learned.seg_net is not None
+        else (learned.net, learned.network_width_px)
+    )
     print("setting   objects  GrabCut s   1-IoU mean / median   wrong px mean / median")
     for root in args.roots:
         dataset = YCBVideo(root)
@@ -55,8 +59,9 @@ def main(argv=None) -> int:
             rgb = frame.color()
             gt_label = np.asarray(Image.open(str(frame.color_path).replace("-color.png", "-label.png")))
             with torch.no_grad():
-                label = restrict_to_classes(predict_dense(net, rgb, width, "cpu", learned.channels_last)[1],
-                                            present).numpy()
+                label = restrict_to_classes(
+                    predict_dense(net, rgb, width, "cpu", learned.channels_last)[1], present
+                ).numpy()
             for c in present:
                 mask, gt = label == c, gt_label == c
                 if not mask.any():
@@ -71,8 +76,10 @@ def main(argv=None) -> int:
         for name, rows in errors.items():
             iou, wrong = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
             t = f"{seconds[name]:9.1f}" if name in seconds else "        -"
-            print(f"  {name:8s} {len(rows):7d} {t}   {iou.mean():.4f} / {np.median(iou):.4f}"
-                  f"       {wrong.mean():6.0f} / {np.median(wrong):6.0f}")
+            print(
+                f"  {name:8s} {len(rows):7d} {t}   {iou.mean():.4f} / {np.median(iou):.4f}"
+                f"       {wrong.mean():6.0f} / {np.median(wrong):6.0f}"
+            )
     return 0
 
 

@@ -5,6 +5,7 @@ frames against synthetic ones:
 
 ``ROOT:V1,V2`` measures only those videos of ROOT; ``--limit N`` the first N frames of each.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -3,6 +3,7 @@
 Writes ``ycbv_test_keyframes.txt``, ``classes.txt``, ``ycbv_test.json`` and ``checksums.sha256``; see
 ``data_manifests/__init__.py`` for what each holds. ``--check`` compares instead of writing (exit 1 on a difference).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,22 @@ POSECNN_SYMMETRIC = [13, 16, 19, 20, 21]
 BOP_SYMMETRIC = [1, 13, 14, 16, 18, 19, 20, 21]
 # Intrinsics of the two YCB-Video cameras (SOURCES.md; meta.mat samples, BOP scene_camera.json, DenseFusion loaders).
 CAMERAS = [
-    {"videos": [0, 59], "fx": 1066.778, "fy": 1067.487, "cx": 312.9869, "cy": 241.3109, "note": "videos 0000-0059 and data_syn"},
-    {"videos": [60, 91], "fx": 1077.836, "fy": 1078.189, "cx": 323.7872, "cy": 279.6921, "note": "videos 0060-0091 (second camera)"},
+    {
+        "videos": [0, 59],
+        "fx": 1066.778,
+        "fy": 1067.487,
+        "cx": 312.9869,
+        "cy": 241.3109,
+        "note": "videos 0000-0059 and data_syn",
+    },
+    {
+        "videos": [60, 91],
+        "fx": 1077.836,
+        "fy": 1078.189,
+        "cx": 323.7872,
+        "cy": 279.6921,
+        "note": "videos 0060-0091 (second camera)",
+    },
 ]
 POSECNN_ICP_RESULTS = "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/posecnn"
 DF_ITERATIVE_RESULTS = "ycbv_public/akeaveny_densefusion/tools/YCB/matlab/results/df_iterative"
@@ -35,7 +50,11 @@ def build(shared: Path) -> dict[str, str]:
     classes = [c for c in classes_txt.split() if c]
     scenes = Counter(k.split("/")[0] for k in keys)
     trees = {}
-    for rel, pattern in [("ycbv/data", "*/*-meta.mat"), (POSECNN_ICP_RESULTS, "*.mat"), (DF_ITERATIVE_RESULTS, "*.mat")]:
+    for rel, pattern in [
+        ("ycbv/data", "*/*-meta.mat"),
+        (POSECNN_ICP_RESULTS, "*.mat"),
+        (DF_ITERATIVE_RESULTS, "*.mat"),
+    ]:
         digest, count = tree_sha256(shared / rel, pattern)
         trees[rel] = {"pattern": pattern, "files": count, "sha256": digest}
     manifest = {
@@ -71,7 +90,9 @@ def build(shared: Path) -> dict[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--shared", type=Path, default=shared_dir(), help="the shared data folder (bench.paths.shared_dir)")
+    parser.add_argument(
+        "--shared", type=Path, default=shared_dir(), help="the shared data folder (bench.paths.shared_dir)"
+    )
     parser.add_argument("--check", action="store_true", help="compare with data_manifests/ instead of writing")
     args = parser.parse_args(argv)
     files = build(args.shared)

@@ -10,6 +10,7 @@ preset refines the same initial poses; the table gives refined − init ADD / AD
 
 Writes ``OUT/mask_error_curve.csv`` / ``.md`` (one row per preset and mask error) and prints the table.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -116,8 +117,9 @@ def main(argv=None) -> int:
         if (w, h) not in renderers:
             renderers[(w, h)] = GBufferRenderer(w, h)
         rend = renderers[(w, h)]
-        gt = rend.render([meshes[o.class_id] for o in frame.objects], np.stack([o.T_cam_obj for o in frame.objects]),
-                         frame.K)
+        gt = rend.render(
+            [meshes[o.class_id] for o in frame.objects], np.stack([o.T_cam_obj for o in frame.objects]), frame.K
+        )
         present = [j for j, o in enumerate(frame.objects) if est.get(o.class_id) is not None]
         remap = np.zeros(len(frame.objects) + 1, dtype=np.int32)
         for k, j in enumerate(present):
@@ -130,8 +132,16 @@ def main(argv=None) -> int:
                 T = T0
                 if present:
                     cfg = RefineConfig(**{**pcfg, "iterations": args.iterations})
-                    T = refine_scene(rend, [meshes[frame.objects[j].class_id] for j in present], T0, frame.K, A_obs,
-                                     cfg, obs_mask=torch.as_tensor(inst > 0), obs_inst=remap[inst]).poses
+                    T = refine_scene(
+                        rend,
+                        [meshes[frame.objects[j].class_id] for j in present],
+                        T0,
+                        frame.K,
+                        A_obs,
+                        cfg,
+                        obs_mask=torch.as_tensor(inst > 0),
+                        obs_inst=remap[inst],
+                    ).poses
                 for j, o in enumerate(frame.objects):
                     pts = ds.model_points(o.class_id)
                     if o.class_id not in trees:
@@ -142,8 +152,9 @@ def main(argv=None) -> int:
                         if j in present:
                             Tj = P[present.index(j)]
                             row[f"add_{tag}"] = float(metrics.add(pts, Tj[:3, :3], Tj[:3, 3], Rg, tg))
-                            row[f"adds_{tag}"] = float(metrics.adds(pts, Tj[:3, :3], Tj[:3, 3], Rg, tg,
-                                                                    tree=trees[o.class_id]))
+                            row[f"adds_{tag}"] = float(
+                                metrics.adds(pts, Tj[:3, :3], Tj[:3, 3], Rg, tg, tree=trees[o.class_id])
+                            )
                         else:
                             row[f"add_{tag}"] = row[f"adds_{tag}"] = float("inf")
                     rows.append(row)
@@ -171,7 +182,9 @@ def main(argv=None) -> int:
         df.to_csv(args.out / "mask_error_curve.csv", index=False)
         (args.out / "mask_error_curve.md").write_text(
             "ORACLE features with injected mask errors (diagnostic). Refined − init AUC, percent points.\n\n"
-            + df[cols].to_markdown(index=False, floatfmt="+.1f") + "\n")
+            + df[cols].to_markdown(index=False, floatfmt="+.1f")
+            + "\n"
+        )
         inst_df.to_parquet(args.out / "instances.parquet", index=False)
     return 0
 

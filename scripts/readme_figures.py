@@ -11,6 +11,7 @@ differs from the current default, i.e. when a figure is out of date):
 Usage: ``python scripts/readme_figures.py [--only basin|curves] [--workers W]`` from the repository root;
 ``--only`` remakes one figure (the other's record is kept).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,11 +53,18 @@ def default_basin_settings() -> dict:
     return {
         "command": "bench " + " ".join(BASIN_COMMAND),
         "data": DEFAULT_DATASET_NAME if args.data_root is None else Path(args.data_root).name,
-        "init": b.init_spec(args.axis, args.seed, strata, 0), "samples_per_object": args.samples_per_object,
-        "min_count": args.min_count, "limit": args.limit, "abstraction": args.abstraction or default_abstraction(),
-        "iterations": args.iterations, "refine_preset": args.refine_preset, "render_detail": args.render_detail,
-        "seed": args.seed, "depth_weight": args.depth_weight,
-        "checkpoint_sha256": _sha256(checkpoint), "segmentation_checkpoint_sha256": _sha256(segmentation),
+        "init": b.init_spec(args.axis, args.seed, strata, 0),
+        "samples_per_object": args.samples_per_object,
+        "min_count": args.min_count,
+        "limit": args.limit,
+        "abstraction": args.abstraction or default_abstraction(),
+        "iterations": args.iterations,
+        "refine_preset": args.refine_preset,
+        "render_detail": args.render_detail,
+        "seed": args.seed,
+        "depth_weight": args.depth_weight,
+        "checkpoint_sha256": _sha256(checkpoint),
+        "segmentation_checkpoint_sha256": _sha256(segmentation),
         "mask_refinement": _mask_settings(p.DEFAULT_MASK_REFINEMENT),
         "accept_check": p.DEFAULT_ACCEPT_CHECK,
     }
@@ -78,14 +86,22 @@ def recorded_basin_settings(results: Path) -> dict:
     seg = pipe.get("segmentation") or {}
     meta = json.loads((results / "figure_settings.json").read_text())
     return {
-        "command": meta["command"], "data": Path(c["data_root"]).name, "init": c["init"],
-        "samples_per_object": meta["samples_per_object"], "min_count": meta["min_count"], "limit": c["limit"],
-        "abstraction": c["abstraction"], "iterations": c["iterations"], "refine_preset": c["refine_preset"],
-        "render_detail": c["render_detail"], "seed": c["seed"], "depth_weight": c["extra"].get("depth_weight"),
+        "command": meta["command"],
+        "data": Path(c["data_root"]).name,
+        "init": c["init"],
+        "samples_per_object": meta["samples_per_object"],
+        "min_count": meta["min_count"],
+        "limit": c["limit"],
+        "abstraction": c["abstraction"],
+        "iterations": c["iterations"],
+        "refine_preset": c["refine_preset"],
+        "render_detail": c["render_detail"],
+        "seed": c["seed"],
+        "depth_weight": c["extra"].get("depth_weight"),
         "checkpoint_sha256": pipe.get("checkpoint_sha256"),
         "segmentation_checkpoint_sha256": seg.get("checkpoint_sha256"),
         "mask_refinement": seg.get("mask_refinement") or "none",
-        "accept_check": pipe.get("accept_check", False),     # a sweep recorded without it predates the check
+        "accept_check": pipe.get("accept_check", False),  # a sweep recorded without it predates the check
     }
 
 
@@ -123,8 +139,9 @@ def basin_figure(workers: int | None) -> dict:
             shutil.copyfile(Path(tmp) / f"basin_rot.{suffix}", results / f"basin_rot.{suffix}")
         shutil.copyfile(Path(tmp) / "run_rot" / "config.json", results / "config_rot.json")
     settings = default_basin_settings()
-    (results / "figure_settings.json").write_text(json.dumps(
-        {k: settings[k] for k in ("command", "samples_per_object", "min_count")}, indent=2) + "\n")
+    (results / "figure_settings.json").write_text(
+        json.dumps({k: settings[k] for k in ("command", "samples_per_object", "min_count")}, indent=2) + "\n"
+    )
     shutil.copyfile(results / "basin_rot.png", REPO / BASIN_FIGURE)
     return recorded_basin_settings(results)
 
@@ -143,7 +160,7 @@ def main() -> int:
     parser.add_argument("--only", choices=("basin", "curves"))
     parser.add_argument("--workers", type=int, default=None)
     args = parser.parse_args()
-    os.chdir(REPO)   # relative paths, so no caption names a local folder
+    os.chdir(REPO)  # relative paths, so no caption names a local folder
     record = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
     if args.only in (None, "basin"):
         record[BASIN_FIGURE] = {"kind": "basin", "results": BASIN_RESULTS, "settings": basin_figure(args.workers)}

@@ -10,6 +10,7 @@ Usage, from the repository root::
     python scripts/readme_tables.py            # rewrite the tables in README.md
     python scripts/readme_tables.py --check    # exit 1 (and say which table) when README.md is out of date
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,33 +41,47 @@ the preset it is today where its ``config.json`` predates the ``refine_preset`` 
 names a preset that has since changed (``rgbd`` before it was chosen on real frames: ``ray-pyramid-depth``)."""
 
 PRESETS: dict[str, tuple[str, str]] = {
-    "paper": ("exactly the paper's setting: AdaGrad per parameter on the object-frame pose, one-level loss over "
-              "the union of the dilated masks, full render (full resolution, full meshes)",
-              "reproducing the paper"),
-    "paper-lod": ("`paper` with the default render schedule (coarse-to-fine, decimated meshes)",
-                  "the paper's optimiser about 2.5x faster on a CPU"),
-    "ray-pyramid": ("AdaGrad state on ray-frame translation and radius-unit rotation, 5-level loss pyramid "
-                    "(formerly `arc6d`)",
-                    "accurate abstractions and masks (a much larger basin; masks a few pixels off break it)"),
-    "robust": ("`ray-pyramid` + the mask-robust loss: features compared where rendered and observed masks agree, "
-               "bounded silhouette term with a 4-px dead zone",
-               "imprecise masks with the per-parameter optimiser"),
-    "rgb": ("`robust` with block AdaGrad (one accumulator per object for translation, one for rotation) and a "
-            "2-px dead zone",
-            "RGB only, no registered depth (the default)"),
-    "ray-pyramid-depth": ("`ray-pyramid`'s optimiser + the depth term (weight 0.1; the `rgbd` preset until it was "
-                          "chosen on real frames)",
-                          "frames with depth and an abstraction that is accurate on them (synthetic frames)"),
-    "rgbd": ("`rgb` + the depth term (weight 1)",
-             "frames with registered depth, real images (the recommended preset there)"),
+    "paper": (
+        "exactly the paper's setting: AdaGrad per parameter on the object-frame pose, one-level loss over "
+        "the union of the dilated masks, full render (full resolution, full meshes)",
+        "reproducing the paper",
+    ),
+    "paper-lod": (
+        "`paper` with the default render schedule (coarse-to-fine, decimated meshes)",
+        "the paper's optimiser about 2.5x faster on a CPU",
+    ),
+    "ray-pyramid": (
+        "AdaGrad state on ray-frame translation and radius-unit rotation, 5-level loss pyramid (formerly `arc6d`)",
+        "accurate abstractions and masks (a much larger basin; masks a few pixels off break it)",
+    ),
+    "robust": (
+        "`ray-pyramid` + the mask-robust loss: features compared where rendered and observed masks agree, "
+        "bounded silhouette term with a 4-px dead zone",
+        "imprecise masks with the per-parameter optimiser",
+    ),
+    "rgb": (
+        "`robust` with block AdaGrad (one accumulator per object for translation, one for rotation) and a "
+        "2-px dead zone",
+        "RGB only, no registered depth (the default)",
+    ),
+    "ray-pyramid-depth": (
+        "`ray-pyramid`'s optimiser + the depth term (weight 0.1; the `rgbd` preset until it was chosen on real frames)",
+        "frames with depth and an abstraction that is accurate on them (synthetic frames)",
+    ),
+    "rgbd": (
+        "`rgb` + the depth term (weight 1)",
+        "frames with registered depth, real images (the recommended preset there)",
+    ),
 }
 """What each preset adds and when to use it (the presets table); the keys must be exactly
 :data:`refiner.presets.PRESET_NAMES`, so a new preset cannot be left out of the README."""
 
-PRESET_NOTE = ("The measured columns are refined − init ADD / ADD-S AUC (MEAN) of the learned abstraction: on "
-               "synth-mini from the results table, and on real YCB-Video video 0000 (the validation video, 60 "
-               "objects, init `perturbed:15,0.02`, acceptance check on) from `results/real_frames/val0000` "
-               "(`scripts/real_frames.sh`); — where `results/` holds no such run.")
+PRESET_NOTE = (
+    "The measured columns are refined − init ADD / ADD-S AUC (MEAN) of the learned abstraction: on "
+    "synth-mini from the results table, and on real YCB-Video video 0000 (the validation video, 60 "
+    "objects, init `perturbed:15,0.02`, acceptance check on) from `results/real_frames/val0000` "
+    "(`scripts/real_frames.sh`); — where `results/` holds no such run."
+)
 REAL_SUMMARY = "real_frames/val0000/summary.json"
 """The real-frame report (``scripts/real_frames.sh``): per run name (a preset's name for its learned run) the
 refined − init AUCs with the acceptance check on and off."""
@@ -74,11 +89,11 @@ refined − init AUCs with the acceptance check on and off."""
 
 @dataclass(frozen=True)
 class Run:
-    folder: str          # under results/
+    folder: str  # under results/
     method: str
     preset: str
     data: str
-    init: dict[str, dict[str, float]]      # row (ALL, MEAN) -> metric -> AUC
+    init: dict[str, dict[str, float]]  # row (ALL, MEAN) -> metric -> AUC
     refined: dict[str, dict[str, float]]
 
 
@@ -93,8 +108,9 @@ def _method(info: dict) -> str:
     abstraction = config.get("abstraction", info.get("abstraction"))
     if abstraction == "none":
         return f"depth only (weight {depth:g})" if depth else "no refinement"
-    name = {"learned": "learned abstraction", "oracle": "oracle (ground-truth diagnostic)"}.get(abstraction,
-                                                                                             abstraction)
+    name = {"learned": "learned abstraction", "oracle": "oracle (ground-truth diagnostic)"}.get(
+        abstraction, abstraction
+    )
     return name + (f", depth weight {depth:g}" if depth else "")
 
 
@@ -104,12 +120,20 @@ def read_run(results: Path, folder: str, unrecorded_preset: str | None = None) -
     info = json.loads((path / "config.json").read_text())
     config = info["config"]
     preset = unrecorded_preset or config.get("refine_preset")
-    preset = PRESET_ALIASES.get(preset, preset)      # a run recorded under a deprecated name: the preset it is
+    preset = PRESET_ALIASES.get(preset, preset)  # a run recorded under a deprecated name: the preset it is
     if preset is None:
-        raise SystemExit(f"readme_tables.py: {path / 'config.json'}: field 'refine_preset' missing; name the preset "
-                         "the run used in RUNS")
-    return Run(folder=folder, method=_method(info), preset=preset, data=Path(config["data_root"]).name,
-               init=_read_table(path / "init" / "table.csv"), refined=_read_table(path / "refined" / "table.csv"))
+        raise SystemExit(
+            f"readme_tables.py: {path / 'config.json'}: field 'refine_preset' missing; name the preset "
+            "the run used in RUNS"
+        )
+    return Run(
+        folder=folder,
+        method=_method(info),
+        preset=preset,
+        data=Path(config["data_root"]).name,
+        init=_read_table(path / "init" / "table.csv"),
+        refined=_read_table(path / "refined" / "table.csv"),
+    )
 
 
 def _cell(run: Run, row: str, metric: str) -> str:
@@ -118,21 +142,30 @@ def _cell(run: Run, row: str, metric: str) -> str:
 
 
 def results_table(runs: list[Run]) -> str:
-    lines = ["| method | preset | data | ADD MEAN | ADD-S MEAN | ADD ALL | ADD-S ALL | run |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| method | preset | data | ADD MEAN | ADD-S MEAN | ADD ALL | ADD-S ALL | run |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for run in runs:
         cells = [_cell(run, row, metric) for row in ("MEAN", "ALL") for metric in ("ADD", "ADD-S")]
-        lines.append(f"| {run.method} | `{run.preset}` | {run.data} | " + " | ".join(cells)
-                     + f" | [{run.folder}](results/{run.folder}/) |")
+        lines.append(
+            f"| {run.method} | `{run.preset}` | {run.data} | "
+            + " | ".join(cells)
+            + f" | [{run.folder}](results/{run.folder}/) |"
+        )
     return "\n".join(lines)
 
 
 def presets_table(runs: list[Run], real: dict) -> str:
     if set(PRESETS) != set(PRESET_NAMES):
-        raise SystemExit(f"readme_tables.py: PRESETS names {sorted(PRESETS)}, refiner.presets has "
-                         f"{sorted(PRESET_NAMES)}: describe every preset")
-    lines = ["| preset | adds | use when | synth-mini (MEAN, ADD / ADD-S) | real video 0000 (MEAN, ADD / ADD-S) |",
-             "|---|---|---|---|---|"]
+        raise SystemExit(
+            f"readme_tables.py: PRESETS names {sorted(PRESETS)}, refiner.presets has "
+            f"{sorted(PRESET_NAMES)}: describe every preset"
+        )
+    lines = [
+        "| preset | adds | use when | synth-mini (MEAN, ADD / ADD-S) | real video 0000 (MEAN, ADD / ADD-S) |",
+        "|---|---|---|---|---|",
+    ]
     for name in PRESET_NAMES:
         adds, when = PRESETS[name]
         learned = [r for r in runs if r.preset == name and r.method.startswith("learned")]
@@ -158,8 +191,9 @@ def tables(results: Path) -> dict[str, str]:
 def render(readme: str, results: Path) -> str:
     """``readme`` with the text between each table's markers replaced by the table written from ``results``."""
     for name, table in tables(results).items():
-        pattern = re.compile(rf"(<!-- readme_tables:{name} begin -->\n)(?:.*?\n)?(<!-- readme_tables:{name} end -->)",
-                             re.S)
+        pattern = re.compile(
+            rf"(<!-- readme_tables:{name} begin -->\n)(?:.*?\n)?(<!-- readme_tables:{name} end -->)", re.S
+        )
         if not pattern.search(readme):
             raise SystemExit(f"readme_tables.py: README.md: no '<!-- readme_tables:{name} begin/end -->' markers")
         readme = pattern.sub(lambda m: m.group(1) + table + "\n" + m.group(2), readme)
@@ -176,8 +210,11 @@ def main(argv: list[str] | None = None) -> int:
     new = render(old, args.results)
     if args.check:
         if new != old:
-            print(f"readme_tables.py: {args.readme}: the tables differ from results/; run "
-                  "python scripts/readme_tables.py", file=sys.stderr)
+            print(
+                f"readme_tables.py: {args.readme}: the tables differ from results/; run "
+                "python scripts/readme_tables.py",
+                file=sys.stderr,
+            )
             return 1
         return 0
     if new != old:

@@ -14,6 +14,7 @@ init vs refined) and ``check.json`` (settings, timings).
 
     LP_NUM_THREADS=1 python scripts/real_frame_check.py --out results/real_frames --init perturbed:15,0.02,0
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,12 @@ INIT_RGB = (255, 40, 40)
 REFINED_RGB = (40, 255, 40)
 
 
-def build_real_layout(root: str | Path, frames_dir: str | Path = REAL_FRAMES_DIR, ycbv_root: str | Path = YCBV_ROOT,
-                      frame_names=FRAME_NAMES) -> Path:
+def build_real_layout(
+    root: str | Path,
+    frames_dir: str | Path = REAL_FRAMES_DIR,
+    ycbv_root: str | Path = YCBV_ROOT,
+    frame_names=FRAME_NAMES,
+) -> Path:
     """Link the real frames into a YCB-Video-layout folder ``root`` (created; must not hold a layout yet).
 
     ``root/data/0000/<name>-{color,depth,label}.png, -meta.mat`` -> ``frames_dir/<name>-*``;
@@ -80,9 +85,14 @@ def object_errors(points: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, symme
     R, t, Rg, tg = T_est[:3, :3], T_est[:3, 3], T_gt[:3, :3], T_gt[:3, 3]
     add = float(metrics.add(points, R, t, Rg, tg))
     adds = float(metrics.adds(points, R, t, Rg, tg))
-    return {"add": add, "adds": adds, "add_s": adds if symmetric else add,
-            "rot_deg": float(metrics.rotation_error_deg(R, Rg)), "trans": float(metrics.translation_error(t, tg)),
-            "depth": float(t[2] - tg[2])}
+    return {
+        "add": add,
+        "adds": adds,
+        "add_s": adds if symmetric else add,
+        "rot_deg": float(metrics.rotation_error_deg(R, Rg)),
+        "trans": float(metrics.translation_error(t, tg)),
+        "depth": float(t[2] - tg[2]),
+    }
 
 
 def outline(mask: np.ndarray, thickness: int = 2) -> np.ndarray:
@@ -119,8 +129,9 @@ def _label_rgb(label: np.ndarray) -> np.ndarray:
     return palette[np.asarray(label, np.int64)]
 
 
-def save_abstract_sheet(path: Path, rgb, A_obs, A_init, A_refined, seg_label, gt_label, title: str,
-                        abstraction: str = "learned") -> None:
+def save_abstract_sheet(
+    path: Path, rgb, A_obs, A_init, A_refined, seg_label, gt_label, title: str, abstraction: str = "learned"
+) -> None:
     """One PNG: observed RGB, A_O, A_R at init, A_R refined, network segmentation (learned only), GT label."""
     import matplotlib
 
@@ -132,9 +143,14 @@ def save_abstract_sheet(path: Path, rgb, A_obs, A_init, A_refined, seg_label, gt
     lo, hi = np.percentile(ref, 1, axis=0), np.percentile(ref, 99, axis=0)
     a_obs_title = "A_O (network, synthetic-trained)" if abstraction == "learned" else f"A_O ({abstraction}: at GT)"
     seg_title = "network segmentation" if abstraction == "learned" else "(no network)"
-    panels = [(rgb, "observed RGB"), (_features_rgb(A_obs, lo, hi), a_obs_title),
-              (_features_rgb(A_init, lo, hi), "A_R at init"), (_features_rgb(A_refined, lo, hi), "A_R refined"),
-              (_label_rgb(seg_label), seg_title), (_label_rgb(gt_label), "GT label")]
+    panels = [
+        (rgb, "observed RGB"),
+        (_features_rgb(A_obs, lo, hi), a_obs_title),
+        (_features_rgb(A_init, lo, hi), "A_R at init"),
+        (_features_rgb(A_refined, lo, hi), "A_R refined"),
+        (_label_rgb(seg_label), seg_title),
+        (_label_rgb(gt_label), "GT label"),
+    ]
     # constrained layout keeps each row's titles clear of the images above them (tight_layout clipped row 2)
     fig, axes = plt.subplots(2, 3, figsize=(12, 7.0), layout="constrained")
     for ax, (img, name) in zip(axes.ravel(), panels):
@@ -161,9 +177,17 @@ def save_overlay(path: Path, image: np.ndarray, title: str) -> None:
     plt.close(fig)
 
 
-def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction: str = "learned",
-                 checkpoint: str | None = None, refine_preset: str = "paper",
-                 depth_weight: float | None = None, render_detail: str | None = None) -> list[dict]:
+def check_frames(
+    root: Path,
+    out: Path,
+    init: str,
+    iterations: int,
+    abstraction: str = "learned",
+    checkpoint: str | None = None,
+    refine_preset: str = "paper",
+    depth_weight: float | None = None,
+    render_detail: str | None = None,
+) -> list[dict]:
     """Refine ``init`` on every keyframe of ``root``; write the pictures into ``out``; return per-object rows."""
     import torch
 
@@ -174,8 +198,15 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
     extra = (("checkpoint", str(checkpoint)),) if checkpoint else ()
     if depth_weight is not None:
         extra = tuple(sorted(extra + (("depth_weight", float(depth_weight)),)))
-    config = RunConfig(init=init, data_root=str(root), abstraction=abstraction, iterations=iterations, extra=extra,
-                       refine_preset=refine_preset, render_detail=render_detail or RunConfig.render_detail)
+    config = RunConfig(
+        init=init,
+        data_root=str(root),
+        abstraction=abstraction,
+        iterations=iterations,
+        extra=extra,
+        refine_preset=refine_preset,
+        render_detail=render_detail or RunConfig.render_detail,
+    )
     pipe = build_pipeline(config)
     rows = []
     for i in range(len(pipe.dataset)):
@@ -188,8 +219,13 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
         gt = {o.class_id: o.T_cam_obj for o in frame.objects}
         ok = [r for r in results if r.status == "ok"]
         for r in results:
-            row = {"frame": name, "class_id": r.class_id, "object": pipe.dataset.class_name(r.class_id),
-                   "status": r.status, "frame_cpu_s": round(cpu_s, 2)}
+            row = {
+                "frame": name,
+                "class_id": r.class_id,
+                "object": pipe.dataset.class_name(r.class_id),
+                "status": r.status,
+                "frame_cpu_s": round(cpu_s, 2),
+            }
             if r.status == "ok":
                 pts = pipe.dataset.model_points(r.class_id)
                 sym = r.class_id in POSECNN_SYMMETRIC
@@ -200,13 +236,17 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
         if not ok:
             continue
         rgb = frame.color()
-        sil = {stage: [pipe.silhouette(frame, r.class_id, getattr(r, f"T_{stage}")) for r in ok]
-               for stage in ("init", "refined")}
+        sil = {
+            stage: [pipe.silhouette(frame, r.class_id, getattr(r, f"T_{stage}")) for r in ok]
+            for stage in ("init", "refined")
+        }
         sil_gt = [pipe.silhouette(frame, r.class_id, gt[r.class_id]) for r in ok]
         img = overlay_outlines(rgb, [(sil_gt, GT_RGB), (sil["init"], INIT_RGB), (sil["refined"], REFINED_RGB)])
-        save_overlay(out / f"frame_{name}_overlay.png", img,
-                     f"real frame {name}: white = GT, red = init ({init}), green = refined "
-                     f"({abstraction}, {iterations} it.)")
+        save_overlay(
+            out / f"frame_{name}_overlay.png",
+            img,
+            f"real frame {name}: white = GT, red = init ({init}), green = refined ({abstraction}, {iterations} it.)",
+        )
         if abstraction == "none":  # depth only: no abstract images to show
             continue
         cids = [r.class_id for r in ok]
@@ -215,8 +255,17 @@ def check_frames(root: Path, out: Path, init: str, iterations: int, abstraction:
             seg = pipe.predict(frame)[1].numpy() if abstraction == "learned" else np.zeros(rgb.shape[:2])
         A_init = pipe.render_abstract(frame, cids, np.stack([r.T_init for r in ok]))
         A_ref = pipe.render_abstract(frame, cids, np.stack([r.T_refined for r in ok]))
-        save_abstract_sheet(out / f"frame_{name}_abstract.png", rgb, A_obs.permute(1, 2, 0).numpy(), A_init, A_ref,
-                            seg, frame.label(), f"real frame {name}: abstraction {abstraction}", abstraction)
+        save_abstract_sheet(
+            out / f"frame_{name}_abstract.png",
+            rgb,
+            A_obs.permute(1, 2, 0).numpy(),
+            A_init,
+            A_ref,
+            seg,
+            frame.label(),
+            f"real frame {name}: abstraction {abstraction}",
+            abstraction,
+        )
     return rows
 
 
@@ -226,15 +275,20 @@ def write_tables(rows: list[dict], out: Path) -> None:
 
     df = pd.DataFrame(rows)
     df.to_csv(out / "errors.csv", index=False, float_format="%.6g")
-    lines = ["| frame | object | ADD init→ref [mm] | ADD-S init→ref [mm] | rot init→ref [°] | trans init→ref [mm] "
-             "| depth (z_est − z_gt) init→ref [mm] |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| frame | object | ADD init→ref [mm] | ADD-S init→ref [mm] | rot init→ref [°] | trans init→ref [mm] "
+        "| depth (z_est − z_gt) init→ref [mm] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"| {r['frame']} | {r['object']} | {r['status']} | | | | |")
             continue
         mm = lambda k: f"{1000 * r[k + '_init']:.1f} → {1000 * r[k + '_refined']:.1f}"  # noqa: E731
-        lines.append(f"| {r['frame']} | {r['object']} | {mm('add')} | {mm('adds')} | "
-                     f"{r['rot_deg_init']:.1f} → {r['rot_deg_refined']:.1f} | {mm('trans')} | {mm('depth')} |")
+        lines.append(
+            f"| {r['frame']} | {r['object']} | {mm('add')} | {mm('adds')} | "
+            f"{r['rot_deg_init']:.1f} → {r['rot_deg_refined']:.1f} | {mm('trans')} | {mm('depth')} |"
+        )
     (out / "errors.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -242,8 +296,9 @@ def _git_commit() -> str:
     import subprocess
 
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -255,14 +310,27 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True, help="output folder (PNGs, errors.csv/.md, check.json)")
     p.add_argument("--init", default="perturbed:15,0.02,0", help="initialization spec (bench.inits)")
     p.add_argument("--iterations", type=int, default=RunConfig.iterations)
-    p.add_argument("--abstraction", default="learned", choices=("learned", "oracle", "none"),
-                   help="none: no abstract images; with --depth-weight the depth-only baseline")
+    p.add_argument(
+        "--abstraction",
+        default="learned",
+        choices=("learned", "oracle", "none"),
+        help="none: no abstract images; with --depth-weight the depth-only baseline",
+    )
     p.add_argument("--checkpoint", default=None, help="learned-abstraction checkpoint (default: the reference one)")
     p.add_argument("--refine-preset", choices=REFINE_PRESETS, default=RunConfig.refine_preset, help="refinement preset")
-    p.add_argument("--depth-weight", type=float, default=None, metavar="W",
-                   help="weight of the depth term (default: the preset's; rgbd uses depth)")
-    p.add_argument("--render-detail", choices=RENDER_DETAILS, default=RunConfig.render_detail,
-                   help="lod (coarse-to-fine, decimated meshes; the default) or full (the paper's render)")
+    p.add_argument(
+        "--depth-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="weight of the depth term (default: the preset's; rgbd uses depth)",
+    )
+    p.add_argument(
+        "--render-detail",
+        choices=RENDER_DETAILS,
+        default=RunConfig.render_detail,
+        help="lod (coarse-to-fine, decimated meshes; the default) or full (the paper's render)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -273,15 +341,32 @@ def main(argv=None) -> int:
     t0, c0 = time.time(), time.process_time()
     with tempfile.TemporaryDirectory(prefix="arc6d_real_") as tmp:
         root = build_real_layout(Path(tmp) / "ycbv_real")
-        rows = check_frames(root, args.out, args.init, args.iterations, args.abstraction, args.checkpoint,
-                            args.refine_preset, args.depth_weight, args.render_detail)
+        rows = check_frames(
+            root,
+            args.out,
+            args.init,
+            args.iterations,
+            args.abstraction,
+            args.checkpoint,
+            args.refine_preset,
+            args.depth_weight,
+            args.render_detail,
+        )
     write_tables(rows, args.out)
-    info = {"init": args.init, "iterations": args.iterations, "abstraction": args.abstraction,
-            "refine_preset": args.refine_preset, "render_detail": args.render_detail, "depth_weight": args.depth_weight,
-            "checkpoint": args.checkpoint or "shipped (bench/networks/descriptor_net.pt)",
-            "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
-            "git_commit": _git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "wall_s": round(time.time() - t0, 1), "cpu_s": round(time.process_time() - c0, 1)}
+    info = {
+        "init": args.init,
+        "iterations": args.iterations,
+        "abstraction": args.abstraction,
+        "refine_preset": args.refine_preset,
+        "render_detail": args.render_detail,
+        "depth_weight": args.depth_weight,
+        "checkpoint": args.checkpoint or "shipped (bench/networks/descriptor_net.pt)",
+        "frames": [f"../shared/{REAL_FRAMES_DIR.relative_to(SHARED)}/{n}-*" for n in FRAME_NAMES],
+        "git_commit": _git_commit(),
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "wall_s": round(time.time() - t0, 1),
+        "cpu_s": round(time.process_time() - c0, 1),
+    }
     (args.out / "check.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
     print((args.out / "errors.md").read_text(encoding="utf-8"))
     return 0

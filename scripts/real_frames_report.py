@@ -10,6 +10,7 @@ the optimiser's pose the check rejected; each object rendered alone) and, for th
 ``OUT/<run>_frame_<F>_abstract.jpg`` (observed image, A_O, A_R at init and refined, segmentation, GT label).
 scripts/real_frames.sh makes the runs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,8 +32,9 @@ def _poses(col) -> np.ndarray:
 def _auc(class_ids, add, adds, class_names) -> dict[str, float]:
     import metrics
 
-    t = metrics.auc_table(pd.DataFrame({"class_id": np.asarray(class_ids, int), "add": add, "adds": adds}),
-                          class_names).set_index("object")
+    t = metrics.auc_table(
+        pd.DataFrame({"class_id": np.asarray(class_ids, int), "add": add, "adds": adds}), class_names
+    ).set_index("object")
     return {f"{c} {r}": float(t.loc[r, c]) for c in ("ADD", "ADD-S") for r in ("MEAN", "ALL")}
 
 
@@ -45,8 +47,10 @@ def summarize(df: pd.DataFrame, add_opt: np.ndarray, adds_opt: np.ndarray, class
     out = {"objects": int(len(df)), "init": {k: round(v, 2) for k, v in init.items()}}
     accepted = df["accepted"].to_numpy(bool) if "accepted" in df else np.ones(len(df), bool)
     checked = df["accept_basis"].fillna("").to_numpy(str) != "" if "accept_basis" in df else np.zeros(len(df), bool)
-    for check, (add, adds) in (("on", (df["add_refined"].to_numpy(float), df["adds_refined"].to_numpy(float))),
-                               ("off", (add_opt, adds_opt))):
+    for check, (add, adds) in (
+        ("on", (df["add_refined"].to_numpy(float), df["adds_refined"].to_numpy(float))),
+        ("off", (add_opt, adds_opt)),
+    ):
         a = _auc(cids, add, adds, class_names)
         row = {k: round(a[k] - init[k], 2) for k in a}
         row["closer"], row["farther"] = int((add < a0).sum()), int((add > a0).sum())
@@ -94,16 +98,28 @@ def pictures(run: Path, cfg: dict, df: pd.DataFrame, out: Path, frames: list[str
         i = int(rows["index"].iloc[0])
         frame = pipe.dataset.frame(i)
         rgb = frame.color()
-        sil = lambda col, sel=slice(None): [pipe.silhouette(frame, int(r.class_id), np.asarray(getattr(r, col), float)  # noqa: E731
-                                                            .reshape(4, 4)) for r in rows[sel].itertuples()]
+
+        def sil(col, sel=slice(None), frame=frame, rows=rows):
+            return [
+                pipe.silhouette(frame, int(r.class_id), np.asarray(getattr(r, col), float).reshape(4, 4))
+                for r in rows[sel].itertuples()
+            ]
+
         acc = rows["accepted"].to_numpy(bool) if "accepted" in rows else np.ones(len(rows), bool)
-        layers = [(sil("T_gt"), GT_RGB), (sil("T_init"), INIT_RGB),
-                  (sil("T_optimised", ~acc), (255, 220, 0)), (sil("T_refined", acc), REFINED_RGB)]
+        layers = [
+            (sil("T_gt"), GT_RGB),
+            (sil("T_init"), INIT_RGB),
+            (sil("T_optimised", ~acc), (255, 220, 0)),
+            (sil("T_refined", acc), REFINED_RGB),
+        ]
         name = key.replace("/", "_")
         path = out / f"{run.name}_frame_{name}_overlay.jpg"
-        save_overlay(path, overlay_outlines(rgb, layers),
-                     f"{run.name}, real frame {key}: white = GT, red = init, green = refined (kept), "
-                     f"yellow = refined, rejected by the check")
+        save_overlay(
+            path,
+            overlay_outlines(rgb, layers),
+            f"{run.name}, real frame {key}: white = GT, red = init, green = refined (kept), "
+            f"yellow = refined, rejected by the check",
+        )
         written.append(path.name)
         if c["abstraction"] == "none":
             continue
@@ -114,22 +130,36 @@ def pictures(run: Path, cfg: dict, df: pd.DataFrame, out: Path, frames: list[str
         A_init = pipe.render_abstract(frame, cids, _poses(rows["T_init"]))
         A_ref = pipe.render_abstract(frame, cids, _poses(rows["T_optimised"]))
         path = out / f"{run.name}_frame_{name}_abstract.jpg"
-        save_abstract_sheet(path, rgb, A_obs.permute(1, 2, 0).numpy(), A_init, A_ref, seg, frame.label(),
-                            f"{run.name}, real frame {key}: abstraction {c['abstraction']}", c["abstraction"])
+        save_abstract_sheet(
+            path,
+            rgb,
+            A_obs.permute(1, 2, 0).numpy(),
+            A_init,
+            A_ref,
+            seg,
+            frame.label(),
+            f"{run.name}, real frame {key}: abstraction {c['abstraction']}",
+            c["abstraction"],
+        )
         written.append(path.name)
     return written
 
 
 def markdown(report: dict) -> str:
-    lines = ["| run | check | ADD MEAN | ADD ALL | ADD-S MEAN | ADD-S ALL | closer / farther (ADD) | median ADD [mm] "
-             "| kept |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| run | check | ADD MEAN | ADD ALL | ADD-S MEAN | ADD-S ALL | closer / farther (ADD) | median ADD [mm] "
+        "| kept |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in report.items():
         for check in CHECKS:
             f = r[check]
             kept = f"{f['kept']} / {f['checked']}" if check == "on" and f.get("kept") is not None else "all"
-            lines.append(f"| {name} | {check} | {f['ADD MEAN']:+.1f} | {f['ADD ALL']:+.1f} | {f['ADD-S MEAN']:+.1f} "
-                         f"| {f['ADD-S ALL']:+.1f} | {f['closer']} / {f['farther']} | {r['median_add_init_mm']} → "
-                         f"{f['median_add_mm']} | {kept} |")
+            lines.append(
+                f"| {name} | {check} | {f['ADD MEAN']:+.1f} | {f['ADD ALL']:+.1f} | {f['ADD-S MEAN']:+.1f} "
+                f"| {f['ADD-S ALL']:+.1f} | {f['closer']} / {f['farther']} | {r['median_add_init_mm']} → "
+                f"{f['median_add_mm']} | {kept} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -139,9 +169,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--pictures", nargs="*", default=[], help="runs (folder names) to draw")
     ap.add_argument("--frames", nargs="*", default=["0000/000001"], help="frame keys to draw")
-    ap.add_argument("--same", nargs="*", default=[], metavar="RUN=OTHER:COLUMN",
-                    help="record the largest difference of RUN's T_refined from OTHER's COLUMN (T_refined or "
-                         "T_optimised) in summary.json (e.g. a --no-accept-check run against T_optimised)")
+    ap.add_argument(
+        "--same",
+        nargs="*",
+        default=[],
+        metavar="RUN=OTHER:COLUMN",
+        help="record the largest difference of RUN's T_refined from OTHER's COLUMN (T_refined or "
+        "T_optimised) in summary.json (e.g. a --no-accept-check run against T_optimised)",
+    )
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     report = {}
@@ -158,12 +193,17 @@ def main(argv=None) -> int:
         try:
             name, rest = spec.split("=")
             other, column = rest.split(":")
-            a, b = (pd.read_parquet(args.runs[[r.name for r in args.runs].index(n)] / "instances.parquet")
-                    for n in (name, other))
+            a, b = (
+                pd.read_parquet(args.runs[[r.name for r in args.runs].index(n)] / "instances.parquet")
+                for n in (name, other)
+            )
         except ValueError:
             print(f"real_frames_report: --same {spec!r}: RUN=OTHER:COLUMN with both runs given", file=sys.stderr)
             return 2
-        a, b = a.set_index(["key", "class_id"]), b.set_index(["key", "class_id"]).loc[a.set_index(["key", "class_id"]).index]
+        a, b = (
+            a.set_index(["key", "class_id"]),
+            b.set_index(["key", "class_id"]).loc[a.set_index(["key", "class_id"]).index],
+        )
         diff = float(np.abs(_poses(a["T_refined"]) - _poses(b[column])).max())
         report[name]["same_as"] = {"run": other, "column": column, "objects": int(len(a)), "max_abs_diff": diff}
         print(f"{name}: T_refined vs {other} {column}: max |difference| {diff:.3g} over {len(a)} objects")

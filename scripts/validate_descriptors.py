@@ -9,6 +9,7 @@ table. Example::
     LP_NUM_THREADS=1 python3 scripts/validate_descriptors.py --val-root /tmp/val11 --out out/val11 \
         --checkpoint results/descriptors/descriptor_net.pt --checkpoint results/descriptors_coords/descriptor_net.pt
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,18 +39,23 @@ def refinement_gain(run_dir: Path, frames: int | None = None) -> dict:
         from bench.scoring import auc_tables
 
         info = read_run_info(run_dir)
-        merged = run_dir / "instances.parquet"          # else the finished shards of an unfinished run
+        merged = run_dir / "instances.parquet"  # else the finished shards of an unfinished run
         inst = pd.read_parquet(merged) if merged.is_file() else load_instances(run_dir, info, allow_partial=True)
         inst = inst[inst["index"] < frames]
         t_init, t_ref = auc_tables(inst, info["class_names"])
-        as_rows = lambda t: {r["object"]: {k: float(v) for k, v in r.items() if k != "object"}  # noqa: E731
-                             for r in t.to_dict("records")}
+
+        def as_rows(t):
+            return {r["object"]: {k: float(v) for k, v in r.items() if k != "object"} for r in t.to_dict("records")}
+
         init, refined = as_rows(t_init), as_rows(t_ref)
     out = {"frames": frames} if frames is not None else {}
     for row in ("MEAN", "ALL"):
         for metric in ("ADD", "ADD-S"):
-            out[f"{row} {metric}"] = {"init": init[row][metric], "refined": refined[row][metric],
-                                      "gain": round(refined[row][metric] - init[row][metric], 2)}
+            out[f"{row} {metric}"] = {
+                "init": init[row][metric],
+                "refined": refined[row][metric],
+                "gain": round(refined[row][metric] - init[row][metric], 2),
+            }
     return out
 
 
@@ -63,8 +69,12 @@ def main() -> int:
     ap.add_argument("--limit", type=int, default=None, help="first N frames only (bench run --limit)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-refine", action="store_true")
-    ap.add_argument("--gain-frames", type=int, default=None,
-                    help="only print the gains of existing runs under --out on their first N frames (no new runs)")
+    ap.add_argument(
+        "--gain-frames",
+        type=int,
+        default=None,
+        help="only print the gains of existing runs under --out on their first N frames (no new runs)",
+    )
     args = ap.parse_args()
     presets = args.preset or ["paper", "ray-pyramid"]
     if args.gain_frames is not None:
@@ -72,9 +82,14 @@ def main() -> int:
             for preset in presets:
                 run_dir = args.out / f"{ckpt.parent.name}-{preset}"
                 gain = refinement_gain(run_dir, args.gain_frames)
-                print(f"{run_dir} ({args.gain_frames} frames): " + ", ".join(
-                    f"{k} {v['init']:.1f}->{v['refined']:.1f} ({v['gain']:+.1f})" for k, v in gain.items()
-                    if k != "frames"))
+                print(
+                    f"{run_dir} ({args.gain_frames} frames): "
+                    + ", ".join(
+                        f"{k} {v['init']:.1f}->{v['refined']:.1f} ({v['gain']:+.1f})"
+                        for k, v in gain.items()
+                        if k != "frames"
+                    )
+                )
         return 0
 
     import torch
@@ -90,13 +105,32 @@ def main() -> int:
         net = load_network(ckpt)
         objective = checkpoint_objective(ckpt)
         width = (net.checkpoint_extra.get("resolution") or [None])[0]
-        entry = {"checkpoint": str(ckpt), "objective": objective,
-                 "dense": validation.evaluate(net, width, coords=objective == "coords"), "refinement": {}}
+        entry = {
+            "checkpoint": str(ckpt),
+            "objective": objective,
+            "dense": validation.evaluate(net, width, coords=objective == "coords"),
+            "refinement": {},
+        }
         for preset in [] if args.no_refine else presets:
             run_dir = args.out / f"{ckpt.parent.name}-{preset}"
-            cmd = [sys.executable, "-m", "bench.cli", "run", "--init", args.init, "--data-root", str(args.val_root),
-                   "--checkpoint", str(ckpt), "--refine-preset", preset, "--out", str(run_dir),
-                   "--workers", str(args.workers)]
+            cmd = [
+                sys.executable,
+                "-m",
+                "bench.cli",
+                "run",
+                "--init",
+                args.init,
+                "--data-root",
+                str(args.val_root),
+                "--checkpoint",
+                str(ckpt),
+                "--refine-preset",
+                preset,
+                "--out",
+                str(run_dir),
+                "--workers",
+                str(args.workers),
+            ]
             if args.limit:
                 cmd += ["--limit", str(args.limit)]
             print("+", " ".join(cmd), file=sys.stderr)
@@ -107,11 +141,21 @@ def main() -> int:
     for e in results:
         d = e["dense"]
         err = "-" if d["coord_error_mm_median"] is None else f"{d['coord_error_mm_median']:.1f} mm"
-        print(f"{e['checkpoint']} ({e['objective']}): coord error {err}, IoU {d['iou']:.3f}, "
-              f"boundary {d['boundary_px']:.2f} px")
+        print(
+            f"{e['checkpoint']} ({e['objective']}): coord error {err}, IoU {d['iou']:.3f}, "
+            f"boundary {d['boundary_px']:.2f} px"
+        )
         for preset, r in e["refinement"].items():
-            print("   " + preset + ": " + ", ".join(f"{k} {v['init']:.1f}->{v['refined']:.1f} ({v['gain']:+.1f})"
-                                                   for k, v in r.items() if k != "command"))
+            print(
+                "   "
+                + preset
+                + ": "
+                + ", ".join(
+                    f"{k} {v['init']:.1f}->{v['refined']:.1f} ({v['gain']:+.1f})"
+                    for k, v in r.items()
+                    if k != "command"
+                )
+            )
     return 0
 
 

@@ -1,5 +1,6 @@
 """Shared test fixtures. The shared YCB-Video material is :func:`bench.paths.shared_dir` (``$ARC6D_SHARED``, else
 ``../shared`` beside the checkout); a test that needs it skips, with the reason, where it is absent."""
+
 from __future__ import annotations
 
 import os
@@ -24,8 +25,10 @@ def pytest_configure(config):
         pass
 
 
-CUDA_SKIP_REASON = ("needs a CUDA GPU: torch.cuda.is_available() is False on this machine (CPU-only torch build "
-                    "or no device), so the GPU path is not measured here; run these tests on a machine with CUDA")
+CUDA_SKIP_REASON = (
+    "needs a CUDA GPU: torch.cuda.is_available() is False on this machine (CPU-only torch build "
+    "or no device), so the GPU path is not measured here; run these tests on a machine with CUDA"
+)
 
 
 def pytest_collection_modifyitems(config, items):

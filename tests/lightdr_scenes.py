@@ -3,6 +3,7 @@
 Not a renderer of the project (that is ``refiner.gbuffer``): a numpy reference with analytic geometry so
 the gradient maths can be checked without OpenGL.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -59,8 +60,9 @@ def raycast(shapes: list[Shape], T_cam_obj: np.ndarray, K: np.ndarray, width: in
             feat = np.zeros((height, width, f.shape[-1]))
         feat[closer] = f[closer]
     depth = np.where(inst > 0, best, 0.0)
-    return GBuffer(inst=inst, depth=depth.astype(np.float32), xyz_obj=xyz.astype(np.float32),
-                   feat=feat.astype(np.float32))
+    return GBuffer(
+        inst=inst, depth=depth.astype(np.float32), xyz_obj=xyz.astype(np.float32), feat=feat.astype(np.float32)
+    )
 
 
 class RaycastRenderer:
@@ -82,12 +84,19 @@ def two_spheres(K: np.ndarray):
     from refiner.lightdr import apply_delta
 
     r1, r2 = 0.04, 0.05
-    shapes = [Shape("sphere", r1, lambda X: 0.6 + 0.4 * X / r1),
-              Shape("sphere", r2, lambda X: 0.6 + 0.4 * np.stack([X[..., 1], X[..., 0], X[..., 2]], -1) / r2)]
-    T_gt = np.stack([make_T(axis_angle_to_rot([0, 1, 0], 0.3), [-0.01, 0, 0.6]),
-                     make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.05, 0.01, 0.7])])
-    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.003, 0.05, -0.04, 0.06],
-                                     [-0.003, 0.004, -0.004, -0.05, 0.05, 0.04]]))
+    shapes = [
+        Shape("sphere", r1, lambda X: 0.6 + 0.4 * X / r1),
+        Shape("sphere", r2, lambda X: 0.6 + 0.4 * np.stack([X[..., 1], X[..., 0], X[..., 2]], -1) / r2),
+    ]
+    T_gt = np.stack(
+        [
+            make_T(axis_angle_to_rot([0, 1, 0], 0.3), [-0.01, 0, 0.6]),
+            make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.05, 0.01, 0.7]),
+        ]
+    )
+    T0 = apply_delta(
+        T_gt, np.array([[0.004, -0.003, 0.003, 0.05, -0.04, 0.06], [-0.003, 0.004, -0.004, -0.05, 0.05, 0.04]])
+    )
     renderer = RaycastRenderer(160, 120)
     A_obs = torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1).contiguous()
     return renderer, shapes, T_gt, T0, A_obs

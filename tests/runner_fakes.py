@@ -4,6 +4,7 @@ It reads the real shared YCB-Video ground truth, makes an initial pose by a seed
 "refines" by moving the translation a fixed fraction towards GT (not LightDR; it only exercises the runner).
 Silhouettes are the model points projected into a small image.
 """
+
 from __future__ import annotations
 
 import os
@@ -65,7 +66,7 @@ class FakePipeline:
         import time
 
         self._note("frames")
-        self._note(f"lp{os.environ.get('LP_NUM_THREADS', 'unset')}")   # how llvmpipe would render this frame
+        self._note(f"lp{os.environ.get('LP_NUM_THREADS', 'unset')}")  # how llvmpipe would render this frame
         if self.sleep_s:
             time.sleep(self.sleep_s)
         if self.broken:

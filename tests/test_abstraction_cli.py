@@ -1,4 +1,5 @@
 """`bench train-descriptors` / `bench fuse` argument handling: bad input is an InputError, not a traceback."""
+
 from __future__ import annotations
 
 import pytest
@@ -34,14 +35,22 @@ def test_class_selection_by_name_or_id():
 def test_missing_inputs_exit_with_status_2(tmp_path, capsys):
     assert bench_main(["fuse", "--checkpoint", str(tmp_path / "none.pt")]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
-    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
-                       "--steps", "0"]) == 2
+    assert (
+        bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"), "--steps", "0"])
+        == 2
+    )
     capsys.readouterr()
-    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
-                       "--width", "4"]) == 2
+    assert (
+        bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"), "--width", "4"])
+        == 2
+    )
     assert "--width" in capsys.readouterr().err
-    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
-                       "--antialias-prob", "1.5"]) == 2
+    assert (
+        bench_main(
+            ["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"), "--antialias-prob", "1.5"]
+        )
+        == 2
+    )
     assert "--antialias-prob" in capsys.readouterr().err
 
 
@@ -53,12 +62,28 @@ def test_fuse_frame_views_need_images(tmp_path, capsys):
     ycbv = ycbv_dir()
     if not ycbv.is_dir() or default_checkpoint() is None:
         pytest.skip("needs ../shared/ycbv and the reference checkpoint")
-    argv = ["fuse", "--checkpoint", str(default_checkpoint()), "--data-root", str(ycbv), "--classes", "1",
-            "--views", "0", "--frame-views", "2", "--out", str(tmp_path / "f"), "--threads", "1", "--no-figure"]
+    argv = [
+        "fuse",
+        "--checkpoint",
+        str(default_checkpoint()),
+        "--data-root",
+        str(ycbv),
+        "--classes",
+        "1",
+        "--views",
+        "0",
+        "--frame-views",
+        "2",
+        "--out",
+        str(tmp_path / "f"),
+        "--threads",
+        "1",
+        "--no-figure",
+    ]
     assert bench_main(argv) == 2
     err = capsys.readouterr().err
     assert "--frame-views" in err and "-color.png" in err
-    assert bench_main(argv[:-7] + ["--views", "0", "--out", str(tmp_path / "g")]) == 2   # nothing to fuse
+    assert bench_main(argv[:-7] + ["--views", "0", "--out", str(tmp_path / "g")]) == 2  # nothing to fuse
     assert "not both 0" in capsys.readouterr().err
 
 
@@ -80,11 +105,37 @@ def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
 
     root = ensure_default_dataset()
     out = tmp_path / "ckpt"
-    cmd = [sys.executable, "-m", "bench.cli", "train-descriptors", "--data-root", str(root), "--out", str(out),
-           "--steps", "100000", "--save-every", "100000", "--resolution", "64x48", "--width", "8", "--depth", "18",
-           "--num-matches", "50", "--non-matches", "5", "--eval-pairs", "1", "--threads", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "LP_NUM_THREADS": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "train-descriptors",
+        "--data-root",
+        str(root),
+        "--out",
+        str(out),
+        "--steps",
+        "100000",
+        "--save-every",
+        "100000",
+        "--resolution",
+        "64x48",
+        "--width",
+        "8",
+        "--depth",
+        "18",
+        "--num-matches",
+        "50",
+        "--non-matches",
+        "5",
+        "--eval-pairs",
+        "1",
+        "--threads",
+        "1",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "LP_NUM_THREADS": "1"}
+    )
     err = bytearray()
 
     def read_stderr():
@@ -94,7 +145,7 @@ def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
     reader = threading.Thread(target=read_stderr, daemon=True)
     reader.start()
     deadline = time.monotonic() + 120
-    while not re.search(rb"\| +[1-9][0-9]*/100000", bytes(err)):   # the progress bar has counted a step
+    while not re.search(rb"\| +[1-9][0-9]*/100000", bytes(err)):  # the progress bar has counted a step
         assert proc.poll() is None, err.decode(errors="replace")
         assert time.monotonic() < deadline, "training did not start"
         time.sleep(0.1)
@@ -104,20 +155,28 @@ def test_sigterm_saves_the_finished_steps_and_exits_143(tmp_path):
     assert b"SIGTERM" in err and b"--resume" in err
     state = torch.load(out / "last.pt", weights_only=True)
     assert state["step"] >= 1 and len(state["history"]) == state["step"]
-    assert not (out / "descriptor_net.pt").exists()          # no export / evaluation after a signal
+    assert not (out / "descriptor_net.pt").exists()  # no export / evaluation after a signal
 
 
 def test_objective_argument_errors_name_the_option(tmp_path, capsys):
     out = str(tmp_path / "o")
-    assert bench_main(["train-descriptors", "--out", out]) == 2                    # contrastive needs data
+    assert bench_main(["train-descriptors", "--out", out]) == 2  # contrastive needs data
     assert "--data-root" in capsys.readouterr().err
     assert bench_main(["train-descriptors", "--objective", "coords", "--out", out, "--descriptor-dim", "8"]) == 2
     assert "--descriptor-dim" in capsys.readouterr().err
-    assert bench_main(["train-descriptors", "--objective", "coords", "--out", out, "--steps", "10",
-                       "--warmup-steps", "10"]) == 2
+    assert (
+        bench_main(
+            ["train-descriptors", "--objective", "coords", "--out", out, "--steps", "10", "--warmup-steps", "10"]
+        )
+        == 2
+    )
     assert "--warmup-steps" in capsys.readouterr().err
-    assert bench_main(["train-descriptors", "--objective", "coords", "--out", out,
-                       "--val-root", str(tmp_path / "nothing")]) == 2
+    assert (
+        bench_main(
+            ["train-descriptors", "--objective", "coords", "--out", out, "--val-root", str(tmp_path / "nothing")]
+        )
+        == 2
+    )
     assert "--val-root" in capsys.readouterr().err
 
 
@@ -151,13 +210,22 @@ def test_training_defaults_have_one_home():
     from refiner.abstraction.training import TrainConfig
 
     t, loss, pairs = TrainConfig(), LossConfig(), PairConfig()
-    assert (t.lr, t.weight_decay, t.pairs_per_step) == (hp.default_lr("contrastive"), hp.WEIGHT_DECAY,
-                                                        hp.PAIRS_PER_STEP)
+    assert (t.lr, t.weight_decay, t.pairs_per_step) == (
+        hp.default_lr("contrastive"),
+        hp.WEIGHT_DECAY,
+        hp.PAIRS_PER_STEP,
+    )
     opts = TrainOptions(out="o")
     assert (opts.margin, opts.non_matches, opts.non_match_scope) == (
-        loss.margin, loss.non_matches_per_match, loss.non_match_scope)
-    assert (opts.num_matches, opts.antialias_prob, opts.batch) == (pairs.num_matches, pairs.antialias_prob,
-                                                                   t.pairs_per_step)
+        loss.margin,
+        loss.non_matches_per_match,
+        loss.non_match_scope,
+    )
+    assert (opts.num_matches, opts.antialias_prob, opts.batch) == (
+        pairs.num_matches,
+        pairs.antialias_prob,
+        t.pairs_per_step,
+    )
     assert opts.effective_lr() == 1e-4 and TrainOptions(out="o", objective="coords").effective_lr() == 1e-3
     assert TrainOptions(out="o", lr=3e-4).effective_lr() == 3e-4
     assert FuseConfig(checkpoint="c").voxels == DEFAULT_NUM_VOXELS == 5000
@@ -177,8 +245,14 @@ def test_segmentation_objective_defaults_have_one_home():
     assert seg.boundary_weight == hp.BOUNDARY_WEIGHT == loss.DEFAULT_BOUNDARY_WEIGHT == 4.0
     defaults = inspect.signature(training.SegmentationTrainer).parameters
     assert (defaults["boundary_weight"].default, defaults["boundary_px"].default) == (4.0, hp.BOUNDARY_PX)
-    assert seg.effective_stream_seed() == 2000 and train.TrainOptions(out="o", objective="coords",
-                                                                       ).effective_stream_seed() == 1000
+    assert (
+        seg.effective_stream_seed() == 2000
+        and train.TrainOptions(
+            out="o",
+            objective="coords",
+        ).effective_stream_seed()
+        == 1000
+    )
     assert train.TrainOptions(out="o").effective_stream_seed() is None
     assert train.TrainOptions(out="o", objective="segmentation", stream_seed=7).effective_stream_seed() == 7
     assert train.OBJECTIVES == training.OBJECTIVES
@@ -197,8 +271,9 @@ def _export_net(path, num_classes=22, seed=3, as_training_state=False):
     net = DescriptorNet(descriptor_dim=3, num_classes=num_classes, depth=18, width=8)
     if as_training_state:
         return CoordinateTrainer(net, None).save(path)
-    return export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
-                           "objective": "coords"}, path)
+    return export_weights(
+        {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}, "objective": "coords"}, path
+    )
 
 
 @pytest.mark.parametrize("as_training_state", [False, True], ids=["export", "last.pt"])
@@ -219,9 +294,10 @@ def test_init_weights_are_the_segmentation_trainers_weights_at_step_0(tmp_path, 
     assert set(mine) == set(saved["model"])
     for k, v in saved["model"].items():
         assert torch.equal(mine[k].float(), v.float()), k
-    opts.init_weights = _export_net(tmp_path / "other.pt", seed=4)          # another file, other weights
+    opts.init_weights = _export_net(tmp_path / "other.pt", seed=4)  # another file, other weights
     again = _build_trainer(opts, opts.effective_lr(), 64, 48)[0].net.state_dict()
     assert any(not torch.equal(again[k], mine[k]) for k in mine if mine[k].is_floating_point())
+
 
 def test_coords_objective_fine_tunes_init_weights(tmp_path):
     """--objective coords with --init-weights starts from exactly that network; one of another output width is
@@ -241,8 +317,16 @@ def test_coords_objective_fine_tunes_init_weights(tmp_path):
     mine = trainer.net.state_dict()
     assert all(torch.equal(mine[k].float(), v.float()) for k, v in saved.items())
     wide = DescriptorNet(descriptor_dim=8, num_classes=22, depth=18, width=8)
-    opts.init_weights = export_weights({"net_config": dict(wide.config), "model": wide.state_dict(), "step": 0,
-                                        "extra": {}, "objective": "contrastive"}, tmp_path / "d8.pt")
+    opts.init_weights = export_weights(
+        {
+            "net_config": dict(wide.config),
+            "model": wide.state_dict(),
+            "step": 0,
+            "extra": {},
+            "objective": "contrastive",
+        },
+        tmp_path / "d8.pt",
+    )
     with pytest.raises(InputError, match="regresses 3 coordinates"):
         _build_trainer(opts, opts.effective_lr(), 64, 48)
 
@@ -256,15 +340,37 @@ def test_bad_init_weights_are_a_one_line_error_naming_the_flag(tmp_path, capsys)
 
     torch.save({"weights": torch.zeros(2)}, tmp_path / "other_format.pt")
     cases = [
-        (seg, "--init-weights"),                                                              # missing
+        (seg, "--init-weights"),  # missing
         (seg + ["--init-weights", str(tmp_path / "nothing.pt")], "checkpoint not found"),
         (seg + ["--init-weights", str(garbage)], "torch cannot read it"),
         (seg + ["--init-weights", str(tmp_path / "other_format.pt")], "not an arc6d descriptor checkpoint"),
         (seg + ["--init-weights", str(_export_net(tmp_path / "c4.pt", num_classes=4))], "segments 4 classes"),
-        (["train-descriptors", "--objective", "contrastive", "--data-root", str(tmp_path), "--out", out,
-          "--init-weights", str(_export_net(tmp_path / "c22.pt"))], "only the segmentation and coords objectives"),
-        (["train-descriptors", "--objective", "coords", "--out", out, "--init-weights", str(tmp_path / "nothing.pt")],
-         "checkpoint not found"),
+        (
+            [
+                "train-descriptors",
+                "--objective",
+                "contrastive",
+                "--data-root",
+                str(tmp_path),
+                "--out",
+                out,
+                "--init-weights",
+                str(_export_net(tmp_path / "c22.pt")),
+            ],
+            "only the segmentation and coords objectives",
+        ),
+        (
+            [
+                "train-descriptors",
+                "--objective",
+                "coords",
+                "--out",
+                out,
+                "--init-weights",
+                str(tmp_path / "nothing.pt"),
+            ],
+            "checkpoint not found",
+        ),
         (seg + ["--init-weights", str(tmp_path / "c22.pt"), "--boundary-weight", "-1"], "--boundary-weight"),
     ]
     for argv, expected in cases:

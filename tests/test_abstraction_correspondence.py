@@ -1,4 +1,5 @@
 """Correspondences between two hand-made camera views of a plane."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,8 +23,8 @@ def _plane_view(T_cam_obj, half=0.1):
     rays = np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones_like(us, float)], -1)
     R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
     n = R[:, 2]
-    s = (n @ t) / (rays @ n)                  # ray parameter = depth
-    p_obj = (rays * s[..., None] - t) @ R     # R^T (p - t)
+    s = (n @ t) / (rays @ n)  # ray parameter = depth
+    p_obj = (rays * s[..., None] - t) @ R  # R^T (p - t)
     inside = (np.abs(p_obj[..., 0]) <= half) & (np.abs(p_obj[..., 1]) <= half) & (s > 0)
     depth = np.where(inside, s, 0.0).astype(np.float32)
     return inside.astype(np.int32), depth, p_obj.astype(np.float32)
@@ -44,8 +45,16 @@ def test_matches_land_on_the_same_object_point(use_gbuffer):
     inst_b, depth_b, xyz_b = _plane_view(T_b)
     kwargs = dict(xyz_obj_a=xyz_a) if use_gbuffer else dict(depth_a=depth_a)
     corr = find_correspondences(
-        inst_a, T_a[None], K, inst_b, T_b[None], K, np.random.default_rng(0), num_samples=300,
-        depth_b=depth_b, **kwargs,
+        inst_a,
+        T_a[None],
+        K,
+        inst_b,
+        T_b[None],
+        K,
+        np.random.default_rng(0),
+        num_samples=300,
+        depth_b=depth_b,
+        **kwargs,
     )
     assert len(corr) > 200
     assert (corr.object_index == 0).all()
@@ -61,8 +70,16 @@ def test_occluded_or_outside_points_are_dropped():
     occluder_depth = depth.copy()
     occluder_depth[:, : W // 2][depth[:, : W // 2] > 0] = 0.3  # something in front on the left half of B
     corr = find_correspondences(
-        inst, T[None], K, inst, T[None], K, np.random.default_rng(1), num_samples=1000,
-        depth_a=depth, depth_b=occluder_depth,
+        inst,
+        T[None],
+        K,
+        inst,
+        T[None],
+        K,
+        np.random.default_rng(1),
+        num_samples=1000,
+        depth_a=depth,
+        depth_b=occluder_depth,
     )
     assert len(corr) > 0 and (corr.uv_b[:, 0] >= W // 2).all()
     assert np.array_equal(corr.uv_a, corr.uv_b)  # identical views: identity matches

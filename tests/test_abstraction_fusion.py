@@ -1,4 +1,5 @@
 """Descriptor fusion: voxel downsampling, voxel-count heuristic, IDW interpolation, view back-projection."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -94,13 +95,25 @@ def test_fuse_object_recovers_a_field_seen_through_stub_views():
         s = np.where(hit, (b - np.sqrt(np.maximum(disc, 0))) / (rays * rays).sum(-1), 0.0)
         p_obj = (rays * s[..., None] - t) @ R
         state["desc"] = np.where(hit[None], field(p_obj.reshape(-1, 3)).T.reshape(3, 60, 80), 0.0)
-        return SimpleNamespace(color=np.zeros((h, w, 3), np.uint8), depth=s.astype(np.float32), inst=hit.astype(np.int32))
+        return SimpleNamespace(
+            color=np.zeros((h, w, 3), np.uint8), depth=s.astype(np.float32), inst=hit.astype(np.int32)
+        )
 
     rng = np.random.default_rng(3)
     vertices = _sphere_points(500, r, rng)
     mesh = SimpleNamespace(name="sphere", vertices=vertices)
-    fused, info = fuse_object(lambda rgb: state["desc"], mesh, K, 80, 60, rng, num_views=20, num_voxels=800,
-                              distance_range_m=(0.3, 0.4), render=render)
+    fused, info = fuse_object(
+        lambda rgb: state["desc"],
+        mesh,
+        K,
+        80,
+        60,
+        rng,
+        num_views=20,
+        num_voxels=800,
+        distance_range_m=(0.3, 0.4),
+        render=render,
+    )
     assert info["views"] == 20 and fused.shape == (500, 3)
     assert np.abs(fused - field(vertices)).mean() < 0.03
 
@@ -117,7 +130,7 @@ def test_frame_point_features_use_each_objects_label_and_pose():
     h, w = 24, 32
     depth = np.where(np.arange(w)[None] < 16, 0.5, 0.8) * np.ones((h, 1))
     label = np.where(np.arange(w)[None] < 16, 3, 9) * np.ones((h, 1), np.int64)
-    label[:2] = 0                                                     # background rows
+    label[:2] = 0  # background rows
     T3 = make_T(np.eye(3), np.array([0.01, 0.0, 0.5]))
     c, s = np.cos(0.3), np.sin(0.3)
     T9 = make_T(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), np.array([-0.02, 0.01, 0.8]))
@@ -127,8 +140,11 @@ def test_frame_point_features_use_each_objects_label_and_pose():
     for cid, T in ((3, T3), (9, T9)):
         m = label == cid
         desc[:, m] = ((p_cam[m] - T[:3, 3]) @ T[:3, :3]).T
-    objects = [SimpleNamespace(class_id=3, T_cam_obj=T3), SimpleNamespace(class_id=9, T_cam_obj=T9),
-               SimpleNamespace(class_id=5, T_cam_obj=T3)]                  # class 5 has no pixels
+    objects = [
+        SimpleNamespace(class_id=3, T_cam_obj=T3),
+        SimpleNamespace(class_id=9, T_cam_obj=T9),
+        SimpleNamespace(class_id=5, T_cam_obj=T3),
+    ]  # class 5 has no pixels
     out = frame_point_features(desc, depth, label, K, objects)
     assert sorted(out) == [3, 9]
     assert len(out[3][0]) == 16 * (h - 2) and len(out[9][0]) == 16 * (h - 2)

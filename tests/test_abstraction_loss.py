@@ -1,4 +1,5 @@
 """Contrastive loss with hard-negative normalisation, background term, full training loss."""
+
 from __future__ import annotations
 
 import pytest
@@ -52,14 +53,16 @@ def test_hard_negative_normalisation_counts_only_violators():
 
 def test_non_match_loss_gradient_finite_at_coincident_descriptors():
     a = torch.zeros(2, 1, 1, requires_grad=True)
-    loss, n = non_match_loss(a, torch.zeros(2, 1, 1), torch.zeros(1, 2, dtype=torch.long), torch.zeros(1, 2, dtype=torch.long))
+    loss, n = non_match_loss(
+        a, torch.zeros(2, 1, 1), torch.zeros(1, 2, dtype=torch.long), torch.zeros(1, 2, dtype=torch.long)
+    )
     loss.backward()
     assert n == 1 and torch.isfinite(a.grad).all()
 
 
 def test_background_loss_is_weighted_mean_over_background_only():
     desc = torch.zeros(3, 2, 2)
-    desc[:, 0, 0] = torch.tensor([1.0, 1.0, 1.0])   # background, ||f||^2 = 3
+    desc[:, 0, 0] = torch.tensor([1.0, 1.0, 1.0])  # background, ||f||^2 = 3
     desc[:, 1, 1] = torch.tensor([10.0, 0.0, 0.0])  # foreground: must not count
     bg = torch.tensor([[True, True], [False, False]])
     assert abs(background_loss(desc, bg, weight=0.1).item() - 0.1 * 1.5) < 1e-6
@@ -81,10 +84,10 @@ def test_non_matches_lie_in_mask_and_away_from_true_match():
 
 def test_object_scope_draws_non_matches_on_the_matchs_own_object():
     label = torch.zeros(20, 20, dtype=torch.long)
-    label[2:9, 2:18] = 4                                # object of class 4 (top)
-    label[11:18, 2:18] = 7                              # object of class 7 (bottom)
+    label[2:9, 2:18] = 4  # object of class 4 (top)
+    label[11:18, 2:18] = 7  # object of class 7 (bottom)
     uv_a = torch.tensor([[1, 1], [2, 2], [3, 3]])
-    uv_b = torch.tensor([[5, 5], [12, 14], [15, 4]])     # on class 4, 7, 4
+    uv_b = torch.tensor([[5, 5], [12, 14], [15, 4]])  # on class 4, 7, 4
     g = torch.Generator().manual_seed(0)
     nm_a, nm_b = sample_non_matches(uv_a, uv_b, label > 0, 100, g, min_distance_px=3.0, label_b=label)
     own = {(1, 1): 4, (2, 2): 7, (3, 3): 4}
@@ -93,7 +96,7 @@ def test_object_scope_draws_non_matches_on_the_matchs_own_object():
     assert torch.equal(got, want) and 200 < len(nm_a) <= 300
     g = torch.Generator().manual_seed(0)
     _, scene_b = sample_non_matches(uv_a, uv_b, label > 0, 100, g, min_distance_px=3.0)
-    assert set(label[scene_b[:, 1], scene_b[:, 0]].tolist()) == {4, 7}   # the scene scope mixes objects
+    assert set(label[scene_b[:, 1], scene_b[:, 0]].tolist()) == {4, 7}  # the scene scope mixes objects
     with pytest.raises(ValueError, match="non_match_scope"):
         LossConfig(non_match_scope="image")
 

@@ -1,4 +1,5 @@
 """Real-synthetic pair sampling: seeded, orientation rule, translations in the frustum, consistent matches."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -51,7 +52,10 @@ def _dataset(T_a):
     depth, inst, xyz = _ray_cast_planes(T_a, K, W, H)
     label = np.where(inst > 0, np.array([0, 3, 7])[inst], 0).astype(np.uint8)  # class ids 3 and 7
     frame = SimpleNamespace(
-        color=lambda: np.zeros((H, W, 3), np.uint8), depth_m=lambda: depth, label=lambda: label, K=K,
+        color=lambda: np.zeros((H, W, 3), np.uint8),
+        depth_m=lambda: depth,
+        label=lambda: label,
+        K=K,
         objects=[SimpleNamespace(class_id=3, T_cam_obj=T_a[0]), SimpleNamespace(class_id=7, T_cam_obj=T_a[1])],
     )
     return SimpleNamespace(frame=lambda i: frame), xyz
@@ -118,15 +122,16 @@ def test_resized_frames_scale_intrinsics_consistently():
 def test_antialias_probability_is_seeded_per_pair(setup):
     sampler, stub, _, _, cfg = setup
     import dataclasses
+
     sampler.config = dataclasses.replace(cfg, antialias_prob=0.5)
     for i in range(40):
         sampler(i)
     first = list(stub.antialias)
-    assert 8 < sum(first) < 32                       # both settings occur
+    assert 8 < sum(first) < 32  # both settings occur
     stub.antialias = []
     for i in range(40):
         sampler(i)
-    assert stub.antialias == first                   # a pure function of the index
+    assert stub.antialias == first  # a pure function of the index
     sampler.config = dataclasses.replace(cfg, antialias_prob=0.0)
     stub.antialias = []
     sampler(0)

@@ -1,4 +1,5 @@
 """LearnedAbstraction (RGB -> A_O), RenderAbstraction (gradient through the network), fused-feature files."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace

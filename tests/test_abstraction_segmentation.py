@@ -1,4 +1,5 @@
 """The observed label map: class restriction, GrabCut boundary refinement, the segmentation objective."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,21 +37,21 @@ def _scene(seed: int = 0):
 
 def test_restrict_to_classes_argmax_over_background_and_the_given_classes():
     seg = torch.zeros((6, 2, 3))
-    seg[5, 0, 0] = 9.0      # class 5 wins, but is not allowed
-    seg[3, 0, 0] = 2.0      # class 3 is next
-    seg[0, 1, 1] = 1.0      # background wins
+    seg[5, 0, 0] = 9.0  # class 5 wins, but is not allowed
+    seg[3, 0, 0] = 2.0  # class 3 is next
+    seg[0, 1, 1] = 1.0  # background wins
     seg[4, 1, 2] = 3.0
     label = restrict_to_classes(seg, [3])
     assert label[0, 0] == 3 and label[1, 1] == 0 and label[1, 2] in (0, 3)
     assert torch.equal(restrict_to_classes(seg, None), seg.argmax(0))
-    assert set(restrict_to_classes(seg, [3, 17]).unique().tolist()) <= {0, 3}   # out-of-range ids ignored
+    assert set(restrict_to_classes(seg, [3, 17]).unique().tolist()) <= {0, 3}  # out-of-range ids ignored
 
 
 @pytest.mark.parametrize("error", ["dilate", "erode"])
 def test_grabcut_snaps_a_mask_that_is_4_px_off_back_to_the_object_edge(error):
     rgb, label = _scene()
     gt = label == 3
-    kernel = np.ones((9, 9), np.uint8)   # 4 px each side
+    kernel = np.ones((9, 9), np.uint8)  # 4 px each side
     op = cv2.dilate if error == "dilate" else cv2.erode
     wrong = op(gt.astype(np.uint8), kernel) > 0
     assert boundary_error_px(wrong, gt) > 3.5
@@ -75,7 +76,7 @@ def test_grabcut_context_crop_stays_in_its_box_and_equals_the_whole_image_when_t
     ys, xs = np.nonzero(wrong)
     pad = settings.band_px // 2 + settings.context_px
     box = np.zeros_like(wrong)
-    box[max(0, ys.min() - pad):ys.max() + 1 + pad, max(0, xs.min() - pad):xs.max() + 1 + pad] = True
+    box[max(0, ys.min() - pad) : ys.max() + 1 + pad, max(0, xs.min() - pad) : xs.max() + 1 + pad] = True
     assert box.sum() < 0.5 * box.size and not (cropped & ~box).any()
     whole = refine_object_mask(rgb, wrong, MaskRefinement(context_px=None))
     assert np.array_equal(refine_object_mask(rgb, wrong, MaskRefinement(context_px=1000)), whole)
@@ -84,7 +85,7 @@ def test_grabcut_context_crop_stays_in_its_box_and_equals_the_whole_image_when_t
 
 def test_mask_refinement_settings_check_and_describe_the_context():
     assert MaskRefinement().describe()["context_px"] == 32
-    assert "context_px" not in MaskRefinement(context_px=None).describe()   # the whole image: the hash before the crop
+    assert "context_px" not in MaskRefinement(context_px=None).describe()  # the whole image: the hash before the crop
     with pytest.raises(ValueError, match="context_px"):
         MaskRefinement(context_px=0)
 
@@ -92,7 +93,7 @@ def test_mask_refinement_settings_check_and_describe_the_context():
 def test_refine_label_never_takes_another_class_and_drops_unlisted_classes():
     rgb, label = _scene(1)
     noisy = label.copy()
-    noisy[cv2.dilate((label == 3).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0] = 3   # 3 bleeds
+    noisy[cv2.dilate((label == 3).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0] = 3  # 3 bleeds
     noisy[40:50, 95:100] = 5
     out = refine_label(rgb, noisy, [3, 5])
     assert mask_iou(out == 3, label == 3) > 0.97
@@ -120,8 +121,9 @@ def test_segmentation_training_on_one_frame_fits_its_label_map():
     sample = CoordSample(rgb, label, np.zeros((*label.shape, 3), np.float32), label > 0)
     torch.manual_seed(0)
     net = DescriptorNet(descriptor_dim=3, num_classes=6, depth=18, width=8)
-    tr = SegmentationTrainer(net, lambda i: sample, TrainConfig(
-        lr=3e-3, schedule=LRSchedule("cosine", lr=3e-3, steps=120, warmup_steps=5)))
+    tr = SegmentationTrainer(
+        net, lambda i: sample, TrainConfig(lr=3e-3, schedule=LRSchedule("cosine", lr=3e-3, steps=120, warmup_steps=5))
+    )
 
     def iou_class3():
         tr.net.eval()
@@ -145,8 +147,11 @@ def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoin
         torch.manual_seed(seed)
         net = DescriptorNet(descriptor_dim=3, num_classes=4, depth=18, width=8)
         state = {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}}
-        paths.append(export_weights({**state, "objective": "segmentation" if seed else "contrastive"},
-                                    tmp_path / f"net{seed}.pt"))
+        paths.append(
+            export_weights(
+                {**state, "objective": "segmentation" if seed else "contrastive"}, tmp_path / f"net{seed}.pt"
+            )
+        )
     alone = LearnedAbstraction(paths[0]).predict(rgb)
     both = LearnedAbstraction(paths[0], segmentation_checkpoint=paths[1]).predict(rgb)
     seg_only = LearnedAbstraction(paths[1]).predict(rgb)
@@ -160,10 +165,13 @@ def test_learned_abstraction_takes_its_label_map_from_the_segmentation_checkpoin
 REAL = shared_dir() / "ycbv_public" / "6DoF-Pose-Visualization" / "data"
 
 
-@pytest.mark.skipif(not (REAL / "000002-label.png").is_file(), reason="needs the two real frames of ../shared/ycbv_public")
+@pytest.mark.skipif(
+    not (REAL / "000002-label.png").is_file(), reason="needs the two real frames of ../shared/ycbv_public"
+)
 def test_grabcut_masks_do_not_depend_on_what_was_segmented_before():
     """GrabCut's k-means draws from OpenCV's RNG: unseeded, a frame's mask changed with the frames segmented before
     it in the same process (6 pixels here), so a run's numbers depended on its shards."""
+
     def load(name):
         rgb = cv2.imread(str(REAL / f"{name}-color.png"))[..., ::-1].copy()
         label = cv2.imread(str(REAL / f"{name}-label.png"), cv2.IMREAD_UNCHANGED).astype(np.int64)
@@ -185,17 +193,43 @@ needs_models = pytest.mark.skipif(not MODELS.is_dir(), reason="needs ../shared/y
 def _init_checkpoint(tmp_path: Path, seed: int = 5) -> Path:
     """A small YCB-Video-class network (22 classes) exported as a coords checkpoint: the warm start."""
     torch.manual_seed(seed)
-    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)   # width 4 trips a torch 2.13 CPU bug
-    return export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
-                           "objective": "coords"}, tmp_path / f"init{seed}.pt")
+    net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)  # width 4 trips a torch 2.13 CPU bug
+    return export_weights(
+        {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}, "objective": "coords"},
+        tmp_path / f"init{seed}.pt",
+    )
 
 
 def _train_segmentation(out: Path, init: Path, *more: str) -> int:
     from bench.cli import main as bench_main
 
-    return bench_main(["train-descriptors", "--objective", "segmentation", "--out", str(out), "--init-weights",
-                       str(init), "--steps", "4", "--batch", "2", "--warmup-steps", "1", "--resolution", "64x48",
-                       "--frames-per-scene", "2", "--threads", "1", "--data-workers", "0", "--no-progress", *more])
+    return bench_main(
+        [
+            "train-descriptors",
+            "--objective",
+            "segmentation",
+            "--out",
+            str(out),
+            "--init-weights",
+            str(init),
+            "--steps",
+            "4",
+            "--batch",
+            "2",
+            "--warmup-steps",
+            "1",
+            "--resolution",
+            "64x48",
+            "--frames-per-scene",
+            "2",
+            "--threads",
+            "1",
+            "--data-workers",
+            "0",
+            "--no-progress",
+            *more,
+        ]
+    )
 
 
 @pytest.mark.slow
@@ -215,8 +249,17 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
     assert path.is_file() and not (out / "descriptor_net.pt").exists()
     assert checkpoint_objective(path) == "segmentation"
     state = torch.load(path, weights_only=True)
-    assert state["extra"] == {"resolution": [64, 48], "objective": "segmentation", "init_weights": str(init),
-                              "stream_seed": 2000, "training_domain": "synthetic"} and state["step"] == 4
+    assert (
+        state["extra"]
+        == {
+            "resolution": [64, 48],
+            "objective": "segmentation",
+            "init_weights": str(init),
+            "stream_seed": 2000,
+            "training_domain": "synthetic",
+        }
+        and state["step"] == 4
+    )
     if SHIPPED.is_file():
         shipped = torch.load(SHIPPED, weights_only=True)
         from refiner.abstraction.training import CHECKSUM_KEY  # exports made since carry one, older ones not
@@ -226,22 +269,22 @@ def test_cli_segmentation_training_exports_a_label_map_network_like_the_shipped_
         assert set(state["extra"]) - {"training_domain"} == set(shipped["extra"]) - {"training_domain"}
         assert (state["format"], state["objective"]) == (shipped["format"], shipped["objective"])
     start = torch.load(init, weights_only=True)["model"]
-    assert any(not torch.equal(v, start[k]) for k, v in state["model"].items())      # it trained
+    assert any(not torch.equal(v, start[k]) for k, v in state["model"].items())  # it trained
 
     abstraction = LearnedAbstraction(init, segmentation_checkpoint=path)
-    assert abstraction.segmentation_width_px == 64                                   # the training width
+    assert abstraction.segmentation_width_px == 64  # the training width
     for k, v in load_network(path).state_dict().items():
         assert torch.equal(abstraction.seg_net.state_dict()[k].float(), v), k
     rgb = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
     label = abstraction.predict(rgb)[1]
-    assert torch.equal(label, LearnedAbstraction(path).predict(rgb)[1])              # the label map is its own
+    assert torch.equal(label, LearnedAbstraction(path).predict(rgb)[1])  # the label map is its own
 
     record = json.loads((out / "training.json").read_text())
     assert (record["objective"], record["status"], record["samples_seen"]) == ("segmentation", "finished", 8)
     assert record["checkpoint"] == "segmentation_net.pt" and record["boundary_weight"] == 4.0
     assert record["init_weights"]["path"] == str(init) and record["lr"] == 3e-4
     assert record["training_stream"]["stream_seed"] == 2000
-    assert [v["step"] for v in record["validation"]] == [0, 4]                       # the warm start, the end
+    assert [v["step"] for v in record["validation"]] == [0, 4]  # the warm start, the end
     for v in record["validation"]:
         assert 0.0 <= v["iou"] <= 1.0 and 0.0 <= v["iou_class"] <= 1.0 and v["coord_error_mm_median"] is None
         assert "boundary_px" in v and v["frames"] == 1
@@ -263,7 +306,7 @@ def test_cli_segmentation_run_stopped_by_sigterm_and_resumed_equals_an_uninterru
     def step_then_sigterm(self):
         terms = step(self)
         if self.step_count == 2:
-            os.kill(os.getpid(), signal.SIGTERM)     # caught by bench train-descriptors: it stops after this step
+            os.kill(os.getpid(), signal.SIGTERM)  # caught by bench train-descriptors: it stops after this step
         return terms
 
     monkeypatch.setattr(SegmentationTrainer, "step", step_then_sigterm)

@@ -1,4 +1,5 @@
 """Training smoke test on GL-free toy pairs: loss finite and not exploding, checkpoint resume is exact."""
+
 from __future__ import annotations
 
 import math
@@ -83,7 +84,7 @@ def test_resume_uses_this_runs_learning_rate(tmp_path):
     resumed = DescriptorTrainer(net, toy_pair, TrainConfig(lr=3e-5, seed=0, loss=LossConfig(non_matches_per_match=20)))
     resumed.load(ckpt)
     assert [g["lr"] for g in resumed.optimizer.param_groups] == [3e-5]
-    assert resumed.optimizer.state_dict()["state"]      # Adam's moments came back with the checkpoint
+    assert resumed.optimizer.state_dict()["state"]  # Adam's moments came back with the checkpoint
 
 
 def test_export_and_load_network(tmp_path):

@@ -1,4 +1,5 @@
 """bench.abstractions: one class per RunConfig.abstraction, the factory, and what each contributes."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -64,8 +65,11 @@ def test_describe_entries(tmp_path):
     assert NoAbstraction().describe() == {} and OracleFeatures().describe() == {}
     ckpt = _checkpoint(tmp_path, "contrastive")
     plain = LearnedFeatures(ckpt, CLASSES.class_names)
-    assert plain.describe() == {"checkpoint": str(ckpt), "checkpoint_sha256": file_sha256(ckpt),
-                                "objective": "contrastive"}
+    assert plain.describe() == {
+        "checkpoint": str(ckpt),
+        "checkpoint_sha256": file_sha256(ckpt),
+        "objective": "contrastive",
+    }
     seg = LearnedFeatures(ckpt, CLASSES.class_names, mask_refinement="grabcut").describe()["segmentation"]
     assert seg["checkpoint"] is None and seg["classes"] == "the initialization's"
     assert seg["mask_refinement"]["method"] == "grabcut"
@@ -99,15 +103,16 @@ def test_none_observes_no_channels_and_no_label():
 def test_learned_check_inputs_needs_fused_features_for_contrastive(tmp_path):
     learned = LearnedFeatures(_checkpoint(tmp_path, "contrastive"), CLASSES.class_names)
     with pytest.raises(InputError, match="no fused features"):
-        learned.check_inputs([])                      # an empty dataset: only the checkpoint is checked
-    LearnedFeatures(_checkpoint(tmp_path, "coords"), CLASSES.class_names).check_inputs([])   # nothing needed
+        learned.check_inputs([])  # an empty dataset: only the checkpoint is checked
+    LearnedFeatures(_checkpoint(tmp_path, "coords"), CLASSES.class_names).check_inputs([])  # nothing needed
 
 
 def test_learned_check_inputs_needs_colour_images(tmp_path):
     class NoImages(list):
         def frame(self, i):
-            return SimpleNamespace(has_images=lambda: False, has_color=lambda: False,
-                                   color_path=tmp_path / "000001-color.png")
+            return SimpleNamespace(
+                has_images=lambda: False, has_color=lambda: False, color_path=tmp_path / "000001-color.png"
+            )
 
     data = NoImages([0])
     with pytest.raises(InputError, match="needs the colour images"):
@@ -129,8 +134,7 @@ def test_oracle_observes_the_features_rendered_at_gt(tmp_path):
     w, h = p.image_size(frame)
     A, label = p.observe(frame, w, h)
     cids = [o.class_id for o in frame.objects]
-    gbuf = p.renderer(w, h).render([p.mesh(c) for c in cids], np.stack([o.T_cam_obj for o in frame.objects]),
-                                   frame.K)
+    gbuf = p.renderer(w, h).render([p.mesh(c) for c in cids], np.stack([o.T_cam_obj for o in frame.objects]), frame.K)
     assert np.array_equal(A.permute(1, 2, 0).numpy(), gbuf.feat)
     assert np.array_equal(label.numpy(), np.array([0] + cids)[gbuf.inst])
     assert set(np.unique(label.numpy())) <= {0, *cids} and (label.numpy() > 0).any()

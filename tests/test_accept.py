@@ -1,5 +1,6 @@
 """The acceptance check (bench.accept): scores, the per-object decision, the pipeline keeping the init where the
 refinement disagrees with the depth image, its instances.parquet columns and --no-accept-check."""
+
 from __future__ import annotations
 
 import argparse
@@ -15,11 +16,11 @@ from bench.runner.config import config_hash
 
 def test_depth_scores_truncate_and_need_pixels():
     inst = np.zeros((10, 10), np.int32)
-    inst[:5] = 1                                  # object 0: 50 px; object 1: none
+    inst[:5] = 1  # object 0: 50 px; object 1: none
     depth_R = np.full((10, 10), 1.0, np.float32)
     depth_O = np.full((10, 10), 1.005, np.float32)
-    depth_O[0] = 2.0                              # 10 px far off: truncated at tau
-    depth_O[1, :5] = 0                            # no reading: not scored
+    depth_O[0] = 2.0  # 10 px far off: truncated at tau
+    depth_O[1, :5] = 0  # no reading: not scored
     s = accept.depth_scores(inst, depth_R, depth_O, 2, tau=0.02, min_pixels=20)
     assert s[0] == pytest.approx((10 * 1.0 + 35 * 0.25) / 45, rel=1e-5)
     assert np.isnan(s[1])
@@ -29,17 +30,23 @@ def test_mask_scores_are_one_minus_iou():
     inst = np.zeros((10, 10), np.int32)
     obs = np.zeros((10, 10), np.int32)
     inst[:, :6] = 1
-    obs[:, 3:] = 1                                # overlap 30 of union 100
+    obs[:, 3:] = 1  # overlap 30 of union 100
     assert accept.mask_scores(inst, obs, 1)[0] == pytest.approx(0.7)
     assert np.isnan(accept.mask_scores(inst, np.zeros_like(obs), 2, min_pixels=200)).all()
 
 
 def test_decide_sums_depth_or_mask_and_edge():
     nan = np.nan
-    init = accept.Scores(depth=np.array([0.2, 0.2, nan, nan, nan, 0.5]), mask=np.array([0.9, 0.9, 0.3, nan, nan, nan]),
-                         edge=np.array([-0.5, -0.5, -0.5, -0.5, nan, -0.2]))
-    ref = accept.Scores(depth=np.array([0.5, 0.1, nan, nan, nan, nan]), mask=np.array([0.1, 0.1, 0.6, nan, nan, nan]),
-                        edge=np.array([-0.9, -0.5, -0.5, -0.4, nan, nan]))
+    init = accept.Scores(
+        depth=np.array([0.2, 0.2, nan, nan, nan, 0.5]),
+        mask=np.array([0.9, 0.9, 0.3, nan, nan, nan]),
+        edge=np.array([-0.5, -0.5, -0.5, -0.5, nan, -0.2]),
+    )
+    ref = accept.Scores(
+        depth=np.array([0.5, 0.1, nan, nan, nan, nan]),
+        mask=np.array([0.1, 0.1, 0.6, nan, nan, nan]),
+        edge=np.array([-0.9, -0.5, -0.5, -0.4, nan, nan]),
+    )
     a = accept.decide(init, ref)
     # 0: depth worse by 0.3 but the outline on edges stronger by 0.4: kept; 1: depth better; 2: mask worse;
     # 3: edge only, weaker; 4: no evidence for either pose, kept; 5: the refined pose left the image: lost
@@ -51,11 +58,11 @@ def test_decide_sums_depth_or_mask_and_edge():
 
 def test_edge_score_prefers_the_outline_on_the_contour():
     rgb = np.zeros((40, 40, 3), np.uint8)
-    rgb[10:30, 10:30] = 200                       # a bright square
+    rgb[10:30, 10:30] = 200  # a bright square
     edges = accept.edge_strength(rgb)
     on = np.zeros((40, 40), np.int32)
     on[10:30, 10:30] = 1
-    off = np.roll(on, 5, axis=1)                  # slid 5 px to the right
+    off = np.roll(on, 5, axis=1)  # slid 5 px to the right
     assert accept.edge_score(on, edges) < accept.edge_score(off, edges) < 0
     assert np.isnan(accept.edge_score(np.zeros_like(on), edges))
 
@@ -86,8 +93,14 @@ def test_pipeline_keeps_the_init_where_depth_disagrees(tmp_path, monkeypatch):
     root = resolve_data_root(None)
     keys = tmp_path / "keys.txt"
     keys.write_text((root / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
-    common = dict(init="perturbed:5,0.01,3", data_root=str(root), keyframes=str(keys), abstraction="none",
-                  iterations=1, refine_preset="rgbd")
+    common = dict(
+        init="perturbed:5,0.01,3",
+        data_root=str(root),
+        keyframes=str(keys),
+        abstraction="none",
+        iterations=1,
+        refine_preset="rgbd",
+    )
     p = build_pipeline(RunConfig(**common))
     frame = p.dataset.frame(0)
     assert len(frame.objects) >= 2

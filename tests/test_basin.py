@@ -1,4 +1,5 @@
 """bench basin: a runner run with a perturbed init, tabulated per bin (rot: angle, trans: pixel overlap)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,7 +14,7 @@ from bench.runner import RunConfig
 
 torch.set_num_threads(1)
 YCBV = ycbv_dir()
-pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+pytestmark = pytest.mark.shared  # the real YCB-Video material (skipped where it is absent)
 
 
 def sweep(axis, tmp_path, n=3):
@@ -34,7 +35,9 @@ def test_rot_sweep_outputs(tmp_path):
     csv = pd.read_csv(tmp_path / "out" / "basin_rot.csv")
     assert list(csv.columns) == ["bin", "count", "init ADD", "init ADD-S", "ADD", "ADD-S"]
     # abstraction none: refined = init, so the init columns equal the refined ones
-    assert np.allclose(csv["init ADD"], csv["ADD"], equal_nan=True) and np.allclose(csv["init ADD-S"], csv["ADD-S"], equal_nan=True)
+    assert np.allclose(csv["init ADD"], csv["ADD"], equal_nan=True) and np.allclose(
+        csv["init ADD-S"], csv["ADD-S"], equal_nan=True
+    )
     assert csv["bin"].tolist()[:2] == ["(0-5]", "(5-10]"] and len(csv) == 9
     inst = res.instances
     assert csv["count"].sum() == len(inst) == 15
@@ -49,7 +52,7 @@ def test_rot_sweep_outputs(tmp_path):
     assert csv[["init ADD", "init ADD-S", "ADD", "ADD-S"]].isna().all().all()
     md = (tmp_path / "out" / "basin_rot.md").read_text()
     assert "init ADD" in md and md.count("n < 10") >= 4 * 9 and "fewer than 10 instances show no AUC" in md
-    tex = (tmp_path / "out" / "basin_rot.tex").read_text()      # "<" in LaTeX text mode prints as an inverted "!"
+    tex = (tmp_path / "out" / "basin_rot.tex").read_text()  # "<" in LaTeX text mode prints as an inverted "!"
     assert tex.count("n $<$ 10") == 4 * 9 and "n < 10" not in tex and tex.startswith("% requires")
     table = tabulate(inst, "rot", min_count=1)
     sel = inst["rot_init_deg"] <= 5
@@ -69,7 +72,7 @@ def test_trans_sweep_bins_by_overlap(tmp_path):
     assert strata.sum() == len(inst) and strata.max() - strata.min() <= 1
     table = tabulate(inst, "trans")
     assert table["bin"].iloc[-1] == "(90-100]" and table["count"].sum() == len(inst)
-    assert table["bin"].iloc[0] == "(0-40]" and len(table) == 7       # below 40 % IoU one bin (rarely reached)
+    assert table["bin"].iloc[0] == "(0-40]" and len(table) == 7  # below 40 % IoU one bin (rarely reached)
 
 
 def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
@@ -77,8 +80,15 @@ def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
     keys = tmp_path / "keys.txt"
     keys.write_text("\n".join((YCBV / "image_sets" / "keyframe.txt").read_text().split()[:2]) + "\n")
     cfg = {"data_root": str(YCBV), "keyframes": str(keys), "abstraction": "none", "iterations": 0, "seed": 1}
-    res = basin("rot", tmp_path / "out", RunConfig(init="gt", **cfg), samples_per_object=9, workers=1,
-                progress=False, quiet=True)
+    res = basin(
+        "rot",
+        tmp_path / "out",
+        RunConfig(init="gt", **cfg),
+        samples_per_object=9,
+        workers=1,
+        progress=False,
+        quiet=True,
+    )
     n_objects = len(res.instances) // 9
     assert n_objects > 0 and res.table["count"].tolist() == [n_objects] * 9
     assert sorted(res.instances["sample"].unique()) == list(range(9))
@@ -89,9 +99,16 @@ def test_samples_per_object_are_stratified_over_the_bins(tmp_path):
 
 def test_a_one_object_bin_never_shows_100():
     """One instance with a 7 cm error scored 100 by the toolbox's step sum; below --min-count: no AUC at all."""
-    inst = pd.DataFrame({"class_id": [21] + [1] * 10, "rot_init_deg": [2.0] + [12.0] * 10,
-                         "add_init": [0.073] + [0.01] * 10, "adds_init": [0.073] + [0.01] * 10,
-                         "add_refined": [0.070] + [0.01] * 10, "adds_refined": [0.070] + [0.01] * 10})
+    inst = pd.DataFrame(
+        {
+            "class_id": [21] + [1] * 10,
+            "rot_init_deg": [2.0] + [12.0] * 10,
+            "add_init": [0.073] + [0.01] * 10,
+            "adds_init": [0.073] + [0.01] * 10,
+            "add_refined": [0.070] + [0.01] * 10,
+            "adds_refined": [0.070] + [0.01] * 10,
+        }
+    )
     table = tabulate(inst, "rot").set_index("bin")
     assert table.loc["(0-5]", "count"] == 1 and table.loc["(0-5]", ["init ADD", "ADD", "ADD-S"]].isna().all()
     assert table.loc["(10-15]", "count"] == 10 and table.loc["(10-15]", "ADD"] == pytest.approx(91.0)
@@ -112,8 +129,10 @@ def test_stratified_perturbation_deals_objects_evenly_over_the_strata():
         for key in keys:
             frame = ds.frame(key)
             est = init.estimates(frame)
-            per += [np.rad2deg(rotation_angle_rad(est[o.class_id][:3, :3], o.T_cam_obj[:3, :3]))
-                    for o in {o.class_id: o for o in frame.objects}.values()]
+            per += [
+                np.rad2deg(rotation_angle_rad(est[o.class_id][:3, :3], o.T_cam_obj[:3, :3]))
+                for o in {o.class_id: o for o in frame.objects}.values()
+            ]
         angles.append(np.asarray(per))
     counts = np.histogram(angles[0], bins=np.linspace(0, 45, 10))[0]
     assert counts.sum() == len(angles[0]) and counts.max() - counts.min() <= 1
@@ -121,16 +140,25 @@ def test_stratified_perturbation_deals_objects_evenly_over_the_strata():
     assert (np.floor(angles[0] / 5) != np.floor(angles[1] / 5)).all()
     fresh = load_init("perturbed:45,0,3,strata=9,sample=0", ds)
     last = ds.frame(keys[-1])
-    np.testing.assert_array_equal(fresh.estimates(last)[last.objects[0].class_id],
-                                  load_init("perturbed:45,0,3,strata=9,sample=0", ds).estimates(last)[
-                                      last.objects[0].class_id])
+    np.testing.assert_array_equal(
+        fresh.estimates(last)[last.objects[0].class_id],
+        load_init("perturbed:45,0,3,strata=9,sample=0", ds).estimates(last)[last.objects[0].class_id],
+    )
 
 
 def test_small_bins_show_only_their_count(tmp_path):
     from bench.basin import plot_basin
 
-    table = pd.DataFrame({"bin": ["(0-5]", "(5-10]"], "count": [40, 1], "init ADD": [50.0, 100.0],
-                          "init ADD-S": [60.0, 100.0], "ADD": [70.0, 100.0], "ADD-S": [80.0, 100.0]})
+    table = pd.DataFrame(
+        {
+            "bin": ["(0-5]", "(5-10]"],
+            "count": [40, 1],
+            "init ADD": [50.0, 100.0],
+            "init ADD-S": [60.0, 100.0],
+            "ADD": [70.0, 100.0],
+            "ADD-S": [80.0, 100.0],
+        }
+    )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,11 +181,11 @@ def test_small_bins_show_only_their_count(tmp_path):
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert legend == ["init ADD", "init ADD-S", "refined ADD", "refined ADD-S"]
     bars = [p for p in ax.patches if p.get_height() > 0]
-    assert len(bars) == 4 and all(b.get_x() < 0.5 for b in bars)      # only the n = 40 bin has bars
+    assert len(bars) == 4 and all(b.get_x() < 0.5 for b in bars)  # only the n = 40 bin has bars
     texts = [t.get_text() for t in ax.texts]
     assert "100.0" not in texts and any(t.startswith("n = 1\n(n < 10") for t in texts)
     assert any("fewer than 10 instances show no AUC" in t.get_text() for t in fig.texts)
-    assert ax.get_legend().get_bbox_to_anchor().y0 >= ax.bbox.y1 - 1   # the legend sits above the bars
+    assert ax.get_legend().get_bbox_to_anchor().y0 >= ax.bbox.y1 - 1  # the legend sits above the bars
 
 
 def test_translation_sweep_shifts_along_random_directions():
@@ -181,5 +209,5 @@ def test_translation_sweep_shifts_along_random_directions():
     counts = np.histogram(lengths, bins=np.linspace(0, 0.05, 8))[0]
     assert counts.max() - counts.min() <= 1
     directions = shifts / lengths[:, None]
-    assert (np.abs(directions) > 1e-3).sum(axis=1).min() >= 2         # not along a camera axis
-    assert np.abs(directions.mean(axis=0)).max() < 0.6                 # spread, not one direction
+    assert (np.abs(directions) > 1e-3).sum(axis=1).min() >= 2  # not along a camera axis
+    assert np.abs(directions.mean(axis=0)).max() < 0.6  # spread, not one direction

@@ -1,6 +1,7 @@
 """CI regression: the DEFAULT method on the main job's first 12 frames (PoseCNN-like init, embedded synthetic
 benchmark) stays within the stated tolerance of results/ci_baseline.json and keeps its gain over the init
 (regenerate: python -m bench.runner.ci)."""
+
 from __future__ import annotations
 
 import json
@@ -20,17 +21,21 @@ def test_ci_regression(tmp_path):
     regenerate = f"regenerate the baseline with `{baseline['command']}`"
     config = ci_config()
     assert config.abstraction == baseline["abstraction"], (
-        f"the default method is now {config.abstraction!r}, the baseline used {baseline['abstraction']!r}: {regenerate}")
+        f"the default method is now {config.abstraction!r}, the baseline used {baseline['abstraction']!r}: {regenerate}"
+    )
     assert Path(config.data_root).name == baseline["dataset_name"], (
         f"the default dataset is now {Path(config.data_root).name}, the baseline used {baseline['dataset_name']}: "
-        f"{regenerate}")
+        f"{regenerate}"
+    )
     _, merged, _ = ci_run(tmp_path / "run", workers=2)
     got = scores(merged)
     tol = baseline["tolerance_auc"]
-    for name, want in baseline["scores"]["init"].items():      # same data and init files
+    for name, want in baseline["scores"]["init"].items():  # same data and init files
         assert got["init"][name] == pytest.approx(want, abs=1e-3), name
     for name, want in baseline["scores"]["refined"].items():
-        assert abs(got["refined"][name] - want) <= tol, f"refined {name}: {got['refined'][name]:.2f} vs baseline {want:.2f} ± {tol}"
+        assert abs(got["refined"][name] - want) <= tol, (
+            f"refined {name}: {got['refined'][name]:.2f} vs baseline {want:.2f} ± {tol}"
+        )
     for metric, gain in baseline["min_gain"].items():
         for row in ("MEAN", "ALL"):
             name = f"{metric} {row}"

@@ -1,4 +1,5 @@
 """The thin CLI: user errors become one line on stderr and exit status 2."""
+
 from __future__ import annotations
 
 import pytest
@@ -26,8 +27,10 @@ def test_no_command_prints_help_and_fails(capsys):
     assert "COMMAND" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv", [["eval", "--init", "simple:/does/not/exist", "--out", "/tmp/arc6d_cli_x",
-                                   "--data-root", "/does/not/exist"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["eval", "--init", "simple:/does/not/exist", "--out", "/tmp/arc6d_cli_x", "--data-root", "/does/not/exist"]],
+)
 def test_missing_data_root_is_one_line(argv, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -41,21 +44,25 @@ def _console(tmp_path, body: str):
     import subprocess
     import sys
 
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}   # block-buffered stdout, as in a pipe
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # block-buffered stdout, as in a pipe
     code = f"import atexit, sys\nfrom bench import cli\n{body}\ncli.main = fake\nsys.exit(cli.console_main())\n"
-    return subprocess.run([sys.executable, "-c", code, str(tmp_path / "flag")], capture_output=True, text=True,
-                          timeout=120, env=env)
+    return subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "flag")], capture_output=True, text=True, timeout=120, env=env
+    )
 
 
 def test_console_main_exits_fast_with_the_status_after_the_other_exit_handlers(tmp_path):
-    done = _console(tmp_path, "def fake(argv=None):\n"
-                              "    atexit.register(lambda: open(sys.argv[1], 'w').write('ran'))\n"
-                              "    sys.stdout.write('line\\n' * 20000)\n"
-                              "    sys.stderr.write('last words')\n"
-                              "    return 3\n")
+    done = _console(
+        tmp_path,
+        "def fake(argv=None):\n"
+        "    atexit.register(lambda: open(sys.argv[1], 'w').write('ran'))\n"
+        "    sys.stdout.write('line\\n' * 20000)\n"
+        "    sys.stderr.write('last words')\n"
+        "    return 3\n",
+    )
     assert done.returncode == 3
-    assert done.stdout.count("line\n") == 20000 and done.stderr == "last words"   # buffers flushed
-    assert (tmp_path / "flag").read_text() == "ran"          # exit handlers registered by the command ran first
+    assert done.stdout.count("line\n") == 20000 and done.stderr == "last words"  # buffers flushed
+    assert (tmp_path / "flag").read_text() == "ran"  # exit handlers registered by the command ran first
 
 
 def test_console_main_keeps_the_usual_exit_of_an_unexpected_error(tmp_path):

@@ -1,4 +1,5 @@
 """The supervised ``coords`` objective: target rendering, one-frame fit, exact resume, objective in the run hash."""
+
 from __future__ import annotations
 
 import json
@@ -62,7 +63,7 @@ def test_rendered_target_matches_the_gbuffer_at_gt():
         sel = valid & (gbuf.inst == i + 1)
         if sel.any():
             assert np.allclose(target[sel], encode_coordinates(gbuf.xyz_obj[sel], mesh), atol=2e-4)
-            assert np.abs(decode_coordinates(target[sel], mesh) - gbuf.xyz_obj[sel]).max() < 1e-4   # metres
+            assert np.abs(decode_coordinates(target[sel], mesh) - gbuf.xyz_obj[sel]).max() < 1e-4  # metres
 
 
 @pytest.mark.slow
@@ -90,8 +91,8 @@ def _one_frame():
     target = np.zeros((h, w, 3), np.float32)
     ys, xs = np.mgrid[0:h, 0:w] / np.array([h, w])[:, None, None]
     for cid, (y0, x0) in ((1, (8, 6)), (2, (24, 36))):
-        rgb[y0:y0 + 16, x0:x0 + 20] = rng.integers(0, 256, (16, 20, 3), dtype=np.uint8)
-        label[y0:y0 + 16, x0:x0 + 20] = cid
+        rgb[y0 : y0 + 16, x0 : x0 + 20] = rng.integers(0, 256, (16, 20, 3), dtype=np.uint8)
+        label[y0 : y0 + 16, x0 : x0 + 20] = cid
         sl = (slice(y0, y0 + 16), slice(x0, x0 + 20))
         target[sl] = np.stack([0.2 + 0.8 * xs[sl], 0.2 + 0.8 * ys[sl], np.full(xs[sl].shape, 0.3 * cid)], -1)
     return CoordSample(rgb, label, target, label > 0)
@@ -119,15 +120,16 @@ def test_training_on_one_frame_drives_its_dense_error_near_zero():
     for _ in range(250):
         tr.step()
     after = dense_error()
-    assert after < 0.02 and after < before / 10, (before, after)   # features span 0.2-1.0
+    assert after < 0.02 and after < before / 10, (before, after)  # features span 0.2-1.0
 
 
 @pytest.mark.slow
 def test_resumed_training_equals_an_uninterrupted_one(tmp_path):
     """Weights, Adam state, step and schedule (warm-up + cosine) come back: 2 + 2 steps == 4 steps."""
+
     def source(i):
         s = _one_frame()
-        rng = np.random.default_rng(i)       # a different image per index, as the stream gives
+        rng = np.random.default_rng(i)  # a different image per index, as the stream gives
         s.rgb = np.clip(s.rgb.astype(int) + rng.integers(-30, 30, s.rgb.shape), 0, 255).astype(np.uint8)
         return s
 
@@ -164,10 +166,35 @@ def test_cli_stream_worker_gives_the_same_training(tmp_path):
     outs = []
     for workers in ("0", "1"):
         out = tmp_path / f"w{workers}"
-        assert bench_main(["train-descriptors", "--objective", "coords", "--out", str(out), "--steps", "2",
-                           "--batch", "2", "--width", "8", "--depth", "18", "--resolution", "64x48",
-                           "--frames-per-scene", "2", "--threads", "1", "--no-progress",
-                           "--data-workers", workers]) == 0
+        assert (
+            bench_main(
+                [
+                    "train-descriptors",
+                    "--objective",
+                    "coords",
+                    "--out",
+                    str(out),
+                    "--steps",
+                    "2",
+                    "--batch",
+                    "2",
+                    "--width",
+                    "8",
+                    "--depth",
+                    "18",
+                    "--resolution",
+                    "64x48",
+                    "--frames-per-scene",
+                    "2",
+                    "--threads",
+                    "1",
+                    "--no-progress",
+                    "--data-workers",
+                    workers,
+                ]
+            )
+            == 0
+        )
         outs.append(torch.load(out / "descriptor_net.pt", weights_only=True))
         record = json.loads((out / "training.json").read_text())
         assert record["objective"] == "coords" and record["status"] == "finished" and record["samples_seen"] == 4
@@ -190,8 +217,13 @@ def test_objective_is_part_of_the_run_hash_and_picks_the_mesh_features(tmp_path)
     hashes = {}
     for objective in ("contrastive", "coords"):
         path = export_weights({**state, "objective": objective}, tmp_path / objective / "descriptor_net.pt")
-        cfg = RunConfig(init="gt", data_root=str(YCBV), keyframes=str(keys), abstraction="learned",
-                        extra=(("checkpoint", str(path)),))
+        cfg = RunConfig(
+            init="gt",
+            data_root=str(YCBV),
+            keyframes=str(keys),
+            abstraction="learned",
+            extra=(("checkpoint", str(path)),),
+        )
         pipeline = build_pipeline(cfg)
         assert pipeline.describe()["objective"] == objective
         hashes[objective] = _run_info(cfg, pipeline)["config_hash"]
@@ -218,8 +250,10 @@ def test_fuse_refuses_a_coords_checkpoint(tmp_path, capsys):
     from bench.cli import main as bench_main
 
     net = DescriptorNet(descriptor_dim=3, num_classes=22, depth=18, width=8)
-    path = export_weights({"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {},
-                           "objective": "coords"}, tmp_path / "descriptor_net.pt")
+    path = export_weights(
+        {"net_config": dict(net.config), "model": net.state_dict(), "step": 0, "extra": {}, "objective": "coords"},
+        tmp_path / "descriptor_net.pt",
+    )
     assert bench_main(["fuse", "--checkpoint", str(path), "--data-root", str(YCBV), "--views", "1"]) == 2
     assert "needs no fusion" in capsys.readouterr().err
 
@@ -231,7 +265,7 @@ def test_mask_iou_and_boundary_error_on_known_masks():
     gt[10:40, 20:50] = True
     assert mask_iou(gt, gt) == 1.0 and boundary_error_px(gt, gt) == 0.0
     grown = np.zeros_like(gt)
-    grown[7:43, 17:53] = True                       # 3 px wider on every side
+    grown[7:43, 17:53] = True  # 3 px wider on every side
     assert boundary_error_px(grown, gt) == pytest.approx(3.0, abs=0.3)
     assert mask_iou(grown, gt) == pytest.approx(900 / 1296)
     assert np.isnan(boundary_error_px(np.zeros_like(gt), gt))

@@ -1,5 +1,6 @@
 """bench eval --plot: a publication layout (tick labels on every panel, no empty panel, the footer inside the
 figure, ADD(-S) drawn with ADD-S for the symmetric classes)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,13 @@ def test_every_panel_is_labelled_and_none_is_empty(tmp_path, monkeypatch):
     import matplotlib.pyplot as plt
 
     rng = np.random.default_rng(0)
-    inst = pd.DataFrame({"class_id": np.repeat([1, 13, 14, 21, 5], 8), "add": rng.uniform(0, 0.12, 40),
-                         "adds": rng.uniform(0, 0.05, 40)})
+    inst = pd.DataFrame(
+        {
+            "class_id": np.repeat([1, 13, 14, 21, 5], 8),
+            "add": rng.uniform(0, 0.12, 40),
+            "adds": rng.uniform(0, 0.05, 40),
+        }
+    )
     captured = {}
     real_savefig = plt.Figure.savefig
 
@@ -40,18 +46,18 @@ def test_every_panel_is_labelled_and_none_is_empty(tmp_path, monkeypatch):
     fig = captured["fig"]
     fig.canvas.draw()
     panels = [ax for ax in fig.axes if ax.lines]
-    assert len(panels) == 6                                           # 5 classes + ALL
+    assert len(panels) == 6  # 5 classes + ALL
     for ax in panels:
-        assert len(ax.lines) == len(CURVES) == 3                      # ADD, ADD-S, ADD(-S)
+        assert len(ax.lines) == len(CURVES) == 3  # ADD, ADD-S, ADD(-S)
         assert any(t.get_text() for t in ax.get_xticklabels()) and ax.get_xlabel()
         assert any(t.get_text() for t in ax.get_yticklabels())
     rest = [ax for ax in fig.axes if not ax.lines]
-    assert rest and all(ax.get_legend() is not None or ax.texts for ax in rest)   # legend / how to read
+    assert rest and all(ax.get_legend() is not None or ax.texts for ax in rest)  # legend / how to read
     bowl = next(ax for ax in panels if ax.get_title().startswith("013_"))
-    assert np.array_equal(bowl.lines[2].get_ydata(), bowl.lines[1].get_ydata())   # symmetric: ADD(-S) = ADD-S
+    assert np.array_equal(bowl.lines[2].get_ydata(), bowl.lines[1].get_ydata())  # symmetric: ADD(-S) = ADD-S
     mug = next(ax for ax in panels if ax.get_title().startswith("014_"))
-    assert np.array_equal(mug.lines[2].get_ydata(), mug.lines[0].get_ydata())     # not symmetric: = ADD
+    assert np.array_equal(mug.lines[2].get_ydata(), mug.lines[0].get_ydata())  # not symmetric: = ADD
     footer = fig.texts[-1].get_window_extent()
     assert footer.y0 >= 0 and footer.x1 <= fig.bbox.x1
-    assert all(ax.get_window_extent().y0 > footer.y1 for ax in panels)           # the footer sits below
+    assert all(ax.get_window_extent().y0 > footer.y1 for ax in panels)  # the footer sits below
     assert paths[0].stat().st_size > 10_000

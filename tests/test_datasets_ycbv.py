@@ -1,4 +1,5 @@
 """bench.datasets: YCB-Video reader on small files written here, and on ../shared/ycbv."""
+
 from __future__ import annotations
 
 import json
@@ -57,14 +58,22 @@ def test_reads_frames_with_three_and_one_objects(tiny):
     assert g.index == 1 and [o.class_id for o in g.objects] == [2]
     assert g.meta_path == tiny / "data" / "0048" / "000002-meta.mat"
     assert (g.color_path, g.depth_path, g.label_path) == tuple(
-        tiny / "data" / "0048" / f"000002-{kind}" for kind in ("color.png", "depth.png", "label.png"))
+        tiny / "data" / "0048" / f"000002-{kind}" for kind in ("color.png", "depth.png", "label.png")
+    )
 
 
 def test_single_object_pose_stored_as_3x4(tiny):
     path = tiny / "data" / "0048" / "000002-meta.mat"
     T = _pose(0.7, [0.1, 0.2, 0.9])
-    scipy.io.savemat(str(path), {"cls_indexes": np.array([[3]], np.uint8), "poses": T[:3, :],
-                                 "intrinsic_matrix": K, "factor_depth": np.array([[10000]])})
+    scipy.io.savemat(
+        str(path),
+        {
+            "cls_indexes": np.array([[3]], np.uint8),
+            "poses": T[:3, :],
+            "intrinsic_matrix": K,
+            "factor_depth": np.array([[10000]]),
+        },
+    )
     f = YCBVideo(tiny).frame(1)
     assert [o.class_id for o in f.objects] == [3]
     np.testing.assert_allclose(f.objects[0].T_cam_obj, T, atol=1e-12)
@@ -175,8 +184,12 @@ def test_images_read_and_corrupt(tiny):
 
 def _write_raw(tiny: Path, **fields) -> Path:
     path = tiny / "data" / "0048" / "000002-meta.mat"
-    base = {"cls_indexes": np.array([[2]], np.uint8), "poses": _pose(0.3, [0, 0, 1])[:3, :],
-            "intrinsic_matrix": K, "factor_depth": np.array([[10000]])}
+    base = {
+        "cls_indexes": np.array([[2]], np.uint8),
+        "poses": _pose(0.3, [0, 0, 1])[:3, :],
+        "intrinsic_matrix": K,
+        "factor_depth": np.array([[10000]]),
+    }
     base.update(fields)
     scipy.io.savemat(str(path), {k: v for k, v in base.items() if v is not None})
     return path

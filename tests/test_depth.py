@@ -1,5 +1,6 @@
 """refiner.depth: the depth residual's robust loss, its LightDR pose gradient (finite differences), occluder
 rejection with a box in front, missing readings, and the hook in refine_scene (depth only, coarse-to-fine)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,10 +45,10 @@ def test_depth_gradient_matches_finite_differences_with_occlusion():
     a few degrees: LightDR's depth gradient (interior Jacobian + silhouette rule) against central differences
     of the loss (h = 2 mm, 0.01 rad; the FD averages the silhouettes' pixel quantisation)."""
     shapes = [Shape("sphere", 0.04, _NOFEAT), Shape("rect", (0.08, 0.06), _NOFEAT)]
-    T_gt = np.stack([make_T(np.eye(3), [-0.03, 0.0, 0.55]),
-                     make_T(axis_angle_to_rot([1, 0.5, 0], 0.6), [0.03, 0.01, 0.7])])
-    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.008, 0.0, 0.0, 0.0],
-                                     [-0.004, 0.004, -0.01, -0.08, 0.06, 0.05]]))
+    T_gt = np.stack(
+        [make_T(np.eye(3), [-0.03, 0.0, 0.55]), make_T(axis_angle_to_rot([1, 0.5, 0], 0.6), [0.03, 0.01, 0.7])]
+    )
+    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.008, 0.0, 0.0, 0.0], [-0.004, 0.004, -0.01, -0.08, 0.06, 0.05]]))
     g0 = raycast(shapes, T0, K, W, H)
     assert (g0.inst == 1).sum() > 1000 and (g0.inst == 2).sum() > 3000
     depth_obs = torch.from_numpy(raycast(shapes, T_gt, K, W, H).depth)
@@ -57,8 +58,10 @@ def test_depth_gradient_matches_finite_differences_with_occlusion():
         for k in range(6):
             e = np.zeros((2, 6))
             e[o, k] = 0.002 if k < 3 else 0.01
-            fd[o, k] = (_depth_loss(shapes, apply_delta(T0, e), depth_obs)[0]
-                        - _depth_loss(shapes, apply_delta(T0, -e), depth_obs)[0]) / (2 * e[o, k])
+            fd[o, k] = (
+                _depth_loss(shapes, apply_delta(T0, e), depth_obs)[0]
+                - _depth_loss(shapes, apply_delta(T0, -e), depth_obs)[0]
+            ) / (2 * e[o, k])
     assert _cos(analytic[0, :3], fd[0, :3]) >= 0.9, (analytic[0], fd[0])
     assert _cos(analytic[1, :3], fd[1, :3]) >= 0.95, (analytic[1], fd[1])
     assert _cos(analytic[1, 3:], fd[1, 3:]) >= 0.95, (analytic[1], fd[1])
@@ -119,8 +122,15 @@ def test_missing_depth_is_ignored():
     assert loss == 0.0 and np.abs(grad).max() == 0.0
     holes = depth_obs.clone()
     holes[:, : W // 3] = 0.0
-    T = refine_scene(RaycastRenderer(W, H), [target], T0, K, NO_FEATURES,
-                     RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1), depth_obs=holes).poses[0]
+    T = refine_scene(
+        RaycastRenderer(W, H),
+        [target],
+        T0,
+        K,
+        NO_FEATURES,
+        RefineConfig.preset("ray-pyramid", depth_weight=1.0, loss_pyramid=1),
+        depth_obs=holes,
+    ).poses[0]
     assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.01
 
 
@@ -154,8 +164,9 @@ def test_refine_scene_depth_argument_errors():
     with pytest.raises(ValueError, match="nothing to refine against"):
         refine_scene(renderer, [target], T, K, NO_FEATURES, RefineConfig())
     with pytest.raises(ValueError, match="depth_obs must be"):
-        refine_scene(renderer, [target], T, K, NO_FEATURES, RefineConfig(depth_weight=1.0),
-                     depth_obs=torch.zeros(10, 10))
+        refine_scene(
+            renderer, [target], T, K, NO_FEATURES, RefineConfig(depth_weight=1.0), depth_obs=torch.zeros(10, 10)
+        )
     with pytest.raises(ValueError, match="depth_weight"):
         RefineConfig(depth_weight=-1.0)
 

@@ -1,5 +1,6 @@
 """scripts/device_kit.py's pure logic: wheel checks, the size budget, the device command, the manifest, the
 synthetic set's models root. Nothing is downloaded."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -23,7 +24,8 @@ def fake_wheel(folder: Path, filename: str, requires: list[str] = ()) -> Path:
     path = folder / filename
     name, version = filename.split("-")[:2]
     meta = "Metadata-Version: 2.1\nName: {}\nVersion: {}\n{}".format(
-        name, version, "".join(f"Requires-Dist: {r}\n" for r in requires))
+        name, version, "".join(f"Requires-Dist: {r}\n" for r in requires)
+    )
     with zipfile.ZipFile(path, "w") as z:
         z.writestr(f"{name}-{version}.dist-info/METADATA", meta)
     return path
@@ -33,9 +35,9 @@ def test_size_report_refuses_a_kit_over_the_budget():
     ok = dk.size_report(22 * MIB, {".devkit": 30 * MIB})
     assert ok["total_bytes"] == 52 * MIB and ok["margin_bytes"] == 12 * MIB
     with pytest.raises(dk.KitError, match="over the kit's budget"):
-        dk.size_report(22 * MIB, {".devkit": 37 * MIB})            # 59 MiB: under 64, over the 58-MiB budget
+        dk.size_report(22 * MIB, {".devkit": 37 * MIB})  # 59 MiB: under 64, over the 58-MiB budget
     with pytest.raises(dk.KitError):
-        dk.size_report(1, {"a": 10}, limit=8, budget=100)           # over the device limit itself
+        dk.size_report(1, {"a": 10}, limit=8, budget=100)  # over the device limit itself
 
 
 def test_device_command_fits_and_names_every_carried_path():
@@ -49,7 +51,7 @@ def test_device_command_fits_and_names_every_carried_path():
             dk.device_command(bad)
     assert len(dk.device_command([("d" * 199) + str(i) for i in range(8)])) < dk.MAX_COMMAND_CHARS
     with pytest.raises(dk.KitError, match="characters"):
-        dk.device_command(["'" * 200, "'" * 199])   # each quote quoted: over 2000 characters
+        dk.device_command(["'" * 200, "'" * 199])  # each quote quoted: over 2000 characters
 
 
 def test_wheel_tags_and_requirements():
@@ -58,15 +60,18 @@ def test_wheel_tags_and_requirements():
     assert not dk.wheel_fits_device("moderngl-5.13.0-cp311-cp311-manylinux_2_17_x86_64.whl")
     assert not dk.wheel_fits_device("moderngl-5.13.0-cp312-cp312-win_amd64.whl")
     assert not dk.wheel_fits_device("x-1-cp312-cp312-manylinux_2_17_aarch64.whl")
-    meta = ("Requires-Dist: numpy>=1.21\nRequires-Dist: Pillow\nRequires-Dist: pyglet (>=1.4.10)\n"
-            "Requires-Dist: sphinx ; extra == 'docs'\nRequires-Dist: importlib_metadata; python_version < \"3.8\"\n")
+    meta = (
+        "Requires-Dist: numpy>=1.21\nRequires-Dist: Pillow\nRequires-Dist: pyglet (>=1.4.10)\n"
+        "Requires-Dist: sphinx ; extra == 'docs'\nRequires-Dist: importlib_metadata; python_version < \"3.8\"\n"
+    )
     assert dk.requirements(meta) == ["numpy", "pillow", "pyglet"]
 
 
 def test_check_wheels_finds_gaps_duplicates_and_shadowing(tmp_path):
     a = fake_wheel(tmp_path, "pyrender-0.1.45-py3-none-any.whl", ["numpy", "pyglet (>=1.4)", "doc; extra == 'x'"])
-    assert dk.check_wheels([a]) == ["pyrender-0.1.45-py3-none-any.whl requires pyglet: neither in the kit nor on "
-                                    "the device"]
+    assert dk.check_wheels([a]) == [
+        "pyrender-0.1.45-py3-none-any.whl requires pyglet: neither in the kit nor on the device"
+    ]
     b = fake_wheel(tmp_path, "pyglet-2.1.19-py3-none-any.whl")
     assert dk.check_wheels([a, b]) == []
     c = fake_wheel(tmp_path, "pyglet-1.5.0-py3-none-any.whl")

@@ -1,5 +1,6 @@
 """A run whose abstraction was trained on another domain than its frames says so in one line, naming what to
 use instead; the training domain is recorded in the checkpoint (absent: synthetic, every shipped network)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,8 +31,16 @@ def real(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def synthetic(tmp_path_factory) -> Path:
-    return synth.generate(tmp_path_factory.mktemp("domain") / "synth", scenes=1, frames_per_scene=1, seed=1,
-                          width=160, height=120, models_root=SHARED / "ycbv" / "models", progress=False)
+    return synth.generate(
+        tmp_path_factory.mktemp("domain") / "synth",
+        scenes=1,
+        frames_per_scene=1,
+        seed=1,
+        width=160,
+        height=120,
+        models_root=SHARED / "ycbv" / "models",
+        progress=False,
+    )
 
 
 def _pipeline(root: Path, abstraction: str = "learned", checkpoint: Path | None = None):
@@ -39,8 +48,9 @@ def _pipeline(root: Path, abstraction: str = "learned", checkpoint: Path | None 
     from bench.runner import RunConfig
 
     extra = () if checkpoint is None else (("checkpoint", str(checkpoint)),)
-    return build_pipeline(RunConfig(init="perturbed:15,0.02", data_root=str(root), abstraction=abstraction,
-                                    extra=extra))
+    return build_pipeline(
+        RunConfig(init="perturbed:15,0.02", data_root=str(root), abstraction=abstraction, extra=extra)
+    )
 
 
 def test_domains_and_what_they_cover():
@@ -54,7 +64,7 @@ def test_domains_and_what_they_cover():
 def test_shipped_checkpoints_count_as_synthetic_and_a_recorded_domain_is_read(tmp_path):
     from refiner.abstraction.training import checkpoint_training_domain
 
-    assert checkpoint_training_domain(SHIPPED) == "synthetic"            # no field: synthetic
+    assert checkpoint_training_domain(SHIPPED) == "synthetic"  # no field: synthetic
     state = torch.load(SHIPPED, map_location="cpu", weights_only=True)
     state["extra"] = {**state.get("extra", {}), "training_domain": "real"}
     torch.save(state, tmp_path / "real_net.pt")
@@ -95,7 +105,7 @@ def test_warning_on_real_frames_only(real, synthetic, tmp_path):
     assert "real frames" in warning and "synthetic frames only" in warning and "descriptor_net.pt" in warning
     assert "--abstraction none --depth-weight 1" in warning and "rgbd" in warning
     assert pipeline_domain_warning(_pipeline(synthetic)) is None
-    assert pipeline_domain_warning(_pipeline(real, "oracle")) is None          # no network, nothing to warn
+    assert pipeline_domain_warning(_pipeline(real, "oracle")) is None  # no network, nothing to warn
     # the reverse: a network trained on real frames only, run on SYNTHETIC frames
     ckpt = tmp_path / "real" / "descriptor_net.pt"
     ckpt.parent.mkdir()
@@ -108,15 +118,31 @@ def test_warning_on_real_frames_only(real, synthetic, tmp_path):
     state["extra"]["training_domain"] = "synthetic+real"
     torch.save(state, ckpt)
     both = _pipeline(real, checkpoint=ckpt)
-    both.abstraction.segmentation_checkpoint = None               # only the descriptor network runs
+    both.abstraction.segmentation_checkpoint = None  # only the descriptor network runs
     assert pipeline_domain_warning(both) is None
 
 
 def test_bench_run_on_real_frames_prints_the_warning(real, tmp_path, capsys):
     from bench.cli import main
 
-    rc = main(["run", "--data-root", str(real), "--init", "perturbed:15,0.02", "--limit", "1", "--iterations", "1",
-               "--workers", "1", "--no-progress", "--out", str(tmp_path / "run")])
+    rc = main(
+        [
+            "run",
+            "--data-root",
+            str(real),
+            "--init",
+            "perturbed:15,0.02",
+            "--limit",
+            "1",
+            "--iterations",
+            "1",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0
     lines = [line for line in err.splitlines() if "warning:" in line]
@@ -133,4 +159,4 @@ def test_a_gt_run_that_refines_says_why_it_drifts(tmp_path, capsys):
     run(RunConfig(init="gt", abstraction="oracle", **cfg), tmp_path / "a", workers=1, progress=False)
     assert f"note: {GT_DRIFT_NOTE}" in capsys.readouterr().out and "bench eval --init gt" in GT_DRIFT_NOTE
     run(RunConfig(init="gt", abstraction="none", **cfg), tmp_path / "b", workers=1, progress=False)
-    assert "note:" not in capsys.readouterr().out                        # nothing refines: no drift to explain
+    assert "note:" not in capsys.readouterr().out  # nothing refines: no drift to explain

@@ -1,4 +1,5 @@
 """bench.eval: per-instance rows, the written outputs, and the CLI's error handling."""
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,7 @@ KEYS = ["0048/000001", "0048/000002"]
 
 @pytest.fixture
 def root(tmp_path, monkeypatch):
-    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))   # entries keyed by a temporary path: not the user's
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))  # entries keyed by a temporary path: not the user's
     root = tmp_path / "ds"
     (root / "image_sets").mkdir(parents=True)
     (root / "image_sets" / "classes.txt").write_text("\n".join(CLASSES) + "\n")
@@ -37,9 +38,13 @@ def root(tmp_path, monkeypatch):
     res = root / "res"
     res.mkdir()
     R10 = axis_angle_to_rot(np.array([0, 0, 1.0]), np.deg2rad(10))
-    scipy.io.savemat(str(res / "0000.mat"), {"class_ids": np.array([[1]]), "poses": np.array([[1.0, 0, 0, 0, 0.01, 0, 0]])})
-    scipy.io.savemat(str(res / "0001.mat"), {"class_ids": np.array([[3]]),
-                                           "poses": np.concatenate([rot_to_quat(R10), np.zeros(3)])[None]})
+    scipy.io.savemat(
+        str(res / "0000.mat"), {"class_ids": np.array([[1]]), "poses": np.array([[1.0, 0, 0, 0, 0.01, 0, 0]])}
+    )
+    scipy.io.savemat(
+        str(res / "0001.mat"),
+        {"class_ids": np.array([[3]]), "poses": np.concatenate([rot_to_quat(R10), np.zeros(3)])[None]},
+    )
     return root
 
 
@@ -48,8 +53,13 @@ def test_evaluate_rows(root):
     inst = evaluate(ds, load_init(f"simple:{root / 'res'}", ds))
     assert list(inst.columns) == INSTANCE_COLUMNS and len(inst) == 3
     assert list(inst["object"]) == CLASSES and list(inst["key"]) == [KEYS[0], KEYS[0], KEYS[1]]
-    np.testing.assert_allclose(inst.loc[0, ["add", "trans_err_m", "rot_err_deg"]].to_numpy(float), [0.01, 0.01, 0], atol=1e-12)
-    assert not inst.loc[1, "found"] and np.isinf(inst.loc[1, ["add", "adds", "rot_err_deg", "trans_err_m"]].to_numpy(float)).all()
+    np.testing.assert_allclose(
+        inst.loc[0, ["add", "trans_err_m", "rot_err_deg"]].to_numpy(float), [0.01, 0.01, 0], atol=1e-12
+    )
+    assert (
+        not inst.loc[1, "found"]
+        and np.isinf(inst.loc[1, ["add", "adds", "rot_err_deg", "trans_err_m"]].to_numpy(float)).all()
+    )
     assert np.isnan(inst.loc[1, "init_qw"])
     assert inst.loc[2, "rot_err_deg"] == pytest.approx(10.0)
     pts = ds.model_points(3)
@@ -71,8 +81,9 @@ def test_cli_writes_tables_parquet_and_config(root, tmp_path, capsys):
     inst = pd.read_parquet(out / "instances.parquet")
     ds = YCBVideo(root)
     expected = metrics.auc_table(evaluate(ds, load_init(f"simple:{root / 'res'}", ds)), CLASSES)
-    np.testing.assert_allclose(table[["ADD", "ADD-S"]].to_numpy(), expected[["ADD", "ADD-S"]].to_numpy(),
-                               rtol=0, atol=5e-5)                     # the CSV's four decimals
+    np.testing.assert_allclose(
+        table[["ADD", "ADD-S"]].to_numpy(), expected[["ADD", "ADD-S"]].to_numpy(), rtol=0, atol=5e-5
+    )  # the CSV's four decimals
     assert len(inst) == 3
     config = json.loads((out / "config.json").read_text())
     assert config["init"]["files"] == 2 and len(config["init"]["sha256"]) == 64
@@ -116,14 +127,29 @@ def test_cli_limit_and_accuracy_curves(root, tmp_path, capsys):
     from bench.curves import accuracy_curve
 
     out = tmp_path / "lim"
-    assert cli_main(["eval", "--data-root", str(root), "--init", f"simple:{root / 'res'}", "--out", str(out),
-                     "--limit", "1", "--plot"]) == 0
-    assert len(pd.read_parquet(out / "instances.parquet")) == 2          # only the first keyframe's objects
+    assert (
+        cli_main(
+            [
+                "eval",
+                "--data-root",
+                str(root),
+                "--init",
+                f"simple:{root / 'res'}",
+                "--out",
+                str(out),
+                "--limit",
+                "1",
+                "--plot",
+            ]
+        )
+        == 0
+    )
+    assert len(pd.read_parquet(out / "instances.parquet")) == 2  # only the first keyframe's objects
     assert json.loads((out / "config.json").read_text())["num_keyframes"] == 1
     assert "1 keyframes" in (out / "table.provenance.txt").read_text()
     assert (out / "accuracy_curves.png").stat().st_size > 10_000 and (out / "accuracy_curves.pdf").is_file()
     t, acc = accuracy_curve([0.01, np.inf, 0.05, 0.2], max_threshold=0.1, points=11)
-    np.testing.assert_allclose(acc[[0, 1, 4, 5, 10]], [0, 0.25, 0.25, 0.5, 0.5])   # misses stay in n
+    np.testing.assert_allclose(acc[[0, 1, 4, 5, 10]], [0, 0.25, 0.25, 0.5, 0.5])  # misses stay in n
     assert cli_main(["eval", "--data-root", str(root), "--init", "gt", "--out", str(out), "--limit", "0"]) == 2
     assert "--limit" in capsys.readouterr().err
 
@@ -134,8 +160,10 @@ def test_markdown_and_console_show_the_count_per_row(root, tmp_path, capsys):
     md = (out / "table.md").read_text().splitlines()
     head = next(line for line in md if line.startswith("| object"))
     assert head.startswith("| object | n | ADD |")
-    assert any(line.startswith("| ALL | 3 |") for line in md) and any(line.startswith("| 002_master_chef_can | 1 |") for line in md)
+    assert any(line.startswith("| ALL | 3 |") for line in md) and any(
+        line.startswith("| 002_master_chef_can | 1 |") for line in md
+    )
     assert "can sit below every class row" in md[-1]
-    assert list(pd.read_csv(out / "table.csv").columns)[:2] == ["object", "ADD"]     # the CSV keeps its columns
+    assert list(pd.read_csv(out / "table.csv").columns)[:2] == ["object", "ADD"]  # the CSV keeps its columns
     printed = capsys.readouterr().out
     assert " n " in printed and "can sit below every class row" in printed

@@ -1,4 +1,5 @@
 """bench.file_digests: sha256 of input files, re-read only when a file's stat changed."""
+
 from __future__ import annotations
 
 import hashlib
@@ -52,7 +53,7 @@ def test_digests_equal_the_contents_and_warm_files_are_not_read(files, hashed, m
     assert fd.file_digests(files) == [sha(p) for p in files]
     assert hashed == ["0000.mat", "0001.mat", "0002.mat"]
     assert fd.file_digests(files[::-1]) == [sha(p) for p in files[::-1]]
-    assert len(hashed) == 3                                   # all from the memo
+    assert len(hashed) == 3  # all from the memo
 
 
 def test_a_rewritten_file_with_its_old_size_and_mtime_is_hashed_again(files, hashed, monkeypatch):
@@ -60,8 +61,8 @@ def test_a_rewritten_file_with_its_old_size_and_mtime_is_hashed_again(files, has
     fd.file_digests(files)
     st = files[1].stat()
     time.sleep(0.05)
-    files[1].write_bytes(b"\xff" * st.st_size)                # same size ...
-    os.utime(files[1], ns=(st.st_atime_ns, st.st_mtime_ns))   # ... and mtime: only ctime tells
+    files[1].write_bytes(b"\xff" * st.st_size)  # same size ...
+    os.utime(files[1], ns=(st.st_atime_ns, st.st_mtime_ns))  # ... and mtime: only ctime tells
     time.sleep(0.05)
     assert fd.file_digests(files) == [sha(p) for p in files]
     assert fd.file_digests(files)[1] == hashlib.sha256(b"\xff" * st.st_size).digest()
@@ -73,7 +74,7 @@ def test_a_replaced_file_is_hashed_again(files, hashed, monkeypatch):
     fd.file_digests(files)
     tmp = files[0].with_name("new")
     tmp.write_bytes(b"\x07" * 100)
-    os.replace(tmp, files[0])                                 # another inode
+    os.replace(tmp, files[0])  # another inode
     time.sleep(0.05)
     assert fd.file_digests(files)[0] == hashlib.sha256(b"\x07" * 100).digest()
     assert hashed[3:] == ["0000.mat"]
@@ -113,8 +114,8 @@ def test_tree_sha256_through_the_memo_equals_reading_every_file(files, monkeypat
     from data_manifests import tree_sha256
 
     settle(monkeypatch)
-    (files[0].parent / "sub").mkdir()                        # a folder matching the pattern is not a file
+    (files[0].parent / "sub").mkdir()  # a folder matching the pattern is not a file
     expected = tree_sha256(files[0].parent, "*")
     assert expected[1] == 3
     assert tree_sha256(files[0].parent, "*", digests=fd.file_digests) == expected
-    assert tree_sha256(files[0].parent, "*", digests=fd.file_digests) == expected     # warm
+    assert tree_sha256(files[0].parent, "*", digests=fd.file_digests) == expected  # warm

@@ -1,4 +1,5 @@
 """G-buffer pass: depth/xyz on the model surface, instance ids vs CPU projection, orientation, float features."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -242,8 +243,8 @@ def test_closed_outward_meshes(meshes):
     from refiner.gbuffer import closed_outward
 
     assert closed_outward(cube_mesh()) and not closed_outward(cube_mesh(flip=True))
-    assert not closed_outward(plane_mesh(0.05, 0.05))              # open
-    assert all(closed_outward(m) for m in meshes)                   # YCB models once their UV seams are welded
+    assert not closed_outward(plane_mesh(0.05, 0.05))  # open
+    assert all(closed_outward(m) for m in meshes)  # YCB models once their UV seams are welded
 
 
 def test_back_face_culling_keeps_the_image(renderer, meshes):
@@ -254,13 +255,14 @@ def test_back_face_culling_keeps_the_image(renderer, meshes):
     assert np.array_equal(culled.inst, full.inst)
     differ = (culled.xyz_obj != full.xyz_obj).any(-1)
     assert differ.sum() <= 1e-3 * (full.inst > 0).sum()
-    assert np.abs(culled.xyz_obj - full.xyz_obj).max() < 1e-3      # metres
+    assert np.abs(culled.xyz_obj - full.xyz_obj).max() < 1e-3  # metres
     plane = plane_mesh(0.04, 0.03)
-    for angle in (0.0, np.pi):   # the plane's back, then its front towards the camera
+    for angle in (0.0, np.pi):  # the plane's back, then its front towards the camera
         T_p = make_T(axis_angle_to_rot(np.array([0.0, 1.0, 0.0]), angle), np.array([0.0, 0.0, 1.0]))[None]
         culled = renderer.render([plane], T_p, K, cull_back_faces=True).inst
         assert (culled > 0).sum() > 1000 and np.array_equal(culled, renderer.render([plane], T_p, K).inst)
     cube = cube_mesh()
     front = make_T(axis_angle_to_rot(np.array([1.0, 1.0, 0.0]) / np.sqrt(2), 0.6), np.array([0.0, 0.0, 0.5]))[None]
-    assert np.array_equal(renderer.render([cube], front, K, cull_back_faces=True).inst,
-                          renderer.render([cube], front, K).inst)
+    assert np.array_equal(
+        renderer.render([cube], front, K, cull_back_faces=True).inst, renderer.render([cube], front, K).inst
+    )

@@ -1,4 +1,5 @@
 """The GL owner module: numpy-2 shim, lazy imports, cached contexts/renderers, clear EGL errors."""
+
 from __future__ import annotations
 
 import os
@@ -28,7 +29,7 @@ def test_pyopengl_knows_the_python312_byref_type():
     from OpenGL.plugins import FormatHandler
 
     assert "_ctypes.CArgObject" in FormatHandler.by_name("ctypesparameter").check
-    gl.ensure_pyopengl_python312_compat()                      # idempotent
+    gl.ensure_pyopengl_python312_compat()  # idempotent
     assert FormatHandler.by_name("ctypesparameter").check.count("_ctypes.CArgObject") == 1
 
 

@@ -6,6 +6,7 @@
 3. DenseFusion (iterative) per instance against the errors the YCB_Video_toolbox itself computed from the
    original meta.mat ground truth (akeaveny ``results_keyframe.mat``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -103,8 +104,11 @@ def test_densefusion_per_instance_errors_match_toolbox(ycbv, shared_dir):
     ref_frame = np.repeat(np.arange(len(ycbv)), counts)
     subset = ref_frame % SUBSET_STEP == 0
     assert (~np.isfinite(ref_add)).sum() == 291  # 163 inf (no roi) + 128 NaN (all-zero DenseFusion pose)
-    inst = evaluate(ycbv, load_init(f"simple:{shared_dir / RESULTS / 'results/df_iterative'}", ycbv),
-                    keyframes=range(0, len(ycbv), SUBSET_STEP))
+    inst = evaluate(
+        ycbv,
+        load_init(f"simple:{shared_dir / RESULTS / 'results/df_iterative'}", ycbv),
+        keyframes=range(0, len(ycbv), SUBSET_STEP),
+    )
     inst = inst.sort_values(["index", "class_id"], kind="stable").reset_index(drop=True)
     ref_cls, ref_add, ref_adds, ref_te = (a[subset] for a in (ref_cls, ref_add, ref_adds, ref_te))
     np.testing.assert_array_equal(inst["class_id"].to_numpy(), ref_cls)

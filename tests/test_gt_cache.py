@@ -1,4 +1,5 @@
 """bench.datasets.gt_cache: the columnar ground-truth cache equals the meta files and follows every change."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,9 @@ def root(tmp_path, monkeypatch):
     (root / "image_sets" / "keyframe.txt").write_text("\n".join(KEYS) + "\n")
     rng = np.random.default_rng(0)
     for n, key in enumerate(KEYS):
-        poses = np.stack([make_T(axis_angle_to_rot(rng.normal(size=3), rng.uniform(0, 3)), rng.normal(size=3))
-                          for _ in range(n + 1)])
+        poses = np.stack(
+            [make_T(axis_angle_to_rot(rng.normal(size=3), rng.uniform(0, 3)), rng.normal(size=3)) for _ in range(n + 1)]
+        )
         write_meta_mat(root / "data" / f"{key}-meta.mat", list(range(1, n + 2)), poses, K * (1 + n))
     return root
 
@@ -32,12 +34,17 @@ def root(tmp_path, monkeypatch):
 def assert_same_frames(a, b):
     assert len(a) == len(b)
     for fa, fb in zip(a, b):
-        assert (fa.key, fa.index, fa.factor_depth, fa.meta_path, fa.color_path) == \
-            (fb.key, fb.index, fb.factor_depth, fb.meta_path, fb.color_path)
+        assert (fa.key, fa.index, fa.factor_depth, fa.meta_path, fa.color_path) == (
+            fb.key,
+            fb.index,
+            fb.factor_depth,
+            fb.meta_path,
+            fb.color_path,
+        )
         assert fa.K.tobytes() == fb.K.tobytes()
         assert [o.class_id for o in fa.objects] == [o.class_id for o in fb.objects]
         for oa, ob in zip(fa.objects, fb.objects):
-            assert oa.T_cam_obj.tobytes() == ob.T_cam_obj.tobytes()     # same bits
+            assert oa.T_cam_obj.tobytes() == ob.T_cam_obj.tobytes()  # same bits
 
 
 def test_cache_is_written_once_and_equals_the_meta_files(root, monkeypatch):

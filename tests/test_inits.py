@@ -1,4 +1,5 @@
 """bench.inits: every initialization format on small files written here, matching, and bad input."""
+
 from __future__ import annotations
 
 import json
@@ -68,8 +69,10 @@ def test_posecnn_default_folder_under_data_root_and_rois_n_by_6(ds):
     d = Path(ds.root) / "results_PoseCNN_RSS2018"
     d.mkdir()
     T = _pose(0.3, [0, 0, 0.9])
-    scipy.io.savemat(str(d / "000001.mat"), {"rois": np.array([[0, 2, 0.9, 1, 2, 3]]), "poses": _row(T)[None],
-                                           "poses_icp": _row(T)[None]})
+    scipy.io.savemat(
+        str(d / "000001.mat"),
+        {"rois": np.array([[0, 2, 0.9, 1, 2, 3]]), "poses": _row(T)[None], "poses_icp": _row(T)[None]},
+    )
     src = load_init("posecnn-icp", ds)
     assert src.directory == d
     np.testing.assert_allclose(src.estimates(ds.frame(1))[2], T, atol=1e-12)
@@ -84,8 +87,9 @@ def test_simple_format_matching_and_normalisation(ds, tmp_path):
     row3 = _row(T3)
     row3[:4] *= 1.005  # within QUAT_NORM_TOLERANCE: normalised, not rejected
     # an extra class (2) that is not in the frame's GT is ignored; rows order differs from GT order
-    scipy.io.savemat(str(d / "0002.mat"), {"class_ids": np.array([[3, 2, 1]]),
-                                         "poses": np.stack([row3, _row(T1), _row(T1)])})
+    scipy.io.savemat(
+        str(d / "0002.mat"), {"class_ids": np.array([[3, 2, 1]]), "poses": np.stack([row3, _row(T1), _row(T1)])}
+    )
     est = load_init(f"simple:{d}", ds).estimates(ds.frame(2))
     assert sorted(est) == [1, 3]
     np.testing.assert_allclose(est[3], T3, atol=1e-12)
@@ -112,7 +116,11 @@ def test_missing_result_file_is_an_error_unless_miss_option(ds, tmp_path):
         ({"class_ids": np.array([[7]])}, "class_ids", "unknown class id 7"),
         ({"class_ids": np.array([[1, 2]])}, "poses", "1 pose rows for 2 class ids"),
         ({"class_ids": None}, "class_ids", "missing"),
-        ({"poses": np.array([[0.0, 0, 0, 0, 0.1, 0, 1]])}, "poses", "row 0: zero quaternion with a non-zero translation"),
+        (
+            {"poses": np.array([[0.0, 0, 0, 0, 0.1, 0, 1]])},
+            "poses",
+            "row 0: zero quaternion with a non-zero translation",
+        ),
     ],
 )
 def test_simple_bad_input_names_file_and_field(ds, tmp_path, fields, field, message):
@@ -139,8 +147,14 @@ def test_corrupt_result_file(ds, tmp_path):
 def test_posecnn_rois_pose_count_mismatch(ds, tmp_path):
     d = tmp_path / "pc"
     d.mkdir()
-    scipy.io.savemat(str(d / "000000.mat"), {"rois": np.array([[0, 1, 1, 1, 1, 1], [0, 2, 1, 1, 1, 1]]),
-                                           "poses": np.array([[1.0, 0, 0, 0, 0, 0, 1]]), "poses_icp": np.zeros((2, 7))})
+    scipy.io.savemat(
+        str(d / "000000.mat"),
+        {
+            "rois": np.array([[0, 1, 1, 1, 1, 1], [0, 2, 1, 1, 1, 1]]),
+            "poses": np.array([[1.0, 0, 0, 0, 0, 0, 1]]),
+            "poses_icp": np.zeros((2, 7)),
+        },
+    )
     with pytest.raises(InputError) as err:
         load_init(f"posecnn:{d}", ds).estimates(ds.frame(0))
     assert err.value.field == "poses"
@@ -172,7 +186,10 @@ def test_bop_csv_shift_against_hand_computation(ds, tmp_path):
 
 
 def test_bop_csv_round_trip(ds, tmp_path):
-    rows = [BOPRow(48, 1, 3, 0.8, _pose(1.1, [0.03, -0.02, 0.9]), 0.25), BOPRow(49, 3, 1, 0.5, _pose(-0.4, [0, 0, 1.1]))]
+    rows = [
+        BOPRow(48, 1, 3, 0.8, _pose(1.1, [0.03, -0.02, 0.9]), 0.25),
+        BOPRow(49, 3, 1, 0.5, _pose(-0.4, [0, 0, 1.1])),
+    ]
     path = write_bop_csv(rows, tmp_path / "arc6d_ycbv-test.csv", ds)
     assert path.read_text().splitlines()[0] == "scene_id,im_id,obj_id,score,R,t,time"
     back = read_bop_csv(path, num_classes=3)
@@ -281,17 +298,20 @@ def test_perturbed_ranges_and_reproducibility(ds):
     assert json.dumps(default.describe())
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("nonsense", "unknown initialization kind"),
-    ("simple", "needs a path"),
-    ("perturbed:a,b", "must be numbers"),
-    ("perturbed:1,2,3,4", "perturbed"),
-    ("perturbed:200,0.1", "ROT_DEG"),
-    ("perturbed:10,inf", "finite TRANS_M"),
-    ("perturbed:10,nan", "finite TRANS_M"),
-    ("perturbed:nan,0.1", "ROT_DEG"),
-    ("gt:x", "no argument"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("nonsense", "unknown initialization kind"),
+        ("simple", "needs a path"),
+        ("perturbed:a,b", "must be numbers"),
+        ("perturbed:1,2,3,4", "perturbed"),
+        ("perturbed:200,0.1", "ROT_DEG"),
+        ("perturbed:10,inf", "finite TRANS_M"),
+        ("perturbed:10,nan", "finite TRANS_M"),
+        ("perturbed:nan,0.1", "ROT_DEG"),
+        ("gt:x", "no argument"),
+    ],
+)
 def test_bad_specs(ds, spec, message):
     with pytest.raises(InputError, match=message):
         load_init(spec, ds)
@@ -317,8 +337,9 @@ def test_bop_csv_of_another_dataset_is_refused_even_with_missing_miss(ds, tmp_pa
         with pytest.raises(InputError, match="none of its 1 images matches a keyframe") as err:
             load_init(spec, ds)
         assert err.value.path == str(path) and err.value.field == "scene_id/im_id"
-    write_bop_csv([BOPRow(9048, 1, 3, 1.0, _pose(0.3, [0, 0, 0.8])), BOPRow(49, 3, 1, 1.0, _pose(0.1, [0, 0, 1]))],
-                  path, ds)
+    write_bop_csv(
+        [BOPRow(9048, 1, 3, 1.0, _pose(0.3, [0, 0, 0.8])), BOPRow(49, 3, 1, 1.0, _pose(0.1, [0, 0, 1]))], path, ds
+    )
     assert load_init(f"bop:{path},missing=miss", ds).estimates(ds.frame(2))[1] is not None  # one match is enough
 
 

@@ -3,6 +3,7 @@
 Hand-built G-buffers (tiny arrays, exact ray-cast spheres/planes from ``lightdr_scenes``) check the maths
 without OpenGL; the ``gl`` tests use the real YCB meshes and the project's G-buffer renderer.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -46,8 +47,9 @@ def _analytic_and_fd(render, T0, K, A_obs, h_trans=0.002, h_rot=0.01, **kw):
         for k in range(6):
             e = np.zeros((N, 6))
             e[o, k] = h_trans if k < 3 else h_rot
-            fd[o, k] = (_loss(render(apply_delta(T0, e)).feat, A_obs)
-                        - _loss(render(apply_delta(T0, -e)).feat, A_obs)) / (2 * e[o, k])
+            fd[o, k] = (
+                _loss(render(apply_delta(T0, e)).feat, A_obs) - _loss(render(apply_delta(T0, -e)).feat, A_obs)
+            ) / (2 * e[o, k])
     return analytic, fd
 
 
@@ -83,13 +85,16 @@ def test_sparse_image_gradients_same_bits_in_both_memory_layouts():
 # ---------------------------------------------------------------- occlusion test and dilation
 def _two_boxes():
     """Object 1 (depth 1.0) left of object 2 (depth 0.5, closer), touching; 5×6 image."""
-    inst = torch.tensor([
-        [0, 0, 0, 0, 0, 0],
-        [0, 1, 1, 2, 2, 0],
-        [0, 1, 1, 2, 2, 0],
-        [0, 0, 0, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0],
-    ], dtype=torch.int32)
+    inst = torch.tensor(
+        [
+            [0, 0, 0, 0, 0, 0],
+            [0, 1, 1, 2, 2, 0],
+            [0, 1, 1, 2, 2, 0],
+            [0, 0, 0, 0, 0, 0],
+            [0, 0, 0, 0, 0, 0],
+        ],
+        dtype=torch.int32,
+    )
     depth = torch.where(inst == 1, 1.0, torch.where(inst == 2, 0.5, 0.0))
     y, x = torch.meshgrid(torch.arange(5.0), torch.arange(6.0), indexing="ij")
     xyz = torch.stack([y, x, 10 * y + x], -1)
@@ -132,9 +137,18 @@ def test_dilate_masks_grows_one_pixel_through_valid_windows_only():
     assert torch.equal(masks[0], exp1)
     assert torch.equal(masks[1], exp2)
     # Ring pixels copy the first in-mask neighbour in NEIGHBOUR_OFFSETS (raster) order.
-    src = {(0, 0, 0): (1, 1), (0, 1, 0): (1, 1), (0, 2, 0): (1, 1), (0, 3, 0): (2, 1),
-           (1, 0, 4): (1, 3), (1, 0, 5): (1, 4), (1, 1, 5): (1, 4), (1, 2, 5): (1, 4),
-           (1, 3, 4): (2, 3), (1, 3, 5): (2, 4)}
+    src = {
+        (0, 0, 0): (1, 1),
+        (0, 1, 0): (1, 1),
+        (0, 2, 0): (1, 1),
+        (0, 3, 0): (2, 1),
+        (1, 0, 4): (1, 3),
+        (1, 0, 5): (1, 4),
+        (1, 1, 5): (1, 4),
+        (1, 2, 5): (1, 4),
+        (1, 3, 4): (2, 3),
+        (1, 3, 5): (2, 4),
+    }
     for (o, y, x), (sy, sx) in src.items():
         assert torch.equal(xyz_dil[o, y, x], xyz[sy, sx]), (o, y, x)
     # In-mask pixels keep their own coordinates.
@@ -193,12 +207,19 @@ K_SMALL = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
 
 def _sphere_scene():
     r1, r2 = 0.05, 0.06
-    shapes = [Shape("sphere", r1, lambda X: X / r1),
-              Shape("sphere", r2, lambda X: np.stack([X[..., 0], 2 * X[..., 1], X[..., 2]], -1) / r2)]
-    T_gt = np.stack([make_T(axis_angle_to_rot([0, 1, 0], 0.3), [0.0, 0, 0.6]),
-                     make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.07, 0.02, 0.75])])  # sphere 2 partly hidden
-    T0 = apply_delta(T_gt, np.array([[0.004, -0.003, 0.005, 0.05, -0.04, 0.06],
-                                     [-0.004, 0.004, -0.006, -0.05, 0.05, 0.04]]))
+    shapes = [
+        Shape("sphere", r1, lambda X: X / r1),
+        Shape("sphere", r2, lambda X: np.stack([X[..., 0], 2 * X[..., 1], X[..., 2]], -1) / r2),
+    ]
+    T_gt = np.stack(
+        [
+            make_T(axis_angle_to_rot([0, 1, 0], 0.3), [0.0, 0, 0.6]),
+            make_T(axis_angle_to_rot([1, 0, 0], 0.5), [0.07, 0.02, 0.75]),
+        ]
+    )  # sphere 2 partly hidden
+    T0 = apply_delta(
+        T_gt, np.array([[0.004, -0.003, 0.005, 0.05, -0.04, 0.06], [-0.004, 0.004, -0.006, -0.05, 0.05, 0.04]])
+    )
     render = lambda T: raycast(shapes, T, K_SMALL, 320, 240)  # noqa: E731
     return render, T_gt, T0
 
@@ -233,8 +254,10 @@ def test_occlusion_test_keeps_background_gradient_clean_on_spheres():
 def test_background_plane_gradient_not_polluted_by_occluder_edge():
     """A uniform plane fills the frame behind a sphere: moving the plane changes nothing in the image, so
     its true gradient is exactly 0. Only the occlusion test gives that; the occluder still gets its own."""
-    shapes = [Shape("sphere", 0.05, lambda X: 0.5 + X / 0.1),
-              Shape("rect", (2.0, 2.0), lambda X: np.broadcast_to([0.3, 0.7, 0.2], X.shape))]
+    shapes = [
+        Shape("sphere", 0.05, lambda X: 0.5 + X / 0.1),
+        Shape("rect", (2.0, 2.0), lambda X: np.broadcast_to([0.3, 0.7, 0.2], X.shape)),
+    ]
     T = np.stack([make_T(np.eye(3), [0.0, 0.0, 0.6]), make_T(axis_angle_to_rot([1, 1, 0], 0.2), [0, 0, 1.0])])
     T_obs = T.copy()
     T_obs[0, :3, 3] += [0.01, -0.005, 0.0]
@@ -253,6 +276,7 @@ def test_background_plane_gradient_not_polluted_by_occluder_edge():
 def test_pose_gradient_uses_true_depth_pinhole_jacobian():
     """Doubling the distance (and the size, so the image is identical) halves the translation gradient
     (J_proj ∝ 1/z) and leaves the rotation gradient unchanged."""
+
     def scene(scale):
         r = 0.05 * scale
         shapes = [Shape("sphere", r, lambda X: X / r)]
@@ -262,6 +286,7 @@ def test_pose_gradient_uses_true_depth_pinhole_jacobian():
         img = torch.from_numpy(g.feat).permute(2, 0, 1)
         dL = 2 * (img - torch.from_numpy(raycast(shapes, T_obs, K_SMALL, 320, 240).feat).permute(2, 0, 1))
         return pose_gradient(g, img, dL, T, K_SMALL).double().numpy()[0]
+
     g1, g2 = scene(1.0), scene(2.0)
     assert np.allclose(g2[:3], g1[:3] / 2, rtol=1e-3, atol=1e-2 * np.abs(g1[:3]).max())
     assert np.allclose(g2[3:], g1[3:], rtol=1e-3, atol=1e-2 * np.abs(g1[3:]).max())
@@ -332,14 +357,19 @@ def test_finite_differences_two_ycb_objects_with_occlusion(ycbv_root, gl_rendere
     the blocked ring leaves LightDR half the step.)"""
     meshes = _ycb_meshes(ycbv_root, ["004_sugar_box", "003_cracker_box"])
     K = np.array([[533.0, 0, 159.5], [0, 533.0, 119.5], [0, 0, 1]])
-    T_gt = np.stack([make_T(axis_angle_to_rot([1, 0.3, 0], 1.9), [0.02, 0.02, 0.55]),
-                     make_T(axis_angle_to_rot([0.2, 1, 0.1], 2.5), [-0.04, 0.0, 0.75])])
+    T_gt = np.stack(
+        [
+            make_T(axis_angle_to_rot([1, 0.3, 0], 1.9), [0.02, 0.02, 0.55]),
+            make_T(axis_angle_to_rot([0.2, 1, 0.1], 2.5), [-0.04, 0.0, 0.75]),
+        ]
+    )
     renderer = gl_renderer_cls(320, 240)
     render = lambda T: renderer.render(meshes, T, K)  # noqa: E731
     g = render(T_gt)
     assert occlusion_valid(torch.from_numpy(g.inst), torch.from_numpy(g.depth)).logical_not().sum() > 20
-    T0 = apply_delta(T_gt, np.array([[0.003, -0.003, 0.004, 0.03, -0.03, 0.04],
-                                     [-0.004, 0.003, -0.005, -0.03, 0.04, 0.03]]))
+    T0 = apply_delta(
+        T_gt, np.array([[0.003, -0.003, 0.004, 0.03, -0.03, 0.04], [-0.004, 0.003, -0.005, -0.03, 0.04, 0.03]])
+    )
     analytic, fd = _analytic_and_fd(render, T0, K, g.feat.astype(np.float64))
     for o in range(2):
         assert _cos(analytic[o, :3], fd[o, :3]) >= 0.9, (o, analytic[o], fd[o])

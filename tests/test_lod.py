@@ -1,4 +1,5 @@
 """refiner.lod: decimated meshes for the refinement's renders (face budget, surface, seams, features, cache)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,7 +28,7 @@ def test_weld_index_joins_repeated_vertices_only():
     index, n = weld_index(V)
     assert n == 2 and index[0] == index[2] and index[1] == index[3] and index[0] != index[1]
     V4 = np.vstack([V, [[0, 1e-3, 0]]])
-    index4, n4, F = welded_faces(V4, np.array([[0, 1, 4], [0, 2, 1]]))   # the second face: two corners on one point
+    index4, n4, F = welded_faces(V4, np.array([[0, 1, 4], [0, 2, 1]]))  # the second face: two corners on one point
     assert n4 == 3 and F.tolist() == [[index4[0], index4[1], index4[4]]] and len(set(index4[[0, 1, 4]])) == 3
 
 
@@ -36,8 +37,8 @@ def test_decimated_keeps_the_face_budget_and_the_surface():
     low = decimated(mesh, 1000)
     assert 900 <= len(low.faces) <= 1000
     r = np.linalg.norm(low.vertices, axis=1)
-    assert np.abs(r - R).max() < 0.02 * R          # still a sphere: every vertex within 1 mm of it
-    assert closed_outward(low)                      # closed and outward: no cracks, culling still allowed
+    assert np.abs(r - R).max() < 0.02 * R  # still a sphere: every vertex within 1 mm of it
+    assert closed_outward(low)  # closed and outward: no cracks, culling still allowed
 
 
 def test_decimated_welds_seams_instead_of_cracking():
@@ -59,7 +60,7 @@ def test_decimated_is_cached_deterministic_and_leaves_small_meshes_alone():
     mesh = sphere()
     a = decimated(mesh, 2000)
     assert decimated(mesh, 2000) is a and decimated(mesh, 1000) is not a
-    b = decimated(sphere(), 2000)                   # a new Mesh object: decimated again, the same bits
+    b = decimated(sphere(), 2000)  # a new Mesh object: decimated again, the same bits
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert decimated(mesh, len(mesh.faces)) is mesh
     with pytest.raises(ValueError, match="max_faces"):

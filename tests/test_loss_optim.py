@@ -1,4 +1,5 @@
 """refiner.loss (the image loss and its gradient at LightDR's pixels) and refiner.optim (the AdaGrad step)."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -18,7 +19,7 @@ def _scene(H=6, W=8, D=2):
     A_R = torch.rand((D, H, W), generator=g, dtype=torch.float64)
     inst = np.zeros((H, W), np.int32)
     inst[1:4, 2:6] = 1
-    pix = torch.as_tensor(np.flatnonzero(inst.reshape(-1)))          # stand-in for the dilated pixels
+    pix = torch.as_tensor(np.flatnonzero(inst.reshape(-1)))  # stand-in for the dilated pixels
     pixels = SimpleNamespace(pix=pix, obj=torch.zeros(len(pix), dtype=torch.long))
     return A_obs, A_R, inst, pixels
 
@@ -26,7 +27,7 @@ def _scene(H=6, W=8, D=2):
 def test_plain_loss_is_the_masked_sum_and_its_gradient_at_the_pixels():
     A_obs, A_R, inst, pixels = _scene()
     obs = torch.zeros(inst.shape, dtype=torch.bool)
-    obs[0, 0] = True                                                   # an observed pixel outside the render
+    obs[0, 0] = True  # an observed pixel outside the render
     targets = observation_targets(1, A_obs, obs)
     loss, grad_image, dl = value_and_grad(targets, inst, pixels, A_R, A_R, None, RefineConfig(), 1)
     mask = torch.as_tensor(inst > 0) | obs
@@ -60,16 +61,16 @@ def test_adagrad_first_step_moves_each_parameter_by_lr_against_the_gradient():
     g = np.zeros((2, 6))
     g[0, 0], g[1, 2] = 3.0, -0.5
     T1 = opt.step(T, g, 0)
-    assert T1[0, 0, 3] == pytest.approx(-1e-2) and T1[1, 2, 3] == pytest.approx(1.0 + 1e-2)   # |step| = lr
+    assert T1[0, 0, 3] == pytest.approx(-1e-2) and T1[1, 2, 3] == pytest.approx(1.0 + 1e-2)  # |step| = lr
     assert np.allclose(opt.cache[0], [9, 0, 0, 0, 0, 0]) and np.allclose(opt.cache[1, 2], 0.25)
-    T2 = opt.step(T1, np.zeros((2, 6)), 1)                           # zero gradient: no motion
+    T2 = opt.step(T1, np.zeros((2, 6)), 1)  # zero gradient: no motion
     assert np.allclose(T2, T1)
 
 
 def test_block_adagrad_keeps_the_gradient_direction_within_translation_and_rotation():
     T = np.eye(4)[None].copy()
     T[0, 2, 3] = 1.0
-    g = np.array([[3.0, 0.0, 0.3, 0.0, 0.0, 0.0]])      # z's gradient is 10x weaker than x's
+    g = np.array([[3.0, 0.0, 0.3, 0.0, 0.0, 0.0]])  # z's gradient is 10x weaker than x's
     per_param = AdaGrad(RefineConfig(), np.ones(1)).step(T, g, 0)
     block = AdaGrad(RefineConfig(adagrad_state="block"), np.ones(1))
     T1 = block.step(T, g, 0)
@@ -77,7 +78,7 @@ def test_block_adagrad_keeps_the_gradient_direction_within_translation_and_rotat
     assert per_param[0, 0, 3] == pytest.approx(-1e-2) and per_param[0, 2, 3] == pytest.approx(1.0 - 1e-2)
     norm = np.hypot(3.0, 0.3)
     assert T1[0, 0, 3] == pytest.approx(-1e-2 * 3.0 / norm) and T1[0, 2, 3] == pytest.approx(1.0 - 1e-2 * 0.3 / norm)
-    assert np.allclose(T1[0, :3, :3], np.eye(3))                      # no rotation gradient: no rotation
+    assert np.allclose(T1[0, :3, :3], np.eye(3))  # no rotation gradient: no rotation
     assert np.allclose(block.cache[0], [9.09] * 3 + [0.0] * 3)
     with pytest.raises(ValueError, match="adagrad_state"):
         RefineConfig(adagrad_state="blocks")

@@ -1,4 +1,5 @@
 """data_manifests: the shipped manifest matches ../shared, and its helpers."""
+
 from __future__ import annotations
 
 import importlib.util

@@ -1,4 +1,5 @@
 """Mesh container and loader on the real YCB-Video models."""
+
 from __future__ import annotations
 
 import numpy as np

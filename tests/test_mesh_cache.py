@@ -1,4 +1,5 @@
 """bench.mesh_cache: the refinement's model geometry from a cache file, equal to the trimesh parse bit for bit."""
+
 from __future__ import annotations
 
 import json
@@ -13,7 +14,7 @@ import pytest
 import bench.mesh_cache as mesh_cache
 from refiner.mesh import MeshFileError, load_mesh, material_libraries, parse_mesh
 
-MODEL = "011_banana"   # one of the five models with a material file and a real texture
+MODEL = "011_banana"  # one of the five models with a material file and a real texture
 
 
 @pytest.fixture
@@ -34,12 +35,14 @@ def model_copy(tmp_path, ycbv_root):
 def _same_geometry(a, b) -> bool:
     return a.name == b.name and all(
         np.array_equal(getattr(a, k), getattr(b, k)) and getattr(a, k).dtype == getattr(b, k).dtype
-        for k in ("vertices", "faces", "uv"))
+        for k in ("vertices", "faces", "uv")
+    )
 
 
 def _forbid_parsing(monkeypatch):
     def parse(path, texture=None):
         raise AssertionError(f"parsed {path} although the cache holds it")
+
     monkeypatch.setattr(mesh_cache, "parse_mesh", parse)
 
 
@@ -50,10 +53,10 @@ def test_cached_geometry_equals_the_parse_without_texture(cache, ycbv_root, monk
     assert parsed.texture is not None
     assert _same_geometry(first, parsed) and first.texture is None and first.uv is not None
     assert len(list(cache.glob("*.npz"))) == 1
-    assert mesh_cache.load_refinement_mesh(path) is first          # one object per file in a process
+    assert mesh_cache.load_refinement_mesh(path) is first  # one object per file in a process
     monkeypatch.setattr(mesh_cache, "_LOADED", {})
     _forbid_parsing(monkeypatch)
-    again = mesh_cache.load_refinement_mesh(path)                   # a new process: read from the file
+    again = mesh_cache.load_refinement_mesh(path)  # a new process: read from the file
     assert again is not first and _same_geometry(again, parsed)
 
 
@@ -78,7 +81,7 @@ def test_changed_or_removed_material_file_is_parsed_again(cache, model_copy, mon
     monkeypatch.setattr(mesh_cache, "parse_mesh", lambda p, texture=None: calls.append(p) or parse_mesh(p))
     monkeypatch.setattr(mesh_cache, "_LOADED", {})
     mesh_cache.load_refinement_mesh(model_copy)
-    assert calls == []                                               # unchanged: from the cache
+    assert calls == []  # unchanged: from the cache
     (model_copy.parent / mtl).write_text((model_copy.parent / mtl).read_text() + "\n# changed\n")
     monkeypatch.setattr(mesh_cache, "_LOADED", {})
     mesh_cache.load_refinement_mesh(model_copy)
@@ -99,7 +102,7 @@ def test_unreadable_cache_file_is_parsed_and_written_again(cache, ycbv_root, mon
     assert _same_geometry(mesh, load_mesh(path))
     monkeypatch.setattr(mesh_cache, "_LOADED", {})
     _forbid_parsing(monkeypatch)
-    assert _same_geometry(mesh_cache.load_refinement_mesh(path), mesh)   # the rewritten file reads
+    assert _same_geometry(mesh_cache.load_refinement_mesh(path), mesh)  # the rewritten file reads
 
 
 def test_missing_obj_names_the_file(cache, tmp_path):
@@ -109,10 +112,20 @@ def test_missing_obj_names_the_file(cache, tmp_path):
 
 def test_a_cache_hit_does_not_import_trimesh(cache, ycbv_root, tmp_path):
     path = ycbv_root / "models" / MODEL / "textured.obj"
-    code = ("import json, sys\nfrom bench.mesh_cache import load_refinement_mesh\n"
-            f"m = load_refinement_mesh({str(path)!r})\nprint(json.dumps(['trimesh' in sys.modules, len(m.faces)]))")
+    code = (
+        "import json, sys\nfrom bench.mesh_cache import load_refinement_mesh\n"
+        f"m = load_refinement_mesh({str(path)!r})\nprint(json.dumps(['trimesh' in sys.modules, len(m.faces)]))"
+    )
     env = {**os.environ, "ARC6D_CACHE": str(tmp_path / "cache")}
-    runs = [json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                      check=True, timeout=300).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    runs = [
+        json.loads(
+            subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, timeout=300
+            )
+            .stdout.strip()
+            .splitlines()[-1]
+        )
+        for _ in range(2)
+    ]
     faces = len(load_mesh(path).faces)
     assert runs[0] == [True, faces] and runs[1] == [False, faces]

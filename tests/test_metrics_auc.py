@@ -1,4 +1,5 @@
 """VOCap AUC (YCB_Video_toolbox semantics) and the < 2 cm fraction on hand-computed cases."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Basin bins, labels, per-bin AUC and the silhouette overlap."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,8 +34,8 @@ def test_bins_are_right_closed_and_auc_per_bin():
     assert t.loc[0, "ADD"] == pytest.approx(100 * (0.01 + 0.02 / 3 + 0.06) / 0.1)
     # [.05, .04, inf]: (.04/3 + .01*2/3 + .05*2/3) / .1
     assert t.loc[0, "ADD-S"] == pytest.approx(100 * (0.04 / 3 + 0.06 * 2 / 3) / 0.1)
-    assert t.loc[1, "ADD"] == pytest.approx(50.0)                 # [inf, .02]
-    assert t.loc[1, "ADD-S"] == pytest.approx(90.0)               # [.05, .02]: (.02*.5 + .03 + .05) / .1
+    assert t.loc[1, "ADD"] == pytest.approx(50.0)  # [inf, .02]
+    assert t.loc[1, "ADD-S"] == pytest.approx(90.0)  # [.05, .02]: (.02*.5 + .03 + .05) / .1
     assert np.isnan(t.loc[2, "ADD"]) and np.isnan(t.loc[2, "ADD-S"])
 
 
@@ -48,8 +49,8 @@ def test_basin_rejects_bad_input():
 def test_mask_overlap_is_iou_percent():
     a = np.zeros((4, 4), bool)
     b = np.zeros((4, 4), bool)
-    a[:2, :2] = True                       # 4 pixels
-    b[:2, 1:3] = True                      # 4 pixels, 2 shared -> IoU 2/6
+    a[:2, :2] = True  # 4 pixels
+    b[:2, 1:3] = True  # 4 pixels, 2 shared -> IoU 2/6
     assert mask_overlap_pct(a, b) == pytest.approx(100 / 3)
     assert mask_overlap_pct(a, a) == 100.0
     batch = mask_overlap_pct(np.stack([a, a, np.zeros_like(a)]), np.stack([b, ~a, np.zeros_like(a)]))

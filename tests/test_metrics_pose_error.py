@@ -1,4 +1,5 @@
 """ADD, ADD-S, rotation and translation error on hand-computed cases."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,7 +35,7 @@ def test_identity_pose_scores_zero(cloud):
 def test_add_of_pure_translation_offset_is_its_length(cloud):
     R = Rotation.random(random_state=1).as_matrix()
     t_gt = np.array([0.0, 0.0, 1.0])
-    dt = np.array([0.003, -0.004, 0.012])                     # |dt| = 0.013
+    dt = np.array([0.003, -0.004, 0.012])  # |dt| = 0.013
     assert add(cloud, R, t_gt + dt, R, t_gt) == pytest.approx(0.013, abs=1e-15)
 
 
@@ -79,7 +80,12 @@ def test_batch_shapes_and_broadcasting(cloud):
     rng = np.random.default_rng(4)
     R_est, t_est = random_poses(rng, 6)
     R_gt, t_gt = random_poses(rng, 6)
-    R_est, t_est, R_gt, t_gt = R_est.reshape(2, 3, 3, 3), t_est.reshape(2, 3, 3), R_gt.reshape(2, 3, 3, 3), t_gt.reshape(2, 3, 3)
+    R_est, t_est, R_gt, t_gt = (
+        R_est.reshape(2, 3, 3, 3),
+        t_est.reshape(2, 3, 3),
+        R_gt.reshape(2, 3, 3, 3),
+        t_gt.reshape(2, 3, 3),
+    )
     a = add(cloud, R_est, t_est, R_gt, t_gt)
     s = adds(cloud, R_est, t_est, R_gt, t_gt)
     assert a.shape == s.shape == (2, 3)
@@ -95,7 +101,7 @@ def test_batch_shapes_and_broadcasting(cloud):
 def test_chunked_batches_match_single_calls(cloud, monkeypatch):
     import metrics.pose_error as pe
 
-    monkeypatch.setattr(pe, "CHUNK_POINTS", 2 * len(cloud))   # two instances per chunk, odd count
+    monkeypatch.setattr(pe, "CHUNK_POINTS", 2 * len(cloud))  # two instances per chunk, odd count
     rng = np.random.default_rng(5)
     R_est, t_est = random_poses(rng, 7)
     R_gt, t_gt = random_poses(rng, 7)
@@ -143,9 +149,10 @@ def test_non_orthogonal_estimate_is_scored_like_the_toolbox(cloud):
     rng = np.random.default_rng(7)
     R_est, t_est = random_poses(rng, 3)
     R_gt, t_gt = random_poses(rng, 3)
-    R_est[1] *= 1.1                                            # scaled: not an isometry
-    np.testing.assert_allclose(adds(cloud, R_est, t_est, R_gt, t_gt), adds_naive(cloud, R_est, t_est, R_gt, t_gt),
-                               rtol=0, atol=1e-12)
+    R_est[1] *= 1.1  # scaled: not an isometry
+    np.testing.assert_allclose(
+        adds(cloud, R_est, t_est, R_gt, t_gt), adds_naive(cloud, R_est, t_est, R_gt, t_gt), rtol=0, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("n_points", [1, 2, 300, 2620])
@@ -157,8 +164,12 @@ def test_point_grid_distances_equal_pykdtree_bit_for_bit(n_points):
     rng = np.random.default_rng(n_points)
     pts = rng.normal(scale=0.05, size=(n_points, 3)) * [1.0, 0.5, 0.2]
     # queries on the surface, near it, across the grid's reach and far outside it
-    query = np.concatenate([pts[rng.integers(0, n_points, 500)] + rng.normal(scale=s, size=(500, 3))
-                            for s in (0.0, 1e-3, 5e-3, 0.02, 0.2, 3.0)])
+    query = np.concatenate(
+        [
+            pts[rng.integers(0, n_points, 500)] + rng.normal(scale=s, size=(500, 3))
+            for s in (0.0, 1e-3, 5e-3, 0.02, 0.2, 3.0)
+        ]
+    )
     expected, _ = KDTree(pts).query(query, k=1)
     got = PointGrid(pts).nearest_distance(query)
     assert got.tobytes() == expected.tobytes()
@@ -185,7 +196,7 @@ def test_small_and_large_queries_give_the_same_bits(cloud, monkeypatch):
     t_gt = t_est + rng.normal(scale=0.01, size=(12, 3))
     kd_tree = model_tree(cloud)
     via_kd = adds(cloud, R_est, t_est, R_gt, t_gt, tree=kd_tree)
-    assert kd_tree._grid is None                               # 12 x 300 queries: below the grid threshold
+    assert kd_tree._grid is None  # 12 x 300 queries: below the grid threshold
     monkeypatch.setattr(pe, "GRID_MIN_QUERIES", 1)
     grid_tree = model_tree(cloud)
     via_grid = adds(cloud, R_est, t_est, R_gt, t_gt, tree=grid_tree)
@@ -206,10 +217,10 @@ def test_box_tree_from_its_state_answers_like_the_built_one_and_rejects_a_bad_st
     tree.nearest_distance_into(query, rows, built)
     BoxTree.from_state(pts, tree.state()).nearest_distance_into(query, rows, restored)
     expected, _ = KDTree(pts).query(query[:-1], k=1)
-    assert built[:-1].tobytes() == expected.tobytes() and built[-1] == np.inf       # non-finite query: inf
+    assert built[:-1].tobytes() == expected.tobytes() and built[-1] == np.inf  # non-finite query: inf
     assert restored.tobytes() == built.tobytes()
-    bad = dict(tree.state(), perm=np.zeros(700, dtype=np.int64))                    # not a permutation
+    bad = dict(tree.state(), perm=np.zeros(700, dtype=np.int64))  # not a permutation
     with pytest.raises(ValueError):
         BoxTree.from_state(pts, bad)
     with pytest.raises(ValueError):
-        BoxTree.from_state(pts[:-1], tree.state())                                  # other points
+        BoxTree.from_state(pts[:-1], tree.state())  # other points

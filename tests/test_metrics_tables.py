@@ -1,4 +1,5 @@
 """AUC tables: class rows, the pooled ALL row, the class-mean MEAN row, symmetric sets, Table-I deltas."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -88,15 +89,21 @@ def test_delta_table(crafted):
     better = crafted.assign(add=[0.05, 0.05, INF, INF])
     refined = auc_table(better, NAMES)
     d = auc_table_delta(init, refined)
-    assert list(d.columns) == ["object", "init ADD", "init ADD-S", "refined ADD", "delta ADD",
-                               "refined ADD-S", "delta ADD-S"]
+    assert list(d.columns) == [
+        "object",
+        "init ADD",
+        "init ADD-S",
+        "refined ADD",
+        "delta ADD",
+        "refined ADD-S",
+        "delta ADD-S",
+    ]
     # class 13 ADD goes from [inf]*3 (0) to [.05, inf, inf] (1/3 over the whole range): +33.3
     r = d.set_index("object").loc["013_object"]
     assert r["init ADD"] == 0.0 and r["delta ADD"] == pytest.approx(100 / 3)
     assert (d["delta ADD-S"] == 0).all()
     with pytest.raises(ValueError, match="same objects"):
         auc_table_delta(init, refined.iloc[::-1])
-
 
 
 def test_metrics_imports_neither_torch_nor_bench():

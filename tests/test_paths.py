@@ -1,4 +1,5 @@
 """bench.paths: the one home of the data, models, cache and shipped-network locations and their variables."""
+
 from __future__ import annotations
 
 import re
@@ -20,7 +21,7 @@ def test_each_variable_moves_its_folder(monkeypatch, tmp_path):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv(paths.SHARED_ENV, str(tmp_path / "s"))
     assert paths.shared_dir() == tmp_path / "s" and paths.ycbv_dir() == tmp_path / "s" / "ycbv"
-    assert paths.models_dir() == tmp_path / "s" / "ycbv" / "models"          # follows the shared folder
+    assert paths.models_dir() == tmp_path / "s" / "ycbv" / "models"  # follows the shared folder
     assert paths.textures_dir() == tmp_path / "s" / "ycbv_public" / "elpis-lab_YCB_Dataset" / "ycb"
     monkeypatch.setenv(paths.TEXTURES_ENV, str(tmp_path / "t"))
     assert paths.textures_dir() == tmp_path / "t"
@@ -28,13 +29,13 @@ def test_each_variable_moves_its_folder(monkeypatch, tmp_path):
     assert paths.models_dir() == tmp_path / "m"
     monkeypatch.setenv(paths.CACHE_ENV, str(tmp_path / "c"))
     assert paths.cache_dir() == tmp_path / "c"
-    monkeypatch.setenv(paths.CACHE_ENV, "  ")                                    # blank: the default
+    monkeypatch.setenv(paths.CACHE_ENV, "  ")  # blank: the default
     assert paths.cache_dir() == Path.home() / ".cache" / "arc6d"
 
 
 def test_the_shared_folder_defaults_to_beside_the_checkout(monkeypatch):
     monkeypatch.delenv(paths.SHARED_ENV, raising=False)
-    assert paths.CHECKOUT == REPO                       # the tests run from a checkout
+    assert paths.CHECKOUT == REPO  # the tests run from a checkout
     assert paths.shared_dir() == REPO.parent / "shared"
 
 
@@ -43,9 +44,13 @@ def test_only_bench_paths_reads_the_path_variables():
     key = rf"""(?:["'](?:{names})["']|(?:paths\.)?(?:{names}))"""
     read = re.compile(rf"(?:environ\.get|getenv)\(\s*{key}|environ\[{key}\](?!\s*=[^=])")
     assert read.search('os.environ.get("ARC6D_CACHE")') and read.search("os.environ.get(CACHE_ENV, '')")
-    assert not read.search('os.environ["ARC6D_CACHE"] = "x"')        # setting one for a child process is fine
-    readers = [str(f.relative_to(REPO)) for d in ("bench", "refiner", "metrics", "data_manifests", "scripts", "benchmarks")
-               for f in sorted((REPO / d).rglob("*.py")) if read.search(f.read_text())]
+    assert not read.search('os.environ["ARC6D_CACHE"] = "x"')  # setting one for a child process is fine
+    readers = [
+        str(f.relative_to(REPO))
+        for d in ("bench", "refiner", "metrics", "data_manifests", "scripts", "benchmarks")
+        for f in sorted((REPO / d).rglob("*.py"))
+        if read.search(f.read_text())
+    ]
     assert readers == []
 
 
@@ -56,11 +61,26 @@ def test_a_missing_shipped_network_is_an_error_that_says_how_to_get_one(monkeypa
     assert "\n" not in str(err.value) and "bench train-descriptors" in str(err.value)
 
 
-def test_bench_run_without_its_network_exits_2_with_one_line_and_never_runs_the_oracle(monkeypatch, tmp_path,
-                                                                                      capsys, ycbv_root):
+def test_bench_run_without_its_network_exits_2_with_one_line_and_never_runs_the_oracle(
+    monkeypatch, tmp_path, capsys, ycbv_root
+):
     monkeypatch.setattr(paths, "NETWORKS_DIR", tmp_path / "no_networks")
-    status = bench_main(["run", "--init", "gt", "--limit", "1", "--data-root", str(ycbv_root), "--workers", "1",
-                         "--no-progress", "--out", str(tmp_path / "out")])      # no --abstraction: the default
+    status = bench_main(
+        [
+            "run",
+            "--init",
+            "gt",
+            "--limit",
+            "1",
+            "--data-root",
+            str(ycbv_root),
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )  # no --abstraction: the default
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2
     assert len(err) == 1 and err[0].startswith("bench run: error: ") and "shipped network not found" in err[0]

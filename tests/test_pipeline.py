@@ -1,5 +1,6 @@
 """bench.pipeline on the real shared YCB-Video ground truth (no images needed: none / oracle abstractions); the
 learned abstraction on CUDA against the CPU on synth-mini (it has images)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,15 +20,16 @@ pytestmark = pytest.mark.gl
 def config(abstraction: str, tmp_path, **kw) -> RunConfig:
     keys = tmp_path / "keys.txt"
     keys.write_text((YCBV / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
-    return RunConfig(init="perturbed:8,0.015,3", data_root=str(YCBV), keyframes=str(keys),
-                     abstraction=abstraction, **kw)
+    return RunConfig(
+        init="perturbed:8,0.015,3", data_root=str(YCBV), keyframes=str(keys), abstraction=abstraction, **kw
+    )
 
 
 def test_none_is_no_refinement(tmp_path):
     p = build_pipeline(config("none", tmp_path))
     frame = p.dataset.frame(0)
     est = p.init.estimates(frame)
-    est[frame.objects[0].class_id] = None                       # one miss
+    est[frame.objects[0].class_id] = None  # one miss
     res = p.refine_frame(frame, est)
     assert [r.class_id for r in res] == [o.class_id for o in frame.objects]
     assert res[0].status == "miss" and res[0].T_refined is None
@@ -44,13 +46,13 @@ def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
     res = {r.class_id: r for r in p.refine_frame(frame, est)}
     err0 = [np.linalg.norm(est[o.class_id][:3, 3] - o.T_cam_obj[:3, 3]) for o in frame.objects]
     err1 = [np.linalg.norm(res[o.class_id].T_refined[:3, 3] - o.T_cam_obj[:3, 3]) for o in frame.objects]
-    assert np.mean(err1) < np.mean(err0)            # wiring check; LightDR's own tests judge convergence
+    assert np.mean(err1) < np.mean(err0)  # wiring check; LightDR's own tests judge convergence
     assert all(r.iterations == 15 and r.status == "ok" for r in res.values())
     obj = frame.objects[1]
     mask = p.silhouette(frame, obj.class_id, obj.T_cam_obj)
     assert mask.shape == (480, 640) and mask.dtype == bool and 100 < mask.sum() < mask.size // 2
     far = obj.T_cam_obj.copy()
-    far[0, 3] += 5.0                                               # moved out of view
+    far[0, 3] += 5.0  # moved out of view
     assert not p.silhouette(frame, obj.class_id, far).any()
 
 
@@ -65,7 +67,7 @@ def test_render_detail_reaches_the_refinement(tmp_path):
         cfg = args[5]
         assert (cfg.coarse_to_fine, cfg.lod_faces, cfg.loss_pyramid) == (schedule, faces, 1)
         assert p.describe()["render_detail"] == detail
-    p = build_pipeline(config("oracle", tmp_path, refine_preset="paper", render_detail="lod"))   # paper: always full
+    p = build_pipeline(config("oracle", tmp_path, refine_preset="paper", render_detail="lod"))  # paper: always full
     frame = p.dataset.frame(0)
     args, _ = p.refine_inputs(frame, [o.class_id for o in frame.objects], p.init.estimates(frame))
     assert (args[5].coarse_to_fine, args[5].lod_faces, args[5].adagrad_state) == ((), 0, "parameter")
@@ -92,8 +94,24 @@ def test_learned_run_on_data_without_images_fails_up_front(ycbv_root, tmp_path, 
     with one clear line (exit 2) before writing any shard, instead of recording every frame as an error."""
     from bench.cli import main
 
-    rc = main(["run", "--data-root", str(ycbv_root), "--init", "gt", "--limit", "1", "--abstraction", "learned",
-               "--out", str(tmp_path / "run"), "--workers", "1", "--no-progress"])
+    rc = main(
+        [
+            "run",
+            "--data-root",
+            str(ycbv_root),
+            "--init",
+            "gt",
+            "--limit",
+            "1",
+            "--abstraction",
+            "learned",
+            "--out",
+            str(tmp_path / "run"),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert "-color.png" in err and "bench eval" in err
@@ -125,8 +143,16 @@ def test_learned_refinement_on_cuda_agrees_with_cpu(tmp_path):
     keys.write_text((root / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
     runs = []
     for device in ("cpu", "cuda"):
-        p = build_pipeline(RunConfig(init="posecnn", data_root=str(root), keyframes=str(keys), abstraction="learned",
-                                     iterations=10, device=device))
+        p = build_pipeline(
+            RunConfig(
+                init="posecnn",
+                data_root=str(root),
+                keyframes=str(keys),
+                abstraction="learned",
+                iterations=10,
+                device=device,
+            )
+        )
         frame = p.dataset.frame(0)
         est = p.init.estimates(frame)
         runs.append({r.class_id: r for r in p.refine_frame(frame, est)})

@@ -1,5 +1,6 @@
 """The depth term in bench: --depth-weight / preset rgbd in the run hash, the depth-only baseline
 (--abstraction none with a depth weight refines), and the clear error for a frame without a depth image."""
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,12 @@ def test_depth_weight_and_rgbd_preset_are_part_of_the_run_hash(tmp_path):
 
     assert effective_depth_weight(rgbd) == REFINE_PRESETS["rgbd"]["depth_weight"] > 0
     # --depth-weight overrides the preset's, also to 0 (rgbd's optimiser without depth).
-    assert effective_depth_weight(RunConfig(init="gt", data_root=root, refine_preset="rgbd",
-                                            extra=(("depth_weight", 0.0),))) == 0.0
+    assert (
+        effective_depth_weight(
+            RunConfig(init="gt", data_root=root, refine_preset="rgbd", extra=(("depth_weight", 0.0),))
+        )
+        == 0.0
+    )
 
 
 def test_depth_weight_argument(tmp_path):
@@ -53,8 +58,26 @@ def test_frame_without_depth_image_is_one_clear_line(ycbv_root, tmp_path, capsys
     with one line naming the depth file and the option (exit 2); without it, `none` still runs."""
     from bench.cli import main
 
-    rc = main(["run", "--data-root", str(ycbv_root), "--init", "gt", "--limit", "1", "--abstraction", "none",
-               "--depth-weight", "1", "--out", str(tmp_path / "run"), "--workers", "1", "--no-progress"])
+    rc = main(
+        [
+            "run",
+            "--data-root",
+            str(ycbv_root),
+            "--init",
+            "gt",
+            "--limit",
+            "1",
+            "--abstraction",
+            "none",
+            "--depth-weight",
+            "1",
+            "--out",
+            str(tmp_path / "run"),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and "-depth.png" in err and "--depth-weight" in err
@@ -72,8 +95,14 @@ def test_depth_only_baseline_refines_on_synthetic_depth(tmp_path):
     root = resolve_data_root(None)
     keys = tmp_path / "keys.txt"
     keys.write_text((root / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
-    common = dict(init="perturbed:5,0.02,3", data_root=str(root), keyframes=str(keys), abstraction="none",
-                  iterations=20, refine_preset="rgbd")
+    common = dict(
+        init="perturbed:5,0.02,3",
+        data_root=str(root),
+        keyframes=str(keys),
+        abstraction="none",
+        iterations=20,
+        refine_preset="rgbd",
+    )
     p = build_pipeline(RunConfig(**common, extra=(("depth_weight", 1.0),)))
     assert p.describe()["refines"] is True and p.describe()["depth_weight"] == 1.0
     frame = p.dataset.frame(0)
@@ -92,9 +121,13 @@ def test_run_caption_says_depth():
     from bench.runner.merge import method_caption
 
     def info(abstraction, pipeline):
-        return {"config": {"abstraction": abstraction, "init": "posecnn", "iterations": 50, "data_root": "/d",
-                           "seed": 0}, "inputs": {"pipeline": pipeline}, "synthetic": True,
-                "plan": {"n_frames": 24}, "config_hash": "abc"}
+        return {
+            "config": {"abstraction": abstraction, "init": "posecnn", "iterations": 50, "data_root": "/d", "seed": 0},
+            "inputs": {"pipeline": pipeline},
+            "synthetic": True,
+            "plan": {"n_frames": 24},
+            "config_hash": "abc",
+        }
 
     assert "NO refinement" in method_caption(info("none", {"refines": False}))
     depth_only = method_caption(info("none", {"refines": True, "depth_weight": 0.3}))

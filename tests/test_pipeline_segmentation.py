@@ -1,4 +1,5 @@
 """How the pipeline makes the learned abstraction's observed label map, and that it enters the run hash."""
+
 from __future__ import annotations
 
 import pytest
@@ -14,8 +15,13 @@ pytestmark = pytest.mark.skipif(not (YCBV / "models").is_dir(), reason="needs ..
 def _config(path, keys, **extra):
     from bench.runner import RunConfig
 
-    return RunConfig(init="gt", data_root=str(YCBV), keyframes=str(keys), abstraction="learned",
-                     extra=tuple(sorted({"checkpoint": str(path), **extra}.items())))
+    return RunConfig(
+        init="gt",
+        data_root=str(YCBV),
+        keyframes=str(keys),
+        abstraction="learned",
+        extra=tuple(sorted({"checkpoint": str(path), **extra}.items())),
+    )
 
 
 def _checkpoint_and_keys(tmp_path, objective: str):
@@ -36,7 +42,7 @@ def test_segmentation_settings_are_part_of_the_run_hash(tmp_path):
     path, keys, state = _checkpoint_and_keys(tmp_path, "coords")
     hashes = set()
     plain = build_pipeline(_config(path, keys, mask_refinement="none"))
-    assert "segmentation" not in plain.describe()      # the network's own argmax: the hash of earlier runs
+    assert "segmentation" not in plain.describe()  # the network's own argmax: the hash of earlier runs
     hashes.add(_run_info(plain.config, plain)["config_hash"])
     grabcut = build_pipeline(_config(path, keys, mask_refinement="grabcut"))
     described = grabcut.describe()["segmentation"]

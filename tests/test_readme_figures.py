@@ -1,5 +1,6 @@
 """Every figure the README shows is recorded in docs/figures.json with the settings it was made with, and
 those equal the current defaults (else: remake it with `python scripts/readme_figures.py`)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -42,12 +43,12 @@ def test_the_basin_record_matches_the_kept_sweep(figures, record):
     assert entry["settings"] == figures.recorded_basin_settings(REPO / entry["results"])
     csv = (REPO / entry["results"] / "basin_rot.csv").read_text().splitlines()
     counts = [int(line.split(",")[1]) for line in csv[1:]]
-    assert min(counts) >= entry["settings"]["min_count"]            # the default sweep fills every bin
+    assert min(counts) >= entry["settings"]["min_count"]  # the default sweep fills every bin
 
 
 def test_a_changed_default_makes_the_record_stale(figures, record):
     old = json.loads(json.dumps(record))
-    old[figures.BASIN_FIGURE]["settings"]["refine_preset"] = "robust"          # a figure of an older default
+    old[figures.BASIN_FIGURE]["settings"]["refine_preset"] = "robust"  # a figure of an older default
     old[figures.BASIN_FIGURE]["settings"]["init"] = "perturbed:45,0,0"
     stale = figures.stale_settings(old)
     assert any("refine_preset 'robust' -> " in s for s in stale) and any("init " in s for s in stale)

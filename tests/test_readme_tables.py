@@ -1,4 +1,5 @@
 """The README's results and presets tables are what scripts/readme_tables.py writes from results/."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -14,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _script():
     spec = importlib.util.spec_from_file_location("readme_tables", REPO / "scripts" / "readme_tables.py")
     module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module   # dataclasses look their module up there
+    sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
@@ -24,8 +25,9 @@ readme_tables = _script()
 
 def test_readme_tables_match_results():
     readme = (REPO / "README.md").read_text()
-    assert readme_tables.render(readme, REPO / "results") == readme, \
+    assert readme_tables.render(readme, REPO / "results") == readme, (
         "README.md's tables differ from results/: run python scripts/readme_tables.py"
+    )
 
 
 def test_readme_is_short():
@@ -54,7 +56,7 @@ def test_a_changed_result_changes_the_readme(tmp_path):
     text = readme.read_text()
     assert "→ 99.0 (" in text
     assert readme_tables.main(["--check", "--readme", str(readme), "--results", str(results)]) == 0
-    assert text.count("readme_tables:results begin") == 1   # the markers stay, once
+    assert text.count("readme_tables:results begin") == 1  # the markers stay, once
 
 
 def test_every_preset_is_described(monkeypatch):

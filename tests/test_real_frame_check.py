@@ -1,4 +1,5 @@
 """scripts/real_frame_check.py: the real frames linked into a YCB-Video layout, read by the project's reader."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -41,7 +42,7 @@ def test_layout_reads_both_real_frames(tmp_path, rfc, sources):
     assert set(np.unique(f2.label())) - {0} <= {1, 3, 9, 11}
     assert ds.model_points(11).shape[1] == 3 and ds.mesh_path(11).is_file()
     linked = sorted((root / "data" / "0000").iterdir())
-    assert len(linked) == 8 and all(p.is_symlink() for p in linked)   # links, never copies of ../shared
+    assert len(linked) == 8 and all(p.is_symlink() for p in linked)  # links, never copies of ../shared
 
 
 def test_missing_source_frame_names_the_file(tmp_path, rfc, sources):
@@ -57,9 +58,9 @@ def test_outline_is_the_mask_boundary(rfc):
     mask = np.zeros((20, 20), bool)
     mask[5:15, 5:15] = True
     ring = rfc.outline(mask, thickness=1)
-    assert ring[5, 5] and ring[5, 10] and ring[14, 14]     # edge pixels
-    assert not ring[10, 10] and not ring[0, 0]             # interior and background
-    assert ring.sum() == 100 - 64                          # 10x10 square minus its 8x8 interior
+    assert ring[5, 5] and ring[5, 10] and ring[14, 14]  # edge pixels
+    assert not ring[10, 10] and not ring[0, 0]  # interior and background
+    assert ring.sum() == 100 - 64  # 10x10 square minus its 8x8 interior
 
 
 def test_object_errors_zero_at_gt_and_translation_only(rfc):
@@ -74,5 +75,5 @@ def test_object_errors_zero_at_gt_and_translation_only(rfc):
     assert e["add"] == pytest.approx(0.01) and e["trans"] == pytest.approx(0.01) and e["depth"] == pytest.approx(0)
     T3 = T.copy()
     T3[2, 3] -= 0.02
-    assert rfc.object_errors(pts, T3, T, symmetric=False)["depth"] == pytest.approx(-0.02)   # nearer = negative
+    assert rfc.object_errors(pts, T3, T, symmetric=False)["depth"] == pytest.approx(-0.02)  # nearer = negative
     assert e["add_s"] == e["adds"] <= e["add"] + 1e-12

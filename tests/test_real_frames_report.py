@@ -1,5 +1,6 @@
 """scripts/real_frames_report.py: refined - init figures with the acceptance check on (the kept poses) and off
 (the optimiser's poses), and its one-line refusal of a folder without a run."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -16,9 +17,17 @@ _spec.loader.exec_module(report)
 
 def test_summary_separates_the_kept_and_the_optimised_poses():
     # three objects of class 1: the optimiser moves all three; the check keeps only the one it improved
-    df = pd.DataFrame({"class_id": [1, 1, 1], "add_init": [0.02, 0.02, 0.02], "adds_init": [0.01, 0.01, 0.01],
-                       "add_refined": [0.005, 0.02, 0.02], "adds_refined": [0.004, 0.01, 0.01],
-                       "accepted": [True, False, False], "accept_basis": ["depth+edge"] * 3})
+    df = pd.DataFrame(
+        {
+            "class_id": [1, 1, 1],
+            "add_init": [0.02, 0.02, 0.02],
+            "adds_init": [0.01, 0.01, 0.01],
+            "add_refined": [0.005, 0.02, 0.02],
+            "adds_refined": [0.004, 0.01, 0.01],
+            "accepted": [True, False, False],
+            "accept_basis": ["depth+edge"] * 3,
+        }
+    )
     add_opt, adds_opt = np.array([0.005, 0.09, 0.08]), np.array([0.004, 0.06, 0.05])
     s = report.summarize(df, add_opt, adds_opt, ["a"])
     on, off = s["on"], s["off"]

@@ -1,5 +1,6 @@
 """Refinement on real-image inputs: the depth-only baseline under every preset, and frames without label
 images (an own capture, a dataset copy without -label.png) refining with the learned abstraction."""
+
 from __future__ import annotations
 
 import os
@@ -31,9 +32,17 @@ def test_depth_only_baseline_runs_with_every_preset(tmp_path, preset):
     root = resolve_data_root(None)
     keys = tmp_path / "keys.txt"
     keys.write_text((root / "image_sets" / "keyframe.txt").read_text().split()[0] + "\n")
-    p = build_pipeline(RunConfig(init="perturbed:5,0.02,3", data_root=str(root), keyframes=str(keys),
-                                 abstraction="none", iterations=6, refine_preset=preset,
-                                 extra=(("accept_check", False), ("depth_weight", 1.0))))
+    p = build_pipeline(
+        RunConfig(
+            init="perturbed:5,0.02,3",
+            data_root=str(root),
+            keyframes=str(keys),
+            abstraction="none",
+            iterations=6,
+            refine_preset=preset,
+            extra=(("accept_check", False), ("depth_weight", 1.0)),
+        )
+    )
     frame = p.dataset.frame(0)
     est = p.init.estimates(frame)
     res = p.refine_frame(frame, est)
@@ -58,8 +67,10 @@ def _labelless_copy(tmp_path: Path, frames: int) -> Path:
 
 
 @pytest.mark.gl
-@pytest.mark.skipif(not (REAL / "data" / "0000").is_dir() or not MODELS.is_dir(),
-                    reason="needs ../shared/ycbv_real and ../shared/ycbv/models")
+@pytest.mark.skipif(
+    not (REAL / "data" / "0000").is_dir() or not MODELS.is_dir(),
+    reason="needs ../shared/ycbv_real and ../shared/ycbv/models",
+)
 def test_frames_without_labels_refine_with_the_learned_abstraction(tmp_path, capsys):
     from bench.cli import main
     from bench.pipeline import default_checkpoint
@@ -69,10 +80,24 @@ def test_frames_without_labels_refine_with_the_learned_abstraction(tmp_path, cap
     root = _labelless_copy(tmp_path, 1)
     assert not any(root.rglob("*-label.png"))
     out = tmp_path / "run"
-    rc = main(["run", "--data-root", str(root), "--init", "perturbed:15,0.02", "--iterations", "3",
-               "--out", str(out), "--workers", "1", "--no-progress"])
+    rc = main(
+        [
+            "run",
+            "--data-root",
+            str(root),
+            "--init",
+            "perturbed:15,0.02",
+            "--iterations",
+            "3",
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0, err
     inst = pd.read_parquet(out / "instances.parquet")
     assert len(inst) == 3 and (inst["status"] == "ok").all() and (inst["iterations"] == 3).all()
-    assert (inst["accept_basis"] == "depth+edge").all()      # the frame's depth and colour images are the evidence
+    assert (inst["accept_basis"] == "depth+edge").all()  # the frame's depth and colour images are the evidence

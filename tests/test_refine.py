@@ -1,5 +1,6 @@
 """refine_scene: the exact AdaGrad recursion, best-so-far tracking, the pluggable abstract render, and
 convergence on the GT oracle with real YCB meshes."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -29,8 +30,9 @@ def _spheres():
 
 def _masked_loss(g, A_obs_hwc):
     inst = torch.from_numpy(g.inst)
-    masks, _ = dilate_masks(inst, occlusion_valid(inst, torch.from_numpy(g.depth)), torch.from_numpy(g.xyz_obj),
-                            num_objects=int(inst.max()))
+    masks, _ = dilate_masks(
+        inst, occlusion_valid(inst, torch.from_numpy(g.depth)), torch.from_numpy(g.xyz_obj), num_objects=int(inst.max())
+    )
     union = masks.any(0).numpy()
     return float((((g.feat.astype(np.float64) - A_obs_hwc) ** 2)[union]).sum())
 
@@ -62,8 +64,14 @@ def test_recursion_on_ray_frame_and_radius_units():
     """Default parametrisation: AdaGrad state on ray-frame translation and radius-scaled rotation (δ = B θ,
     g_θ = Bᵀ g_δ); plain loss so that the gradient is the reference's."""
     renderer, shapes, _, T0, A_obs = _spheres()
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig.preset("ray-pyramid", iterations=3, record_history=True, loss_pyramid=1,
-                                                                         **FULL))
+    res = refine_scene(
+        renderer,
+        shapes,
+        T0,
+        K,
+        A_obs,
+        RefineConfig.preset("ray-pyramid", iterations=3, record_history=True, loss_pyramid=1, **FULL),
+    )
     radius = np.array([0.04, 0.05])
     T, cache = T0.copy(), np.zeros((2, 6))
     for t in range(3):
@@ -76,8 +84,13 @@ def test_recursion_on_ray_frame_and_radius_units():
         theta_g = np.concatenate([g_t, g_r], 1)
         cache += theta_g**2
         step = 1e-2 * 0.99**t * theta_g / (np.sqrt(cache) + 1e-8)
-        delta = np.concatenate([np.einsum("nji,nj->ni", T[:, :3, :3], np.einsum("nij,nj->ni", Q, step[:, :3])),
-                                step[:, 3:] / radius[:, None]], 1)
+        delta = np.concatenate(
+            [
+                np.einsum("nji,nj->ni", T[:, :3, :3], np.einsum("nij,nj->ni", Q, step[:, :3])),
+                step[:, 3:] / radius[:, None],
+            ],
+            1,
+        )
         T_next = apply_delta(T, -delta)
         if t == 0:  # first step: exactly lr along each ray-frame axis, lr / r radians about each object axis
             moved = np.einsum("nji,nj->ni", Q, T_next[:, :3, 3] - T[:, :3, 3])
@@ -102,8 +115,11 @@ def test_optimiser_basis_and_ray_frame():
         B = optimiser_basis(T, RefineConfig(translation_frame=frame, rotation_unit="radius"), radius)
         T1 = apply_delta(T, np.einsum("nij,nj->ni", B, theta))
         moved = T1[:, :3, 3] - T[:, :3, 3]
-        expected = {"ray": np.einsum("nij,nj->ni", Q, theta[:, :3]), "camera": theta[:, :3],
-                    "object": np.einsum("nij,nj->ni", T[:, :3, :3], theta[:, :3])}[frame]
+        expected = {
+            "ray": np.einsum("nij,nj->ni", Q, theta[:, :3]),
+            "camera": theta[:, :3],
+            "object": np.einsum("nij,nj->ni", T[:, :3, :3], theta[:, :3]),
+        }[frame]
         assert np.allclose(moved, expected, atol=1e-12), frame
         # rotation in radius units: arc length 2 mm at r = 5 cm is 0.04 rad, about the object origin
         assert rotation_angle_rad(T1[1, :3, :3], T[1, :3, :3]) == pytest.approx(0.04, rel=1e-3)
@@ -114,8 +130,14 @@ def test_optimiser_basis_and_ray_frame():
 def test_object_radius_and_config_validation():
     from refiner.mesh import Mesh
 
-    cube = Mesh("c", np.array([[-0.1, 0, 0], [0, 0.2, 0], [0, 0, 0.05]], np.float32), np.zeros((1, 3), np.int32),
-                None, None, None)
+    cube = Mesh(
+        "c",
+        np.array([[-0.1, 0, 0], [0, 0.2, 0], [0, 0, 0.05]], np.float32),
+        np.zeros((1, 3), np.int32),
+        None,
+        None,
+        None,
+    )
     assert object_radius(cube) == pytest.approx(0.2)
     assert object_radius(Shape("rect", (0.03, 0.04), lambda X: X)) == pytest.approx(0.05)
     with pytest.raises(ValueError, match="radius"):
@@ -145,8 +167,14 @@ def test_pyramid_loss_value_and_gradient(levels):
     ref = (r**2).sum()
     for lv in range(1, levels):
         s = 2**lv
-        ref = ref + s * s * (torch.nn.functional.avg_pool2d(
-            torch.nn.functional.pad(r, (0, -W % s, 0, -H % s))[None], s)[0] ** 2).sum()
+        ref = (
+            ref
+            + s
+            * s
+            * (
+                torch.nn.functional.avg_pool2d(torch.nn.functional.pad(r, (0, -W % s, 0, -H % s))[None], s)[0] ** 2
+            ).sum()
+        )
     ref.backward()
     assert float(loss) == pytest.approx(float(ref.detach()), rel=1e-12)
     assert torch.allclose(dL_dA[union], diff.grad) and not dL_dA[~mark].any()
@@ -210,8 +238,15 @@ def test_abstract_render_hook_chains_backward():
         return image, torch.einsum("dc,chw->dhw", M, image), lambda dA: torch.einsum("dc,dhw->chw", M, dA)
 
     A_obs = torch.einsum("dc,chw->dhw", M, torch.from_numpy(renderer.render(shapes, T_gt, K).feat).permute(2, 0, 1))
-    res = refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(iterations=1, record_history=True, **AUTHORS),
-                       abstract_render=abstract)
+    res = refine_scene(
+        renderer,
+        shapes,
+        T0,
+        K,
+        A_obs,
+        RefineConfig(iterations=1, record_history=True, **AUTHORS),
+        abstract_render=abstract,
+    )
     assert len(calls) == 1
     g = renderer.render(shapes, T0, K)
     img = torch.from_numpy(g.feat).permute(2, 0, 1)
@@ -250,7 +285,8 @@ def ycb_scene(ycbv_root):
     """Three YCB objects (mustard bottle, soup can, cracker box; the can partly hides the bottle) at
     0.65–0.85 m, 320×240, seeded GT rotations; oracle features."""
     renderer, meshes, Kc, T_gt, oracle = ycb_oracle_scene(
-        ycbv_root / "models", SCENE_SEED, ([-0.09, 0.0, 0.75], [0.0, 0.02, 0.65], [0.1, -0.01, 0.85]))
+        ycbv_root / "models", SCENE_SEED, ([-0.09, 0.0, 0.75], [0.0, 0.02, 0.65], [0.1, -0.01, 0.85])
+    )
     A_obs, mask = oracle.observe(T_gt, Kc, return_mask=True)
     return renderer, meshes, T_gt, Kc, A_obs, mask
 
@@ -270,8 +306,10 @@ def _perturb(T_gt, rng, angle_deg, trans_m):
 
 
 def _errors(T, T_gt):
-    return (np.rad2deg(rotation_angle_rad(T[:, :3, :3], T_gt[:, :3, :3])),
-            np.linalg.norm(T[:, :3, 3] - T_gt[:, :3, 3], axis=1))
+    return (
+        np.rad2deg(rotation_angle_rad(T[:, :3, :3], T_gt[:, :3, :3])),
+        np.linalg.norm(T[:, :3, 3] - T_gt[:, :3, 3], axis=1),
+    )
 
 
 def _lateral_depth(T, T_gt):
@@ -318,8 +356,9 @@ def test_default_render_schedule_is_coarse_to_fine_with_decimated_meshes(ycb_sce
             return super().render(meshes_, T, K_, **kw)
 
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    lod = refine_scene(Recording(320, 240), meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid", iterations=6),
-                       obs_mask=mask)
+    lod = refine_scene(
+        Recording(320, 240), meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid", iterations=6), obs_mask=mask
+    )
     assert seen == [(80, 2048)] * 2 + [(160, 2048)] * 2 + [(320, 2048)] * 2 and lod.iterations == 6
     assert max(len(m.faces) for m in meshes) == 16384
     lod = refine_scene(renderer, meshes, T0, Kc, A_obs, RefineConfig.preset("ray-pyramid"), obs_mask=mask)
@@ -353,22 +392,34 @@ def test_refine_presets():
     from refiner.refine import RefineConfig
 
     paper = RefineConfig.preset("paper", iterations=7)
-    assert (paper.translation_frame, paper.rotation_unit, paper.loss_pyramid, paper.iterations) == ("object", "radian", 1, 7)
+    assert (paper.translation_frame, paper.rotation_unit, paper.loss_pyramid, paper.iterations) == (
+        "object",
+        "radian",
+        1,
+        7,
+    )
     assert (paper.lr, paper.lr_decay) == (1e-2, 0.99)
-    assert (paper.adagrad_state, paper.coarse_to_fine, paper.lod_faces) == ("parameter", (), 0)   # the paper's render
+    assert (paper.adagrad_state, paper.coarse_to_fine, paper.lod_faces) == ("parameter", (), 0)  # the paper's render
     assert RefineConfig.preset("paper-lod") == RefineConfig()
     assert RefineConfig.preset("paper") == RefineConfig(coarse_to_fine=(), lod_faces=0)
     ray = RefineConfig.preset("ray-pyramid")
     assert (ray.translation_frame, ray.rotation_unit, ray.loss_pyramid) == ("ray", "radius", 5)
     with pytest.warns(DeprecationWarning, match="'arc6d' is deprecated; it is 'ray-pyramid'"):
-        assert RefineConfig.preset("arc6d") == ray                                # the old name: the same setting
+        assert RefineConfig.preset("arc6d") == ray  # the old name: the same setting
     robust = RefineConfig.preset("robust")
     assert (robust.feature_region, robust.feature_margin_px, robust.silhouette_weight, robust.silhouette_band_px) == (
-        "agree", 2, 1.0, 4.0)
+        "agree",
+        2,
+        1.0,
+        4.0,
+    )
     assert (robust.translation_frame, robust.loss_pyramid, robust.depth_weight) == ("ray", 5, 0.0)
     assert RefineConfig.preset("rgbd").depth_weight > 0
     rgb = RefineConfig.preset("rgb")
-    assert rgb == dataclasses.replace(robust, adagrad_state="block", silhouette_band_px=2.0) and robust.adagrad_state == "parameter"
+    assert (
+        rgb == dataclasses.replace(robust, adagrad_state="block", silhouette_band_px=2.0)
+        and robust.adagrad_state == "parameter"
+    )
     with pytest.raises(ValueError, match="unknown refinement preset"):
         RefineConfig.preset("nope")
 
@@ -385,7 +436,7 @@ def test_presets_module_is_the_one_home_and_torch_free():
     tree = ast.parse(Path(presets.__file__).read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert imported <= {"__future__", "warnings"}, imported   # the standard library's warnings: the deprecated names
+    assert imported <= {"__future__", "warnings"}, imported  # the standard library's warnings: the deprecated names
 
 
 def _eroded(A_obs, mask, px):
@@ -408,8 +459,9 @@ def test_robust_preset_survives_an_eroded_mask(ycb_scene):
     gt = renderer.render(meshes, T_gt, Kc)
     obs_inst = np.where(mask_bad.numpy(), gt.inst, 0)
     T0 = _perturb(T_gt, np.random.default_rng(7), 10.0, 0.02)
-    rob = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("robust"), obs_mask=mask_bad,
-                       obs_inst=obs_inst)
+    rob = refine_scene(
+        renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("robust"), obs_mask=mask_bad, obs_inst=obs_inst
+    )
     arc = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset("ray-pyramid"), obs_mask=mask_bad)
     rot_r, trans_r = _errors(rob.poses, T_gt)
     rot_a, trans_a = _errors(arc.poses, T_gt)
@@ -437,8 +489,9 @@ def test_block_adagrad_keeps_the_depth_of_an_exact_translation(ycb_scene):
         T0[i, :3, :3] = axis_angle_to_rot(rng.normal(size=3), np.deg2rad(10.0)) @ T0[i, :3, :3]
     depth_err, rot_err = {}, {}
     for name in ("robust", "rgb"):
-        res = refine_scene(renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name, **FULL), obs_mask=keep,
-                           obs_inst=obs_inst)
+        res = refine_scene(
+            renderer, meshes, T0, Kc, A_bad, RefineConfig.preset(name, **FULL), obs_mask=keep, obs_inst=obs_inst
+        )
         depth_err[name] = np.abs(res.poses[:, 2, 3] - T_gt[:, 2, 3])
         rot_err[name] = _errors(res.poses, T_gt)[0]
     # measured: robust 2.6 / 0.2 / 7.8 mm, rgb 0.0 / 0.7 / 1.5 mm; rotations 0.8-2.1° (robust), 0.5-1.1° (rgb)
@@ -451,8 +504,15 @@ def test_robust_loss_needs_its_observations():
     with pytest.raises(ValueError, match="obs_mask"):
         refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(feature_region="agree"))
     with pytest.raises(ValueError, match="obs_inst"):
-        refine_scene(renderer, shapes, T0, K, A_obs, RefineConfig(silhouette_weight=1.0),
-                     obs_mask=torch.ones(A_obs.shape[1:], dtype=torch.bool))
+        refine_scene(
+            renderer,
+            shapes,
+            T0,
+            K,
+            A_obs,
+            RefineConfig(silhouette_weight=1.0),
+            obs_mask=torch.ones(A_obs.shape[1:], dtype=torch.bool),
+        )
     with pytest.raises(ValueError, match="feature_region"):
         RefineConfig(feature_region="both")
     with pytest.raises(ValueError, match="silhouette_weight"):

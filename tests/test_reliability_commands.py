@@ -1,5 +1,6 @@
 """Reliability beyond `bench run`: merge, report, cache, training and basin keep the promises of `bench run`
 (no silent wrong numbers, no data loss, one-line errors instead of tracebacks, locks, no orphans)."""
+
 from __future__ import annotations
 
 import errno
@@ -45,6 +46,7 @@ def _live_lock(folder: Path, name: str = "run.lock") -> subprocess.Popen:
 
 # ---- 1. shards of another plan are never merged -----------------------------------------------------------
 
+
 def test_a_shard_of_another_plan_is_refused_on_resume(tmp_path):
     """A run of plan 2,1,1 (one worker), its config.json and later shards deleted, resumed with two workers (plan
     1,1,1,1): the old first shard holds frames 0 and 1, the new plan's second shard frame 1 again."""
@@ -88,6 +90,7 @@ def test_a_frame_in_two_shards_is_refused(tmp_path, monkeypatch):
 
 # ---- 2. report reads only this run's merge -----------------------------------------------------------------
 
+
 def test_report_refuses_another_runs_instances(tmp_path, capsys):
     from bench.cli import main
 
@@ -99,13 +102,14 @@ def test_report_refuses_another_runs_instances(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert f"{a / 'instances.parquet'}: field 'config_hash': not this run's merge" in err
     assert len(err.splitlines()) == 1
-    shutil.copy(shard_path(a, 0), a / "instances.parquet")          # a shard is not the merge
+    shutil.copy(shard_path(a, 0), a / "instances.parquet")  # a shard is not the merge
     assert main(["report", str(a), "--out", str(tmp_path / "rep"), "--figure-frames", "0"]) == 2
     assert "field 'plan': not the merge of this run's planned shards" in capsys.readouterr().err
     assert not (tmp_path / "rep" / "table1.csv").exists()
 
 
 # ---- 3. bench cache removes only its own entries -----------------------------------------------------------
+
 
 def test_cache_never_follows_a_symlink_out_of_its_folder_nor_removes_other_files(tmp_path):
     from bench import cache
@@ -123,8 +127,12 @@ def test_cache_never_follows_a_symlink_out_of_its_folder_nor_removes_other_files
         (root / "trees" / name).write_bytes(b"t")
         os.utime(root / "trees" / name, (1, 1))
     assert [e.path for e in cache.entries(root)] == [root / "trees" / mine]
-    res = subprocess.run([sys.executable, "-m", "bench.cli", "cache", "--older-than", "1"], capture_output=True,
-                         text=True, env={**os.environ, "ARC6D_CACHE": str(root)})
+    res = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "cache", "--older-than", "1"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "ARC6D_CACHE": str(root)},
+    )
     assert res.returncode == 0, res.stderr
     assert "removed 1 entries" in res.stdout
     assert (elsewhere / "data.npz").is_file() and (elsewhere / mine).is_file()
@@ -132,6 +140,7 @@ def test_cache_never_follows_a_symlink_out_of_its_folder_nor_removes_other_files
 
 
 # ---- 4. report never overwrites one run's files with another's -----------------------------------------------
+
 
 def test_report_of_runs_sharing_a_label_writes_one_file_each(tmp_path):
     from bench.report import report
@@ -141,11 +150,12 @@ def test_report_of_runs_sharing_a_label_writes_one_file_each(tmp_path):
     paths = report(runs, tmp_path / "rep", figure_frames=0)
     bops = sorted((tmp_path / "rep" / "bop").glob("*.csv"))
     assert len(bops) == 3, bops
-    assert len({p.read_bytes() for p in bops}) == 3                 # three runs' poses, none overwritten
+    assert len({p.read_bytes() for p in bops}) == 3  # three runs' poses, none overwritten
     assert sorted(p for k, p in paths.items() if k.startswith("bop:")) == bops
 
 
 # ---- 5. a damaged cache entry is rebuilt, never a traceback --------------------------------------------------
+
 
 def _damage(path: Path, how: str) -> None:
     data = path.read_bytes()
@@ -182,10 +192,10 @@ def test_damaged_gt_and_digest_entries_are_rebuilt(tmp_path, monkeypatch, capsys
     for fa, fb in zip(first, again):
         assert [o.T_cam_obj.tobytes() for o in fa.objects] == [o.T_cam_obj.tobytes() for o in fb.objects]
     noted = err.count("rebuilding the unreadable cache entry")
-    assert noted == len(entries) if how != "flipped" else noted >= 1, err   # a flip may hit unused bytes
+    assert noted == len(entries) if how != "flipped" else noted >= 1, err  # a flip may hit unused bytes
     assert cache_path(ds).is_file()
     cached_frames(ds)
-    assert "rebuilding" not in capsys.readouterr().err                 # the rebuilt entries read back
+    assert "rebuilding" not in capsys.readouterr().err  # the rebuilt entries read back
 
 
 @pytest.mark.parametrize("how", DAMAGES)
@@ -199,8 +209,9 @@ def test_damaged_init_tree_and_mesh_entries_are_rebuilt(tmp_path, monkeypatch, c
     monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))
     res = tmp_path / "res"
     res.mkdir()
-    scipy.io.savemat(str(res / "0000.mat"), {"class_ids": np.array([[1, 2]]),
-                                             "poses": np.array([[1.0, 0, 0, 0, 0.1, 0.2, 0.5]] * 2)})
+    scipy.io.savemat(
+        str(res / "0000.mat"), {"class_ids": np.array([[1, 2]]), "poses": np.array([[1.0, 0, 0, 0, 0.1, 0.2, 0.5]] * 2)}
+    )
     src = SimpleMatResults("simple", res, num_classes=5)
     paths = [res / "0000.mat"]
     reads = cached_reads(src, paths)
@@ -246,14 +257,23 @@ def test_run_with_an_empty_mesh_entry_refines_every_frame(tmp_path, monkeypatch)
 
 # ---- 6. training: checksummed checkpoints, lock, no orphans ------------------------------------------------
 
+
 def _tiny_state():
     import torch
 
     from refiner.abstraction.training import CHECKPOINT_FORMAT
 
-    return {"format": CHECKPOINT_FORMAT, "net_config": {"width": 8}, "model": {"w": torch.arange(64.0)},
-            "optimizer": {"state": {0: {"exp_avg": torch.ones(32), "step": torch.tensor(3.0)}},
-                          "param_groups": [{"lr": 0.01, "params": [0]}]}, "step": 3, "history": [{"total": 0.5}]}
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "net_config": {"width": 8},
+        "model": {"w": torch.arange(64.0)},
+        "optimizer": {
+            "state": {0: {"exp_avg": torch.ones(32), "step": torch.tensor(3.0)}},
+            "param_groups": [{"lr": 0.01, "params": [0]}],
+        },
+        "step": 3,
+        "history": [{"total": 0.5}],
+    }
 
 
 def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path):
@@ -264,18 +284,18 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path):
     state = with_checksum(_tiny_state())
     path = _save_atomic(state, tmp_path / "last.pt")
     loaded = torch.load(path, weights_only=True)
-    verify_checksum(loaded, path)                                   # intact: accepted
+    verify_checksum(loaded, path)  # intact: accepted
     assert loaded[CHECKSUM_KEY] == payload_sha256(_tiny_state())
     data = bytearray(path.read_bytes())
-    at = data.find(np.ones(32, np.float32).tobytes())                # the Adam moment, stored verbatim
+    at = data.find(np.ones(32, np.float32).tobytes())  # the Adam moment, stored verbatim
     assert at > 0
     for i in range(8):
         data[at + 4 * i + 3] ^= 0x01
     path.write_bytes(bytes(data))
-    damaged = torch.load(path, weights_only=True)                    # torch itself does not notice
+    damaged = torch.load(path, weights_only=True)  # torch itself does not notice
     with pytest.raises(ValueError, match="damaged checkpoint"):
         verify_checksum(damaged, path)
-    old = _tiny_state()                                             # shipped checkpoints carry none: accepted
+    old = _tiny_state()  # shipped checkpoints carry none: accepted
     verify_checksum(old, path)
 
 
@@ -302,8 +322,21 @@ def test_train_resume_from_a_damaged_last_pt_is_one_line(tmp_path, content):
         path.write_bytes(path.read_bytes()[:300])
     else:
         (out / "last.pt").write_bytes(np.random.default_rng(0).bytes(2000))
-    res = _bench(["train-descriptors", "--objective", "coords", "--descriptor-dim", "3", "--out", str(out),
-                  "--resume", "--steps", "2", "--no-progress"])
+    res = _bench(
+        [
+            "train-descriptors",
+            "--objective",
+            "coords",
+            "--descriptor-dim",
+            "3",
+            "--out",
+            str(out),
+            "--resume",
+            "--steps",
+            "2",
+            "--no-progress",
+        ]
+    )
     line = _one_line(res)
     assert f"{out / 'last.pt'}: field '--resume'" in line
     assert not (out / "run.lock").exists()
@@ -313,8 +346,20 @@ def test_two_trainings_into_one_out_are_refused(tmp_path):
     out = tmp_path / "train"
     holder = _live_lock(out)
     try:
-        res = _bench(["train-descriptors", "--objective", "coords", "--descriptor-dim", "3", "--out", str(out),
-                      "--steps", "2", "--no-progress"])
+        res = _bench(
+            [
+                "train-descriptors",
+                "--objective",
+                "coords",
+                "--descriptor-dim",
+                "3",
+                "--out",
+                str(out),
+                "--steps",
+                "2",
+                "--no-progress",
+            ]
+        )
         line = _one_line(res)
         assert f"run directory in use by PID {holder.pid}" in line
     finally:
@@ -358,6 +403,7 @@ def test_a_killed_trainer_leaves_no_stream_worker(tmp_path):
 
 # ---- 7. merge takes the run's lock ------------------------------------------------------------------------
 
+
 def test_merge_refuses_a_run_directory_in_use(tmp_path):
     out = quiet_run(fake_config(keyframe_list(tmp_path, 2)), tmp_path / "run").run_dir
     holder = _live_lock(out)
@@ -367,12 +413,13 @@ def test_merge_refuses_a_run_directory_in_use(tmp_path):
     finally:
         holder.kill()
         holder.wait()
-    res = _bench(["merge", str(out)])                               # the holder is gone: a stale lock
+    res = _bench(["merge", str(out)])  # the holder is gone: a stale lock
     assert res.returncode == 0 and "bench merge: removed a stale lock" in res.stderr
     assert not (out / "run.lock").exists()
 
 
 # ---- 8. damaged headers are one-line errors ---------------------------------------------------------------
+
 
 def _footer_positions(path: Path, n: int) -> list[int]:
     size = path.stat().st_size
@@ -410,12 +457,25 @@ def test_bit_flips_in_shard_and_instances_headers_are_errors_or_harmless(tmp_pat
 
 # ---- 9. basin: SIGTERM like bench run ------------------------------------------------------------------------
 
+
 @pytest.mark.slow
 def test_basin_sigterm_is_one_line_and_releases_the_locks(tmp_path):
     keys = keyframe_list(tmp_path, 6)
     out = tmp_path / "basin"
-    args = ["basin", "--axis", "rot", *FAKE[2:], "--keyframes", str(keys), "--shard-size", "1", "--workers", "1",
-            "--out", str(out)]
+    args = [
+        "basin",
+        "--axis",
+        "rot",
+        *FAKE[2:],
+        "--keyframes",
+        str(keys),
+        "--shard-size",
+        "1",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     proc = _start(args, sleep_s=0.5, stderr_path=tmp_path / "stderr.txt")
     _wait_for(lambda: shard_path(out / "run_rot", 0).exists(), proc, "a first shard")
     proc.send_signal(signal.SIGTERM)
@@ -429,6 +489,7 @@ def test_basin_sigterm_is_one_line_and_releases_the_locks(tmp_path):
 
 # ---- 10. a resumed run retries failed frames ---------------------------------------------------------------
 
+
 def test_resume_retries_the_frames_that_failed(tmp_path, monkeypatch, capsys):
     keys = keyframe_list(tmp_path, 4)
     bad = keys.read_text().split()[2]
@@ -436,7 +497,7 @@ def test_resume_retries_the_frames_that_failed(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("ARC6D_FAKE_FAIL_KEY", bad)
     first = quiet_run(cfg, tmp_path / "run")
     assert first.frames_failed == 1
-    monkeypatch.delenv("ARC6D_FAKE_FAIL_KEY")                          # the cause is fixed
+    monkeypatch.delenv("ARC6D_FAKE_FAIL_KEY")  # the cause is fixed
     capsys.readouterr()
     kept = quiet_run(cfg, tmp_path / "run", keep_failed=True)
     assert kept.frames_failed == 1 and kept.shards_run == 0 and "retrying" not in capsys.readouterr().err
@@ -449,6 +510,7 @@ def test_resume_retries_the_frames_that_failed(tmp_path, monkeypatch, capsys):
 
 # ---- 11. sizes are checked before allocation ---------------------------------------------------------------
 
+
 def test_a_huge_poses_array_in_a_meta_file_is_refused_from_its_header(tmp_path, monkeypatch):
     import scipy.io
 
@@ -456,9 +518,8 @@ def test_a_huge_poses_array_in_a_meta_file_is_refused_from_its_header(tmp_path, 
 
     path = tmp_path / "000001-meta.mat"
     n = MAX_MAT_ELEMENTS // 12 + 1
-    scipy.io.savemat(str(path), {"cls_indexes": np.ones((1, 1)), "poses": np.zeros((3, 4, n))},
-                     do_compression=True)
-    assert path.stat().st_size < MAX_MAT_ELEMENTS                      # a small file...
+    scipy.io.savemat(str(path), {"cls_indexes": np.ones((1, 1)), "poses": np.zeros((3, 4, n))}, do_compression=True)
+    assert path.stat().st_size < MAX_MAT_ELEMENTS  # a small file...
 
     def no_load(*a, **k):
         raise AssertionError("loadmat called: the array would have been allocated")
@@ -481,11 +542,15 @@ def test_a_text_input_larger_than_the_limit_is_refused_before_reading(tmp_path, 
 
 # ---- 12. one line where a traceback was --------------------------------------------------------------------
 
-@pytest.mark.parametrize("args, expected", [
-    (["train-descriptors", "--resolution", "64", "--out", "x"], "field '--resolution': expected WIDTHxHEIGHT"),
-    (["train-descriptors", "--resolution", "16x16", "--out", "x"], "field '--resolution': resolution must be"),
-    (["synth", "--seed", "-5", "--out", "x"], "field '--seed': must be an integer >= 0, got -5"),
-])
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["train-descriptors", "--resolution", "64", "--out", "x"], "field '--resolution': expected WIDTHxHEIGHT"),
+        (["train-descriptors", "--resolution", "16x16", "--out", "x"], "field '--resolution': resolution must be"),
+        (["synth", "--seed", "-5", "--out", "x"], "field '--seed': must be an integer >= 0, got -5"),
+    ],
+)
 def test_bad_values_are_one_line(tmp_path, args, expected):
     line = _one_line(_bench(args, cwd=tmp_path))
     assert expected in line
@@ -516,7 +581,7 @@ def test_a_full_disk_while_writing_a_shard_is_one_line(tmp_path, monkeypatch, ca
     assert main(["run", *FAKE, "--keyframes", str(keys), "--workers", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "No space left on device" in err and len(err.splitlines()) == 1, err
-    assert not list((out / "shards").glob(".*.tmp"))                    # no half file left
+    assert not list((out / "shards").glob(".*.tmp"))  # no half file left
     assert not (out / "run.lock").exists()
 
 
@@ -529,7 +594,7 @@ def test_an_unwritable_cache_or_a_full_disk_while_synth_mini_is_generated_is_one
     import bench.synth as synth
 
     with pytest.raises(InputError, match="cannot write the cache folder") as err:
-        synth.ensure_default_dataset("/proc/arc6d-cache")            # cannot be created, even by root
+        synth.ensure_default_dataset("/proc/arc6d-cache")  # cannot be created, even by root
     assert err.value.field == "ARC6D_CACHE"
 
     def full(root, **kw):
@@ -540,7 +605,7 @@ def test_an_unwritable_cache_or_a_full_disk_while_synth_mini_is_generated_is_one
     with pytest.raises(InputError, match="No space left on device") as err:
         synth.ensure_default_dataset(tmp_path / "cache")
     assert err.value.field == "ARC6D_CACHE"
-    assert not synth._is_current(tmp_path / "cache" / synth.DEFAULT_DATASET_NAME)   # generated again next time
+    assert not synth._is_current(tmp_path / "cache" / synth.DEFAULT_DATASET_NAME)  # generated again next time
 
 
 @pytest.mark.slow
@@ -548,8 +613,20 @@ def test_a_bad_segmentation_checkpoint_is_refused_before_any_work(tmp_path):
     bad = tmp_path / "seg.pt"
     bad.write_bytes(np.random.default_rng(0).bytes(4096))
     out = tmp_path / "run"
-    res = _bench(["run", "--init", "perturbed:10,0.01", "--limit", "1", "--no-progress",
-                  "--segmentation-checkpoint", str(bad), "--out", str(out)])
+    res = _bench(
+        [
+            "run",
+            "--init",
+            "perturbed:10,0.01",
+            "--limit",
+            "1",
+            "--no-progress",
+            "--segmentation-checkpoint",
+            str(bad),
+            "--out",
+            str(out),
+        ]
+    )
     line = _one_line(res)
     assert f"{bad}: field '--segmentation-checkpoint': not a loadable" in line
     assert not (out / "shards").exists()

@@ -1,4 +1,5 @@
 """RGB renderer: texture colours, flat colour, background compositing, camera consistency with the G-buffer."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -120,8 +121,9 @@ def test_colour_coverage_matches_gbuffer_instances(mug, can, banana):
 
 
 def test_pyrender_depth_agrees_with_gbuffer_depth(mug, can, banana):
-    T = np.stack([pose((0.0, 1.0, 0.2), 0.8, (0.05, -0.03, 0.7)), pose((1.0, 0.0, 0.0), 1.2, (-0.05, 0.03, 0.8)),
-                  BANANA_T])
+    T = np.stack(
+        [pose((0.0, 1.0, 0.2), 0.8, (0.05, -0.03, 0.7)), pose((1.0, 0.0, 0.0), 1.2, (-0.05, 0.03, 0.8)), BANANA_T]
+    )
     meshes = [mug, can, banana]
     _, depth = _scene((W, H)).render(meshes, T, K, LightSpec(), (0.3, 0.3, 0.3), (170, 170, 170))
     g = GBufferRenderer(W, H).render(meshes, T, K)

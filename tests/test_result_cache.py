@@ -1,4 +1,5 @@
 """bench.inits.result_cache: parsed result files from one columnar file, equal to reading them, following changes."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,7 +22,7 @@ def results(tmp_path, monkeypatch):
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         poses = np.concatenate([q, rng.normal(size=(i + 1, 3))], axis=1)
         if i == 2:
-            poses[1] = 0.0                                   # an all-zero row: a miss
+            poses[1] = 0.0  # an all-zero row: a miss
         scipy.io.savemat(str(d / f"{i:04d}.mat"), {"class_ids": np.arange(1, i + 2)[None], "poses": poses})
     return d
 
@@ -50,7 +51,7 @@ def test_a_changed_file_or_parameter_is_read_again(results):
     cached_reads(src, paths)
     scipy.io.savemat(str(paths[0]), {"class_ids": np.array([[4]]), "poses": np.array([[1.0, 0, 0, 0, 0.1, 0, 0]])})
     assert cached_reads(src, paths)[paths[0]][0].tolist() == [4]
-    with pytest.raises(InputError, match="class"):                   # class 4 > 3 classes: checked again
+    with pytest.raises(InputError, match="class"):  # class 4 > 3 classes: checked again
         cached_reads(SimpleMatResults("simple", results, num_classes=3), paths)
 
 

@@ -1,5 +1,6 @@
 """Trustworthy runs (issue 13): a failed run never looks finished, no orphan workers, no unlocked overlap, the
 same numbers whatever the worker count, damaged shards and leftovers detected, one-line errors."""
+
 from __future__ import annotations
 
 import json
@@ -20,28 +21,44 @@ from bench.errors import InputError
 from bench.runner.merge import same_results
 from bench.runner.shards import read_header, shard_path
 
-pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+pytestmark = pytest.mark.shared  # the real YCB-Video material (skipped where it is absent)
 
 TESTS = Path(__file__).resolve().parent
-FAKE = ["--init", "fake", "--data-root", str(YCBV), "--abstraction", "none", "--iterations", "3", "--no-progress",
-        "--pipeline", "runner_fakes:build"]
+FAKE = [
+    "--init",
+    "fake",
+    "--data-root",
+    str(YCBV),
+    "--abstraction",
+    "none",
+    "--iterations",
+    "3",
+    "--no-progress",
+    "--pipeline",
+    "runner_fakes:build",
+]
 
 
 def _env(sleep_s: float = 0.0) -> dict:
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
-            "ARC6D_FAKE_SLEEP_S": str(sleep_s)}
+    return {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
+        "ARC6D_FAKE_SLEEP_S": str(sleep_s),
+    }
 
 
 def _bench(args: list[str], **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], env=_env(), capture_output=True, text=True,
-                          timeout=120, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "bench.cli", *args], env=_env(), capture_output=True, text=True, timeout=120, **kw
+    )
 
 
 def _start(args: list[str], sleep_s: float, stderr_path: Path) -> subprocess.Popen:
     """Start ``bench ARGS`` with stderr to a file (a pipe would block reading while orphans hold it open)."""
     with open(stderr_path, "w") as err:
-        return subprocess.Popen([sys.executable, "-m", "bench.cli", *args], env=_env(sleep_s),
-                                stdout=subprocess.DEVNULL, stderr=err)
+        return subprocess.Popen(
+            [sys.executable, "-m", "bench.cli", *args], env=_env(sleep_s), stdout=subprocess.DEVNULL, stderr=err
+        )
 
 
 def _children() -> dict[int, list[int]]:
@@ -83,14 +100,28 @@ def _wait_for(predicate, proc: subprocess.Popen, what: str, timeout: float = 60)
 
 # ---- 1. a failed run must not look finished -----------------------------------------------------------------
 
+
 @pytest.mark.slow
 def test_no_frame_succeeded_exits_1_without_tables(tmp_path):
     root = root_with_extra_keys(tmp_path, ["0099/000001", "0099/000002"])
     keys = tmp_path / "bad_keys.txt"
     keys.write_text("0099/000001\n0099/000002\n")
     out = tmp_path / "run"
-    res = _bench(["run", *FAKE[:2], "--data-root", str(root), *FAKE[4:], "--keyframes", str(keys), "--workers", "1",
-                  "--out", str(out)])
+    res = _bench(
+        [
+            "run",
+            *FAKE[:2],
+            "--data-root",
+            str(root),
+            *FAKE[4:],
+            "--keyframes",
+            str(keys),
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     assert res.returncode == 1, res.stderr
     assert "no frame succeeded (2 of 2 failed" in res.stderr and "Traceback" not in res.stderr
     assert not (out / "instances.parquet").exists() and not (out / "refined" / "table.csv").exists()
@@ -117,41 +148,45 @@ def test_checks_before_any_work(tmp_path):
 def test_refinement_error_stays_first_when_scoring_fails_too(tmp_path):
     from bench.runner import RunFailed
 
-    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True}, overlap=True)   # scoring renders
+    cfg = fake_config(keyframe_list(tmp_path, 2), extra={"broken": True}, overlap=True)  # scoring renders
     with pytest.raises(RunFailed, match="no frame succeeded"):
         quiet_run(cfg, tmp_path / "run")
     from bench.runner.shards import read_rows
 
     rows = read_rows(shard_path(tmp_path / "run", 0))
-    assert rows["error"].str.startswith("RuntimeError: network exploded").all()      # the cause, first
+    assert rows["error"].str.startswith("RuntimeError: network exploded").all()  # the cause, first
     assert rows["error"].str.contains("network exploded; scoring: FileNotFoundError").any()
 
 
 # ---- 2. no orphan workers, SIGTERM, lock ------------------------------------------------------------------
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_killed_parent_leaves_no_workers(tmp_path, sig):
     keys = keyframe_list(tmp_path, 8)
     out = tmp_path / "run"
-    proc = _start(["run", *FAKE, "--keyframes", str(keys), "--shard-size", "1", "--workers", "2", "--out", str(out)],
-                  sleep_s=0.5, stderr_path=tmp_path / "stderr.txt")
+    proc = _start(
+        ["run", *FAKE, "--keyframes", str(keys), "--shard-size", "1", "--workers", "2", "--out", str(out)],
+        sleep_s=0.5,
+        stderr_path=tmp_path / "stderr.txt",
+    )
     _wait_for(lambda: shard_path(out, 0).exists() or shard_path(out, 1).exists(), proc, "a first shard")
     family = _descendants(proc.pid)
-    assert len(family) >= 2, family                                 # at least the two workers
+    assert len(family) >= 2, family  # at least the two workers
     proc.send_signal(sig)
     rc = proc.wait(timeout=60)
     deadline = time.monotonic() + 20
     while any(_alive(p) for p in family) and time.monotonic() < deadline:
         time.sleep(0.1)
     left = [p for p in family if _alive(p)]
-    for p in left:                                                  # do not leave them running after the test
+    for p in left:  # do not leave them running after the test
         os.kill(p, signal.SIGKILL)
     assert not left, "processes outlived the killed parent"
     err = (tmp_path / "stderr.txt").read_text()
     shards = sorted(p.name for p in (out / "shards").glob("*.parquet"))
     time.sleep(1.5)
-    assert sorted(p.name for p in (out / "shards").glob("*.parquet")) == shards    # nobody writes on
+    assert sorted(p.name for p in (out / "shards").glob("*.parquet")) == shards  # nobody writes on
     assert not (out / "instances.parquet").exists()
     if sig == signal.SIGTERM:
         assert rc == 143, err
@@ -177,7 +212,7 @@ def test_second_run_into_the_same_out_is_refused_and_a_stale_lock_is_taken_over(
     finally:
         first.kill()
         first.wait()
-    assert json.loads((out / "run.lock").read_text())["pid"] == first.pid   # SIGKILL: the lock stays, stale
+    assert json.loads((out / "run.lock").read_text())["pid"] == first.pid  # SIGKILL: the lock stays, stale
     res = _bench(args)
     assert res.returncode == 0, res.stderr
     assert f"removed a stale lock {out / 'run.lock'} (PID {first.pid} is gone)" in res.stderr
@@ -185,6 +220,7 @@ def test_second_run_into_the_same_out_is_refused_and_a_stale_lock_is_taken_over(
 
 
 # ---- 3. the same numbers whatever the worker count ---------------------------------------------------------
+
 
 def test_same_numbers_with_one_or_two_workers_at_default_threads(tmp_path):
     """Runs with torch's default thread count (all cores, at least 2 here), not pinned to one."""
@@ -194,7 +230,7 @@ def test_same_numbers_with_one_or_two_workers_at_default_threads(tmp_path):
         threads = torch.get_num_threads()
         cfg = fake_config(keyframe_list(tmp_path, 4), shard_size=1, extra={"thread_sensitive": True})
         one = quiet_run(cfg, tmp_path / "one", workers=1)
-        assert torch.get_num_threads() == threads                   # the caller's setting is restored
+        assert torch.get_num_threads() == threads  # the caller's setting is restored
         two = quiet_run(cfg, tmp_path / "two", workers=2)
     finally:
         torch.set_num_threads(before)
@@ -204,6 +240,7 @@ def test_same_numbers_with_one_or_two_workers_at_default_threads(tmp_path):
 
 # ---- 5. one-line errors -----------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("case", ["file", "unwritable"])
 def test_bad_out_is_one_line_before_any_work(tmp_path, case):
     keys = keyframe_list(tmp_path, 2)
@@ -212,7 +249,7 @@ def test_bad_out_is_one_line_before_any_work(tmp_path, case):
         out.write_text("x")
         message = f"{out}: field '--out': exists and is not a directory"
     else:
-        out = Path("/sys/arc6d-test-unwritable")                      # not creatable, even by root
+        out = Path("/sys/arc6d-test-unwritable")  # not creatable, even by root
         message = f"{out}: field '--out': cannot create or write the output folder"
     res = _bench(["run", *FAKE, "--keyframes", str(keys), "--workers", "1", "--out", str(out)])
     assert res.returncode == 2 and message in res.stderr
@@ -242,19 +279,20 @@ def test_fuse_bad_checkpoint_is_one_line(tmp_path, content):
 
 # ---- 6. leftovers and integrity --------------------------------------------------------------------------
 
+
 def test_damaged_shard_bytes_are_detected_on_merge(tmp_path):
     from bench.runner import merge
 
     cfg = fake_config(keyframe_list(tmp_path, 2), shard_size=2)
     res = quiet_run(cfg, tmp_path / "run")
     path = shard_path(res.run_dir, 0)
-    value = np.float64(res.merged.instances["T_init"].iloc[0][3])       # a translation of the first pose
+    value = np.float64(res.merged.instances["T_init"].iloc[0][3])  # a translation of the first pose
     data = bytearray(path.read_bytes())
     at = data.find(value.tobytes())
     assert at > 0, "the value is not stored verbatim in the shard"
-    data[at + 7] ^= 0x7F                                                # its exponent: a huge number
+    data[at + 7] ^= 0x7F  # its exponent: a huge number
     path.write_bytes(bytes(data))
-    assert read_header(path)["config_hash"] == res.merged.info["config_hash"]   # the footer is intact
+    assert read_header(path)["config_hash"] == res.merged.info["config_hash"]  # the footer is intact
     with pytest.raises(InputError, match="do not match the checksum") as err:
         merge(res.run_dir, quiet=True)
     assert err.value.path == str(path) and err.value.field == "rows_sha256"

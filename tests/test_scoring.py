@@ -1,4 +1,5 @@
 """bench.scoring: the one scoring stage (pose errors) and the one builder of a run's init/refined AUC tables."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,7 +37,7 @@ def test_score_instances_errors_and_misses():
     assert out["add"][0] == pytest.approx(0.01) and out["trans_err_m"][0] == pytest.approx(0.01)
     assert out["rot_err_deg"][0] == pytest.approx(0.0, abs=1e-6)
     assert out["add"][1] == 0.0 and out["adds"][1] == 0.0
-    assert all(np.isinf(out[k][2]) for k in out)                       # a miss: inf everywhere
+    assert all(np.isinf(out[k][2]) for k in out)  # a miss: inf everywhere
     assert 0 < out["adds"][0] <= out["add"][0]
 
 
@@ -49,9 +50,9 @@ def test_score_instances_matches_metrics_and_barely_depends_on_batching():
     cls = np.array([1, 2, 2, 1, 2])
     batch = score_instances(ds, cls, T_est, T_gt)
     for i in range(5):
-        one = score_instances(ds, cls[i:i + 1], T_est[i:i + 1], T_gt[i:i + 1])
+        one = score_instances(ds, cls[i : i + 1], T_est[i : i + 1], T_gt[i : i + 1])
         for k in batch:
-            assert one[k][0] == pytest.approx(batch[k][i], rel=1e-12)   # ADD-S sums in another order
+            assert one[k][0] == pytest.approx(batch[k][i], rel=1e-12)  # ADD-S sums in another order
     pts = ds.model_points(2)
     assert batch["add"][1] == metrics.add(pts, T_est[1, :3, :3], T_est[1, :3, 3], T_gt[1, :3, :3], T_gt[1, :3, 3])
 
@@ -68,14 +69,14 @@ def test_threaded_scoring_with_grids_equals_one_thread_bit_for_bit(tmp_path, mon
     T_gt = np.stack([np.eye(4)] * 40)
     T_est = T_gt.copy()
     T_est[:, :3, 3] = rng.normal(size=(40, 3)) * 0.05
-    T_est[3] = np.nan                                               # a miss
+    T_est[3] = np.nan  # a miss
     monkeypatch.setenv("ARC6D_EVAL_THREADS", "1")
     one = score_instances(Models("models-t1"), cls, T_est, T_gt)
     monkeypatch.setenv("ARC6D_EVAL_THREADS", "2")
     wait = start_scoring(Models("models-t2"), cls, T_est, T_gt)
     two = wait()
     assert all(one[k].tobytes() == two[k].tobytes() for k in one) and np.isinf(two["adds"][3])
-    assert wait() is two                                            # waiting again returns the same result
+    assert wait() is two  # waiting again returns the same result
 
 
 def test_an_error_in_a_scoring_thread_reaches_wait(monkeypatch):
@@ -107,29 +108,36 @@ def test_grid_tree_is_written_to_the_cache_and_read_back_bit_for_bit(tmp_path, m
     ds = Models("models-grid")
     built = model_tree(ds, 1, grid=True)
     assert built.has_grid and len(list((tmp_path / "trees").glob("*.npz"))) == 1
-    with np.load(next((tmp_path / "trees").glob("*.npz"))) as z:     # candidate rows as point indices
+    with np.load(next((tmp_path / "trees").glob("*.npz"))) as z:  # candidate rows as point indices
         assert "grid_cand_index" in z.files and "grid_cand" not in z.files
     scoring._MODEL_TREES.clear()
-    read = model_tree(ds, 1, grid=True)                     # from the file this time
+    read = model_tree(ds, 1, grid=True)  # from the file this time
     assert read is not built and read.has_grid
     query = np.random.default_rng(2).normal(size=(5000, 3)) * 0.06
     plain = ModelTree(ds.model_points(1))
-    expected = plain.nearest_distance(query)                # KD-tree path
+    expected = plain.nearest_distance(query)  # KD-tree path
     assert read.nearest_distance(query).tobytes() == expected.tobytes()
     assert np.array_equal(read.query_order, plain.query_order)
     for path in (tmp_path / "trees").glob("*.npz"):
-        path.write_bytes(b"damaged")                         # an unreadable cache is rebuilt, never trusted
+        path.write_bytes(b"damaged")  # an unreadable cache is rebuilt, never trusted
     scoring._MODEL_TREES.clear()
     assert model_tree(ds, 1, grid=True).nearest_distance(query).tobytes() == expected.tobytes()
 
 
 def test_auc_tables_init_and_refined_leave_out_unreadable_frames():
     names = ["a", "b"]
-    inst = pd.DataFrame({"class_id": [1, 2, 0], "add_init": [0.05, 0.2, np.inf], "adds_init": [0.01, 0.2, np.inf],
-                         "add_refined": [0.0, 0.0, np.inf], "adds_refined": [0.0, 0.0, np.inf]})
+    inst = pd.DataFrame(
+        {
+            "class_id": [1, 2, 0],
+            "add_init": [0.05, 0.2, np.inf],
+            "adds_init": [0.01, 0.2, np.inf],
+            "add_refined": [0.0, 0.0, np.inf],
+            "adds_refined": [0.0, 0.0, np.inf],
+        }
+    )
     init, refined = auc_tables(inst, names)
     assert init["object"].tolist() == ["a", "b", "ALL", "MEAN"]
     assert refined.set_index("object").loc["ALL", "ADD"] == pytest.approx(100.0)
-    assert init.set_index("object").loc["b", "ADD"] == 0.0              # 0.2 m is beyond the 0.1 m curve
+    assert init.set_index("object").loc["b", "ADD"] == 0.0  # 0.2 m is beyond the 0.1 m curve
     forced, _ = auc_tables(inst, names + ["c"], classes=[1, 2, 3])
     assert np.isnan(forced.set_index("object").loc["c", "ADD"])

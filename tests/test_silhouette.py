@@ -1,4 +1,5 @@
 """refiner.silhouette: the dead-zone silhouette potential, the step-free feature image, the indicators."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,12 +17,12 @@ def test_potential_has_a_dead_zone_and_bounded_ramps():
     inst = _disc()
     psi = silhouette_potential(inst, 1, band_px=3.0, ramp_px=4.0)[0]
     assert psi.shape == inst.shape and psi.dtype == np.float32
-    row = psi[20]                       # through the centre: x = 10..30 inside (r = 10)
-    assert row[20] == -1.0              # deep inside: full reward
-    assert row[0] == 1.0                # 10 px outside: full cost
-    assert np.all(row[8:13] == 0.0)     # within 3 px of the boundary at x = 10 (both sides): no force
+    row = psi[20]  # through the centre: x = 10..30 inside (r = 10)
+    assert row[20] == -1.0  # deep inside: full reward
+    assert row[0] == 1.0  # 10 px outside: full cost
+    assert np.all(row[8:13] == 0.0)  # within 3 px of the boundary at x = 10 (both sides): no force
     assert np.all(row[28:33] == 0.0)
-    assert 0.0 < row[6] < 1.0 and -1.0 < row[15] < 0.0   # the ramps
+    assert 0.0 < row[6] < 1.0 and -1.0 < row[15] < 0.0  # the ramps
     assert np.all(np.abs(psi) <= 1.0)
 
 
@@ -61,11 +62,11 @@ def test_fill_ring_removes_the_step_to_the_background():
     A = ramp * (inst > 0)
     filled = fill_ring(A, inst)
     inside = inst > 0
-    assert torch.equal(filled[0][inside], A[0][inside])          # object pixels untouched
+    assert torch.equal(filled[0][inside], A[0][inside])  # object pixels untouched
     ring = (torch.nn.functional.max_pool2d(inside[None, None].float(), 3, 1, 1)[0, 0] > 0) & ~inside
-    assert (filled[0][ring] > 0.15).all()                         # ring carries features, not 0
+    assert (filled[0][ring] > 0.15).all()  # ring carries features, not 0
     far = ~(torch.nn.functional.max_pool2d(ring[None, None].float(), 3, 1, 1)[0, 0] > 0) & ~inside
-    assert (filled[0][far] == 0).all()                            # background beyond the ring stays 0
+    assert (filled[0][far] == 0).all()  # background beyond the ring stays 0
     # Central difference at the left edge pixel now follows the ramp (step ~0.4 before the fill).
     y, x = 20, 10
     step_before = abs(float(A[0, y, x + 1] - A[0, y, x - 1])) / 2

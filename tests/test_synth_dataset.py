@@ -1,4 +1,5 @@
 """End-to-end bench synth: a tiny rendered dataset read back by the project's YCB-Video reader."""
+
 from __future__ import annotations
 
 import hashlib
@@ -27,15 +28,19 @@ W, H = 320, 240
 
 
 def _files(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "a"
-    return synth.generate(out, scenes=1, frames_per_scene=2, seed=3, width=W, height=H, models_root=MODELS,
-                          preview=True, progress=False)
+    return synth.generate(
+        out, scenes=1, frames_per_scene=2, seed=3, width=W, height=H, models_root=MODELS, preview=True, progress=False
+    )
 
 
 def test_layout_and_manifest(dataset):
@@ -49,8 +54,13 @@ def test_layout_and_manifest(dataset):
     assert (dataset / "image_sets/keyframe.txt").read_text().split() == ["9048/000001", "9048/000002"]
     assert len((dataset / "image_sets/classes.txt").read_text().split()) == 21
     generated = {p.parent.name for p in (dataset / "models").glob("*/texture_map.png")}
-    assert generated and not generated & {"011_banana", "037_scissors", "040_large_marker", "051_large_clamp",
-                                          "061_foam_brick"}
+    assert generated and not generated & {
+        "011_banana",
+        "037_scissors",
+        "040_large_marker",
+        "051_large_clamp",
+        "061_foam_brick",
+    }
 
 
 def test_read_back_with_the_reader(dataset):
@@ -122,11 +132,21 @@ def test_init_files_follow_the_toolbox_format(dataset):
 
 
 def test_same_seed_is_byte_identical_other_seed_differs(dataset, tmp_path):
-    again = synth.generate(tmp_path / "b", scenes=1, frames_per_scene=2, seed=3, width=W, height=H,
-                           models_root=MODELS, preview=True, progress=False)
+    again = synth.generate(
+        tmp_path / "b",
+        scenes=1,
+        frames_per_scene=2,
+        seed=3,
+        width=W,
+        height=H,
+        models_root=MODELS,
+        preview=True,
+        progress=False,
+    )
     assert _files(again) == _files(dataset)
-    other = synth.generate(tmp_path / "c", scenes=1, frames_per_scene=1, seed=4, width=W, height=H,
-                           models_root=MODELS, progress=False)
+    other = synth.generate(
+        tmp_path / "c", scenes=1, frames_per_scene=1, seed=4, width=W, height=H, models_root=MODELS, progress=False
+    )
     a, b = _files(dataset), _files(other)
     assert a["data/9048/000001-color.png"] != b["data/9048/000001-color.png"]
     assert a["data/9048/000001-meta.mat"] != b["data/9048/000001-meta.mat"]
@@ -139,9 +159,9 @@ def test_preview_is_a_contact_sheet(dataset):
     img = cv2.imread(str(dataset / "preview.png"))
     assert img is not None and img.shape[1] == 3 * 320 and img.shape[0] >= 2 * 160 + 52
     assert img[:, 320:640].std() > 10 and img[:, 640:].std() > 10  # label colours and depth are not blank
-    title = Image.open(dataset / "preview.png").text["Description"]   # the stamp drawn in the title band
+    title = Image.open(dataset / "preview.png").text["Description"]  # the stamp drawn in the title band
     assert title.startswith("SYNTHETIC data") and "seed 3" in title
-    assert img[:20].std() > 5                                        # the title band is not blank
+    assert img[:20].std() > 5  # the title band is not blank
 
 
 def test_mat_files_are_deterministic_and_readable(tmp_path):
@@ -166,8 +186,9 @@ def test_bad_parameters_and_missing_models_raise_input_error(tmp_path, monkeypat
 
 def test_ensure_default_dataset_generates_once_and_on_version_change(tmp_path, monkeypatch):
     monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
-    monkeypatch.setattr(synth, "DEFAULT_DATASET", dict(scenes=1, frames_per_scene=1, seed=0, split="test",
-                                                       width=64, height=48))
+    monkeypatch.setattr(
+        synth, "DEFAULT_DATASET", dict(scenes=1, frames_per_scene=1, seed=0, split="test", width=64, height=48)
+    )
     root = synth.ensure_default_dataset(tmp_path)
     assert root == tmp_path / f"synth-mini-v{synth.GENERATOR_VERSION}"
     manifest = root / "arc6d_synth.json"
@@ -185,8 +206,29 @@ def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypa
 
     monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
     out = tmp_path / "cli"
-    assert main(["synth", "--out", str(out), "--scenes", "1", "--frames-per-scene", "1", "--width", "64",
-                 "--height", "48", "--seed", "2", "--split", "train", "--preview"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--out",
+                str(out),
+                "--scenes",
+                "1",
+                "--frames-per-scene",
+                "1",
+                "--width",
+                "64",
+                "--height",
+                "48",
+                "--seed",
+                "2",
+                "--split",
+                "train",
+                "--preview",
+            ]
+        )
+        == 0
+    )
     assert (out / "preview.png").is_file() and (out / "data/9001/000001-color.png").is_file()
     assert main(["synth", "--out", str(out), "--scenes", "0"]) == 2
     assert "--scenes" in capsys.readouterr().err
@@ -203,9 +245,9 @@ def test_cli_refuses_a_used_folder_unless_overwrite(tmp_path, capsys, monkeypatc
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
-    assert (out / "preview.png").is_file()              # refused: nothing touched
+    assert (out / "preview.png").is_file()  # refused: nothing touched
     assert main(args + ["--overwrite"]) == 0
-    assert not (out / "preview.png").exists()           # cleared first: no stale preview of the earlier run
+    assert not (out / "preview.png").exists()  # cleared first: no stale preview of the earlier run
     assert (out / "arc6d_synth.json").is_file()
 
 

@@ -1,4 +1,5 @@
 """PoseCNN-like init error model of bench synth: statistics, determinism and the advertised AUC band."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -47,7 +48,9 @@ def test_icp_init_is_much_tighter_than_rgb():
 
 
 def test_inits_are_reproducible_and_share_detections():
-    T = np.stack([make_T(random_rotation(np.random.default_rng(i)), np.array([0, 0, 0.7 + 0.1 * i])) for i in range(40)])
+    T = np.stack(
+        [make_T(random_rotation(np.random.default_rng(i)), np.array([0, 0, 0.7 + 0.1 * i])) for i in range(40)]
+    )
     names = [NAME] * len(T)
     a = inits.posecnn_like_inits(T, names, np.random.default_rng([5, 48, 1]))
     b = inits.posecnn_like_inits(T, names, np.random.default_rng([5, 48, 1]))

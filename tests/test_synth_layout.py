@@ -1,4 +1,5 @@
 """Scene sampling of bench synth: resting poses, no interpenetration, cameras looking at the table."""
+
 from __future__ import annotations
 
 import numpy as np

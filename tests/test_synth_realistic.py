@@ -1,4 +1,5 @@
 """The realistic appearance of bench synth, the real-frame training source and the validation on real frames."""
+
 from __future__ import annotations
 
 import json
@@ -21,7 +22,7 @@ torch.set_num_threads(1)
 SHARED = shared_dir()
 MODELS = SHARED / "ycbv" / "models"
 REAL = SHARED / "ycbv_real"
-pytestmark = pytest.mark.shared   # the real YCB-Video material (skipped where it is absent)
+pytestmark = pytest.mark.shared  # the real YCB-Video material (skipped where it is absent)
 
 
 def test_every_class_has_a_real_texture():
@@ -39,13 +40,15 @@ def test_a_missing_texture_is_one_input_error(tmp_path):
 def test_context_meshes_are_closed_and_sized():
     tex = np.zeros((4, 4, 3), np.uint8)
     box = realistic.box_mesh("b", (0.2, 0.1, 0.05), tex)
-    assert np.allclose(box.vertices.min(axis=0), [-0.1, -0.05, 0]) and np.allclose(box.vertices.max(axis=0), [0.1, 0.05, 0.05])
+    assert np.allclose(box.vertices.min(axis=0), [-0.1, -0.05, 0]) and np.allclose(
+        box.vertices.max(axis=0), [0.1, 0.05, 0.05]
+    )
     cyl = realistic.cylinder_mesh("c", 0.03, 0.1, tex, segments=12)
     r = np.linalg.norm(cyl.vertices[:, :2], axis=1)
     assert r.max() == pytest.approx(0.03, abs=1e-6) and cyl.vertices[:, 2].max() == pytest.approx(0.1)
     import trimesh
 
-    assert trimesh.Trimesh(box.vertices, box.faces).is_volume     # closed and consistently wound
+    assert trimesh.Trimesh(box.vertices, box.faces).is_volume  # closed and consistently wound
     assert trimesh.Trimesh(cyl.vertices, cyl.faces, process=True).is_watertight
 
 
@@ -55,7 +58,7 @@ def test_camera_response_is_seeded_and_clips_highlights():
     b = realistic.camera_response(rgb, np.random.default_rng(1))
     assert a.dtype == np.uint8 and a.shape == rgb.shape and np.array_equal(a, b)
     bright = [realistic.camera_response(rgb, np.random.default_rng(s)) for s in range(20)]
-    assert max(float((im == 255).mean()) for im in bright) > 0.2          # some exposures clip the whites
+    assert max(float((im == 255).mean()) for im in bright) > 0.2  # some exposures clip the whites
     assert 1.0 < noise_sigma(a.astype(np.float32) @ np.float32([0.299, 0.587, 0.114])) < 8.0
 
 
@@ -63,15 +66,24 @@ def test_sensor_depth_drops_edges_and_keeps_flat_surfaces():
     depth = np.full((60, 80), 1.0, np.float32)
     depth[20:40, 30:50] = 0.7
     out = realistic.sensor_depth(depth, np.random.default_rng(0))
-    assert (out[20:40, 29:31] == 0).all()                               # the step's edge has no reading
+    assert (out[20:40, 29:31] == 0).all()  # the step's edge has no reading
     flat = out[45:, :20][out[45:, :20] > 0]
     assert len(flat) > 0.5 * 15 * 20 and np.abs(flat - 1.0).max() < 0.01
 
 
 @pytest.mark.gl
 def test_a_realistic_dataset_labels_only_the_objects(tmp_path):
-    out = synth.generate(tmp_path / "r", scenes=1, frames_per_scene=1, seed=4, width=160, height=120,
-                         models_root=MODELS, progress=False, appearance="realistic")
+    out = synth.generate(
+        tmp_path / "r",
+        scenes=1,
+        frames_per_scene=1,
+        seed=4,
+        width=160,
+        height=120,
+        models_root=MODELS,
+        progress=False,
+        appearance="realistic",
+    )
     info = json.loads((out / "arc6d_synth.json").read_text())
     assert info["appearance"] == "realistic" and info["parameters"]["camera_distance_m"] == [0.5, 1.2]
     ds = YCBVideo(out)
@@ -79,11 +91,16 @@ def test_a_realistic_dataset_labels_only_the_objects(tmp_path):
     label = frame.label()
     present = set(np.unique(label)) - {0}
     assert present and present <= {o.class_id for o in frame.objects}
-    assert (label == 0).mean() > 0.3                    # desk, floor and distractors are background
-    assert (frame.depth_m() == 0).mean() > 0.0          # the sensor model leaves holes
+    assert (label == 0).mean() > 0.3  # desk, floor and distractors are background
+    assert (frame.depth_m() == 0).mean() > 0.0  # the sensor model leaves holes
     textured = {p.parent.name for p in (out / "models").glob("*/texture_map.png")}
     assert textured == {YCBV_CLASSES[o.class_id - 1] for o in frame.objects} - {
-        "011_banana", "037_scissors", "040_large_marker", "051_large_clamp", "061_foam_brick"}
+        "011_banana",
+        "037_scissors",
+        "040_large_marker",
+        "051_large_clamp",
+        "061_foam_brick",
+    }
 
 
 def test_a_procedural_manifest_names_no_appearance(tmp_path):
@@ -119,7 +136,7 @@ def test_real_videos_must_be_listed():
 
 
 def test_mixed_samples_draw_the_real_fraction():
-    mixed = MixedSamples(lambda: (lambda i: "synthetic"), lambda: (lambda i: "real"), 0.3, seed=5)
+    mixed = MixedSamples(lambda: lambda i: "synthetic", lambda: lambda i: "real", 0.3, seed=5)
     drawn = [mixed(i) for i in range(2000)]
     assert abs(drawn.count("real") / 2000 - 0.3) < 0.04
     assert drawn == [mixed(i) for i in range(2000)]

@@ -1,5 +1,6 @@
 """Every output made on synthetic data says SYNTHETIC: bench eval (console, md, csv provenance), a run's tables,
 basin tables, Table I and the BOP CSV (provenance files beside the CSVs); preview.png in test_synth_dataset."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,8 +18,16 @@ MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "model
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
-    return synth.generate(tmp_path_factory.mktemp("marks") / "synth", scenes=1, frames_per_scene=2, seed=1,
-                          width=160, height=120, models_root=MODELS, progress=False)
+    return synth.generate(
+        tmp_path_factory.mktemp("marks") / "synth",
+        scenes=1,
+        frames_per_scene=2,
+        seed=1,
+        width=160,
+        height=120,
+        models_root=MODELS,
+        progress=False,
+    )
 
 
 def _marked(path: Path) -> bool:
@@ -32,7 +41,7 @@ def _no_local_path(path: Path, data: Path) -> bool:
 def test_bench_eval_console_md_and_csv_provenance(data, tmp_path, capsys, monkeypatch):
     from bench.cli import main
 
-    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))   # entries keyed by a temporary path: not the user's
+    monkeypatch.setenv("ARC6D_CACHE", str(tmp_path / "cache"))  # entries keyed by a temporary path: not the user's
     out = tmp_path / "eval"
     assert main(["eval", "--data-root", str(data), "--init", "gt", "--out", str(out)]) == 0
     assert SYNTHETIC_LABEL in capsys.readouterr().out

@@ -1,5 +1,6 @@
 """Training frames of a YCB-Video copy in its own layout (bench.datasets.ycbv_train): image_sets/train.txt
 under data/, data_syn/NNNNNN-* frames, a frame list, the keyframe.txt fallback, and a training run on it."""
+
 from __future__ import annotations
 
 import json
@@ -19,8 +20,10 @@ MODELS = SHARED / "ycbv" / "models"
 FRAME = "0000/000001"
 SUFFIXES = ("-color.png", "-depth.png", "-label.png", "-meta.mat")
 
-needs_real = pytest.mark.skipif(not (REAL / "data" / "0000").is_dir() or not MODELS.is_dir(),
-                                reason="needs ../shared/ycbv_real and ../shared/ycbv/models")
+needs_real = pytest.mark.skipif(
+    not (REAL / "data" / "0000").is_dir() or not MODELS.is_dir(),
+    reason="needs ../shared/ycbv_real and ../shared/ycbv/models",
+)
 
 
 def _copy_root(tmp_path: Path, train_list: list[str] | None, syn: int, keyframes: bool = True) -> Path:
@@ -70,7 +73,7 @@ def test_keyframe_fallback_and_frame_list(tmp_path, capsys):
     assert "train.txt not found" in capsys.readouterr().err
     frames = tmp_path / "frames.txt"
     frames.write_text("data/0000/000003\n\ndata_syn/000000\n")
-    assert YCBVideoTraining(root, frames).keys == ["0000/000003", "data_syn/000000"]   # exactly the list
+    assert YCBVideoTraining(root, frames).keys == ["0000/000003", "data_syn/000000"]  # exactly the list
     frames.write_text("0000/000003\ndata_syn/0x1\n")
     with pytest.raises(InputError, match="line 2"):
         read_frame_list(frames)
@@ -84,8 +87,10 @@ def test_nothing_to_train_on_is_an_input_error(tmp_path):
     (tmp_path / "image_sets" / "classes.txt").write_text("002_master_chef_can\n")
     with pytest.raises(InputError, match="nothing to train on"):
         YCBVideoTraining(tmp_path)
-    assert bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"),
-                       "--steps", "1"]) == 2
+    assert (
+        bench_main(["train-descriptors", "--data-root", str(tmp_path), "--out", str(tmp_path / "o"), "--steps", "1"])
+        == 2
+    )
 
 
 @needs_real
@@ -95,9 +100,35 @@ def test_train_descriptors_on_a_ycb_video_copy(tmp_path):
     (a copy without image_sets/keyframe.txt: the test keyframes are not training data)."""
     root = _copy_root(tmp_path, ["0000/000004", "0000/000005"], syn=1, keyframes=False)
     out = tmp_path / "ckpt"
-    assert bench_main(["train-descriptors", "--data-root", str(root), "--out", str(out), "--steps", "2",
-                       "--batch", "1", "--resolution", "64x48", "--width", "8", "--num-matches", "20",
-                       "--non-matches", "2", "--eval-pairs", "1", "--threads", "1", "--no-progress"]) == 0
+    assert (
+        bench_main(
+            [
+                "train-descriptors",
+                "--data-root",
+                str(root),
+                "--out",
+                str(out),
+                "--steps",
+                "2",
+                "--batch",
+                "1",
+                "--resolution",
+                "64x48",
+                "--width",
+                "8",
+                "--num-matches",
+                "20",
+                "--non-matches",
+                "2",
+                "--eval-pairs",
+                "1",
+                "--threads",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     record = json.loads((out / "training.json").read_text())
     assert (out / "descriptor_net.pt").is_file() and record["steps"] == 2
     assert Path(record["data_root"]) == root
@@ -112,8 +143,36 @@ def test_train_descriptors_on_shared_ycbv_real_as_it_is(tmp_path, capsys):
     assert len(ds) == 60 and ds.models_root.resolve() == MODELS.resolve()
     out = tmp_path / "ckpt"
     keys = tmp_path / "train.txt"
-    keys.write_text("0001/000001\n0002/000001\n")            # training videos only
-    assert bench_main(["train-descriptors", "--data-root", str(REAL), "--keyframes", str(keys), "--out", str(out),
-                       "--steps", "1", "--batch", "1", "--resolution", "64x48", "--width", "8", "--num-matches",
-                       "20", "--non-matches", "2", "--eval-pairs", "1", "--threads", "1", "--no-progress"]) == 0
+    keys.write_text("0001/000001\n0002/000001\n")  # training videos only
+    assert (
+        bench_main(
+            [
+                "train-descriptors",
+                "--data-root",
+                str(REAL),
+                "--keyframes",
+                str(keys),
+                "--out",
+                str(out),
+                "--steps",
+                "1",
+                "--batch",
+                "1",
+                "--resolution",
+                "64x48",
+                "--width",
+                "8",
+                "--num-matches",
+                "20",
+                "--non-matches",
+                "2",
+                "--eval-pairs",
+                "1",
+                "--threads",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert json.loads((out / "training.json").read_text())["steps"] == 1

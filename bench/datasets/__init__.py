@@ -1,4 +1,5 @@
 """Dataset readers (YCB-Video layout) and the choice of the data root."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -9,6 +9,7 @@ inputs reads the ``meta.mat`` files (with all their checks) and writes the cache
 unreadable ``meta.mat`` skips the cache, so the reader reports it as usual. Arrays in the file: ``counts`` (F,)
 objects per frame, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres, ``K`` (F, 3, 3), ``factor_depth`` (F,).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -29,8 +30,9 @@ def cache_path(dataset) -> Path | None:
     for part in (str(Path(dataset.root).resolve()), "\n".join(dataset.keys)):
         h.update(len(part).to_bytes(8, "little") + part.encode("utf-8"))
     h.update(np.asarray([dataset.frame_index(k) for k in dataset.keys], dtype=np.int64).tobytes())
-    digests = file_digests([Path(dataset.root) / "image_sets" / "classes.txt"]
-                           + [dataset.meta_path(k) for k in dataset.keys])
+    digests = file_digests(
+        [Path(dataset.root) / "image_sets" / "classes.txt"] + [dataset.meta_path(k) for k in dataset.keys]
+    )
     if digests is None:
         return None
     h.update(b"".join(digests))
@@ -54,11 +56,18 @@ def cached_frames(dataset) -> list[Frame]:
 def _read(path: Path, dataset) -> list[Frame] | None:
     arrays = load_npz_cache(path, ("counts", "class_ids", "T", "K", "factor_depth"))
     if arrays is None:
-        return None                                   # unreadable: read the meta files again
+        return None  # unreadable: read the meta files again
     counts, class_ids, T, K, factor = (arrays[n] for n in ("counts", "class_ids", "T", "K", "factor_depth"))
     F = len(dataset)
-    if (counts.shape != (F,) or counts.dtype.kind not in "iu" or (counts < 0).any() or K.shape != (F, 3, 3)
-            or factor.shape != (F,) or class_ids.shape != (int(counts.sum()),) or T.shape != (len(class_ids), 4, 4)):
+    if (
+        counts.shape != (F,)
+        or counts.dtype.kind not in "iu"
+        or (counts < 0).any()
+        or K.shape != (F, 3, 3)
+        or factor.shape != (F,)
+        or class_ids.shape != (int(counts.sum()),)
+        or T.shape != (len(class_ids), 4, 4)
+    ):
         return None
     T.setflags(write=False)
     frames = []

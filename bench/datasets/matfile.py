@@ -1,4 +1,5 @@
 """MATLAB ``.mat`` reading with user-facing errors (shared by the dataset and the initialization readers)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -37,8 +38,11 @@ def _check_sizes(path: Path, listed, variables: list[str]) -> None:
             for d in shape:
                 n *= int(d)
             if n > MAX_MAT_ELEMENTS:
-                raise InputError(path, f"shape {tuple(shape)} ({n} elements) is larger than any valid file's "
-                                       f"(at most {MAX_MAT_ELEMENTS})", field=name)
+                raise InputError(
+                    path,
+                    f"shape {tuple(shape)} ({n} elements) is larger than any valid file's (at most {MAX_MAT_ELEMENTS})",
+                    field=name,
+                )
 
 
 def mat_field(mat: dict, path: str | Path, name: str):

@@ -1,4 +1,5 @@
 """UTF-8 text reading with user-facing errors (shared by the dataset and the initialization readers)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -27,4 +28,6 @@ def read_text(path: str | Path, what: str = "text file", max_bytes: int = MAX_TE
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(path, f"{what} is not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
+        raise InputError(
+            path, f"{what} is not UTF-8 text (byte {exc.start}: {data[exc.start : exc.start + 1]!r})"
+        ) from None

@@ -13,6 +13,7 @@ Layout under ``root``::
 Frames are read lazily (one meta.mat per :meth:`YCBVideo.frame` call); model points are cached.
 Every problem with the files raises :class:`bench.errors.InputError` naming the file and the field.
 """
+
 from __future__ import annotations
 
 import json
@@ -95,7 +96,9 @@ class Frame:
 
     def _beside_meta(self, suffix: str) -> Path:
         name = self.meta_path.name
-        return self.meta_path.with_name(name[:-len("-meta.mat")] + suffix if name.endswith("-meta.mat") else name + suffix)
+        return self.meta_path.with_name(
+            name[: -len("-meta.mat")] + suffix if name.endswith("-meta.mat") else name + suffix
+        )
 
     @property
     def video(self) -> int:
@@ -114,8 +117,9 @@ class Frame:
     def color_size(self) -> tuple[int, int]:
         """(width, height) in pixels of the colour image, read from its header (no decoding)."""
         if not self.color_path.is_file():
-            raise InputError(self.color_path, "colour image not found (this dataset copy may be evaluation-only, "
-                             "without PNGs)")
+            raise InputError(
+                self.color_path, "colour image not found (this dataset copy may be evaluation-only, without PNGs)"
+            )
         from PIL import Image, UnidentifiedImageError
 
         try:
@@ -218,8 +222,11 @@ class YCBVideo:
             canonical_pos = {k: i for i, k in enumerate(_read_keys(default_list))}
             absent = [k for k in self.keys if k not in canonical_pos]
             if absent:
-                raise InputError(list_path, f"keyframe {absent[0]!r} ({len(absent)} of {len(self.keys)} listed) is "
-                                 f"not in {default_list}, whose line numbers number the result files")
+                raise InputError(
+                    list_path,
+                    f"keyframe {absent[0]!r} ({len(absent)} of {len(self.keys)} listed) is "
+                    f"not in {default_list}, whose line numbers number the result files",
+                )
             self._index = {k: canonical_pos[k] for k in self.keys}
         else:
             self._index = dict(self._position)
@@ -270,7 +277,7 @@ class YCBVideo:
 
     # ---- frames -------------------------------------------------------------------------------------------
     def meta_path(self, key: str) -> Path:
-        return Path(f"{self.root}/data/{key}-meta.mat")     # one Path from a string: cheaper than '/' (x 2949)
+        return Path(f"{self.root}/data/{key}-meta.mat")  # one Path from a string: cheaper than '/' (x 2949)
 
     def video_of(self, key: str) -> int:
         """The video (scene) number of a key, e.g. 48 for "0048/000001" (its camera when a meta has none)."""
@@ -295,7 +302,9 @@ class YCBVideo:
 
     def _read_frame(self, key: str) -> Frame:
         path = self.meta_path(key)
-        meta = load_mat(path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})", variables=META_FIELDS)
+        meta = load_mat(
+            path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})", variables=META_FIELDS
+        )
         class_ids = mat_field(meta, path, "cls_indexes")
         try:
             class_ids = np.asarray(class_ids, dtype=np.float64).reshape(-1)
@@ -306,13 +315,17 @@ class YCBVideo:
         class_ids = class_ids.astype(np.int64)
         bad = [int(c) for c in class_ids if not 1 <= c <= len(self.class_names)]
         if bad:
-            raise InputError(path, f"unknown class id {bad[0]} (valid: 1..{len(self.class_names)})", field="cls_indexes")
+            raise InputError(
+                path, f"unknown class id {bad[0]} (valid: 1..{len(self.class_names)})", field="cls_indexes"
+            )
         poses = np.asarray(mat_field(meta, path, "poses"))
         if poses.ndim == 2:
             poses = poses[:, :, None]
         if poses.ndim != 3 or poses.shape[:2] != (3, 4) or poses.shape[2] != len(class_ids):
             raise InputError(
-                path, f"expected shape (3, 4, {len(class_ids)}) for {len(class_ids)} objects, got {poses.shape}", field="poses"
+                path,
+                f"expected shape (3, 4, {len(class_ids)}) for {len(class_ids)} objects, got {poses.shape}",
+                field="poses",
             )
         try:
             poses = poses.astype(np.float64)
@@ -327,8 +340,10 @@ class YCBVideo:
         if not rotation_ok.all():
             n = int(np.flatnonzero(~rotation_ok)[0])
             raise InputError(
-                path, f"object {n} (class {class_ids[n]}): rotation is not orthonormal with det +1 "
-                f"(tolerance {ROTATION_TOLERANCE})", field="poses",
+                path,
+                f"object {n} (class {class_ids[n]}): rotation is not orthonormal with det +1 "
+                f"(tolerance {ROTATION_TOLERANCE})",
+                field="poses",
             )
         T_all = make_T(orthonormalize(poses[:, :, :3]), poses[:, :, 3]) if len(poses) else np.zeros((0, 4, 4))
         T_all.setflags(write=False)
@@ -362,8 +377,14 @@ class YCBVideo:
 
     def make_frame(self, key: str, K: np.ndarray, factor_depth: float, objects: list[GTObject]) -> Frame:
         """A :class:`Frame` of this dataset from already-read meta values (paths follow the layout)."""
-        return Frame(key=key, index=self.frame_index(key), K=K, factor_depth=factor_depth, objects=objects,
-                     meta_path=self.meta_path(key))
+        return Frame(
+            key=key,
+            index=self.frame_index(key),
+            K=K,
+            factor_depth=factor_depth,
+            objects=objects,
+            meta_path=self.meta_path(key),
+        )
 
     def validate(self, models: bool = True) -> None:
         """Check that every listed keyframe has its meta.mat (and, if ``models``, every class its points.xyz).
@@ -381,4 +402,3 @@ class YCBVideo:
                 path = self.model_dir(c) / "points.xyz"
                 if not path.is_file():
                     raise InputError(path, "model points not found")
-

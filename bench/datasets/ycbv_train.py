@@ -14,6 +14,7 @@ said on stderr) and every ``data_syn/*-meta.mat``; a given list takes exactly it
 ``data_syn/NNNNNN`` frames too. Every problem with the files raises :class:`bench.errors.InputError` naming the
 file, as :class:`bench.datasets.YCBVideo` does (whose frame reading this reuses).
 """
+
 from __future__ import annotations
 
 import os
@@ -63,7 +64,7 @@ def synthetic_keys(root: Path) -> list[str]:
     if not folder.is_dir():
         return []
     names = (e.name for e in os.scandir(folder) if e.name.endswith("-meta.mat"))
-    numbers = sorted(n[:-len("-meta.mat")] for n in names if n[:-len("-meta.mat")].isdigit())
+    numbers = sorted(n[: -len("-meta.mat")] for n in names if n[: -len("-meta.mat")].isdigit())
     return [SYN_PREFIX + n for n in numbers]
 
 
@@ -83,7 +84,7 @@ class YCBVideoTraining(YCBVideo):
         if not self.root.is_dir():
             raise InputError(self.root, "dataset root is not a directory", "--data-root")
         self.synthetic = False
-        self.models_root = _models_folder(self.root / "models")   # a link, or a file holding its path
+        self.models_root = _models_folder(self.root / "models")  # a link, or a file holding its path
         self.class_names = _read_lines(self.root / "image_sets" / "classes.txt", "class list")
         sets = self.root / "image_sets"
         if frames is not None:
@@ -92,14 +93,17 @@ class YCBVideoTraining(YCBVideo):
         else:
             self.keyframes_path = sets / TRAIN_LIST
             if not self.keyframes_path.is_file() and (sets / FALLBACK_LIST).is_file():
-                print(f"bench: {self.keyframes_path} not found; training on the frames of {sets / FALLBACK_LIST}",
-                      file=sys.stderr)
+                print(
+                    f"bench: {self.keyframes_path} not found; training on the frames of {sets / FALLBACK_LIST}",
+                    file=sys.stderr,
+                )
                 self.keyframes_path = sets / FALLBACK_LIST
             keys = read_frame_list(self.keyframes_path) if (self.keyframes_path.is_file() or not data_syn) else []
             syn = synthetic_keys(self.root) if data_syn else []
             if not keys and not syn:
-                raise InputError(self.keyframes_path, f"no frame list and no {DATA_SYN}/ frames: nothing to "
-                                 "train on", "--data-root")
+                raise InputError(
+                    self.keyframes_path, f"no frame list and no {DATA_SYN}/ frames: nothing to train on", "--data-root"
+                )
             keys = keys + [k for k in syn if k not in set(keys)]
         self.keys = keys
         self._position = {k: i for i, k in enumerate(self.keys)}
@@ -112,7 +116,7 @@ class YCBVideoTraining(YCBVideo):
 
     def meta_path(self, key: str) -> Path:
         if key.startswith(SYN_PREFIX):
-            return Path(f"{self.root}/{DATA_SYN}/{key[len(SYN_PREFIX):]}-meta.mat")
+            return Path(f"{self.root}/{DATA_SYN}/{key[len(SYN_PREFIX) :]}-meta.mat")
         return super().meta_path(key)
 
     def video_of(self, key: str) -> int:

@@ -1,4 +1,5 @@
 """Writing files in the YCB-Video layout (meta.mat), the inverse of :mod:`bench.datasets.ycbv`."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,8 +7,9 @@ from pathlib import Path
 import numpy as np
 
 
-def meta_fields(class_ids, T_cam_obj: np.ndarray, K: np.ndarray, factor_depth: float = 10000.0,
-                center: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def meta_fields(
+    class_ids, T_cam_obj: np.ndarray, K: np.ndarray, factor_depth: float = 10000.0, center: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """The variables of a ``-meta.mat`` file, as the real dataset stores them (the one home of that layout).
 
     Args:
@@ -33,8 +35,13 @@ def meta_fields(class_ids, T_cam_obj: np.ndarray, K: np.ndarray, factor_depth: f
 
 
 def write_meta_mat(
-    path: str | Path, class_ids, T_cam_obj: np.ndarray, K: np.ndarray, factor_depth: float = 10000.0,
-    writer=None, center: np.ndarray | None = None,
+    path: str | Path,
+    class_ids,
+    T_cam_obj: np.ndarray,
+    K: np.ndarray,
+    factor_depth: float = 10000.0,
+    writer=None,
+    center: np.ndarray | None = None,
 ):
     """Write ``path`` (``.../FFFFFF-meta.mat``) with :func:`meta_fields`.
 

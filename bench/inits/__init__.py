@@ -11,6 +11,7 @@ Specs (``,missing=miss`` after a path counts keyframes without a result file/row
   with ``strata`` the perturbation size is stratified (:class:`PerturbedGroundTruth`).
 - ``gt``: the ground truth.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,9 +24,19 @@ from bench.inits.from_gt import PERTURB_ROT_DEG, PERTURB_TRANS_M, GroundTruth, P
 from bench.inits.per_keyframe import HeatmapsResults, PoseCNNResults, SimpleMatResults, write_heatmaps_csv
 
 __all__ = [
-    "InitSource", "load_init", "SPEC_KINDS",
-    "PoseCNNResults", "SimpleMatResults", "HeatmapsResults", "BOPResults", "GroundTruth", "PerturbedGroundTruth",
-    "BOPRow", "read_bop_csv", "write_bop_csv", "write_heatmaps_csv",
+    "InitSource",
+    "load_init",
+    "SPEC_KINDS",
+    "PoseCNNResults",
+    "SimpleMatResults",
+    "HeatmapsResults",
+    "BOPResults",
+    "GroundTruth",
+    "PerturbedGroundTruth",
+    "BOPRow",
+    "read_bop_csv",
+    "write_bop_csv",
+    "write_heatmaps_csv",
 ]
 
 POSECNN_DIR = "results_PoseCNN_RSS2018"
@@ -78,7 +89,7 @@ def _make_source(spec: str, dataset) -> InitSource:
             strata, sample = int(options.get("strata", 0)), int(options.get("sample", 0))
         except ValueError:
             raise _spec_error(spec, "ROT_DEG and TRANS_M must be numbers, SEED, strata and sample integers") from None
-        if not (0 <= rot <= 180 and 0 <= trans < math.inf):   # also rejects NaN and inf
+        if not (0 <= rot <= 180 and 0 <= trans < math.inf):  # also rejects NaN and inf
             raise _spec_error(spec, "need 0 <= ROT_DEG <= 180 and a finite TRANS_M >= 0")
         if strata < 0 or sample < 0:
             raise _spec_error(spec, "strata and sample must be >= 0")

@@ -4,6 +4,7 @@ An :class:`InitSource` answers, for one frame, ``{class_id: T_cam_obj (4, 4) | N
 frame's GT objects: matching is by class only, as in the YCB_Video_toolbox (the first result row of that class;
 no row -> ``None``, a miss, scored ``inf``).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -75,13 +76,19 @@ def quat_rows_to_T(rows: np.ndarray, path: str | Path, field: str) -> list[np.nd
     half_zero = ~present & rows[:, 4:].any(axis=1)
     if half_zero.any():
         i = int(np.flatnonzero(half_zero)[0])
-        raise InputError(path, f"row {i}: zero quaternion with a non-zero translation (only an all-zero row means "
-                               f"'no estimate'; {int(half_zero.sum())} such row(s))", field=field)
+        raise InputError(
+            path,
+            f"row {i}: zero quaternion with a non-zero translation (only an all-zero row means "
+            f"'no estimate'; {int(half_zero.sum())} such row(s))",
+            field=field,
+        )
     norms = np.linalg.norm(q, axis=1)
     bad = present & (np.abs(norms - 1.0) > QUAT_NORM_TOLERANCE)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(path, f"row {i}: quaternion norm {norms[i]:.4g} is not 1 (tolerance {QUAT_NORM_TOLERANCE})", field=field)
+        raise InputError(
+            path, f"row {i}: quaternion norm {norms[i]:.4g} is not 1 (tolerance {QUAT_NORM_TOLERANCE})", field=field
+        )
     T = np.full((len(rows), 4, 4), np.nan)
     if present.any():
         T[present] = make_T(quat_to_rot(q[present] / norms[present, None]), rows[present, 4:])
@@ -114,7 +121,9 @@ def parse_options(arg: str) -> tuple[str, dict[str, str]]:
         else:
             path_parts.append(p)
     if options.get("missing", "error") not in ("error", "miss"):
-        raise InputError(None, f"option missing={options['missing']!r}: use missing=error or missing=miss", field="--init")
+        raise InputError(
+            None, f"option missing={options['missing']!r}: use missing=error or missing=miss", field="--init"
+        )
     return ",".join(path_parts), options
 
 

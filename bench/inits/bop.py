@@ -6,6 +6,7 @@ to the camera. BOP ycbv models are the YCB-Video models shifted so that the orig
 YCB-Video keys map to BOP ids as ``"00SS/FFFFFF"`` <-> ``scene_id = SS``, ``im_id = FFFFFF``; ``obj_id`` is the
 YCB-Video class id. Several rows for one (scene, image, object): the highest score wins.
 """
+
 from __future__ import annotations
 
 import csv
@@ -64,15 +65,23 @@ def write_bop_csv(rows, path: str | Path, dataset) -> Path:
                 c = centers[r.obj_id] = bop_model_center(dataset.model_points(r.obj_id))
             R = np.asarray(r.T_cam_obj, dtype=np.float64)[:3, :3]
             t_mm = 1000.0 * (np.asarray(r.T_cam_obj, dtype=np.float64)[:3, 3] + R @ c)
-            w.writerow([
-                int(r.scene_id), int(r.im_id), int(r.obj_id), repr(float(r.score)),
-                " ".join(repr(float(v)) for v in R.reshape(-1)), " ".join(repr(float(v)) for v in t_mm),
-                repr(float(r.time)),
-            ])
+            w.writerow(
+                [
+                    int(r.scene_id),
+                    int(r.im_id),
+                    int(r.obj_id),
+                    repr(float(r.score)),
+                    " ".join(repr(float(v)) for v in R.reshape(-1)),
+                    " ".join(repr(float(v)) for v in t_mm),
+                    repr(float(r.time)),
+                ]
+            )
     return path
 
 
-def read_bop_csv(path: str | Path, num_classes: int) -> dict[tuple[int, int], dict[int, tuple[float, np.ndarray, np.ndarray]]]:
+def read_bop_csv(
+    path: str | Path, num_classes: int
+) -> dict[tuple[int, int], dict[int, tuple[float, np.ndarray, np.ndarray]]]:
     """``{(scene_id, im_id): {obj_id: (score, R (3, 3), t_bop_mm (3,))}}`` keeping the highest score per object."""
     path = Path(path)
     if not path.is_file():
@@ -92,8 +101,9 @@ def read_bop_csv(path: str | Path, num_classes: int) -> dict[tuple[int, int], di
             try:
                 values[name] = parse(cells[i])
             except ValueError:
-                raise InputError(path, f"line {n}: {cells[i]!r} is not {'an integer' if parse is int else 'a number'}",
-                                 field=name) from None
+                raise InputError(
+                    path, f"line {n}: {cells[i]!r} is not {'an integer' if parse is int else 'a number'}", field=name
+                ) from None
         scene, im, score, seconds = values["scene_id"], values["im_id"], values["score"], values["time"]
         for name, v in (("scene_id", scene), ("im_id", im)):
             if v < 0:
@@ -101,8 +111,7 @@ def read_bop_csv(path: str | Path, num_classes: int) -> dict[tuple[int, int], di
         if not np.isfinite(score):
             raise InputError(path, f"line {n}: score is {score} (must be a finite number)", field="score")
         if not np.isfinite(seconds):
-            raise InputError(path, f"line {n}: time is {seconds} (must be a finite number; -1 = unknown)",
-                             field="time")
+            raise InputError(path, f"line {n}: time is {seconds} (must be a finite number; -1 = unknown)", field="time")
         try:
             R = np.array([float(v) for v in cells[4].split()])
             t = np.array([float(v) for v in cells[5].split()])
@@ -146,9 +155,11 @@ class BOPResults(InitSource):
             return
         first = min(self.rows)
         raise InputError(
-            self.path, f"none of its {len(self.rows)} images matches a keyframe of {dataset.root} (first row "
+            self.path,
+            f"none of its {len(self.rows)} images matches a keyframe of {dataset.root} (first row "
             f"scene_id {first[0]}, im_id {first[1]}; first keyframe {dataset.keys[0]}): results of another dataset?",
-            field="scene_id/im_id")
+            field="scene_id/im_id",
+        )
 
     def _center(self, class_id: int) -> np.ndarray:
         c = self._centers.get(class_id)
@@ -162,8 +173,9 @@ class BOPResults(InitSource):
             if self.missing == "miss":
                 return {o.class_id: None for o in frame.objects}
             raise InputError(
-                self.path, f"no row for keyframe {frame.key} (scene_id, im_id = {bop_ids(frame.key)}); add "
-                "',missing=miss' to the spec to count such keyframes as misses"
+                self.path,
+                f"no row for keyframe {frame.key} (scene_id, im_id = {bop_ids(frame.key)}); add "
+                "',missing=miss' to the spec to count such keyframes as misses",
             )
         out: dict[int, np.ndarray | None] = {}
         for obj in frame.objects:
@@ -179,7 +191,11 @@ class BOPResults(InitSource):
         from data_manifests import file_sha256
 
         return {
-            "name": self.name, "kind": "BOPResults", "file": str(self.path.resolve()), "sha256": file_sha256(self.path),
-            "images": len(self.rows), "missing_image": self.missing,
+            "name": self.name,
+            "kind": "BOPResults",
+            "file": str(self.path.resolve()),
+            "sha256": file_sha256(self.path),
+            "images": len(self.rows),
+            "missing_image": self.missing,
             "frame_conversion": "t_ycbv = t_bop/1000 - R c, c = bbox centre of points.xyz",
         }

@@ -1,4 +1,5 @@
 """Initializations made from the ground truth: ``gt`` (a sanity source that must score 100) and ``perturbed``."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,12 +45,19 @@ class PerturbedGroundTruth(InitSource):
     (the run's ``YCBVideo``) gives the keyframe order; it is needed only when stratified.
     """
 
-    def __init__(self, rot_deg: float = PERTURB_ROT_DEG, trans_m: float = PERTURB_TRANS_M, seed: int = 0, strata: int = 0,
-                 sample: int = 0, dataset=None):
+    def __init__(
+        self,
+        rot_deg: float = PERTURB_ROT_DEG,
+        trans_m: float = PERTURB_TRANS_M,
+        seed: int = 0,
+        strata: int = 0,
+        sample: int = 0,
+        dataset=None,
+    ):
         self.rot_deg, self.trans_m, self.seed = float(rot_deg), float(trans_m), int(seed)
         self.strata, self.sample = int(strata), int(sample)
         self.dataset = dataset
-        self._first_place: dict[str, int] = {}   # key -> j of the frame's first object (keyframe order)
+        self._first_place: dict[str, int] = {}  # key -> j of the frame's first object (keyframe order)
         self.name = f"perturbed:{self.rot_deg:g},{self.trans_m:g},{self.seed}"
         if self.strata:
             self.name += f",strata={self.strata},sample={self.sample}"
@@ -79,7 +87,7 @@ class PerturbedGroundTruth(InitSource):
         perm = np.random.default_rng(np.random.SeedSequence([self.seed, self.strata])).permutation(self.strata)
         stratum = perm[(place + self.sample) % self.strata]
         draw = np.random.default_rng(np.random.SeedSequence([self.seed, int(rng.integers(2**63)), self.sample]))
-        size = (stratum + draw.uniform()) / self.strata               # in [0, 1], inside its stratum
+        size = (stratum + draw.uniform()) / self.strata  # in [0, 1], inside its stratum
         axis = draw.normal(size=3)
         direction = draw.normal(size=3)
         out = np.array(T, dtype=np.float64, copy=True)
@@ -102,15 +110,23 @@ class PerturbedGroundTruth(InitSource):
 
     def describe(self) -> dict:
         out = {
-            "name": self.name, "kind": "PerturbedGroundTruth", "rot_deg": self.rot_deg, "trans_m": self.trans_m,
+            "name": self.name,
+            "kind": "PerturbedGroundTruth",
+            "rot_deg": self.rot_deg,
+            "trans_m": self.trans_m,
             "seed": self.seed,
             "statement": "rotation about a uniform random axis by U(-rot_deg, rot_deg), translation U(-trans_m, trans_m) "
-                         "per axis; generator SeedSequence([seed, scene, frame, class_id])",
+            "per axis; generator SeedSequence([seed, scene, frame, class_id])",
         }
         if self.strata:
-            out.update(strata=self.strata, sample=self.sample, statement=(
-                "size s uniform in stratum perm[(j + sample) mod strata] of [0, 1] (j: the object's place in "
-                "keyframe order, one per class; perm seeded by SeedSequence([seed, strata]); the draw inside it "
-                "by SeedSequence([seed, scene, frame, class_id])); rotation by s*rot_deg about a uniform random "
-                "axis, translation s*trans_m along a uniform random direction"))
+            out.update(
+                strata=self.strata,
+                sample=self.sample,
+                statement=(
+                    "size s uniform in stratum perm[(j + sample) mod strata] of [0, 1] (j: the object's place in "
+                    "keyframe order, one per class; perm seeded by SeedSequence([seed, strata]); the draw inside it "
+                    "by SeedSequence([seed, scene, frame, class_id])); rotation by s*rot_deg about a uniform random "
+                    "axis, translation s*trans_m along a uniform random direction"
+                ),
+            )
         return out

@@ -17,6 +17,7 @@ All poses are qw qx qy qz tx ty tz; an all-zero quaternion is a failure (miss); 
 :func:`bench.inits.base.quat_rows_to_T`. A keyframe without its file raises :class:`InputError` unless the
 spec carries ``missing=miss`` (then every object of that keyframe is a miss).
 """
+
 from __future__ import annotations
 
 import os
@@ -43,7 +44,7 @@ class PerKeyframeSource(InitSource):
         self.missing = missing
         if not self.directory.is_dir():
             raise InputError(self.directory, f"results folder of init '{name}' not found")
-        self._parsed: dict[int, tuple] = {}             # Frame.index -> read(path_for(frame)), by preload
+        self._parsed: dict[int, tuple] = {}  # Frame.index -> read(path_for(frame)), by preload
 
     def path_for(self, frame) -> Path:
         return Path(f"{self.directory}/{frame.index:0{self.digits}d}{self.suffix}")
@@ -53,11 +54,13 @@ class PerKeyframeSource(InitSource):
         if not names or any(f"{dataset.result_index(k):0{self.digits}d}{self.suffix}" in names for k in dataset.keys):
             return
         raise InputError(
-            self.directory, f"none of its {len(names)} result files ({min(names)} ...) belongs to a keyframe of "
-            f"{dataset.root} (keyframe positions 0..{len(dataset) - 1}): results of another dataset?")
+            self.directory,
+            f"none of its {len(names)} result files ({min(names)} ...) belongs to a keyframe of "
+            f"{dataset.root} (keyframe positions 0..{len(dataset) - 1}): results of another dataset?",
+        )
 
     def estimates(self, frame) -> dict[int, np.ndarray | None]:
-        parsed = self._parsed.get(frame.index)          # preloaded (the file existed then)
+        parsed = self._parsed.get(frame.index)  # preloaded (the file existed then)
         if parsed is not None:
             return match_by_class(frame, *parsed)
         path = self.path_for(frame)
@@ -65,8 +68,9 @@ class PerKeyframeSource(InitSource):
             if self.missing == "miss":
                 return {o.class_id: None for o in frame.objects}
             raise InputError(
-                path, f"no result file for keyframe {frame.key} (index {frame.index}); add ',missing=miss' to the "
-                "spec to count such keyframes as misses"
+                path,
+                f"no result file for keyframe {frame.key} (index {frame.index}); add ',missing=miss' to the "
+                "spec to count such keyframes as misses",
             )
         return match_by_class(frame, *self.read(path))
 

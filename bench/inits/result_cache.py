@@ -9,6 +9,7 @@ reads the files again (with all their checks, errors naming the file) and writes
 ``counts`` (F,) rows per file, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres (NaN rows where ``miss``),
 ``miss`` (M,) bool (an all-zero pose row).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -29,7 +30,7 @@ def cached_reads(source, paths: list[Path]) -> dict[Path, tuple[np.ndarray, list
     params = json.dumps({"kind": type(source).__name__, **source.read_parameters()}, sort_keys=True)
     h.update(len(params).to_bytes(8, "little") + params.encode())
     digests = file_digests(paths)
-    if digests is None:                               # unreadable: the reader reports it, naming the file
+    if digests is None:  # unreadable: the reader reports it, naming the file
         return {p: source.read(p) for p in paths}
     for path, digest in zip(paths, digests):
         name = Path(path).name.encode()
@@ -49,9 +50,14 @@ def _read(cache: Path, paths: list[Path]):
     if arrays is None:
         return None
     counts, class_ids, T, miss = (arrays[n] for n in ("counts", "class_ids", "T", "miss"))
-    if (counts.shape != (len(paths),) or counts.dtype.kind not in "iu" or (counts < 0).any()
-            or class_ids.shape != (int(counts.sum()),) or T.shape != (len(class_ids), 4, 4)
-            or miss.shape != class_ids.shape):
+    if (
+        counts.shape != (len(paths),)
+        or counts.dtype.kind not in "iu"
+        or (counts < 0).any()
+        or class_ids.shape != (int(counts.sum()),)
+        or T.shape != (len(class_ids), 4, 4)
+        or miss.shape != class_ids.shape
+    ):
         return None
     out, start = {}, 0
     for path, n in zip(paths, counts):

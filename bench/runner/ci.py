@@ -12,6 +12,7 @@ A second run guards the RGB-D method's gain on the main job's init (``RGBD_RUN``
 
 Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,8 +30,14 @@ from refiner.presets import DEFAULT_ITERATIONS  # torch-free
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
 CI_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0}
-RGBD_RUN = {"init": "posecnn", "limit": 12, "iterations": DEFAULT_ITERATIONS, "shard_size": 3, "seed": 0,
-             "refine_preset": "rgbd"}
+RGBD_RUN = {
+    "init": "posecnn",
+    "limit": 12,
+    "iterations": DEFAULT_ITERATIONS,
+    "shard_size": 3,
+    "seed": 0,
+    "refine_preset": "rgbd",
+}
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
 """Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the
 method's required ADD gain (+5); the baseline gains +8.2 / +9.6 ADD and +2.7 / +3.4 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
@@ -52,8 +59,9 @@ def ci_config(abstraction: str | None = None, run: dict = CI_RUN):
     from bench.datasets import resolve_data_root
     from bench.runner import RunConfig, default_abstraction
 
-    return RunConfig(data_root=str(resolve_data_root(None).resolve()),
-                     abstraction=abstraction or default_abstraction(), **run)
+    return RunConfig(
+        data_root=str(resolve_data_root(None).resolve()), abstraction=abstraction or default_abstraction(), **run
+    )
 
 
 def scores(merged) -> dict:
@@ -84,12 +92,12 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         rgbd_config, rgbd_merged, rgbd_seconds = ci_run(Path(tmp) / "rgbd", workers, run_spec=RGBD_RUN)
     baseline = {
         "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
-                "it and requires each refined score within tolerance_auc of these and refined - init >= min_gain "
-                "on MEAN and ALL",
+        "it and requires each refined score within tolerance_auc of these and refined - init >= min_gain "
+        "on MEAN and ALL",
         "command": f"python -m bench.runner.ci --out {Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path} --workers {workers}",
         "equivalent_bench_run": f"bench run --init {CI_RUN['init']} --limit {CI_RUN['limit']} --iterations "
-                                f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
-                                f"--abstraction {config.abstraction} --refine-preset {config.refine_preset}",
+        f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
+        f"--abstraction {config.abstraction} --refine-preset {config.refine_preset}",
         "abstraction": config.abstraction,
         "abstraction_is_method": config.abstraction == "learned",
         "dataset": "embedded synthetic default (bench.synth.ensure_default_dataset), first 12 keyframes",
@@ -102,18 +110,23 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         "instances": int(len(merged.instances)),
         "rgbd_posecnn": {
             "what": "RGB-D method (preset rgbd: learned abstraction + depth) on the PoseCNN-like init of the same "
-                    "12 frames; the test requires refined within tolerance_auc of these and refined - init >= "
-                    "min_gain on MEAN and ALL",
+            "12 frames; the test requires refined within tolerance_auc of these and refined - init >= "
+            "min_gain on MEAN and ALL",
             "equivalent_bench_run": f"bench run --init {RGBD_RUN['init']} --limit {RGBD_RUN['limit']} --refine-preset "
-                                    f"{RGBD_RUN['refine_preset']} --shard-size {RGBD_RUN['shard_size']}",
+            f"{RGBD_RUN['refine_preset']} --shard-size {RGBD_RUN['shard_size']}",
             "config": {k: v for k, v in rgbd_config.to_dict().items() if k != "data_root"},
             "min_gain": RGBD_MIN_GAIN,
             "scores": scores(rgbd_merged),
             "seconds": round(rgbd_seconds, 1),
         },
-        "produced": {"commit": git_commit(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                     "machine": f"{socket.gethostname()} ({platform.machine()}, {os.cpu_count()} cores)",
-                     "seconds": round(seconds, 1), "workers": workers, "versions": versions()},
+        "produced": {
+            "commit": git_commit(),
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "machine": f"{socket.gethostname()} ({platform.machine()}, {os.cpu_count()} cores)",
+            "seconds": round(seconds, 1),
+            "workers": workers,
+            "versions": versions(),
+        },
     }
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(baseline, indent=2, sort_keys=False) + "\n")

@@ -3,6 +3,7 @@
 A run directory belongs to exactly one :class:`RunConfig`; its hash is written into ``config.json`` and
 into every shard header, so shards of different configurations are never mixed.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -65,8 +66,9 @@ class RunConfig:
         # the API and vice versa (the root is part of the run hash).
         object.__setattr__(self, "data_root", str(Path(self.data_root).resolve()))
         if self.abstraction not in ABSTRACTIONS:
-            raise InputError(None, f"unknown abstraction {self.abstraction!r}; choose one of {ABSTRACTIONS}",
-                             "--abstraction")
+            raise InputError(
+                None, f"unknown abstraction {self.abstraction!r}; choose one of {ABSTRACTIONS}", "--abstraction"
+            )
         if self.iterations < 0:
             raise InputError(None, "must be >= 0", "--iterations")
         if self.shard_size is not None and self.shard_size < 1:
@@ -74,11 +76,15 @@ class RunConfig:
         if self.limit is not None and self.limit < 1:
             raise InputError(None, "must be >= 1", "--limit")
         if self.refine_preset not in REFINE_PRESETS and self.refine_preset not in PRESET_ALIASES:
-            raise InputError(None, f"unknown preset {self.refine_preset!r}; choose one of {REFINE_PRESETS}",
-                             "--refine-preset")
+            raise InputError(
+                None, f"unknown preset {self.refine_preset!r}; choose one of {REFINE_PRESETS}", "--refine-preset"
+            )
         if self.render_detail not in RENDER_DETAILS:
-            raise InputError(None, f"unknown render detail {self.render_detail!r}; choose one of "
-                                   f"{tuple(RENDER_DETAILS)}", "--render-detail")
+            raise InputError(
+                None,
+                f"unknown render detail {self.render_detail!r}; choose one of {tuple(RENDER_DETAILS)}",
+                "--render-detail",
+            )
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise InputError(None, f"unknown device {self.device!r}", "--device")
 
@@ -136,13 +142,15 @@ def git_commit() -> str | None:
     """The checkout's HEAD commit (with ``+dirty`` when tracked files changed), or None outside git."""
     repo = Path(__file__).resolve().parents[2]
     try:
-        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=10)
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "-C", str(repo), "diff", "--quiet", "HEAD", "--", "bench", "refiner",
-                                "metrics"], timeout=10).returncode != 0
+        dirty = (
+            subprocess.run(
+                ["git", "-C", str(repo), "diff", "--quiet", "HEAD", "--", "bench", "refiner", "metrics"], timeout=10
+            ).returncode
+            != 0
+        )
         return head.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None
-

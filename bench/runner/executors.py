@@ -4,6 +4,7 @@ Every executor calls :func:`bench.runner.worker.run_shard` per shard; a shard fi
 worker itself, so finished shards survive whatever happens to the parent. Each returns
 ``(outcomes, failure)`` where ``failure`` is the first error text under ``--on-error fail`` (else None).
 """
+
 from __future__ import annotations
 
 import collections
@@ -47,8 +48,12 @@ class LocalPool:
         ctx = mp.get_context("spawn")
         self.size = size
         self.ticks = ctx.Queue()
-        self.executor = ProcessPoolExecutor(max_workers=size, mp_context=ctx, initializer=init_worker_process,
-                                            initargs=(os.getpid(), self.ticks, config_dict))
+        self.executor = ProcessPoolExecutor(
+            max_workers=size,
+            mp_context=ctx,
+            initializer=init_worker_process,
+            initargs=(os.getpid(), self.ticks, config_dict),
+        )
         self.closed = False
         # Processes start on demand: one no-op task each starts them now; it is done once a worker is ready.
         self.ready = [self.executor.submit(int) for _ in range(size)]
@@ -62,8 +67,9 @@ class LocalPool:
             self.ticks.close()
 
 
-def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool,
-                   parent_works: bool = False) -> tuple[list[ShardOutcome], str | None]:
+def run_local_pool(
+    jobs: list[Shard], common: dict, tick: Tick, workers: int | LocalPool, parent_works: bool = False
+) -> tuple[list[ShardOutcome], str | None]:
     """Run shards on a :class:`LocalPool` (or on ``workers`` processes started here) and, with
     ``parent_works``, in this process too (its pipeline registered with :func:`worker.set_pipeline`).
 
@@ -103,13 +109,13 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
 
     def feed(ready):
         try:
-            while not ready.done():     # a worker still starting takes no shard: whoever is free may run it
+            while not ready.done():  # a worker still starting takes no shard: whoever is free may run it
                 if not left():
                     return
                 wait([ready], timeout=0.2)
             while (shard := take()) is not None:
                 run_one(shard, lambda s: pool.executor.submit(run_shard, shard=s, **common).result())
-        except BaseException as exc:    # noqa: BLE001  (re-raised in the main thread)
+        except BaseException as exc:  # noqa: BLE001  (re-raised in the main thread)
             errors.append(exc)
 
     first = take() if parent_works else None
@@ -134,10 +140,10 @@ def run_local_pool(jobs: list[Shard], common: dict, tick: Tick, workers: int | L
         pool.kill()
         raise
     else:
-        pool.ticks.put(END_OF_TICKS)    # the ticks in the queue are passed on, then the workers are stopped:
-        drainer.join(timeout=2)         # every shard is written, waiting for them to exit would be serial time
+        pool.ticks.put(END_OF_TICKS)  # the ticks in the queue are passed on, then the workers are stopped:
+        drainer.join(timeout=2)  # every shard is written, waiting for them to exit would be serial time
         pool.kill()
-        with lock:                      # ticks a worker had not flushed yet: counted from the shards done
+        with lock:  # ticks a worker had not flushed yet: counted from the shards done
             tick(max(0, sum(o.frames for o in outcomes) - ticked[0]))
     return outcomes, (failures[0] if failures else None)
 
@@ -176,15 +182,23 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
             proc.join(timeout=5)
 
 
-def run_ray(jobs: list[Shard], common: dict, tick: Tick, address: str | None, use_gpu: bool,
-            ) -> tuple[list[ShardOutcome], str | None]:
+def run_ray(
+    jobs: list[Shard],
+    common: dict,
+    tick: Tick,
+    address: str | None,
+    use_gpu: bool,
+) -> tuple[list[ShardOutcome], str | None]:
     """Run shards as Ray tasks (``num_gpus=1`` per task when CUDA is used). Connects to ``address`` unless
     Ray is already initialised in this process (e.g. a local ``ray.init`` in tests)."""
     try:
         import ray
     except ImportError:
-        raise InputError(None, "the Ray executor needs the optional extra: pip install \"ray[default]>=2.9,<3\" "
-                               "(or pip install arc6d[ray])", "--executor") from None
+        raise InputError(
+            None,
+            'the Ray executor needs the optional extra: pip install "ray[default]>=2.9,<3" (or pip install arc6d[ray])',
+            "--executor",
+        ) from None
     if not ray.is_initialized():
         ray.init(address=address, log_to_driver=False)
     task = ray.remote(num_cpus=1, num_gpus=1 if use_gpu else 0, max_retries=2)(_ray_shard)

@@ -6,6 +6,7 @@ whole-run lock or its own slice's lock is held (slices of one run may run at onc
 gone (same host: no such PID, or the PID was reused by a younger process) is stale: it is removed with a note.
 A lock held on another host cannot be checked and is respected; its message says how to remove it.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -77,9 +78,13 @@ def run_lock(run_dir: Path, part: tuple[int, int] | None = None, *, command: str
             raise InputError(path, "is not a lock file (a folder?); remove it if no run uses this directory", field)
         owner = _read_owner(path)
         if owner and _alive(owner):
-            raise InputError(path, f"run directory in use by PID {owner.get('pid')} on {owner.get('host')} "
-                             f"(since {owner.get('started', '?')}); wait for it, use another {field}, or delete "
-                             "this file if that process is gone", field)
+            raise InputError(
+                path,
+                f"run directory in use by PID {owner.get('pid')} on {owner.get('host')} "
+                f"(since {owner.get('started', '?')}); wait for it, use another {field}, or delete "
+                "this file if that process is gone",
+                field,
+            )
         print(f"bench {command}: removed a stale lock {path} (PID {owner.get('pid', '?')} is gone)", file=sys.stderr)
         try:
             path.unlink()
@@ -88,19 +93,25 @@ def run_lock(run_dir: Path, part: tuple[int, int] | None = None, *, command: str
         except OSError as exc:
             raise InputError(path, f"cannot remove the stale lock ({exc.strerror or exc})", field) from None
     path = run_dir / lock_name(part)
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "start_time": _start_time(os.getpid()),
-          "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "command": command}
+    me = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "start_time": _start_time(os.getpid()),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "command": command,
+    }
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except FileExistsError:
-        raise InputError(path, f"run directory was just locked by another process; use another {field}",
-                         field) from None
+        raise InputError(
+            path, f"run directory was just locked by another process; use another {field}", field
+        ) from None
     except OSError as exc:
         raise InputError(run_dir, f"cannot write the run directory ({exc.strerror or exc})", field) from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(json.dumps(me) + "\n")
-    except OSError as exc:                               # a full disk
+    except OSError as exc:  # a full disk
         with contextlib.suppress(OSError):
             path.unlink()
         raise InputError(path, f"cannot write the lock ({exc.strerror or exc})", field) from None

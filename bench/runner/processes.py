@@ -5,6 +5,7 @@
 - :func:`sigterm_as_interrupt`: inside it a SIGTERM raises :class:`Terminated` (a ``KeyboardInterrupt``) in the
   main thread; the runner stops its workers, keeps the finished shards and the CLI exits 143.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -15,7 +16,7 @@ import sys
 import threading
 
 PR_SET_PDEATHSIG = 1
-SIGTERM_EXIT_STATUS = 128 + signal.SIGTERM   # 143
+SIGTERM_EXIT_STATUS = 128 + signal.SIGTERM  # 143
 
 
 class Terminated(KeyboardInterrupt):
@@ -32,7 +33,7 @@ def die_with_parent(parent_pid: int) -> bool:
     libc = ctypes.CDLL(None, use_errno=True)
     if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
         return False
-    if os.getppid() != parent_pid:   # the parent died before prctl took effect
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
         os._exit(1)
     return True
 

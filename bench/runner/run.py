@@ -1,4 +1,5 @@
 """``run(config, out, ...)``: refine an initialization on a dataset in resumable shards and merge the results."""
+
 from __future__ import annotations
 
 import contextlib
@@ -48,12 +49,12 @@ class ChecksInputs(Protocol):
 @dataclass
 class RunResult:
     run_dir: Path
-    shards_run: int           # shards computed by this call
-    shards_skipped: int       # finished shards found and kept (resume)
-    shards_total: int         # shards of the whole run (all slices)
+    shards_run: int  # shards computed by this call
+    shards_skipped: int  # finished shards found and kept (resume)
+    shards_total: int  # shards of the whole run (all slices)
     merged: MergedRun | None  # None while other slices are unfinished
-    frames: int = 0           # frames of the shards this call covers (the whole run once merged)
-    frames_failed: int = 0    # of those, frames with an error row (see merge.frame_outcome)
+    frames: int = 0  # frames of the shards this call covers (the whole run once merged)
+    frames_failed: int = 0  # of those, frames with an error row (see merge.frame_outcome)
 
 
 def check_device(device: str) -> None:
@@ -63,18 +64,25 @@ def check_device(device: str) -> None:
     import torch
 
     if not torch.cuda.is_available():
-        raise InputError(None, f"{device!r} asked for, but CUDA is not available here (torch {torch.__version__}, "
-                               f"torch.cuda.is_available() is False); use --device cpu", "--device")
+        raise InputError(
+            None,
+            f"{device!r} asked for, but CUDA is not available here (torch {torch.__version__}, "
+            f"torch.cuda.is_available() is False); use --device cpu",
+            "--device",
+        )
     index = int(device.split(":", 1)[1]) if ":" in device else 0
     if index >= torch.cuda.device_count():
-        raise InputError(None, f"{device!r} asked for, but only {torch.cuda.device_count()} CUDA device(s) exist",
-                         "--device")
+        raise InputError(
+            None, f"{device!r} asked for, but only {torch.cuda.device_count()} CUDA device(s) exist", "--device"
+        )
 
 
-GT_DRIFT_NOTE = ("--init gt starts at the ground truth, but the refiner moves every pose to the minimum of its "
-                 "loss, which sits off the ground truth wherever the observed abstraction (the network's features "
-                 "and masks) differs from the rendered one: refined scores below 100 measure that bias; "
-                 "`bench eval --init gt` scores the ground truth itself (100)")
+GT_DRIFT_NOTE = (
+    "--init gt starts at the ground truth, but the refiner moves every pose to the minimum of its "
+    "loss, which sits off the ground truth wherever the observed abstraction (the network's features "
+    "and masks) differs from the rendered one: refined scores below 100 measure that bias; "
+    "`bench eval --init gt` scores the ground truth itself (100)"
+)
 """Why refining the ground truth does not score 100 (printed by a ``--init gt`` run that refines)."""
 
 
@@ -102,15 +110,22 @@ def _run_info(config: RunConfig, pipeline, workers: int = 1, sliced: bool = Fals
     keys = list(dataset.keys)
     n_frames = len(keys) if config.limit is None else min(config.limit, len(keys))
     described = pipeline.describe()
-    inputs = {"keyframes_sha256": text_sha256(keys[:n_frames]), "init": pipeline.init.describe(),
-              "pipeline": described}
+    inputs = {"keyframes_sha256": text_sha256(keys[:n_frames]), "init": pipeline.init.describe(), "pipeline": described}
     cfg = config.to_dict()
-    run_hash = config_hash(RunConfig.from_dict({**cfg, "extra": {**cfg["extra"], "_inputs": json.dumps(
-        inputs, sort_keys=True, default=str)}}))
+    run_hash = config_hash(
+        RunConfig.from_dict(
+            {**cfg, "extra": {**cfg["extra"], "_inputs": json.dumps(inputs, sort_keys=True, default=str)}}
+        )
+    )
     return {
-        "config": cfg, "config_hash": run_hash, "abstraction": config.abstraction,
-        "abstraction_is_method": config.abstraction == "learned", "synthetic": bool(dataset.synthetic),
-        "class_names": list(dataset.class_names), "inputs": inputs, "versions": versions(),
+        "config": cfg,
+        "config_hash": run_hash,
+        "abstraction": config.abstraction,
+        "abstraction_is_method": config.abstraction == "learned",
+        "synthetic": bool(dataset.synthetic),
+        "class_names": list(dataset.class_names),
+        "inputs": inputs,
+        "versions": versions(),
         "plan": make_plan(n_frames, workers, config.shard_size, sliced),
     }
 
@@ -139,8 +154,13 @@ def _prepare_run_dir(run_dir: Path, info: dict) -> dict:
         if old.get("config_hash") != info["config_hash"]:
             diff = config_difference(old.get("config", {}), info["config"])
             diff += input_difference(old.get("inputs", {}), info["inputs"], info["config"])
-            raise InputError(path, "this run directory holds a different configuration ("
-                             + "; ".join(diff or ["hash differs"]) + "); use a new --out", "config")
+            raise InputError(
+                path,
+                "this run directory holds a different configuration ("
+                + "; ".join(diff or ["hash differs"])
+                + "); use a new --out",
+                "config",
+            )
         return {**info, "plan": old["plan"]}
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
@@ -200,13 +220,28 @@ def run(
         ready = time.time()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
         info = _run_info(config, pipeline, workers, sliced=part is not None)
-        with run_lock(run_dir, part):   # also checks that --out can be written, before any work
-            return _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume,
-                               on_error, progress, quiet, pool, ready, keep_failed)
+        with run_lock(run_dir, part):  # also checks that --out can be written, before any work
+            return _run_locked(
+                config,
+                pipeline,
+                info,
+                run_dir,
+                workers,
+                executor,
+                address,
+                part,
+                resume,
+                on_error,
+                progress,
+                quiet,
+                pool,
+                ready,
+                keep_failed,
+            )
     finally:
         if pool is not None:
-            pool.kill()                 # workers left unused (nothing to run, an error); no-op once
-                                        # run_local_pool stopped them
+            pool.kill()  # workers left unused (nothing to run, an error); no-op once
+            # run_local_pool stopped them
 
 
 @contextlib.contextmanager
@@ -224,8 +259,23 @@ def _render_threads(n: int):
         os.environ.pop("LP_NUM_THREADS", None)
 
 
-def _run_locked(config, pipeline, info, run_dir, workers, executor, address, part, resume, on_error, progress,
-                quiet, pool=None, ready=None, keep_failed=False) -> RunResult:
+def _run_locked(
+    config,
+    pipeline,
+    info,
+    run_dir,
+    workers,
+    executor,
+    address,
+    part,
+    resume,
+    on_error,
+    progress,
+    quiet,
+    pool=None,
+    ready=None,
+    keep_failed=False,
+) -> RunResult:
     info = _prepare_run_dir(run_dir, info)
     run_hash = info["config_hash"]
     all_shards = planned_shards(info["plan"])
@@ -236,12 +286,20 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
         retried = _failed_shards(run_dir, [s for s in mine if s.index in done])
         if retried:
             done -= set(retried)
-            print(f"bench run: retrying {sum(retried.values())} failed frame(s) of {len(retried)} finished shard(s) "
-                  "(--keep-failed keeps them)", file=sys.stderr)
+            print(
+                f"bench run: retrying {sum(retried.values())} failed frame(s) of {len(retried)} finished shard(s) "
+                "(--keep-failed keeps them)",
+                file=sys.stderr,
+            )
     jobs = [s for s in mine if s.index not in done]
     header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
-    common = {"run_dir": str(run_dir), "config_dict": config.to_dict(), "run_hash": run_hash, "header": header,
-              "on_error": on_error}
+    common = {
+        "run_dir": str(run_dir),
+        "config_dict": config.to_dict(),
+        "run_hash": run_hash,
+        "header": header,
+        "on_error": on_error,
+    }
 
     n_frames = sum(len(s.positions) for s in jobs)
     depth_weight = float((info["inputs"].get("pipeline") or {}).get("depth_weight", 0.0) or 0.0)
@@ -252,12 +310,14 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
     else:
         what = f"ABSTRACTION {config.abstraction.upper()} (diagnostic)"
     if not quiet:
-        print(f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; {what}"
-              f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
-              f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}")
+        print(
+            f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; {what}"
+            f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
+            f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}"
+        )
     bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
     try:
-        with _render_threads(FRAME_RENDER_THREADS):   # this process refines like the pool workers do
+        with _render_threads(FRAME_RENDER_THREADS):  # this process refines like the pool workers do
             if not jobs:
                 failure = None
             elif executor == "ray":
@@ -265,7 +325,7 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
             elif workers == 1 or len(jobs) == 1 or pool is None:
                 set_pipeline(run_hash, pipeline, ready)
                 _, failure = run_inprocess(jobs, common, bar.update)
-            else:   # this process is one of the workers, with the pipeline it built for the header
+            else:  # this process is one of the workers, with the pipeline it built for the header
                 set_pipeline(run_hash, pipeline, ready)
                 _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:
@@ -279,14 +339,19 @@ def _run_locked(config, pipeline, info, run_dir, workers, executor, address, par
         outcome = merged.info["outcome"]
     else:
         if not quiet:
-            print(f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
-                  f"`bench merge {run_dir}`")
+            print(
+                f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
+                f"`bench merge {run_dir}`"
+            )
         outcome = _slice_outcome(run_dir, mine)
         if outcome["frames"] and outcome["frames_failed"] == outcome["frames"]:
-            raise RunFailed(f"{run_dir}: no frame of this slice succeeded ({outcome['frames_failed']} of "
-                            f"{outcome['frames']} failed; first error: {outcome['first_error']})")
-    return RunResult(run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"],
-                     outcome["frames_failed"])
+            raise RunFailed(
+                f"{run_dir}: no frame of this slice succeeded ({outcome['frames_failed']} of "
+                f"{outcome['frames']} failed; first error: {outcome['first_error']})"
+            )
+    return RunResult(
+        run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"], outcome["frames_failed"]
+    )
 
 
 def _failed_shards(run_dir: Path, shards: list) -> dict[int, int]:

@@ -5,6 +5,7 @@ A shard is a contiguous block of frame positions. Its file exists only once the 
 killed run leaves are removed when it resumes (:func:`remove_leftovers`). The header holds a SHA-256 of the
 rows (:func:`rows_sha256`), checked by :func:`read_rows`: damaged bytes are an error, never numbers.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -87,8 +88,7 @@ def planned_shards(plan: dict) -> list[Shard]:
         sizes = [int(size) for size in plan["shard_sizes"]]
         stops = np.cumsum(sizes, dtype=np.int64).tolist()
         if sum(sizes) != plan["n_frames"] or any(size < 1 for size in sizes):
-            raise InputError(None, f"shard sizes {plan['shard_sizes']} do not cover {plan['n_frames']} frames",
-                             "plan")
+            raise InputError(None, f"shard sizes {plan['shard_sizes']} do not cover {plan['n_frames']} frames", "plan")
         return [Shard(i, stop - size, stop) for i, (size, stop) in enumerate(zip(sizes, stops))]
     return plan_shards(plan["n_frames"], plan["shard_size"])
 
@@ -135,7 +135,7 @@ def write_shard(path: Path, rows: pd.DataFrame, header: dict) -> None:
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:                 # a full disk: no half file left behind
+    except BaseException:  # a full disk: no half file left behind
         tmp.unlink(missing_ok=True)
         raise
 
@@ -145,18 +145,20 @@ def read_header(path: Path) -> dict:
     read or its header is not a JSON object (a damaged file is an error, never a traceback)."""
     try:
         meta = pq.read_schema(path).metadata or {}
-    except Exception as exc:   # noqa: BLE001  (OSError, ArrowException, UnicodeDecodeError... on damaged bytes)
+    except Exception as exc:  # noqa: BLE001  (OSError, ArrowException, UnicodeDecodeError... on damaged bytes)
         raise InputError(path, f"unreadable Parquet file ({type(exc).__name__}: {_first_line(exc)})") from None
     if HEADER_KEY not in meta:
         raise InputError(path, "no arc6d header in the Parquet metadata", "arc6d")
     try:
         header = json.loads(meta[HEADER_KEY])
-    except ValueError as exc:                            # JSONDecodeError, UnicodeDecodeError
-        raise InputError(path, f"damaged header, not JSON ({_first_line(exc)}); delete the file and resume",
-                         "arc6d") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise InputError(
+            path, f"damaged header, not JSON ({_first_line(exc)}); delete the file and resume", "arc6d"
+        ) from None
     if not isinstance(header, dict) or not isinstance(header.get("config_hash"), str):
-        raise InputError(path, "damaged header (not a JSON object with a config_hash); delete the file and resume",
-                         "arc6d")
+        raise InputError(
+            path, "damaged header (not a JSON object with a config_hash); delete the file and resume", "arc6d"
+        )
     return header
 
 
@@ -171,22 +173,31 @@ def read_rows(path: Path, header: dict | None = None, require_checksum: bool = F
     header = read_header(path) if header is None else header
     try:
         rows = pq.read_table(path).to_pandas()
-    except Exception as exc:   # noqa: BLE001  (pyarrow raises OSError, ArrowException, ValueError... on bad bytes)
-        raise InputError(path, f"unreadable Parquet file ({type(exc).__name__}: {_first_line(exc)}); delete it "
-                               "and resume to recompute it") from None
+    except Exception as exc:  # noqa: BLE001  (pyarrow raises OSError, ArrowException, ValueError... on bad bytes)
+        raise InputError(
+            path,
+            f"unreadable Parquet file ({type(exc).__name__}: {_first_line(exc)}); delete it and resume to recompute it",
+        ) from None
     expected = header.get(CHECKSUM_FIELD)
     if expected is None:
         if not require_checksum:
             return rows
-        raise InputError(path, "no row checksum in the header (written by an older arc6d); recompute it: delete "
-                               "the file and resume", CHECKSUM_FIELD)
+        raise InputError(
+            path,
+            "no row checksum in the header (written by an older arc6d); recompute it: delete the file and resume",
+            CHECKSUM_FIELD,
+        )
     try:
         actual = rows_sha256(rows)
-    except Exception:   # noqa: BLE001  (a damaged column type: not the rows that were written)
+    except Exception:  # noqa: BLE001  (a damaged column type: not the rows that were written)
         actual = None
     if actual != expected:
-        raise InputError(path, "the rows do not match the checksum in the header (damaged file); delete it and "
-                               "resume to recompute that shard", CHECKSUM_FIELD)
+        raise InputError(
+            path,
+            "the rows do not match the checksum in the header (damaged file); delete it and "
+            "resume to recompute that shard",
+            CHECKSUM_FIELD,
+        )
     return rows
 
 
@@ -195,14 +206,21 @@ def check_shard(path: Path, header: dict, run_hash: str, shard: Shard) -> None:
     ``run_hash`` and it covers exactly the planned frames of ``shard`` (index, first and last position; a shard of
     another plan of the same configuration, or a copy of another shard, holds other frames)."""
     if header.get("config_hash") != run_hash:
-        raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != {run_hash}); use "
-                               "a new --out", "config_hash")
+        raise InputError(
+            path,
+            f"shard of another configuration ({header.get('config_hash')} != {run_hash}); use a new --out",
+            "config_hash",
+        )
     planned = (shard.index, shard.start, shard.stop)
     found = tuple(header.get(k) for k in ("shard", "start", "stop"))
     if found != planned:
-        raise InputError(path, f"shard of another plan (shard {found[0]}, frames {found[1]}..{found[2]}; this run "
-                               f"plans shard {shard.index} as frames {shard.start}..{shard.stop}); delete "
-                               f"{path.parent} to recompute, or use a new --out", "start")
+        raise InputError(
+            path,
+            f"shard of another plan (shard {found[0]}, frames {found[1]}..{found[2]}; this run "
+            f"plans shard {shard.index} as frames {shard.start}..{shard.stop}); delete "
+            f"{path.parent} to recompute, or use a new --out",
+            "start",
+        )
 
 
 def rows_sha256(rows: pd.DataFrame) -> str:
@@ -249,11 +267,17 @@ def finished_shards(run_dir: Path, config_hash: str, plan: list[Shard] | None = 
         index = int(path.stem)
         if by_index is None:
             if header.get("config_hash") != config_hash:
-                raise InputError(path, f"shard of another configuration ({header.get('config_hash')} != "
-                                       f"{config_hash}); use a new --out", "config_hash")
+                raise InputError(
+                    path,
+                    f"shard of another configuration ({header.get('config_hash')} != {config_hash}); use a new --out",
+                    "config_hash",
+                )
         elif index not in by_index:
-            raise InputError(path, f"shard of another plan (this run plans {len(by_index)} shards); delete it, or "
-                                   "use a new --out", "shard")
+            raise InputError(
+                path,
+                f"shard of another plan (this run plans {len(by_index)} shards); delete it, or use a new --out",
+                "shard",
+            )
         else:
             check_shard(path, header, config_hash, by_index[index])
         done.add(index)

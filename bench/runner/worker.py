@@ -1,6 +1,7 @@
 """What one worker does: build the pipeline once per process, refine the frames of a shard, score them,
 and write the shard file. Used in-process, by local worker processes and by Ray tasks alike.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -22,7 +23,7 @@ NAN_POSE = [float("nan")] * 16
 
 # One pipeline (dataset, meshes, network, GL context) per process, keyed by the run hash.
 _PIPELINES: dict[str, object] = {}
-_PIPELINE_READY: list[float] = []   # when this process's pipeline was built (Unix time, s)
+_PIPELINE_READY: list[float] = []  # when this process's pipeline was built (Unix time, s)
 
 
 class FrameFailed(RuntimeError):
@@ -71,7 +72,7 @@ def prebuild_pipeline(config_dict: dict) -> None:
         with frame_threads():
             _PREBUILT.append((config.to_dict(), load_factory(config.pipeline)(config)))
         _PIPELINE_READY[:] = [time.time()]
-    except Exception:   # noqa: BLE001  (reported by the shard that builds it again)
+    except Exception:  # noqa: BLE001  (reported by the shard that builds it again)
         _PREBUILT.clear()
 
 
@@ -94,7 +95,7 @@ default, one render thread per core, hands every draw and read-back to those thr
 costs a lone process more CPU and wall time for the same frames, and beside other workers only adds hand-offs
 (docs/benchmarks.md has the measurement). The poses are the same bit for bit."""
 
-_PROGRESS = None   # the pool's progress queue in a worker process (set by init_worker_process)
+_PROGRESS = None  # the pool's progress queue in a worker process (set by init_worker_process)
 
 
 def init_worker_process(parent_pid: int | None = None, progress=None, config_dict: dict | None = None) -> None:
@@ -179,8 +180,10 @@ def init_offset(T_init: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
     """
     from refiner.geometry import rotation_angle_rad
 
-    return (float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3]))),
-            float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3])))
+    return (
+        float(np.degrees(rotation_angle_rad(T_init[:3, :3], T_gt[:3, :3]))),
+        float(np.linalg.norm(T_init[:3, 3] - T_gt[:3, 3])),
+    )
 
 
 def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> list[dict]:
@@ -228,8 +231,9 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
         if T_init is None and status != STATUS_ERROR:
             status = STATUS_MISS
         try:
-            row = _row(key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters,
-                       status, err)
+            row = _row(
+                key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters, status, err
+            )
             row.update(checked)
             if res is not None and getattr(res, "T_optimised", None) is not None:
                 row["T_optimised"] = _flat(res.T_optimised)
@@ -237,9 +241,12 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
             row["add_refined"], row["adds_refined"] = _score(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
             if T_init is not None and np.isfinite(T_init).all():
                 row["rot_init_deg"], row["trans_init_m"] = init_offset(T_init, T_gt)
-                if config.overlap:                # two renders per object: only when asked (basin trans)
-                    row["overlap_init_pct"] = float(metrics.mask_overlap_pct(
-                        pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)))
+                if config.overlap:  # two renders per object: only when asked (basin trans)
+                    row["overlap_init_pct"] = float(
+                        metrics.mask_overlap_pct(
+                            pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)
+                        )
+                    )
         except Exception as exc:
             if on_error == "fail":
                 raise FrameFailed(f"frame {key} class {cid}: {type(exc).__name__}: {exc}") from exc
@@ -256,19 +263,43 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
 def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, error) -> dict:
     inf, nan = float("inf"), float("nan")
     return {
-        "key": key, "index": int(position), "class_id": int(cid), "object": name,
-        "T_gt": _flat(T_gt), "T_init": _flat(T_init), "T_refined": _flat(T_ref),
-        "add_init": inf, "adds_init": inf, "add_refined": inf, "adds_refined": inf,
-        "rot_init_deg": nan, "trans_init_m": nan, "overlap_init_pct": nan,
-        "iterations": int(iters), "seconds": float(seconds), "status": status, "error": error or "",
-        "T_optimised": _flat(T_ref), "accepted": True, "accept_basis": "",
+        "key": key,
+        "index": int(position),
+        "class_id": int(cid),
+        "object": name,
+        "T_gt": _flat(T_gt),
+        "T_init": _flat(T_init),
+        "T_refined": _flat(T_ref),
+        "add_init": inf,
+        "adds_init": inf,
+        "add_refined": inf,
+        "adds_refined": inf,
+        "rot_init_deg": nan,
+        "trans_init_m": nan,
+        "overlap_init_pct": nan,
+        "iterations": int(iters),
+        "seconds": float(seconds),
+        "status": status,
+        "error": error or "",
+        "T_optimised": _flat(T_ref),
+        "accepted": True,
+        "accept_basis": "",
         **{k: nan for k in ACCEPT_COLUMNS if k.endswith(("_init", "_refined"))},
     }
 
 
-ACCEPT_COLUMNS = ("accepted", "accept_basis", "accept_score_init", "accept_score_refined", "depth_score_init",
-                  "depth_score_refined", "mask_score_init", "mask_score_refined", "edge_score_init",
-                  "edge_score_refined")
+ACCEPT_COLUMNS = (
+    "accepted",
+    "accept_basis",
+    "accept_score_init",
+    "accept_score_refined",
+    "depth_score_init",
+    "depth_score_refined",
+    "mask_score_init",
+    "mask_score_refined",
+    "edge_score_init",
+    "edge_score_refined",
+)
 """The acceptance check's columns of ``instances.parquet`` (:class:`bench.pipeline.ObjectResult`,
 :mod:`bench.accept`); ``T_optimised`` beside them is the optimiser's pose (``T_refined`` the one kept).
 ``accept_basis`` is ``""`` where no check ran (``--no-accept-check``, no refinement, a miss)."""
@@ -283,12 +314,18 @@ def shard_timing(started: float, cpu_started: float) -> dict:
     (``finished``, before the file is written), and ``cpu_s``, the CPU seconds of the process (all its threads)
     meanwhile (``time.process_time`` since ``cpu_started``): less than the wall time when other processes take
     the cores, more when llvmpipe renders on several."""
-    return {"pid": os.getpid(), "pipeline_ready": _PIPELINE_READY[0] if _PIPELINE_READY else None,
-            "started": started, "finished": time.time(), "cpu_s": time.process_time() - cpu_started}
+    return {
+        "pid": os.getpid(),
+        "pipeline_ready": _PIPELINE_READY[0] if _PIPELINE_READY else None,
+        "started": started,
+        "finished": time.time(),
+        "cpu_s": time.process_time() - cpu_started,
+    }
 
 
-def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, header: dict, on_error: str,
-              progress=None) -> ShardOutcome:
+def run_shard(
+    run_dir: str, config_dict: dict, run_hash: str, shard: Shard, header: dict, on_error: str, progress=None
+) -> ShardOutcome:
     """Refine the frames of ``shard`` and write ``RUN_DIR/shards/NNNN.parquet`` atomically.
 
     ``progress`` is an optional queue (or callable) told once per finished frame (default: the pool's queue).
@@ -307,6 +344,15 @@ def run_shard(run_dir: str, config_dict: dict, run_hash: str, shard: Shard, head
                 (progress if callable(progress) else progress.put)(1)
     df = pd.DataFrame(rows, columns=COLUMNS)
     path = shard_path(Path(run_dir), shard.index)
-    write_shard(path, df, {**header, "shard": shard.index, "start": shard.start, "stop": shard.stop,
-                           "timing": shard_timing(started, cpu_started)})
+    write_shard(
+        path,
+        df,
+        {
+            **header,
+            "shard": shard.index,
+            "start": shard.start,
+            "stop": shard.stop,
+            "timing": shard_timing(started, cpu_started),
+        },
+    )
     return ShardOutcome(shard.index, len(shard.positions), int((df["status"] == STATUS_ERROR).sum()), str(path))

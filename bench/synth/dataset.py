@@ -14,6 +14,7 @@ Every random draw comes from a generator seeded by ``(seed, scene draw number[, 
 same seed gives byte-identical files and any frame can be reproduced alone. Scene folders are numbered
 ``SYNTH_SCENE_ID_OFFSET`` + draw number (test 9048.., train 9001..), ids no real YCB-Video scene uses.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -64,11 +65,12 @@ class SynthParams:
             if getattr(self, name) < 1:
                 raise InputError(None, f"must be >= 1, got {getattr(self, name)}", f"--{name.replace('_', '-')}")
         if self.appearance not in realistic.APPEARANCES:
-            raise InputError(None, f"must be one of {list(realistic.APPEARANCES)}, got {self.appearance!r}",
-                             "--appearance")
+            raise InputError(
+                None, f"must be one of {list(realistic.APPEARANCES)}, got {self.appearance!r}", "--appearance"
+            )
         if self.split not in SPLIT_FIRST_SCENE:
             raise InputError(None, f"must be one of {sorted(SPLIT_FIRST_SCENE)}, got {self.split!r}", "--split")
-        if not 0 <= self.seed < 2**63:                   # numpy's seed sequences take non-negative integers
+        if not 0 <= self.seed < 2**63:  # numpy's seed sequences take non-negative integers
             raise InputError(None, f"must be an integer >= 0, got {self.seed}", "--seed")
         if self.frames_per_scene > 999999 or scene_id(self.split, self.scenes - 1) > 9999:
             raise InputError(None, "too many scenes/frames for the SSSS/FFFFFF layout", "--scenes")
@@ -118,8 +120,14 @@ class _Models:
     ``textures_root``) are written to ``out/models/<name>/texture_map.png`` as they are first used (not when
     ``out`` is None)."""
 
-    def __init__(self, models_root: Path, out: Path | None, hashes: dict[str, str], appearance: str = "procedural",
-                 textures_root: Path | None = None):
+    def __init__(
+        self,
+        models_root: Path,
+        out: Path | None,
+        hashes: dict[str, str],
+        appearance: str = "procedural",
+        textures_root: Path | None = None,
+    ):
         self.models_root, self.out, self.hashes = models_root, out, hashes
         self.appearance = appearance
         self.textures_root = realistic.default_textures_root() if textures_root is None else Path(textures_root)
@@ -157,15 +165,34 @@ def table_mesh(texture: np.ndarray):
     return Mesh("table", v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), uv=uv, texture=texture)
 
 
-def render_frame(meshes, table, T_cam_obj, T_cam_table, K, width, height, light: noise.LightSample, background,
-                 antialias: bool = True):
+def render_frame(
+    meshes,
+    table,
+    T_cam_obj,
+    T_cam_table,
+    K,
+    width,
+    height,
+    light: noise.LightSample,
+    background,
+    antialias: bool = True,
+):
     """Render objects + table; returns ``(colour (H,W,3) uint8, depth_m (H,W) float32, label_inst (H,W) int32)``,
     ``label_inst`` i+1 = object i, 0 = table/background."""
     from refiner.render import render_rgb
 
     poses = np.concatenate([T_cam_obj, T_cam_table[None]], axis=0)
-    out = render_rgb(list(meshes) + [table], poses, K, width, height, light=noise.light_spec(light), background=background,
-                     ambient=(light.ambient,) * 3, antialias=antialias)
+    out = render_rgb(
+        list(meshes) + [table],
+        poses,
+        K,
+        width,
+        height,
+        light=noise.light_spec(light),
+        background=background,
+        ambient=(light.ambient,) * 3,
+        antialias=antialias,
+    )
     inst = np.where(out.inst == len(meshes) + 1, 0, out.inst).astype(np.int32)
     return out.color, out.depth, inst
 
@@ -193,13 +220,30 @@ class Scene:
         MSAA on the colour (the generator's datasets always have it)."""
         T_cam_obj = self.cams[f] @ self.layout.T_table_obj
         light = noise.sample_light(frame_rng, self.cams[f])
-        colour, depth, inst = render_frame(self.meshes, self.table, T_cam_obj, self.cams[f], self.K, self.width,
-                                           self.height, light, self.background, antialias)
+        colour, depth, inst = render_frame(
+            self.meshes,
+            self.table,
+            T_cam_obj,
+            self.cams[f],
+            self.K,
+            self.width,
+            self.height,
+            light,
+            self.background,
+            antialias,
+        )
         return T_cam_obj, noise.camera_noise(colour, noise_rng), depth, inst
 
 
-def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, height: int, n_frames: int,
-                 include_class: int | None = None) -> Scene:
+def sample_scene(
+    rng: np.random.Generator,
+    models,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    n_frames: int,
+    include_class: int | None = None,
+) -> Scene:
     """Draw a :class:`Scene` of 3-6 distinct classes (``models``: a :class:`_Models`); ``include_class`` (1-based)
     replaces the first drawn class unless already drawn (the draws stay the same, so ``None`` is the generator's
     scene). With ``models.appearance == "realistic"`` the scene is :func:`bench.synth.realistic.sample_scene`'s."""
@@ -275,7 +319,7 @@ def generate(
 
     bar = tqdm(total=scenes * frames_per_scene, desc="bench synth", unit="frame", disable=not progress)
     for s in range(scenes):
-        draw = first + s                      # seeds every draw of the scene (unchanged by the folder id)
+        draw = first + s  # seeds every draw of the scene (unchanged by the folder id)
         sid = scene_id(split, s)
         scene = sample_scene(_rng(seed, draw, STREAM_SCENE), models, K, width, height, frames_per_scene)
         names = [YCBV_CLASSES[int(c) - 1] for c in scene.layout.class_ids]
@@ -292,17 +336,28 @@ def generate(
     if preview:
         from .preview import contact_sheet
 
-        title = (f"SYNTHETIC data: arc6d bench synth v{GENERATOR_VERSION}, seed {seed}, {split} split, "
-                 f"{scenes} scenes x {frames_per_scene} frames")
-        hashes["preview.png"] = writer.write_png(out / "preview.png",
-                                                 contact_sheet(sheet_frames, list(YCBV_CLASSES), title),
-                                                 text={"Description": title})
+        title = (
+            f"SYNTHETIC data: arc6d bench synth v{GENERATOR_VERSION}, seed {seed}, {split} split, "
+            f"{scenes} scenes x {frames_per_scene} frames"
+        )
+        hashes["preview.png"] = writer.write_png(
+            out / "preview.png", contact_sheet(sheet_frames, list(YCBV_CLASSES), title), text={"Description": title}
+        )
     _write_manifest(out, params, models_root, K, first, hashes)
     return out
 
 
-def _write_frame(out: Path, key: str, position: int, scene: Scene, f: int, names: list[str], seed: int, draw: int,
-                 hashes: dict[str, str]):
+def _write_frame(
+    out: Path,
+    key: str,
+    position: int,
+    scene: Scene,
+    f: int,
+    names: list[str],
+    seed: int,
+    draw: int,
+    hashes: dict[str, str],
+):
     """Render frame ``f`` of ``scene`` and write its colour/depth/label PNGs, meta.mat and PoseCNN-like result
     file (the ``position``-th keyframe), recording each file's SHA-256 in ``hashes``.
 
@@ -312,8 +367,9 @@ def _write_frame(out: Path, key: str, position: int, scene: Scene, f: int, names
     from bench.datasets.ycbv_write import write_meta_mat
 
     lay, K, frame_id = scene.layout, scene.K, f + 1
-    T_cam_obj, colour, depth, inst = scene.render(f, _rng(seed, draw, frame_id, STREAM_FRAME),
-                                                  _rng(seed, draw, frame_id, STREAM_NOISE))
+    T_cam_obj, colour, depth, inst = scene.render(
+        f, _rng(seed, draw, frame_id, STREAM_FRAME), _rng(seed, draw, frame_id, STREAM_NOISE)
+    )
     label = np.concatenate([[0], lay.class_ids]).astype(np.uint8)[inst]
     depth_u16 = np.clip(np.rint(depth.astype(np.float64) * FACTOR_DEPTH), 0, 65535).astype(np.uint16)
     base = f"data/{key}"
@@ -321,46 +377,62 @@ def _write_frame(out: Path, key: str, position: int, scene: Scene, f: int, names
     hashes[f"{base}-depth.png"] = writer.write_png(out / f"{base}-depth.png", depth_u16)
     hashes[f"{base}-label.png"] = writer.write_png(out / f"{base}-label.png", label)
     centers = _project(K, T_cam_obj[:, :3, 3])
-    hashes[f"{base}-meta.mat"] = write_meta_mat(out / f"{base}-meta.mat", lay.class_ids, T_cam_obj, K, FACTOR_DEPTH,
-                                                writer=writer.write_mat, center=centers)
+    hashes[f"{base}-meta.mat"] = write_meta_mat(
+        out / f"{base}-meta.mat", lay.class_ids, T_cam_obj, K, FACTOR_DEPTH, writer=writer.write_mat, center=centers
+    )
     detected, T_rgb, T_icp = inits.posecnn_like_inits(T_cam_obj, names, _rng(seed, draw, frame_id, STREAM_INIT))
     rows = np.nonzero(detected)[0]
     rois = np.array([[0, lay.class_ids[i], *_bbox(inst == i + 1, centers[i])] for i in rows], np.float64).reshape(-1, 6)
     rel = f"results_PoseCNN_RSS2018/{position:06d}.mat"
-    hashes[rel] = writer.write_mat(out / rel, {
-        "rois": rois,
-        "poses": _pose7(T_rgb[rows]),
-        "poses_icp": _pose7(T_icp[rows]),
-    })
+    hashes[rel] = writer.write_mat(
+        out / rel,
+        {
+            "rois": rois,
+            "poses": _pose7(T_rgb[rows]),
+            "poses_icp": _pose7(T_icp[rows]),
+        },
+    )
     return colour, label, depth_u16
 
 
-def _write_manifest(out: Path, params: SynthParams, models_root: Path, K: np.ndarray, first: int,
-                    hashes: dict[str, str]) -> None:
+def _write_manifest(
+    out: Path, params: SynthParams, models_root: Path, K: np.ndarray, first: int, hashes: dict[str, str]
+) -> None:
     """Write ``out/arc6d_synth.json``: the generator, its parameters, the init error model and every file's hash."""
-    writer.write_json(out / "arc6d_synth.json", {
-        "synthetic": True,
-        "generator": "arc6d bench synth",
-        "generator_version": GENERATOR_VERSION,
-        **({"appearance": params.appearance} if params.appearance != "procedural" else {}),
-        "models_root": str(models_root),
-        "seed": params.seed,
-        "parameters": {
-            "scenes": params.scenes, "frames_per_scene": params.frames_per_scene, "split": params.split,
-            "width": params.width, "height": params.height, "first_scene_id": scene_id(params.split, 0),
-            "first_scene_draw": first, "objects_per_scene": list(OBJECTS_PER_SCENE),
-            **_camera_ranges(params.appearance),
-            "intrinsic_matrix": K.tolist(), "factor_depth": FACTOR_DEPTH,
+    writer.write_json(
+        out / "arc6d_synth.json",
+        {
+            "synthetic": True,
+            "generator": "arc6d bench synth",
+            "generator_version": GENERATOR_VERSION,
+            **({"appearance": params.appearance} if params.appearance != "procedural" else {}),
+            "models_root": str(models_root),
+            "seed": params.seed,
+            "parameters": {
+                "scenes": params.scenes,
+                "frames_per_scene": params.frames_per_scene,
+                "split": params.split,
+                "width": params.width,
+                "height": params.height,
+                "first_scene_id": scene_id(params.split, 0),
+                "first_scene_draw": first,
+                "objects_per_scene": list(OBJECTS_PER_SCENE),
+                **_camera_ranges(params.appearance),
+                "intrinsic_matrix": K.tolist(),
+                "factor_depth": FACTOR_DEPTH,
+            },
+            "init_error_model": {"poses": inits.POSECNN_RGB.describe(), "poses_icp": inits.POSECNN_ICP.describe()},
+            "sha256": dict(sorted(hashes.items())),
         },
-        "init_error_model": {"poses": inits.POSECNN_RGB.describe(), "poses_icp": inits.POSECNN_ICP.describe()},
-        "sha256": dict(sorted(hashes.items())),
-    })
+    )
 
 
 def _camera_ranges(appearance: str) -> dict:
     if appearance == "realistic":
-        return {"camera_distance_m": list(realistic.CAMERA_DISTANCE_M),
-                "camera_elevation_deg": list(realistic.CAMERA_ELEVATION_DEG)}
+        return {
+            "camera_distance_m": list(realistic.CAMERA_DISTANCE_M),
+            "camera_elevation_deg": list(realistic.CAMERA_ELEVATION_DEG),
+        }
     return {"camera_distance_m": [0.6, 1.1], "camera_elevation_deg": [30.0, 75.0]}
 
 
@@ -378,7 +450,7 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
                 entry.unlink()
     from bench.tables_io import ensure_out_dir
 
-    ensure_out_dir(out, "--out")          # creatable and writable, or one line naming it
+    ensure_out_dir(out, "--out")  # creatable and writable, or one line naming it
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ What each figure is (colour in 8-bit grey levels, images as stored, 640x480 for 
   the objects.
 - ``object_distance_m``: median camera distance of the annotated object origins (metres).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,9 +27,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-FIGURES = ("luma_mean", "luma_std", "object_luma", "background_luma", "red_over_green", "blue_over_green",
-           "saturation", "noise_sigma", "sharpness", "clipped", "depth_missing", "object_depth_missing",
-           "object_distance_m")
+FIGURES = (
+    "luma_mean",
+    "luma_std",
+    "object_luma",
+    "background_luma",
+    "red_over_green",
+    "blue_over_green",
+    "saturation",
+    "noise_sigma",
+    "sharpness",
+    "clipped",
+    "depth_missing",
+    "object_depth_missing",
+    "object_distance_m",
+)
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
@@ -46,6 +59,7 @@ def noise_sigma(grey: np.ndarray) -> float:
 
 def sharpness(grey: np.ndarray) -> float:
     """Edge gradient on the strongest 5 % of pixels over the same after a sigma-1.5 px blur (see module)."""
+
     def strong_gradient(img: np.ndarray) -> float:
         gx, gy = cv2.Sobel(img, cv2.CV_32F, 1, 0), cv2.Sobel(img, cv2.CV_32F, 0, 1)
         magnitude = np.hypot(gx, gy)
@@ -55,8 +69,12 @@ def sharpness(grey: np.ndarray) -> float:
     return strong_gradient(grey) / max(strong_gradient(blurred), 1e-6)
 
 
-def frame_statistics(rgb: np.ndarray, label: np.ndarray | None = None, depth_m: np.ndarray | None = None,
-                     object_distances_m: np.ndarray | None = None) -> dict[str, float]:
+def frame_statistics(
+    rgb: np.ndarray,
+    label: np.ndarray | None = None,
+    depth_m: np.ndarray | None = None,
+    object_distances_m: np.ndarray | None = None,
+) -> dict[str, float]:
     """The figures of :data:`FIGURES` for one frame: ``rgb`` (H, W, 3) uint8, ``label`` (H, W) class ids,
     ``depth_m`` (H, W) metres (0 = missing), ``object_distances_m`` (N,); missing inputs give NaN figures."""
     img = rgb.astype(np.float32)
@@ -66,18 +84,25 @@ def frame_statistics(rgb: np.ndarray, label: np.ndarray | None = None, depth_m: 
     nan = float("nan")
     objects = label > 0 if label is not None else None
     out = {
-        "luma_mean": float(grey.mean()), "luma_std": float(grey.std()),
+        "luma_mean": float(grey.mean()),
+        "luma_std": float(grey.std()),
         "object_luma": float(grey[objects].mean()) if objects is not None and objects.any() else nan,
         "background_luma": float(grey[~objects].mean()) if objects is not None and (~objects).any() else nan,
-        "red_over_green": float(mean[0] / max(mean[1], 1e-6)), "blue_over_green": float(mean[2] / max(mean[1], 1e-6)),
+        "red_over_green": float(mean[0] / max(mean[1], 1e-6)),
+        "blue_over_green": float(mean[2] / max(mean[1], 1e-6)),
         "saturation": float(hsv[..., 1].mean() / 255.0),
-        "noise_sigma": noise_sigma(grey), "sharpness": sharpness(grey),
+        "noise_sigma": noise_sigma(grey),
+        "sharpness": sharpness(grey),
         "clipped": float(((rgb == 0) | (rgb == 255)).any(axis=2).mean()),
         "depth_missing": float((depth_m <= 0).mean()) if depth_m is not None else nan,
-        "object_depth_missing": (float((depth_m[objects] <= 0).mean()) if depth_m is not None and objects is not None
-                                 and objects.any() else nan),
-        "object_distance_m": (float(np.median(object_distances_m)) if object_distances_m is not None
-                              and len(object_distances_m) else nan),
+        "object_depth_missing": (
+            float((depth_m[objects] <= 0).mean())
+            if depth_m is not None and objects is not None and objects.any()
+            else nan
+        ),
+        "object_distance_m": (
+            float(np.median(object_distances_m)) if object_distances_m is not None and len(object_distances_m) else nan
+        ),
     }
     return out
 
@@ -115,6 +140,8 @@ def format_table(columns: dict[str, dict[str, float]]) -> str:
         cells = []
         for name in names:
             value = columns[name].get(figure, float("nan"))
-            cells.append(f"{value:.0f}" if figure == "frames" else f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}")
+            cells.append(
+                f"{value:.0f}" if figure == "frames" else f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
+            )
         lines.append(f"| {figure} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

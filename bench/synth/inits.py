@@ -17,6 +17,7 @@ Two parameter sets: :data:`POSECNN_RGB` (the "poses" field; tuned on the real YC
 pooled init AUC is about ADD 50 / ADD-S 75 as PoseCNN RGB-only) and :data:`POSECNN_ICP` (``poses_icp``, a much
 tighter RGB-D/ICP-like init). The ICP draw shares the detection (miss) decision of the RGB draw.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -56,12 +57,24 @@ class InitErrorModel:
 
 
 POSECNN_RGB = InitErrorModel(
-    rot_median_deg=29.0, rot_log_sigma=0.9, class_log_sigma=0.25, lateral_sigma_m=0.008, depth_sigma_m=0.028,
-    p_gross=0.06, gross_trans_m=(0.10, 0.40), p_miss=0.03,
+    rot_median_deg=29.0,
+    rot_log_sigma=0.9,
+    class_log_sigma=0.25,
+    lateral_sigma_m=0.008,
+    depth_sigma_m=0.028,
+    p_gross=0.06,
+    gross_trans_m=(0.10, 0.40),
+    p_miss=0.03,
 )
 POSECNN_ICP = InitErrorModel(
-    rot_median_deg=5.0, rot_log_sigma=0.8, class_log_sigma=0.25, lateral_sigma_m=0.002, depth_sigma_m=0.004,
-    p_gross=0.02, gross_trans_m=(0.05, 0.20), p_miss=0.0,
+    rot_median_deg=5.0,
+    rot_log_sigma=0.8,
+    class_log_sigma=0.25,
+    lateral_sigma_m=0.002,
+    depth_sigma_m=0.004,
+    p_gross=0.02,
+    gross_trans_m=(0.05, 0.20),
+    p_miss=0.0,
 )
 
 
@@ -80,8 +93,9 @@ def _ray_frame(t: np.ndarray) -> np.ndarray:
     return basis_with_z(t, preferred_axis=0)
 
 
-def perturb(T_gt: np.ndarray, class_name: str, model: InitErrorModel, rng: np.random.Generator,
-            detected: bool = True) -> np.ndarray | None:
+def perturb(
+    T_gt: np.ndarray, class_name: str, model: InitErrorModel, rng: np.random.Generator, detected: bool = True
+) -> np.ndarray | None:
     """One init pose (4, 4) for a ground-truth pose ``T_gt`` (4, 4) under ``model``; None for a miss.
 
     ``detected=False`` forces a miss (used to share detections between the RGB and ICP draws). The draw
@@ -108,8 +122,13 @@ def perturb(T_gt: np.ndarray, class_name: str, model: InitErrorModel, rng: np.ra
     return out
 
 
-def posecnn_like_inits(T_gt: np.ndarray, class_names: list[str], rng: np.random.Generator,
-                       rgb: InitErrorModel = POSECNN_RGB, icp: InitErrorModel = POSECNN_ICP):
+def posecnn_like_inits(
+    T_gt: np.ndarray,
+    class_names: list[str],
+    rng: np.random.Generator,
+    rgb: InitErrorModel = POSECNN_RGB,
+    icp: InitErrorModel = POSECNN_ICP,
+):
     """RGB and ICP-like inits for the objects of one keyframe.
 
     ``T_gt`` (N, 4, 4), ``class_names`` (N,). Returns ``(detected (N,) bool, T_rgb (N, 4, 4), T_icp (N, 4, 4))``;

@@ -3,6 +3,7 @@
 Frames: the table frame has its origin on the table top, z up (the table plane is z = 0). A layout holds
 ``T_table_obj`` per object; a camera pose is ``T_cam_table`` (OpenCV camera: x right, y down, z forward).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -195,6 +196,11 @@ def visible_camera_path(rng, n_frames, target, T_table_obj, K, width, height, tr
         path = sample_camera_path(rng, n_frames, target, **path_ranges)
         cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
         uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
-        if (uv[..., 0] > 20).all() and (uv[..., 0] < width - 20).all() and (uv[..., 1] > 20).all() and (uv[..., 1] < height - 20).all():
+        if (
+            (uv[..., 0] > 20).all()
+            and (uv[..., 0] < width - 20).all()
+            and (uv[..., 1] > 20).all()
+            and (uv[..., 1] < height - 20).all()
+        ):
             return path
     return path

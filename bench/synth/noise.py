@@ -1,4 +1,5 @@
 """Per-frame randomisation of the image formation: lighting parameters and camera noise on the colour image."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,12 +31,15 @@ def sample_light(rng: np.random.Generator, T_cam_table: np.ndarray) -> LightSamp
     towards_light = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     direction_cam = T_cam_table[:3, :3] @ (-towards_light)
     temperature = rng.uniform(-1, 1)  # -1 cool, +1 warm
-    colour = np.clip(np.array([1.0 + 0.12 * temperature, 1.0, 1.0 - 0.15 * temperature]) * rng.uniform(0.93, 1.0, 3), 0, 1)
+    colour = np.clip(
+        np.array([1.0 + 0.12 * temperature, 1.0, 1.0 - 0.15 * temperature]) * rng.uniform(0.93, 1.0, 3), 0, 1
+    )
     intensity, ambient = float(rng.uniform(1.5, 4.5)), float(rng.uniform(0.15, 0.45))
     offset = rng.normal(size=3)
     point = 0.3 * offset / np.linalg.norm(offset) * rng.uniform(1.0, 2.0)
-    return LightSample(direction_cam / np.linalg.norm(direction_cam), colour, intensity, ambient, point,
-                       float(rng.uniform(0.0, 2.0)))
+    return LightSample(
+        direction_cam / np.linalg.norm(direction_cam), colour, intensity, ambient, point, float(rng.uniform(0.0, 2.0))
+    )
 
 
 def camera_noise(rgb: np.ndarray, rng: np.random.Generator, vignetting: bool = True) -> np.ndarray:

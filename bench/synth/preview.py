@@ -3,6 +3,7 @@
 The sheet carries a SYNTHETIC title band, column titles, each row's frame key, the depth range of each depth
 tile and a legend of the label colours (class names), drawn with OpenCV's Hershey font (deterministic bytes).
 """
+
 from __future__ import annotations
 
 import cv2
@@ -51,16 +52,27 @@ def _band(width: int, height: int) -> np.ndarray:
     return np.full((height, width, 3), PAPER, np.uint8)
 
 
-def _text(img: np.ndarray, text: str, xy: tuple[int, int], scale: float = 0.45, colour=INK, thickness: int = 1,
-          box: bool = False) -> None:
+def _text(
+    img: np.ndarray,
+    text: str,
+    xy: tuple[int, int],
+    scale: float = 0.45,
+    colour=INK,
+    thickness: int = 1,
+    box: bool = False,
+) -> None:
     if box:
         (w, h), base = cv2.getTextSize(text, FONT, scale, thickness)
         cv2.rectangle(img, (xy[0] - 3, xy[1] - h - 4), (xy[0] + w + 3, xy[1] + base + 1), (0, 0, 0), -1)
     cv2.putText(img, text, xy, FONT, scale, colour, thickness, cv2.LINE_AA)
 
 
-def contact_sheet(frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], class_names: list[str],
-                  title: str, tile_width: int = 320) -> np.ndarray:
+def contact_sheet(
+    frames: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
+    class_names: list[str],
+    title: str,
+    tile_width: int = 320,
+) -> np.ndarray:
     """Rows of ``(key, colour (H, W, 3) uint8, label (H, W) uint8, depth (H, W) metres)``, each shown as
     colour | label colours | depth with tiles scaled to ``tile_width`` px, under a title band (``title``, which
     should say SYNTHETIC) and column titles, over a legend of the label colours (``class_names``, 1-based ids).

@@ -16,6 +16,7 @@ What differs from the ``procedural`` appearance (the embedded synth-mini's):
 - **Depth like a structured-light sensor** (:func:`sensor_depth`): holes along depth edges and in random blobs,
   noise growing with the squared distance.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -62,8 +63,9 @@ def texture_path(models_root: Path, textures_root: Path, class_name: str) -> Pat
     other = Path(textures_root) / class_name.split("_", 1)[1] / "texture_map.png"
     if other.is_file():
         return other
-    raise InputError(other, f"no texture map for {class_name} (set {TEXTURES_ENV} to the YCB textures folder)",
-                     "textures_root")
+    raise InputError(
+        other, f"no texture map for {class_name} (set {TEXTURES_ENV} to the YCB textures folder)", "textures_root"
+    )
 
 
 _REAL_MESHES: dict[tuple[Path, str], object] = {}
@@ -80,12 +82,16 @@ def real_textured_mesh(models_root: Path, textures_root: Path, class_name: str):
         if image is None:
             raise InputError(path, "texture map is not a readable image", "textures_root")
         mesh = load_mesh(Path(models_root) / class_name / "textured.obj")
-        _REAL_MESHES[key] = mesh if mesh.texture is not None and path.parent.parent == Path(models_root) \
+        _REAL_MESHES[key] = (
+            mesh
+            if mesh.texture is not None and path.parent.parent == Path(models_root)
             else mesh.with_texture(np.ascontiguousarray(image[..., ::-1]))
+        )
     return _REAL_MESHES[key]
 
 
 # --- context meshes -------------------------------------------------------------------------------------------
+
 
 def _quad(name: str, half_x: float, half_y: float, texture: np.ndarray, z: float = 0.0, repeat: float = 1.0):
     from refiner.mesh import Mesh
@@ -114,8 +120,9 @@ def box_mesh(name: str, size_m, texture: np.ndarray):
         vertices += [(x, y, z * 2 * sz) for x, y, z in quad]
         uv += [(0, 0), (1, 0), (1, 1), (0, 1)]
         faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
-    return Mesh(name, np.array(vertices, np.float32), np.array(faces, np.int32), uv=np.array(uv, np.float32),
-                texture=texture)
+    return Mesh(
+        name, np.array(vertices, np.float32), np.array(faces, np.int32), uv=np.array(uv, np.float32), texture=texture
+    )
 
 
 def cylinder_mesh(name: str, radius_m: float, height_m: float, texture: np.ndarray, segments: int = 24):
@@ -124,14 +131,14 @@ def cylinder_mesh(name: str, radius_m: float, height_m: float, texture: np.ndarr
 
     angles = np.linspace(0, 2 * np.pi, segments + 1)
     vertices, uv, faces = [], [], []
-    for k, a in enumerate(angles):        # side: two rings with a seam column
+    for k, a in enumerate(angles):  # side: two rings with a seam column
         for z in (0.0, height_m):
             vertices.append((radius_m * np.cos(a), radius_m * np.sin(a), z))
             uv.append((k / segments, z / height_m))
     for k in range(segments):
         a0, a1 = 2 * k, 2 * k + 2
         faces += [(a0, a1, a1 + 1), (a0, a1 + 1, a0 + 1)]
-    for z, flip in ((height_m, False), (0.0, True)):   # caps: a centre and a ring each
+    for z, flip in ((height_m, False), (0.0, True)):  # caps: a centre and a ring each
         centre = len(vertices)
         vertices.append((0.0, 0.0, z))
         uv.append((0.5, 0.5))
@@ -141,8 +148,9 @@ def cylinder_mesh(name: str, radius_m: float, height_m: float, texture: np.ndarr
         for k in range(segments):
             i, j = centre + 1 + k, centre + 1 + (k + 1) % segments
             faces.append((centre, j, i) if flip else (centre, i, j))
-    return Mesh(name, np.array(vertices, np.float32), np.array(faces, np.int32), uv=np.array(uv, np.float32),
-                texture=texture)
+    return Mesh(
+        name, np.array(vertices, np.float32), np.array(faces, np.int32), uv=np.array(uv, np.float32), texture=texture
+    )
 
 
 def carpet_texture(rng: np.random.Generator, size: int = 1024) -> np.ndarray:
@@ -187,12 +195,14 @@ def keyboard_texture(rng: np.random.Generator, width: int = 512, height: int = 1
             x0, y0 = c * kw + 3, r * kh + 3
             cv2.rectangle(frame, (x0, y0), (x0 + kw - 6, y0 + kh - 6), key, -1)
             letter = chr(int(rng.integers(65, 91)))
-            cv2.putText(frame, letter, (x0 + kw // 4, y0 + 2 * kh // 3), cv2.FONT_HERSHEY_SIMPLEX, 0.5, ink, 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                frame, letter, (x0 + kw // 4, y0 + 2 * kh // 3), cv2.FONT_HERSHEY_SIMPLEX, 0.5, ink, 1, cv2.LINE_AA
+            )
     return frame
 
 
 # --- the scene ------------------------------------------------------------------------------------------------
+
 
 @dataclass
 class ContextItem:
@@ -224,13 +234,21 @@ class RealisticScene:
         float32 as a depth sensor sees it (0 = no reading), inst (H, W) int32: i + 1 = object i, 0 = rest)``."""
         from refiner.render import render_rgb
 
-
         T_cam_obj = self.cams[f] @ self.layout.T_table_obj
         light = sample_light(frame_rng, self.cams[f])
         extra = [item.mesh for item in self.context]
         poses = np.concatenate([T_cam_obj, np.stack([self.cams[f] @ item.T_table_mesh for item in self.context])])
-        out = render_rgb(list(self.meshes) + extra, poses, self.K, self.width, self.height, light=noise.light_spec(light),
-                         background=self.background, ambient=(light.ambient,) * 3, antialias=antialias)
+        out = render_rgb(
+            list(self.meshes) + extra,
+            poses,
+            self.K,
+            self.width,
+            self.height,
+            light=noise.light_spec(light),
+            background=self.background,
+            ambient=(light.ambient,) * 3,
+            antialias=antialias,
+        )
         inst = np.where(out.inst > len(self.meshes), 0, out.inst).astype(np.int32)
         colour = camera_response(out.color, noise_rng)
         depth = sensor_depth(out.depth, noise_rng)
@@ -241,8 +259,14 @@ def sample_light(rng: np.random.Generator, T_cam_table: np.ndarray) -> noise.Lig
     """Indoor ceiling light: brighter and more ambient than :func:`bench.synth.noise.sample_light`'s, so
     white surfaces reach the clipping the real frames show."""
     base = noise.sample_light(rng, T_cam_table)
-    return noise.LightSample(base.direction_cam, base.colour, float(rng.uniform(1.8, 4.5)),
-                             float(rng.uniform(0.2, 0.5)), base.point_position_cam, base.point_intensity)
+    return noise.LightSample(
+        base.direction_cam,
+        base.colour,
+        float(rng.uniform(1.8, 4.5)),
+        float(rng.uniform(0.2, 0.5)),
+        base.point_position_cam,
+        base.point_intensity,
+    )
 
 
 def camera_response(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -250,7 +274,7 @@ def camera_response(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     clipping, a contrast curve, a warm white balance, saturation, a slight blur, then sensor noise that grows
     with the signal (Poisson-Gaussian) and per-channel chroma noise. Ranges: ``docs/data.md``."""
     img = rgb.astype(np.float32) / 255.0
-    img = img * rng.uniform(0.75, 1.35)                                # exposure: whites clip
+    img = img * rng.uniform(0.75, 1.35)  # exposure: whites clip
     contrast = rng.uniform(1.0, 1.5)
     img = np.clip((img - 0.45) * contrast + 0.45, 0, 1)
     img = img * np.array([rng.uniform(1.05, 1.35), 1.0, rng.uniform(0.85, 1.05)], np.float32)  # warm balance
@@ -260,7 +284,7 @@ def camera_response(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     if sigma > 0.3:
         img = cv2.GaussianBlur(img, (0, 0), float(sigma))
     shot, read = rng.uniform(0.0, 0.0008), rng.uniform(0.004, 0.014)
-    std = np.sqrt(shot * img + read ** 2)
+    std = np.sqrt(shot * img + read**2)
     img = img + rng.normal(0, 1, img.shape).astype(np.float32) * std
     img = img + rng.normal(0, rng.uniform(0.0, 0.01), img.shape[:2] + (1,)).astype(np.float32)
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
@@ -312,11 +336,18 @@ def _context(rng: np.random.Generator, kind: str, objects_xy: np.ndarray) -> lis
         items.append(ContextItem(_quad("desk", 0.8, 0.45, desk_texture(rng)), eye.copy()))
         floor_z = -0.72
         keyboard = box_mesh("keyboard", (0.44, 0.15, 0.025), keyboard_texture(rng))
-        items.append(ContextItem(keyboard, layout.yaw_T(rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
-                                                        rng.uniform(0.28, 0.38) * rng.choice([-1, 1]))))
+        items.append(
+            ContextItem(
+                keyboard,
+                layout.yaw_T(
+                    rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.28, 0.38) * rng.choice([-1, 1])
+                ),
+            )
+        )
     elif kind == "board":
-        items.append(ContextItem(_quad("board", rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5), board_texture(rng)),
-                                 eye.copy()))
+        items.append(
+            ContextItem(_quad("board", rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5), board_texture(rng)), eye.copy())
+        )
         floor_z = -0.004
     else:
         items.append(ContextItem(_quad("table", 0.8, 0.6, textures.table_texture(rng)), eye.copy()))
@@ -326,7 +357,7 @@ def _context(rng: np.random.Generator, kind: str, objects_xy: np.ndarray) -> lis
     centre = objects_xy.mean(axis=0) if len(objects_xy) else np.zeros(2)
     for k in range(int(rng.integers(DISTRACTORS[0], DISTRACTORS[1] + 1))):
         mesh, _ = _distractor(rng, k)
-        for _ in range(30):            # keep clear of the objects' footprints (centres at least 9 cm away)
+        for _ in range(30):  # keep clear of the objects' footprints (centres at least 9 cm away)
             r, phi = rng.uniform(0.16, 0.45), rng.uniform(0, 2 * np.pi)
             xy = centre + r * np.array([np.cos(phi), np.sin(phi)])
             if len(objects_xy) == 0 or np.min(np.linalg.norm(objects_xy - xy, axis=1)) > 0.09 + 0.5 * _extent(mesh):
@@ -344,8 +375,15 @@ SCENE_KINDS = ("desk", "board", "table")
 SCENE_KIND_PROBS = (0.4, 0.4, 0.2)
 
 
-def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, height: int, n_frames: int,
-                 include_class: int | None = None) -> RealisticScene:
+def sample_scene(
+    rng: np.random.Generator,
+    models,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    n_frames: int,
+    include_class: int | None = None,
+) -> RealisticScene:
     """Draw a :class:`RealisticScene` of 3-7 distinct classes (``models``: render meshes and stable poses per
     class id, :class:`bench.synth.dataset._Models`); ``include_class`` (1-based) is always among them."""
 
@@ -353,13 +391,24 @@ def sample_scene(rng: np.random.Generator, models, K: np.ndarray, width: int, he
     candidates = rng.choice(np.arange(1, len(class_names()) + 1), size=n_obj, replace=False)
     if include_class is not None and include_class not in candidates:
         candidates[0] = include_class
-    lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj,
-                               radius_m=float(rng.uniform(*LAYOUT_RADIUS_M)))
+    lay = layout.sample_layout(
+        rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj, radius_m=float(rng.uniform(*LAYOUT_RADIUS_M))
+    )
     kind = str(rng.choice(SCENE_KINDS, p=SCENE_KIND_PROBS))
     context = _context(rng, kind, lay.T_table_obj[:, :2, 3])
     background = cv2.resize(carpet_texture(rng, 256), (width, height))
     target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)
-    cams = layout.visible_camera_path(rng, n_frames, target, lay.T_table_obj, K, width, height,
-                           distance_m=CAMERA_DISTANCE_M, elevation_deg=CAMERA_ELEVATION_DEG)
-    return RealisticScene(lay, context, background, cams, [models.mesh(int(c)) for c in lay.class_ids], K, width,
-                          height, kind)
+    cams = layout.visible_camera_path(
+        rng,
+        n_frames,
+        target,
+        lay.T_table_obj,
+        K,
+        width,
+        height,
+        distance_m=CAMERA_DISTANCE_M,
+        elevation_deg=CAMERA_ELEVATION_DEG,
+    )
+    return RealisticScene(
+        lay, context, background, cams, [models.mesh(int(c)) for c in lay.class_ids], K, width, height, kind
+    )

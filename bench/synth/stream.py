@@ -6,6 +6,7 @@ Frame ``index`` belongs to scene ``index // frames_per_scene`` of the stream; ea
 class. Frames are a pure function of ``(seed, index)``: resuming a training at any index replays the same data.
 Nothing is written to disk. Use seeds >= 1000 for training streams (lower seeds name ``bench synth`` sets).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,7 +27,7 @@ from .dataset import (
     sample_scene,
 )
 
-STREAM_ANTIALIAS = 6           # rng stream of the per-frame MSAA draw (bench.synth uses 1-4, augmentation 5)
+STREAM_ANTIALIAS = 6  # rng stream of the per-frame MSAA draw (bench.synth uses 1-4, augmentation 5)
 STREAM_SCENE_OFFSET = 1_000_000
 """Stream scenes use ids from here on in their seeds, apart from any ``bench synth`` scene id (<= 9999)."""
 
@@ -54,12 +55,25 @@ class SceneStream:
     gets 4x MSAA with probability ``antialias_prob`` (without: ~2x faster on llvmpipe, hard edges);
     ``appearance``: the generator's (``procedural`` or ``realistic``, :mod:`bench.synth.realistic`)."""
 
-    def __init__(self, seed: int, width: int = 320, height: int = 240, frames_per_scene: int = 4,
-                 models_root: str | Path | None = None, antialias_prob: float = 1.0, appearance: str = "procedural",
-                 textures_root: str | Path | None = None):
+    def __init__(
+        self,
+        seed: int,
+        width: int = 320,
+        height: int = 240,
+        frames_per_scene: int = 4,
+        models_root: str | Path | None = None,
+        antialias_prob: float = 1.0,
+        appearance: str = "procedural",
+        textures_root: str | Path | None = None,
+    ):
         if frames_per_scene < 1:
             raise ValueError(f"frames_per_scene must be >= 1, got {frames_per_scene}")
-        self.seed, self.width, self.height, self.frames_per_scene = int(seed), int(width), int(height), int(frames_per_scene)
+        self.seed, self.width, self.height, self.frames_per_scene = (
+            int(seed),
+            int(width),
+            int(height),
+            int(frames_per_scene),
+        )
         self.antialias_prob = float(antialias_prob)
         self.models_root = check_models_root(default_models_root() if models_root is None else Path(models_root))
         self.K = YCBV_K.copy()
@@ -72,9 +86,15 @@ class SceneStream:
     def scene(self, scene_index: int):
         if scene_index != self._scene_key:
             sid = STREAM_SCENE_OFFSET + scene_index
-            self._scene = sample_scene(_rng(self.seed, sid, STREAM_SCENE), self._models, self.K, self.width,
-                                       self.height, self.frames_per_scene,
-                                       include_class=scene_index % len(YCBV_CLASSES) + 1)
+            self._scene = sample_scene(
+                _rng(self.seed, sid, STREAM_SCENE),
+                self._models,
+                self.K,
+                self.width,
+                self.height,
+                self.frames_per_scene,
+                include_class=scene_index % len(YCBV_CLASSES) + 1,
+            )
             self._scene_key = scene_index
         return self._scene
 
@@ -85,6 +105,7 @@ class SceneStream:
         scene = self.scene(s)
         sid = STREAM_SCENE_OFFSET + s
         antialias = bool(_rng(self.seed, sid, f + 1, STREAM_ANTIALIAS).uniform() < self.antialias_prob)
-        T, rgb, _depth, inst = scene.render(f, _rng(self.seed, sid, f + 1, STREAM_FRAME),
-                                           _rng(self.seed, sid, f + 1, STREAM_NOISE), antialias)
+        T, rgb, _depth, inst = scene.render(
+            f, _rng(self.seed, sid, f + 1, STREAM_FRAME), _rng(self.seed, sid, f + 1, STREAM_NOISE), antialias
+        )
         return StreamFrame(rgb, inst, np.asarray(scene.layout.class_ids, np.int64), T, self.K, list(scene.meshes))

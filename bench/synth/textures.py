@@ -3,6 +3,7 @@
 Everything is a pure function of a seed (object textures: of the class name), built with numpy and
 OpenCV only, so the same arguments give byte-identical images on every machine.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,7 +29,9 @@ def value_noise(rng: np.random.Generator, height: int, width: int, cells: int) -
     return np.clip(up, 0.0, 1.0)
 
 
-def fractal_noise(rng: np.random.Generator, height: int, width: int, base_cells: int = 4, octaves: int = 5) -> np.ndarray:
+def fractal_noise(
+    rng: np.random.Generator, height: int, width: int, base_cells: int = 4, octaves: int = 5
+) -> np.ndarray:
     """Multi-scale (fBm) value noise ``(height, width)`` float32 normalised to [0, 1]."""
     acc = np.zeros((height, width), np.float32)
     amp, total = 1.0, 0.0
@@ -85,7 +88,9 @@ def _draw_print(img: np.ndarray, rng: np.random.Generator) -> None:
         for iy in range(0, ph, cell):
             for ix in range(0, pw, cell):
                 colour = ink if ((ix // cell + iy // cell) % 2) else paper
-                cv2.rectangle(img, (x0 + ix, y0 + iy), (min(x0 + ix + cell, x0 + pw), min(y0 + iy + cell, y0 + ph)), colour, -1)
+                cv2.rectangle(
+                    img, (x0 + ix, y0 + iy), (min(x0 + ix + cell, x0 + pw), min(y0 + iy + cell, y0 + ph)), colour, -1
+                )
 
 
 def object_texture(class_name: str, size: int = OBJECT_TEXTURE_SIZE_PX) -> np.ndarray:
@@ -101,7 +106,10 @@ def object_texture(class_name: str, size: int = OBJECT_TEXTURE_SIZE_PX) -> np.nd
     img = base * (1 - mix) + second * mix
     stripe_mask = (value_noise(rng, size, size, 3) > rng.uniform(0.45, 0.7)).astype(np.float32)
     stripe_mask = cv2.GaussianBlur(stripe_mask, (0, 0), 3)[..., None]
-    img = img * (1 - 0.6 * stripe_mask * _stripes(rng, size)[..., None]) + 0.6 * stripe_mask * _stripes(rng, size)[..., None] * accent
+    img = (
+        img * (1 - 0.6 * stripe_mask * _stripes(rng, size)[..., None])
+        + 0.6 * stripe_mask * _stripes(rng, size)[..., None] * accent
+    )
     img = np.clip(img * (0.75 + 0.5 * fractal_noise(rng, size, size, base_cells=16, octaves=3))[..., None], 0, 1)
     out = (255 * img).astype(np.uint8)
     for _ in range(int(rng.integers(15, 40))):  # blobs
@@ -127,7 +135,11 @@ def table_texture(rng: np.random.Generator, size: int = 1024) -> np.ndarray:
     else:  # cloth weave
         yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
         period = rng.uniform(6, 14)
-        t = 0.5 + 0.25 * (np.sin(2 * np.pi * xx / period) * np.sin(2 * np.pi * yy / period)) + 0.25 * fractal_noise(rng, size, size, 4)
+        t = (
+            0.5
+            + 0.25 * (np.sin(2 * np.pi * xx / period) * np.sin(2 * np.pi * yy / period))
+            + 0.25 * fractal_noise(rng, size, size, 4)
+        )
     t = np.clip(t, 0, 1)[..., None].astype(np.float32)
     img = c0 * (1 - t) + c1 * t
     return np.clip(255 * img + rng.normal(0, 4, size=img.shape), 0, 255).astype(np.uint8)

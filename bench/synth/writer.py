@@ -5,6 +5,7 @@ into place, and returns the SHA-256 of the bytes, so a dataset is either complet
 (the manifest JSON is written last). MAT files get a fixed header (scipy stamps the creation time), so the same
 content gives byte-identical files.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -46,7 +47,7 @@ def encode_png(image: np.ndarray, text: dict[str, str] | None = None) -> bytes:
     data = buf.tobytes()
     if not text:
         return data
-    ihdr_end = 8 + 4 + 4 + 13 + 4     # signature, then the IHDR chunk (length, type, 13 bytes, CRC)
+    ihdr_end = 8 + 4 + 4 + 13 + 4  # signature, then the IHDR chunk (length, type, 13 bytes, CRC)
     chunks = b""
     for key, value in text.items():
         body = b"tEXt" + key.encode("latin-1") + b"\0" + value.encode("latin-1")

@@ -1,5 +1,6 @@
 """Appearance augmentation of training images (colour, blur, noise, backgrounds); geometry is never changed,
 so labels and per-pixel targets stay valid."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,18 +13,19 @@ from refiner.abstraction.pairs import random_background
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    background_prob: float = 0.3              # replace every background pixel (label 0) by random clutter
-    brightness: float = 0.25                  # gain U(1 - b, 1 + b)
-    contrast: float = 0.25                    # around the image mean, U(1 - c, 1 + c)
-    saturation: float = 0.3                   # blend with grey, U(1 - s, 1 + s)
-    channel_gain: float = 0.08                # per-channel white-balance gain U(1 +- g)
-    blur_prob: float = 0.3                    # Gaussian blur with sigma U(blur_sigma)
+    background_prob: float = 0.3  # replace every background pixel (label 0) by random clutter
+    brightness: float = 0.25  # gain U(1 - b, 1 + b)
+    contrast: float = 0.25  # around the image mean, U(1 - c, 1 + c)
+    saturation: float = 0.3  # blend with grey, U(1 - s, 1 + s)
+    channel_gain: float = 0.08  # per-channel white-balance gain U(1 +- g)
+    blur_prob: float = 0.3  # Gaussian blur with sigma U(blur_sigma)
     blur_sigma: tuple[float, float] = (0.4, 1.5)
-    noise_sigma: tuple[float, float] = (0.0, 6.0)   # additive Gaussian noise, grey levels
+    noise_sigma: tuple[float, float] = (0.0, 6.0)  # additive Gaussian noise, grey levels
 
 
-def augment_appearance(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator,
-                       config: AugmentConfig = AugmentConfig()) -> np.ndarray:
+def augment_appearance(
+    rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()
+) -> np.ndarray:
     """rgb (H, W, 3) uint8, label (H, W) int (0 = background) -> augmented (H, W, 3) uint8; draws from ``rng``
     in a fixed order (same rng state, same result)."""
     c = config

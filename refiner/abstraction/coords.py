@@ -6,6 +6,7 @@ value stays away from the background value 0 (the G-buffer clears to 0). The sam
 for A_R (``bench.pipeline``), renders the per-pixel training target (G-buffer at the GT poses) and is what the
 oracle diagnostic renders.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -46,8 +47,9 @@ def coordinate_meshes(meshes) -> list:
     return [m.with_features(coordinate_features(m)) for m in meshes]
 
 
-def render_coordinate_target(renderer, coord_meshes, T_cam_obj: np.ndarray, K: np.ndarray,
-                             label_inst: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render_coordinate_target(
+    renderer, coord_meshes, T_cam_obj: np.ndarray, K: np.ndarray, label_inst: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel training target: the G-buffer of ``coord_meshes`` (from :func:`coordinate_meshes`) at the GT poses
     ``T_cam_obj`` (N, 4, 4). Returns (target (H, W, 3) float32, 0 off objects; valid (H, W) bool).
 

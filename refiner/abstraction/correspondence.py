@@ -3,6 +3,7 @@
 Instance maps use the renderer's convention: 0 = background, i + 1 = object i; ``T_cam_obj[i]`` is object i's
 pose in that frame (the same object order in both frames). Pixels are (x, y) integer coordinates (OpenCV).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,8 +13,8 @@ import numpy as np
 
 @dataclass
 class Correspondences:
-    uv_a: np.ndarray       # (M, 2) int64 pixels in A
-    uv_b: np.ndarray       # (M, 2) int64 pixels in B
+    uv_a: np.ndarray  # (M, 2) int64 pixels in A
+    uv_b: np.ndarray  # (M, 2) int64 pixels in B
     object_index: np.ndarray  # (M,) int64 object i (0-based) of each match
 
     def __len__(self) -> int:
@@ -76,9 +77,9 @@ def find_correspondences(
     if xyz_obj_a is not None:
         p_obj = xyz_obj_a[uv_a[:, 1], uv_a[:, 0]].astype(np.float64)
     else:
-        assert depth_a is not None                                            # one of the two, checked above
+        assert depth_a is not None  # one of the two, checked above
         p_cam = backproject(uv_a.astype(np.float64), depth_a[uv_a[:, 1], uv_a[:, 0]].astype(np.float64), K_a)
-        T_obj_cam = np.linalg.inv(T_a[obj])                                  # (M, 4, 4)
+        T_obj_cam = np.linalg.inv(T_a[obj])  # (M, 4, 4)
         p_obj = np.einsum("mij,mj->mi", T_obj_cam[:, :3, :3], p_cam) + T_obj_cam[:, :3, 3]
     p_cam_b = np.einsum("mij,mj->mi", T_b[obj, :3, :3], p_obj) + T_b[obj, :3, 3]
     uv_bf, z_b = project(p_cam_b, K_b)

@@ -4,6 +4,7 @@ Point-feature pairs collected from many rendered views (object frame) are voxel-
 descriptors averaged per voxel) with a voxel size chosen so that about ``num_voxels`` voxels are occupied, and
 each mesh vertex gets the inverse-distance-weighted descriptor of its ``k`` nearest voxels.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -110,7 +111,7 @@ def views_to_point_features(
     z = depth[ys, xs].astype(np.float64)
     p_cam = np.stack([(xs - K[0, 2]) / K[0, 0] * z, (ys - K[1, 2]) / K[1, 1] * z, z], axis=1)
     R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
-    p_obj = (p_cam - t) @ R            # R^T (p - t) for row vectors
+    p_obj = (p_cam - t) @ R  # R^T (p - t) for row vectors
     return p_obj, desc[:, ys, xs].T.astype(np.float64)
 
 
@@ -124,7 +125,7 @@ def sample_view_poses(
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
         eye = d * rng.uniform(*distance_range_m)
-        R_obj_cam = basis_with_z(-d, preferred_axis=2)       # camera axes in the object frame, looking at 0
+        R_obj_cam = basis_with_z(-d, preferred_axis=2)  # camera axes in the object frame, looking at 0
         roll = rng.uniform(-np.pi, np.pi)
         c, s = np.cos(roll), np.sin(roll)
         R_obj_cam = R_obj_cam @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])

@@ -4,6 +4,7 @@ L = L+ + L- (pixel-wise contrastive, hard-negative normalised) + sum over both f
 cross-entropy and the background term lambda * mean ||f||^2 over background pixels.
 Pixels are given as integer (x, y) coordinates (OpenCV convention), shape (M, 2).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,13 +24,12 @@ class LossConfig:
     margin: float = DEFAULT_MARGIN
     background_weight: float = DEFAULT_BACKGROUND_WEIGHT
     non_matches_per_match: int = DEFAULT_NON_MATCHES_PER_MATCH
-    non_match_min_distance_px: float = 3.0   # a non-match closer than this to the true match is dropped
-    non_match_scope: str = DEFAULT_NON_MATCH_SCOPE   # "scene": anywhere on B's objects; "object": its own object
+    non_match_min_distance_px: float = 3.0  # a non-match closer than this to the true match is dropped
+    non_match_scope: str = DEFAULT_NON_MATCH_SCOPE  # "scene": anywhere on B's objects; "object": its own object
 
     def __post_init__(self):
         if self.non_match_scope not in NON_MATCH_SCOPES:
             raise ValueError(f"non_match_scope must be one of {NON_MATCH_SCOPES}, got {self.non_match_scope!r}")
-
 
 
 def gather_descriptors(desc: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -64,7 +64,9 @@ def non_match_loss(
     return (hinge * hinge).sum() / n_hard, n_hard
 
 
-def background_loss(desc: torch.Tensor, background: torch.Tensor, weight: float = DEFAULT_BACKGROUND_WEIGHT) -> torch.Tensor:
+def background_loss(
+    desc: torch.Tensor, background: torch.Tensor, weight: float = DEFAULT_BACKGROUND_WEIGHT
+) -> torch.Tensor:
     """lambda * mean over background pixels of ||f(u)||^2. desc (D, H, W), background (H, W) bool."""
     if not bool(background.any()):
         return desc.sum() * 0.0
@@ -132,7 +134,12 @@ def descriptor_training_loss(
     desc_b, seg_b = out_b[0][0].float(), out_b[1].float()
     l_pos = match_loss(desc_a, desc_b, uv_a, uv_b)
     nm_a, nm_b = sample_non_matches(
-        uv_a, uv_b, label_b > 0, config.non_matches_per_match, generator, config.non_match_min_distance_px,
+        uv_a,
+        uv_b,
+        label_b > 0,
+        config.non_matches_per_match,
+        generator,
+        config.non_match_min_distance_px,
         label_b=label_b if config.non_match_scope == "object" else None,
     )
     l_neg, n_hard = non_match_loss(desc_a, desc_b, nm_a, nm_b, config.margin)
@@ -151,14 +158,20 @@ def descriptor_training_loss(
     }
 
 
-DEFAULT_COORD_BETA = 0.02     # smooth-L1 switch point, in coordinate-feature units (features span 0.2-1.0)
-DEFAULT_COORD_WEIGHT = 10.0   # weight of the regression term (an L1 of 0.1 then weighs as much as a CE of 1)
+DEFAULT_COORD_BETA = 0.02  # smooth-L1 switch point, in coordinate-feature units (features span 0.2-1.0)
+DEFAULT_COORD_WEIGHT = 10.0  # weight of the regression term (an L1 of 0.1 then weighs as much as a CE of 1)
 
 
-def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
-                             label: torch.Tensor, background_weight: float = DEFAULT_BACKGROUND_WEIGHT,
-                             beta: float = DEFAULT_COORD_BETA, weight: float = DEFAULT_COORD_WEIGHT
-                             ) -> dict[str, torch.Tensor]:
+def coordinate_training_loss(
+    desc: torch.Tensor,
+    seg: torch.Tensor,
+    target: torch.Tensor,
+    valid: torch.Tensor,
+    label: torch.Tensor,
+    background_weight: float = DEFAULT_BACKGROUND_WEIGHT,
+    beta: float = DEFAULT_COORD_BETA,
+    weight: float = DEFAULT_COORD_WEIGHT,
+) -> dict[str, torch.Tensor]:
     """Loss of the supervised ``coords`` objective on a batch.
 
     desc (B, 3, H, W), seg (B, C, H, W) logits (network outputs); target (B, 3, H, W) coordinate features,
@@ -172,14 +185,18 @@ def coordinate_training_loss(desc: torch.Tensor, seg: torch.Tensor, target: torc
         l_coord = weight * F.smooth_l1_loss(desc[mask], target[mask], beta=beta, reduction="mean")
     else:
         l_coord = desc.sum() * 0.0
-    l_bg = cast(torch.Tensor, sum(background_loss(desc[i], label[i] == 0, background_weight) for i in range(desc.shape[0])))
+    l_bg = cast(
+        torch.Tensor, sum(background_loss(desc[i], label[i] == 0, background_weight) for i in range(desc.shape[0]))
+    )
     l_bg = l_bg / desc.shape[0]
     l_seg = F.cross_entropy(seg, label)
     total = l_coord + l_bg + l_seg
     return {"total": total, "coords": l_coord.detach(), "background": l_bg.detach(), "segmentation": l_seg.detach()}
 
 
-DEFAULT_BOUNDARY_WEIGHT = BOUNDARY_WEIGHT    # defaults of the segmentation objective (one home: refiner.training_defaults)
+DEFAULT_BOUNDARY_WEIGHT = (
+    BOUNDARY_WEIGHT  # defaults of the segmentation objective (one home: refiner.training_defaults)
+)
 DEFAULT_BOUNDARY_PX = BOUNDARY_PX
 
 
@@ -193,9 +210,12 @@ def boundary_band(label: torch.Tensor, radius_px: int = DEFAULT_BOUNDARY_PX) -> 
     return (hi != lo)[:, 0]
 
 
-def segmentation_training_loss(seg: torch.Tensor, label: torch.Tensor,
-                               boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
-                               boundary_px: int = DEFAULT_BOUNDARY_PX) -> dict[str, torch.Tensor]:
+def segmentation_training_loss(
+    seg: torch.Tensor,
+    label: torch.Tensor,
+    boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
+    boundary_px: int = DEFAULT_BOUNDARY_PX,
+) -> dict[str, torch.Tensor]:
     """Loss of the ``segmentation`` objective: boundary-weighted cross-entropy of the logits ``seg`` (B, C, H, W)
     against ``label`` (B, H, W) long class ids (0 = background). A pixel in the :func:`boundary_band` weighs
     ``1 + boundary_weight``, any other pixel 1 (weighted mean). Returns 'total' (differentiable) and the detached

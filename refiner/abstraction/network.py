@@ -1,4 +1,5 @@
 """DescriptorNet: ResNet encoder + Light-Weight RefineNet decoder with a descriptor and a segmentation head."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,12 +23,14 @@ class DescriptorNet(nn.Module):
     ``(desc (B, D, H, W), seg (B, C, H, W) logits)``; the stride-4 head is upsampled bilinearly.
     """
 
-    checkpoint_extra: dict   # set by refiner.abstraction.training.load_network (e.g. the training resolution)
+    checkpoint_extra: dict  # set by refiner.abstraction.training.load_network (e.g. the training resolution)
 
     def __init__(self, descriptor_dim: int = 3, num_classes: int = 22, depth: int = 34, width: int = 64):
         if width < MIN_WIDTH:
-            raise ValueError(f"DescriptorNet width must be >= {MIN_WIDTH}, got {width}: narrower networks corrupt "
-                             "memory in torch 2.13's oneDNN convolution backward on AVX2 CPUs (seen: width 2, 4, 6)")
+            raise ValueError(
+                f"DescriptorNet width must be >= {MIN_WIDTH}, got {width}: narrower networks corrupt "
+                "memory in torch 2.13's oneDNN convolution backward on AVX2 CPUs (seen: width 2, 4, 6)"
+            )
         super().__init__()
         self.config = dict(descriptor_dim=descriptor_dim, num_classes=num_classes, depth=depth, width=width)
         self.descriptor_dim = descriptor_dim

@@ -7,6 +7,7 @@ one; translation always random (object origin projected uniformly inside the ima
 ``depth_range_m``); random lighting and background. Correspondences from poses + depth (B's depth test).
 Each pair is a pure function of (seed, index).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,10 +29,10 @@ class PairConfig:
     height: int = 240
     same_orientation_prob: float = 0.5
     depth_range_m: tuple[float, float] = (0.5, 1.3)
-    border_frac: float = 0.1            # object origins land at least this fraction away from the image edge
-    num_matches: int = NUM_MATCHES      # pixels sampled in A's masks (matches are those visible in B)
+    border_frac: float = 0.1  # object origins land at least this fraction away from the image edge
+    num_matches: int = NUM_MATCHES  # pixels sampled in A's masks (matches are those visible in B)
     depth_tolerance_m: float = 0.01
-    antialias_prob: float = ANTIALIAS_PROB   # B is rendered with 4x MSAA with this probability (off: ~3.5x faster)
+    antialias_prob: float = ANTIALIAS_PROB  # B is rendered with 4x MSAA with this probability (off: ~3.5x faster)
 
 
 def random_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
@@ -59,7 +60,7 @@ def random_light(rng: np.random.Generator):
     from refiner.render import LightSpec
 
     d = rng.normal(size=3)
-    d[2] = abs(d[2]) + 0.3                      # light travels away from the camera, into the scene
+    d[2] = abs(d[2]) + 0.3  # light travels away from the camera, into the scene
     spec = LightSpec(
         directional_intensity=float(rng.uniform(1.0, 5.0)),
         directional_direction=_vec3(d / np.linalg.norm(d)),
@@ -87,8 +88,15 @@ class PairSampler:
     ``mesh_for(class_id) -> Mesh`` gives the textured mesh used to render B (see :func:`dataset_meshes`).
     """
 
-    def __init__(self, dataset, mesh_for: Callable[[int], object], frame_indices: list[int], seed: int = 0,
-                 config: PairConfig = PairConfig(), render=None):
+    def __init__(
+        self,
+        dataset,
+        mesh_for: Callable[[int], object],
+        frame_indices: list[int],
+        seed: int = 0,
+        config: PairConfig = PairConfig(),
+        render=None,
+    ):
         if not frame_indices:
             raise ValueError("PairSampler needs at least one frame")
         self.dataset = dataset
@@ -129,11 +137,23 @@ class PairSampler:
         light, ambient = random_light(rng)
         background = random_background(rng, c.width, c.height)
         antialias = bool(rng.uniform() < c.antialias_prob)
-        out = self.render(meshes, T_b, K, c.width, c.height, light=light, ambient=ambient, background=background,
-                          antialias=antialias)
+        out = self.render(
+            meshes, T_b, K, c.width, c.height, light=light, ambient=ambient, background=background, antialias=antialias
+        )
         inst_a = labels_to_instances(label_a, class_ids)
-        corr = find_correspondences(inst_a, T_a, K, out.inst, T_b, K, rng, c.num_matches, depth_a=depth_a,
-                                    depth_b=out.depth, depth_tolerance=c.depth_tolerance_m)
+        corr = find_correspondences(
+            inst_a,
+            T_a,
+            K,
+            out.inst,
+            T_b,
+            K,
+            rng,
+            c.num_matches,
+            depth_a=depth_a,
+            depth_b=out.depth,
+            depth_tolerance=c.depth_tolerance_m,
+        )
         lut = np.array([0] + class_ids, np.int64)
         label_b = lut[out.inst]
         return TrainingPair(rgb_a, label_a.astype(np.int64), out.color, label_b, corr.uv_a, corr.uv_b)

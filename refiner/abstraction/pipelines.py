@@ -7,6 +7,7 @@
   ``Mesh.features``, see :func:`color_meshes`) is the rendered RGB image I_R, the network maps it to A_R, and
   ``backward`` propagates dL/dA_R through the network to dL/dI_R by autograd.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,10 +37,17 @@ class LearnedAbstraction:
     so objects appear at the trained scale).
     """
 
-    def __init__(self, checkpoint_path: str | Path, device: str = "cpu", mask_background: bool = True,
-                 channels_last: bool = True, network_width_px: int | None = None,
-                 segmentation_checkpoint: str | Path | None = None, segmentation_width_px: int | None = None,
-                 mask_refinement=None):
+    def __init__(
+        self,
+        checkpoint_path: str | Path,
+        device: str = "cpu",
+        mask_background: bool = True,
+        channels_last: bool = True,
+        network_width_px: int | None = None,
+        segmentation_checkpoint: str | Path | None = None,
+        segmentation_width_px: int | None = None,
+        mask_refinement=None,
+    ):
         self.device = torch.device(device)
         self.channels_last = channels_last
         self.net, self.network_width_px = self._load(checkpoint_path, network_width_px)
@@ -75,8 +83,9 @@ class LearnedAbstraction:
         label = restrict_to_classes(seg, classes)
         if self.mask_refinement is not None and self.mask_refinement.iterations:
             present = [int(c) for c in (classes if classes is not None else torch.unique(label).tolist()) if int(c) > 0]
-            label = torch.as_tensor(refine_label(rgb, label.cpu().numpy(), present, self.mask_refinement),
-                                    device=desc.device)
+            label = torch.as_tensor(
+                refine_label(rgb, label.cpu().numpy(), present, self.mask_refinement), device=desc.device
+            )
         if self.mask_background:
             desc = desc * (label > 0)
         return desc, label
@@ -86,8 +95,9 @@ class LearnedAbstraction:
 
 
 @torch.no_grad()
-def predict_dense(net, rgb: np.ndarray, network_width_px: int | None = None, device="cpu",
-                  channels_last: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+def predict_dense(
+    net, rgb: np.ndarray, network_width_px: int | None = None, device="cpu", channels_last: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Network outputs at the image's resolution: rgb (H, W, 3) uint8 -> (desc (D, H, W) float32,
     seg (C, H, W) logits). The image is resized to ``network_width_px`` (aspect kept) before the network and
     the outputs are resized back bilinearly (None: no resizing)."""
@@ -167,13 +177,16 @@ def load_fused_features(directory: str | Path) -> dict[str, np.ndarray]:
                 raise ValueError(f"{path}: missing 'features' or 'vertex_count'")
             feats = data["features"].astype(np.float32)
             if feats.ndim != 2 or feats.shape[0] != int(data["vertex_count"]):
-                raise ValueError(f"{path}: field 'features' has shape {feats.shape}, vertex_count {int(data['vertex_count'])}")
+                raise ValueError(
+                    f"{path}: field 'features' has shape {feats.shape}, vertex_count {int(data['vertex_count'])}"
+                )
             out[path.stem] = feats
     return out
 
 
-def save_fused(directory: str | Path, class_name: str, features: np.ndarray, checkpoint_sha256: str,
-               info: dict | None = None) -> Path:
+def save_fused(
+    directory: str | Path, class_name: str, features: np.ndarray, checkpoint_sha256: str, info: dict | None = None
+) -> Path:
     """Write ``<directory>/<class_name>.npz`` with per-vertex ``features`` (V, D) float32,
     ``vertex_count``, ``checkpoint_sha256`` and fusion info (voxel size, counts)."""
     directory = Path(directory)

@@ -1,4 +1,5 @@
 """Descriptor quality: how often the nearest descriptor in B lands near the true correspondence."""
+
 from __future__ import annotations
 
 import torch
@@ -15,10 +16,10 @@ def match_accuracy(
     if m == 0:
         return float("nan"), 0
     d, h, w = desc_b.shape
-    query = desc_a[:, uv_a[:, 1], uv_a[:, 0]].T.float()           # (M, D)
-    table = desc_b.reshape(d, h * w).T.float()                     # (HW, D)
+    query = desc_a[:, uv_a[:, 1], uv_a[:, 0]].T.float()  # (M, D)
+    table = desc_b.reshape(d, h * w).T.float()  # (HW, D)
     best = torch.empty(m, dtype=torch.long)
-    for s in range(0, m, 256):                                      # bounded memory: 256 x HW distances
+    for s in range(0, m, 256):  # bounded memory: 256 x HW distances
         best[s : s + 256] = torch.cdist(query[s : s + 256], table).argmin(dim=1)
     found = torch.stack([best % w, best // w], dim=1)
     err = (found - uv_b).float().norm(dim=1)

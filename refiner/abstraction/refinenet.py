@@ -3,6 +3,7 @@
 Stage widths follow the ResNet-34 variant of the notes, scaled by ``width / 64``: the deepest stage is
 projected to 8*width (512), the others to 4*width (256) channels. Output at stride 4.
 """
+
 from __future__ import annotations
 
 import torch

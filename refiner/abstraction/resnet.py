@@ -4,6 +4,7 @@ Because the names match torchvision's ``resnet18``/``resnet34`` state dicts, Ima
 local file with :func:`load_backbone_weights` (``torch.load(path, weights_only=True)``); the ``fc`` classifier
 is not part of the encoder and is ignored. ``width`` scales every stage (64 = the standard network).
 """
+
 from __future__ import annotations
 
 from pathlib import Path

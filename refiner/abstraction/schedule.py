@@ -1,5 +1,6 @@
 """Learning-rate schedules of ``bench train-descriptors``: a pure function of the step, so a resumed training
 continues the schedule exactly."""
+
 from __future__ import annotations
 
 import math

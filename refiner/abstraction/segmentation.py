@@ -13,6 +13,7 @@ most of that gap without retraining:
 
 Settings live in :class:`MaskRefinement` (``iterations=0`` switches step 2 off).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,15 +44,25 @@ class MaskRefinement:
     context_px: int | None = 32
 
     def __post_init__(self):
-        if self.iterations < 0 or self.sure_object_px < 0 or self.band_px < 1 or (
-                self.context_px is not None and self.context_px < 1):
-            raise ValueError("MaskRefinement needs iterations >= 0, sure_object_px >= 0, band_px >= 1 and "
-                             f"context_px >= 1 or None; got {self}")
+        if (
+            self.iterations < 0
+            or self.sure_object_px < 0
+            or self.band_px < 1
+            or (self.context_px is not None and self.context_px < 1)
+        ):
+            raise ValueError(
+                "MaskRefinement needs iterations >= 0, sure_object_px >= 0, band_px >= 1 and "
+                f"context_px >= 1 or None; got {self}"
+            )
 
     def describe(self) -> dict:
-        d = {"method": "grabcut" if self.iterations else "none", "iterations": self.iterations,
-             "sure_object_px": self.sure_object_px, "band_px": self.band_px}
-        if self.context_px is not None:   # absent: the whole image (the hash of runs before the crop)
+        d = {
+            "method": "grabcut" if self.iterations else "none",
+            "iterations": self.iterations,
+            "sure_object_px": self.sure_object_px,
+            "band_px": self.band_px,
+        }
+        if self.context_px is not None:  # absent: the whole image (the hash of runs before the crop)
             d["context_px"] = self.context_px
         return d
 
@@ -68,8 +79,9 @@ def restrict_to_classes(seg: torch.Tensor, classes=None) -> torch.Tensor:
     return seg.masked_fill(~allowed[:, None, None], float("-inf")).argmax(dim=0)
 
 
-def refine_object_mask(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefinement = MaskRefinement(),
-                       background: np.ndarray | None = None) -> np.ndarray:
+def refine_object_mask(
+    rgb: np.ndarray, mask: np.ndarray, settings: MaskRefinement = MaskRefinement(), background: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W) bool object mask ``mask`` snapped to the colour edges of ``rgb`` (H, W, 3) uint8 by GrabCut.
 
     ``background``: optional (H, W) bool pixels that are certainly not this object (e.g. other objects).
@@ -85,8 +97,12 @@ def refine_object_mask(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefineme
     y0, y1 = max(0, ys.min() - pad), min(mask.shape[0], ys.max() + 1 + pad)
     x0, x1 = max(0, xs.min() - pad), min(mask.shape[1], xs.max() + 1 + pad)
     out = np.zeros_like(mask)
-    out[y0:y1, x0:x1] = _grabcut(rgb[y0:y1, x0:x1], mask[y0:y1, x0:x1], settings,
-                                 None if background is None else np.asarray(background, bool)[y0:y1, x0:x1])
+    out[y0:y1, x0:x1] = _grabcut(
+        rgb[y0:y1, x0:x1],
+        mask[y0:y1, x0:x1],
+        settings,
+        None if background is None else np.asarray(background, bool)[y0:y1, x0:x1],
+    )
     return out
 
 
@@ -104,16 +120,25 @@ def _grabcut(rgb: np.ndarray, mask: np.ndarray, settings: MaskRefinement, backgr
     if not far.any():
         return mask.copy()
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
-    cv2.setRNGSeed(0)   # GrabCut's k-means draws from OpenCV's per-thread RNG: seed it, so a mask does not
-    try:                # depend on what this process segmented before (runs stay identical across shards)
-        cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), trimap, None, bgd, fgd, settings.iterations,  # type: ignore[call-overload]
-                    cv2.GC_INIT_WITH_MASK)   # (cv2's stubs do not accept None for the unused rectangle)
-    except cv2.error:   # degenerate colour models (e.g. a flat image): keep the network's mask
+    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's per-thread RNG: seed it, so a mask does not
+    try:  # depend on what this process segmented before (runs stay identical across shards)
+        cv2.grabCut(
+            np.ascontiguousarray(rgb[..., ::-1]),
+            trimap,
+            None,
+            bgd,
+            fgd,
+            settings.iterations,  # type: ignore[call-overload]
+            cv2.GC_INIT_WITH_MASK,
+        )  # (cv2's stubs do not accept None for the unused rectangle)
+    except cv2.error:  # degenerate colour models (e.g. a flat image): keep the network's mask
         return mask.copy()
     return (trimap == cv2.GC_FGD) | (trimap == cv2.GC_PR_FGD)
 
 
-def refine_label(rgb: np.ndarray, label: np.ndarray, classes, settings: MaskRefinement = MaskRefinement()) -> np.ndarray:
+def refine_label(
+    rgb: np.ndarray, label: np.ndarray, classes, settings: MaskRefinement = MaskRefinement()
+) -> np.ndarray:
     """Label map (H, W) int64 with each class of ``classes`` refined by :func:`refine_object_mask`.
 
     A refined mask may take pixels from the background, never from another class's mask; where two refined

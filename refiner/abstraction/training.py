@@ -3,6 +3,7 @@
 A *pair source* is a callable ``(index) -> TrainingPair`` that is a pure function of the index (and its own
 seed), so resuming at step k replays exactly the pairs an uninterrupted run would have seen.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -42,12 +43,12 @@ CHECKPOINT_FORMAT = "arc6d-descriptor-net/1"
 
 @dataclass
 class TrainingPair:
-    rgb_a: np.ndarray      # (H, W, 3) uint8
-    label_a: np.ndarray    # (H, W) int class ids, 0 = background
-    rgb_b: np.ndarray      # (H, W, 3) uint8
-    label_b: np.ndarray    # (H, W) int
-    uv_a: np.ndarray       # (M, 2) int64 (x, y) matched pixels in A
-    uv_b: np.ndarray       # (M, 2) int64 in B
+    rgb_a: np.ndarray  # (H, W, 3) uint8
+    label_a: np.ndarray  # (H, W) int class ids, 0 = background
+    rgb_b: np.ndarray  # (H, W, 3) uint8
+    label_b: np.ndarray  # (H, W) int
+    uv_a: np.ndarray  # (M, 2) int64 (x, y) matched pixels in A
+    uv_b: np.ndarray  # (M, 2) int64 in B
 
 
 PairSource = Callable[[int], TrainingPair]
@@ -79,7 +80,7 @@ class TrainConfig:
     seed: int = 0
     channels_last: bool = True
     loss: LossConfig = field(default_factory=LossConfig)
-    schedule: LRSchedule | None = None      # None: constant ``lr`` (this run's, also after a resume)
+    schedule: LRSchedule | None = None  # None: constant ``lr`` (this run's, also after a resume)
     coord_beta: float = DEFAULT_COORD_BETA  # coords objective: smooth-L1 switch point
 
 
@@ -95,7 +96,9 @@ class DescriptorTrainer:
 
     objective = "contrastive"
 
-    def __init__(self, net: DescriptorNet, source: PairSource, config: TrainConfig = TrainConfig(), device: str = "cpu"):
+    def __init__(
+        self, net: DescriptorNet, source: PairSource, config: TrainConfig = TrainConfig(), device: str = "cpu"
+    ):
         self.device = torch.device(device)
         self.net = net.to(self.device)
         if config.channels_last:
@@ -106,10 +109,10 @@ class DescriptorTrainer:
             self.net.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
         )
         self.step_count = 0
-        self.history: list[dict] = []     # one dict of float loss terms per step
-        self.cpu_seconds = 0.0            # process CPU time spent in step(), summed over resumes
+        self.history: list[dict] = []  # one dict of float loss terms per step
+        self.cpu_seconds = 0.0  # process CPU time spent in step(), summed over resumes
         self.validation: list[dict] = []  # validation records (step, cpu_seconds, metrics), kept over resumes
-        self.data_cpu_seconds = 0.0       # CPU time of data worker processes (source.cpu_seconds), over resumes
+        self.data_cpu_seconds = 0.0  # CPU time of data worker processes (source.cpu_seconds), over resumes
 
     def _set_lr(self) -> float:
         sched = self.config.schedule
@@ -160,8 +163,12 @@ class DescriptorTrainer:
             if m:
                 hits += frac * m
                 total += m
-        return {"match_within_px": threshold_px, "fraction": hits / total if total else float("nan"),
-                "matches": total, "pairs": len(pairs)}
+        return {
+            "match_within_px": threshold_px,
+            "fraction": hits / total if total else float("nan"),
+            "matches": total,
+            "pairs": len(pairs),
+        }
 
     # ---- checkpoints -------------------------------------------------------------------------------
     def state(self, extra: dict | None = None) -> dict:
@@ -202,16 +209,24 @@ class DescriptorTrainer:
             raise ValueError(f"{path}: trained with objective {saved_objective!r}, not {self.objective!r}")
         saved_batch = state.get("pairs_per_step")
         if saved_batch is not None and int(saved_batch) != self.config.pairs_per_step:
-            raise ValueError(f"{path}: trained with {saved_batch} samples per step, not {self.config.pairs_per_step} "
-                             "(resume with the same --batch: the data stream position is step x batch)")
+            raise ValueError(
+                f"{path}: trained with {saved_batch} samples per step, not {self.config.pairs_per_step} "
+                "(resume with the same --batch: the data stream position is step x batch)"
+            )
         mine = None if self.config.schedule is None else self.config.schedule.to_dict()
-        if state.get("schedule") is not None and mine is not None and mine["kind"] != "constant" \
-                and state["schedule"] != mine:       # a constant lr may replace any schedule (a manual lr drop)
-            raise ValueError(f"{path}: learning-rate schedule {state['schedule']} differs from this run's {mine} "
-                             "(resume with the same --lr, --steps, --warmup-steps)")
+        if (
+            state.get("schedule") is not None
+            and mine is not None
+            and mine["kind"] != "constant"
+            and state["schedule"] != mine
+        ):  # a constant lr may replace any schedule (a manual lr drop)
+            raise ValueError(
+                f"{path}: learning-rate schedule {state['schedule']} differs from this run's {mine} "
+                "(resume with the same --lr, --steps, --warmup-steps)"
+            )
         self.net.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
-        for group in self.optimizer.param_groups:   # this run's lr / weight decay, not the checkpoint's
+        for group in self.optimizer.param_groups:  # this run's lr / weight decay, not the checkpoint's
             group["lr"], group["weight_decay"] = self.config.lr, self.config.weight_decay
         self.step_count = int(state["step"])
         self.history = list(state["history"])
@@ -228,8 +243,9 @@ class CoordinateTrainer(DescriptorTrainer):
 
     objective = "coords"
 
-    def __init__(self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(),
-                 device: str = "cpu"):
+    def __init__(
+        self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(), device: str = "cpu"
+    ):
         super().__init__(net, source, config, device)  # type: ignore[arg-type]  # the loop, with this class's samples
         self._worker_seen = 0.0
 
@@ -246,8 +262,9 @@ class CoordinateTrainer(DescriptorTrainer):
     def loss_terms(self, x, target, valid, label) -> dict[str, torch.Tensor]:
         """The objective's loss terms of one batch (see :meth:`batch`); 'total' is differentiable."""
         desc, seg = self.net(x)
-        return coordinate_training_loss(desc, seg, target, valid, label, self.config.loss.background_weight,
-                                        self.config.coord_beta)
+        return coordinate_training_loss(
+            desc, seg, target, valid, label, self.config.loss.background_weight, self.config.coord_beta
+        )
 
     def step(self) -> dict[str, float]:
         t0 = time.process_time()
@@ -278,9 +295,15 @@ class SegmentationTrainer(CoordinateTrainer):
 
     objective = "segmentation"
 
-    def __init__(self, net: DescriptorNet, source: SampleSource, config: TrainConfig = TrainConfig(),
-                 device: str = "cpu", boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
-                 boundary_px: int = DEFAULT_BOUNDARY_PX):
+    def __init__(
+        self,
+        net: DescriptorNet,
+        source: SampleSource,
+        config: TrainConfig = TrainConfig(),
+        device: str = "cpu",
+        boundary_weight: float = DEFAULT_BOUNDARY_WEIGHT,
+        boundary_px: int = DEFAULT_BOUNDARY_PX,
+    ):
         super().__init__(net, source, config, device)
         self.boundary_weight, self.boundary_px = boundary_weight, boundary_px
 
@@ -319,9 +342,14 @@ def export_weights(trainer_state: dict, path: str | Path, dtype: torch.dtype = t
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in trainer_state["model"].items()}
-    out = {"format": CHECKPOINT_FORMAT, "net_config": trainer_state["net_config"], "model": model,
-           "step": trainer_state["step"], "objective": trainer_state.get("objective", "contrastive"),
-           "extra": trainer_state.get("extra", {})}
+    out = {
+        "format": CHECKPOINT_FORMAT,
+        "net_config": trainer_state["net_config"],
+        "model": model,
+        "step": trainer_state["step"],
+        "objective": trainer_state.get("objective", "contrastive"),
+        "extra": trainer_state.get("extra", {}),
+    }
     return _save_atomic(with_checksum(out), path)
 
 
@@ -379,7 +407,7 @@ def _save_atomic(state: dict, path: str | Path) -> Path:
         torch.save(state, tmp)
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)                 # the usual permissions, not mkstemp's 0600
+        os.chmod(tmp, 0o666 & ~umask)  # the usual permissions, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -396,7 +424,5 @@ def load_network(path: str | Path, device: str = "cpu") -> DescriptorNet:
     verify_checksum(state, path)
     net = DescriptorNet(**state["net_config"])
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
-    net.checkpoint_extra = dict(state.get("extra", {}))   # e.g. the training resolution [W, H]
+    net.checkpoint_extra = dict(state.get("extra", {}))  # e.g. the training resolution [W, H]
     return net.to(device).eval()
-
-
