@@ -8,6 +8,11 @@ repos:
         entry: ruff check --force-exclude
         language: system
         types: [python]
+      - id: ruff-format
+        name: ruff format --check
+        entry: ruff format --check --force-exclude
+        language: system
+        types: [python]
       - id: mypy
         name: mypy (refiner, metrics)
         entry: mypy
