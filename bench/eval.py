@@ -248,8 +248,9 @@ def eval_caption(dataset, init_spec: str, symmetric: str, n_keyframes: int | Non
     from bench.tables_io import caption_spec, data_label
 
     return (
-        f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} ({Path(dataset.root).name}); "
-        f"{len(dataset) if n_keyframes is None else n_keyframes} keyframes; ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m"
+        f"bench eval: init {caption_spec(init_spec)}, no refinement; {data_label(dataset.synthetic)} "
+        f"({Path(dataset.root).name}); {len(dataset) if n_keyframes is None else n_keyframes} keyframes; "
+        f"ADD(-S) symmetric set {symmetric}; AUC percent, max threshold 0.1 m"
     )
 
 

@@ -647,7 +647,8 @@ def train_descriptors(args: TrainOptions) -> dict:
             f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)"
         )
     print(
-        f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, loss {record['final_loss_mean_last_50']['total']:.4f}; "
+        f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, "
+        f"loss {record['final_loss_mean_last_50']['total']:.4f}; "
         f"wrote {exported} and {out / RECORD}"
     )
     return record

@@ -4,7 +4,8 @@ Passes: pyrender lit colour + depth (the colour pass of ``render_rgb``; with pyr
 pyrender SEG (instance colours), the
 moderngl float G-buffer (inst + depth + xyz, and with D = 3 / 16 features) and the whole ``render_rgb``.
 Prints the median wall time per pass over ``--reps`` rounds (passes interleaved within each round, after
-warm-up), each pass's ratio to the G-buffer, and the machine load (timings on a shared machine drift). Run: ``python benchmarks/bm_render.py [--reps 20]``.
+warm-up), each pass's ratio to the G-buffer, and the machine load (timings on a shared machine drift). Run:
+``python benchmarks/bm_render.py [--reps 20]``.
 """
 
 from __future__ import annotations

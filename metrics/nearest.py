@@ -12,7 +12,8 @@ point (the queries of an ADD-S instance come in a spatially coherent order; abou
 the far 9 % of the PoseCNN+ICP evaluation's queries).
 
 Both paths return ``sqrt((qx - px)^2 + (qy - py)^2 + (qz - pz)^2)`` (summed in that order) of the nearest point,
-bit for bit what pykdtree returns: the result is exact, not an approximation (a non-finite query gives ``inf``). The kernels are compiled by numba
+bit for bit what pykdtree returns: the result is exact, not an approximation (a non-finite query gives ``inf``).
+The kernels are compiled by numba
 (cached on disk after the first use) and release the GIL, so callers can query from several threads at once.
 """
 

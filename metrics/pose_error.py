@@ -93,7 +93,8 @@ class ModelTree:
 
 
 def model_tree(pts: np.ndarray) -> ModelTree:
-    """Nearest-neighbour index on model points ``(P, 3)``; build once per model and pass as ``tree=`` to :func:`adds`."""
+    """Nearest-neighbour index on model points ``(P, 3)``; build once per model and pass as ``tree=`` to
+    :func:`adds`."""
     return ModelTree(pts)
 
 

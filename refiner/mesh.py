@@ -50,7 +50,8 @@ class Mesh:
             self.features = np.ascontiguousarray(self.features, dtype=np.float32)
             if self.features.ndim != 2 or self.features.shape[0] != len(self.vertices):
                 raise ValueError(
-                    f"mesh {self.name!r}: features must be (V, D) with V = {len(self.vertices)}, got {self.features.shape}"
+                    f"mesh {self.name!r}: features must be (V, D) with V = {len(self.vertices)}, "
+                    f"got {self.features.shape}"
                 )
 
     @property

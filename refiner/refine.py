@@ -5,7 +5,8 @@ rendered abstract image ``A_R`` with the observed one ``A_O`` (the loss, :mod:`r
 loss gradient at LightDR's dilated pixels into a screen-space pose gradient (:mod:`refiner.lightdr`) and
 moves every pose with AdaGrad (:mod:`refiner.optim`).
 
-The defaults (:class:`RefineConfig`, preset ``"paper-lod"``; ``"paper"`` also renders as the paper does) are the paper's: AdaGrad on the object-frame
+The defaults (:class:`RefineConfig`, preset ``"paper-lod"``; ``"paper"`` also renders as the paper does) are the
+paper's: AdaGrad on the object-frame
 linearised pose δ in metres and radians, lr 1e-2 decayed by 0.99 per iteration, 50 iterations, and the plain
 one-level loss over the union of the objects' dilated masks. What every preset shares, and the paper does not
 do, is the render schedule: coarse-to-fine (1/4, 1/2, full resolution) with decimated meshes (:mod:`refiner.lod`),
@@ -46,7 +47,8 @@ AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[
 @dataclass(frozen=True)
 class RefineConfig:
     """Optimiser, loss and render settings of :func:`refine_scene`; the optimiser's and the loss's defaults are
-    the paper's (preset ``"paper-lod"``; preset ``"paper"`` adds the paper's full render), the render schedule's are not (``coarse_to_fine``, ``lod_faces``).
+    the paper's (preset ``"paper-lod"``; preset ``"paper"`` adds the paper's full render), the render schedule's
+    are not (``coarse_to_fine``, ``lod_faces``).
 
     Optimiser: ``iterations`` (:data:`refiner.presets.DEFAULT_ITERATIONS`), AdaGrad ``lr`` (1e-2, a step
     bound in the parameters' units), ``lr_decay`` per iteration (0.99), ``eps``. Where AdaGrad keeps its
@@ -72,7 +74,8 @@ class RefineConfig:
     mesh decimated to at most that many faces (:func:`refiner.lod.decimated`, cached per mesh; the default
     abstract render only: a render-abstraction variant's colours keep the full mesh). llvmpipe pays per
     triangle, and a YCB-Video model has 16384 faces, about one per covered pixel; 2048 faces stay within about
-    1 mm of the surface (p99 0.4-1.7 mm over the 21 models, ``benchmarks/bm_lod.py``). With ``coarse_to_fine`` it makes the refinement
+    1 mm of the surface (p99 0.4-1.7 mm over the 21 models, ``benchmarks/bm_lod.py``). With ``coarse_to_fine`` it
+    makes the refinement
     about 2.5x faster on the CPU (docs/benchmarks.md); ``refiner.presets.RENDER_DETAILS["full"]`` switches
     both off. ``crop`` (default True) renders and differentiates only the region of interest of every iteration
     (:func:`crop_box`: the projected bounds of the meshes at the current poses, the observed mask, LightDR's

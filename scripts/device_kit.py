@@ -446,7 +446,8 @@ def _tar(out: Path, members: list[tuple[Path, str]]) -> None:
 
 
 def pack_data(dest: Path, shared: Path, cache: Path) -> dict:
-    """``dest/shared.tar.xz`` (``shared/ycbv/...`` subset) and ``dest/cache.tar.xz`` (the ``DEFAULT_DATASET_NAME/...`` folder)."""
+    """``dest/shared.tar.xz`` (``shared/ycbv/...`` subset) and ``dest/cache.tar.xz`` (the
+    ``DEFAULT_DATASET_NAME/...`` folder)."""
     dataset = cache / CACHE_DATASET
     if not (dataset / "arc6d_synth.json").is_file():
         raise KitError(f"{dataset} missing: run 'bench run --init posecnn --limit 1' once to generate synth-mini")

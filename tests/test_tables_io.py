@@ -1,4 +1,5 @@
-"""Table writers: CSV read back at full precision, Markdown pipe table, booktabs LaTeX, coloured deltas (one formatting for every table)."""
+"""Table writers: CSV read back at full precision, Markdown pipe table, booktabs LaTeX, coloured deltas (one
+formatting for every table)."""
 
 from __future__ import annotations
 

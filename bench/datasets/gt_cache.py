@@ -4,7 +4,9 @@
 range(len(dataset))]`` (same keys, indices, intrinsics, depth factors, object class ids and pose bits). The file,
 ``<cache>/gt/<sha256>.npz`` (``$ARC6D_CACHE`` or ``~/.cache/arc6d``), is named by a hash of every input: this
 format's version, the dataset root, ``classes.txt``, the keyframe keys and their indices, and the sha256 of every
-``meta.mat`` (:func:`bench.file_digests.file_digests`: files whose ``stat`` is unchanged are not read again). Any change of an input names another file, so a stale cache is never read; the first run with new
+``meta.mat`` (:func:`bench.file_digests.file_digests`: files whose ``stat`` is unchanged are not read again). Any
+change of an input names
+another file, so a stale cache is never read; the first run with new
 inputs reads the ``meta.mat`` files (with all their checks) and writes the cache atomically. A missing or
 unreadable ``meta.mat`` skips the cache, so the reader reports it as usual. Arrays in the file: ``counts`` (F,)
 objects per frame, ``class_ids`` (M,), ``T`` (M, 4, 4) float64 metres, ``K`` (F, 3, 3), ``factor_depth`` (F,).

@@ -28,7 +28,8 @@ from bench.errors import InputError
 from refiner.geometry import is_rotation, make_T, orthonormalize
 
 ROTATION_TOLERANCE = 1e-3
-"""Max |R Rᵀ − I| entry accepted in a meta pose; smaller errors (the real metas are ~1e-6 off) are re-orthonormalised."""
+"""Max |R Rᵀ − I| entry accepted in a meta pose; smaller errors (the real metas are ~1e-6 off) are
+re-orthonormalised."""
 
 SYNTH_MARKER = "arc6d_synth.json"
 META_FIELDS = ["cls_indexes", "poses", "intrinsic_matrix", "factor_depth"]
@@ -395,7 +396,8 @@ class YCBVideo:
         if missing:
             raise InputError(
                 self.meta_path(missing[0]),
-                f"meta file missing ({len(missing)} of {len(self.keys)} keyframes listed in {self.keyframes_path} lack one)",
+                f"meta file missing ({len(missing)} of {len(self.keys)} keyframes listed in "
+                f"{self.keyframes_path} lack one)",
             )
         if models:
             for c in range(1, len(self.class_names) + 1):

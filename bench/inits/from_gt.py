@@ -115,8 +115,8 @@ class PerturbedGroundTruth(InitSource):
             "rot_deg": self.rot_deg,
             "trans_m": self.trans_m,
             "seed": self.seed,
-            "statement": "rotation about a uniform random axis by U(-rot_deg, rot_deg), translation U(-trans_m, trans_m) "
-            "per axis; generator SeedSequence([seed, scene, frame, class_id])",
+            "statement": "rotation about a uniform random axis by U(-rot_deg, rot_deg), "
+            "translation U(-trans_m, trans_m) per axis; generator SeedSequence([seed, scene, frame, class_id])",
         }
         if self.strata:
             out.update(

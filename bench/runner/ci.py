@@ -40,7 +40,8 @@ RGBD_RUN = {
 }
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
 """Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the
-method's required ADD gain (+5); the baseline gains +8.2 / +9.6 ADD and +2.7 / +3.4 ADD-S (MEAN / ALL) on these 12 frames, so ADD-S must keep
+method's required ADD gain (+5); the baseline gains +8.2 / +9.6 ADD and +2.7 / +3.4 ADD-S (MEAN / ALL) on these
+12 frames, so ADD-S must keep
 at least +1 (per-parameter AdaGrad, the previous default `robust`, gave +4.9 / +5.3 ADD and +0.8 / +0.35 ADD-S
 here)."""
 RGBD_MIN_GAIN = {"ADD": 12.0, "ADD-S": 6.0}
@@ -90,11 +91,12 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         config, merged, seconds = ci_run(Path(tmp) / "run", workers)
         rgbd_config, rgbd_merged, rgbd_seconds = ci_run(Path(tmp) / "rgbd", workers, run_spec=RGBD_RUN)
+    shown_path = Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path
     baseline = {
         "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
         "it and requires each refined score within tolerance_auc of these and refined - init >= min_gain "
         "on MEAN and ALL",
-        "command": f"python -m bench.runner.ci --out {Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path} --workers {workers}",
+        "command": f"python -m bench.runner.ci --out {shown_path} --workers {workers}",
         "equivalent_bench_run": f"bench run --init {CI_RUN['init']} --limit {CI_RUN['limit']} --iterations "
         f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
         f"--abstraction {config.abstraction} --refine-preset {config.refine_preset}",

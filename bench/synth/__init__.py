@@ -119,7 +119,8 @@ def ensure_default_dataset(cache_dir: str | Path | None = None) -> Path:
     """Root of the default ``synth-mini`` dataset in ``cache_dir`` (default :func:`default_cache_dir`),
     generating it first when its manifest is missing or from another generator version.
 
-    Models come from :func:`bench.paths.models_dir` (``$ARC6D_MODELS`` or ``<shared>/ycbv/models``); InputError if none are found.
+    Models come from :func:`bench.paths.models_dir` (``$ARC6D_MODELS`` or ``<shared>/ycbv/models``); InputError if
+    none are found.
     Concurrent callers are serialised by a lock file, so only one process renders.
     """
     cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
