@@ -208,6 +208,7 @@ class CoordinateValidation:
         from refiner.abstraction.coords import decode_coordinates
         from refiner.abstraction.pipelines import predict_dense
         from refiner.abstraction.quality import boundary_error_px, mask_iou
+        from refiner.abstraction.segmentation import restrict_to_classes
 
         was_training = net.training
         net.eval()
@@ -221,8 +222,7 @@ class CoordinateValidation:
                 present = np.unique(label[label > 0])
                 for c in present:
                     class_ious.append(mask_iou(pred_label == c, label == c))
-                scores = seg[[0, *[int(c) for c in present]]].argmax(dim=0).cpu().numpy()
-                restricted = np.concatenate([[0], present])[scores]
+                restricted = restrict_to_classes(seg, present).cpu().numpy()
                 for c in present:
                     restricted_ious.append(mask_iou(restricted == c, label == c))
                 if (label == 0).any():

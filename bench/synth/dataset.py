@@ -249,11 +249,8 @@ def sample_scene(
     scene). With ``models.appearance == "realistic"`` the scene is :func:`bench.synth.realistic.sample_scene`'s."""
     if getattr(models, "appearance", "procedural") == "realistic":
         return realistic.sample_scene(rng, models, K, width, height, n_frames, include_class)
-    n_obj = int(rng.integers(OBJECTS_PER_SCENE[0], OBJECTS_PER_SCENE[1] + 1))
-    candidates = rng.choice(np.arange(1, len(YCBV_CLASSES) + 1), size=n_obj, replace=False)
-    if include_class is not None and include_class not in candidates:
-        candidates[0] = include_class
-    lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj)
+    candidates = layout.draw_classes(rng, OBJECTS_PER_SCENE, len(YCBV_CLASSES), include_class)
+    lay = layout.sample_layout(rng, {int(c): models.stable(int(c)) for c in candidates}, len(candidates))
     table = table_mesh(textures.table_texture(rng))
     background = textures.background_image(rng, width, height)
     target = np.append(lay.T_table_obj[:, :2, 3].mean(axis=0), 0.05)

@@ -109,6 +109,19 @@ def yaw_T(yaw_rad: float, x: float, y: float) -> np.ndarray:
     return make_T(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), np.array([x, y, 0.0]))
 
 
+def draw_classes(
+    rng: np.random.Generator, count_range: tuple[int, int], n_classes: int, include_class: int | None = None
+) -> np.ndarray:
+    """A scene's candidate class ids: a count uniform in ``count_range`` (inclusive), that many distinct ids of
+    ``1..n_classes``; ``include_class`` replaces the first unless already drawn (the draws stay the same, so
+    ``None`` gives the same scene as without it)."""
+    n_obj = int(rng.integers(count_range[0], count_range[1] + 1))
+    candidates = rng.choice(np.arange(1, n_classes + 1), size=n_obj, replace=False)
+    if include_class is not None and include_class not in candidates:
+        candidates[0] = include_class
+    return candidates
+
+
 def sample_layout(
     rng: np.random.Generator,
     stable: dict[int, StablePoses],

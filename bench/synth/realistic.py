@@ -19,7 +19,7 @@ What differs from the ``procedural`` appearance (the embedded synth-mini's):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -227,7 +227,6 @@ class RealisticScene:
     width: int
     height: int
     kind: str = "desk"
-    exposure: dict = field(default_factory=dict)
 
     def render(self, f: int, frame_rng: np.random.Generator, noise_rng: np.random.Generator, antialias: bool = True):
         """Frame ``f``: ``(T_cam_obj (N, 4, 4), colour (H, W, 3) uint8 after the camera model, depth_m (H, W)
@@ -387,12 +386,12 @@ def sample_scene(
     """Draw a :class:`RealisticScene` of 3-7 distinct classes (``models``: render meshes and stable poses per
     class id, :class:`bench.synth.dataset._Models`); ``include_class`` (1-based) is always among them."""
 
-    n_obj = int(rng.integers(OBJECTS[0], OBJECTS[1] + 1))
-    candidates = rng.choice(np.arange(1, len(class_names()) + 1), size=n_obj, replace=False)
-    if include_class is not None and include_class not in candidates:
-        candidates[0] = include_class
+    candidates = layout.draw_classes(rng, OBJECTS, len(class_names()), include_class)
     lay = layout.sample_layout(
-        rng, {int(c): models.stable(int(c)) for c in candidates}, n_obj, radius_m=float(rng.uniform(*LAYOUT_RADIUS_M))
+        rng,
+        {int(c): models.stable(int(c)) for c in candidates},
+        len(candidates),
+        radius_m=float(rng.uniform(*LAYOUT_RADIUS_M)),
     )
     kind = str(rng.choice(SCENE_KINDS, p=SCENE_KIND_PROBS))
     context = _context(rng, kind, lay.T_table_obj[:, :2, 3])
