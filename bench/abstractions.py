@@ -15,7 +15,12 @@ Kinds:
   checkpoint's objective (fused descriptors in ``<checkpoint dir>/fused`` for ``contrastive``,
   :func:`refiner.abstraction.coords.coordinate_features` for ``coords``).
 - :class:`OracleFeatures` (``oracle``, a diagnostic): A_O rendered from the annotated meshes at GT poses.
+- :class:`TextureFeatures` (``texture``): A_O is the colour image, the meshes carry their texture maps' colours, and
+  the object masks come from the poses (:mod:`refiner.abstraction.texture`); no network. The default on real frames.
 - :class:`NoAbstraction` (``none``): no channels and no label (the depth term alone, or no refinement).
+
+An abstraction whose masks follow the poses (``segments_at_poses``) also has ``segment_at(frame, renderer, meshes,
+T, K)`` (the observed instance map at poses ``T``) and ``round_iterations(n)`` (the refinement's rounds).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ class Abstraction:
     name = ""
     refines = True
     has_features = True
+    segments_at_poses = False
 
     def __init__(self, device: str = "cpu"):
         self.device = device
@@ -109,6 +115,87 @@ class OracleFeatures(Abstraction):
 
 GroundTruthFeatures = OracleFeatures
 """Deprecated name of :class:`OracleFeatures` (kept so that old imports still work)."""
+
+
+class TextureFeatures(Abstraction):
+    """``texture``: the colour image against the models' texture colours, the masks segmented at the poses.
+
+    Args:
+        texture_of: ``class_id -> texture map path`` (:meth:`bench.datasets.ycbv.YCBVideo.texture_path`).
+        class_ids: the dataset's class ids (their maps' sha256 enter the run hash).
+        settings: :class:`refiner.abstraction.texture.PoseSegmentation` (None: its defaults).
+    """
+
+    name = "texture"
+    segments_at_poses = True
+
+    def __init__(self, texture_of, class_ids, device: str = "cpu", settings=None):
+        from refiner.abstraction.texture import PoseSegmentation
+
+        super().__init__(device)
+        self.texture_of = texture_of
+        self.class_ids = [int(c) for c in class_ids]
+        self.settings = PoseSegmentation() if settings is None else settings
+
+    def annotate(self, class_id, mesh):
+        from refiner.abstraction.texture import texture_vertex_features
+        from refiner.mesh import MeshFileError, _as_texture
+
+        path = Path(self.texture_of(class_id))
+        if mesh.uv is None:
+            raise InputError(path.parent, f"mesh {mesh.name!r} has no UV coordinates for its texture map", "models")
+        try:
+            texture = _as_texture(path, mesh.name)
+        except (MeshFileError, ValueError) as err:
+            raise InputError(path, str(err), "texture") from None
+        return mesh.with_features(texture_vertex_features(mesh.uv, texture))
+
+    def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
+        """(A_obs (3, H, W), None): the colour image, unmasked; the masks come from :meth:`segment_at`."""
+        from refiner.abstraction.texture import colour_observation
+
+        if not frame.has_color():
+            raise InputError(frame.color_path, "the texture abstraction needs the colour image (not present)")
+        return colour_observation(frame.color(), self.settings.blur_px).to(self.device), None
+
+    def segment_at(self, frame, renderer, meshes, T_cam_obj: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """(H, W) int32 observed instance map (i + 1 = ``meshes[i]``) segmented around the objects at ``T_cam_obj``."""
+        from refiner.abstraction.texture import segment_at_poses
+
+        T = np.asarray(T_cam_obj, dtype=np.float64)
+        inst = np.asarray(renderer.render(meshes, T, K).inst)
+        return segment_at_poses(frame.color(), inst, np.argsort(T[:, 2, 3], kind="stable"), self.settings.grabcut)
+
+    def round_iterations(self, iterations: int) -> list[int]:
+        return self.settings.round_iterations(iterations)
+
+    def describe(self) -> dict:
+        """The texture maps' combined sha256 and the segmentation settings (part of the run hash)."""
+        import hashlib
+
+        from bench.file_digests import file_digests
+
+        paths = [self.texture_of(c) for c in self.class_ids]
+        digests = file_digests(paths)
+        if digests is None:
+            raise InputError(None, "a texture map cannot be read", "texture")
+        return {
+            "texture": {
+                "maps_sha256": hashlib.sha256(b"".join(digests)).hexdigest(),
+                "segmentation": self.settings.describe(),
+            }
+        }
+
+    def check_inputs(self, dataset) -> None:
+        """Every class has a texture map and the frames have colour images."""
+        for class_id in range(1, len(dataset.class_names) + 1):
+            dataset.texture_path(class_id)
+        if len(dataset) and not dataset.frame(0).has_color():
+            raise InputError(
+                dataset.frame(0).color_path,
+                "the texture abstraction needs the colour images, and this dataset has none (evaluation-only "
+                "data): use `bench eval` to score the initialization, or --abstraction none",
+            )
 
 
 class LearnedFeatures(Abstraction):
@@ -309,6 +396,8 @@ def make_abstraction(config, dataset) -> Abstraction:
         return NoAbstraction(config.device)
     if config.abstraction == "oracle":
         return OracleFeatures(config.device)
+    if config.abstraction == "texture":
+        return TextureFeatures(dataset.texture_path, range(1, len(dataset.class_names) + 1), config.device)
     return _learned(config, dataset)
 
 

@@ -8,6 +8,9 @@ Abstractions (``config.abstraction``; the classes of :mod:`bench.abstractions`):
   -> LightDR -> A_R every iteration. The mesh features follow the checkpoint's training objective: the fused
   descriptors in ``<checkpoint dir>/fused`` (``contrastive``) or the regression target itself,
   :func:`refiner.abstraction.coords.coordinate_features` (``coords``).
+- ``texture``: A_O is the colour image, the meshes carry their texture maps' colours; the object masks are
+  segmented around the objects at the current poses, and the refinement runs in rounds that segment again at the
+  poses the round before reached (:mod:`refiner.abstraction.texture`). No network; the default on real frames.
 - ``oracle``: A_O rendered from the feature-annotated meshes at the GT poses (a diagnostic, never the method).
 - ``none``: no refinement at all; the refined pose IS the initial pose (iterations 0) — unless a depth weight
   is set (``--depth-weight W``): then the depth term alone refines the poses (the depth-only baseline).
@@ -229,10 +232,38 @@ class Pipeline:
         from refiner.refine import refine_scene
 
         args, kwargs = self.refine_inputs(frame, present, estimates)
-        result = refine_scene(*args, **kwargs)
-        poses = np.asarray(result.poses, dtype=np.float64)
+        if self.abstraction.segments_at_poses:
+            poses, iterations = self._refine_in_rounds(frame, args, kwargs)
+        else:
+            result = refine_scene(*args, **kwargs)
+            poses, iterations = np.asarray(result.poses, dtype=np.float64), result.iterations
         checked = self.acceptance(frame, present, args[2], poses, kwargs) if self.accept_check else {}
-        return {c: poses[i] for i, c in enumerate(present)}, result.iterations, checked  # the updates done
+        return {c: poses[i] for i, c in enumerate(present)}, iterations, checked  # the updates done
+
+    def _refine_in_rounds(self, frame, args: tuple, kwargs: dict) -> tuple[np.ndarray, int]:
+        """(poses (N, 4, 4), iterations done) of a refinement in the abstraction's rounds: the first from the
+        observation at the initialization (``args``, ``kwargs`` of :meth:`refine_inputs`), each later one from the
+        objects segmented at the poses the round before reached."""
+        from dataclasses import replace
+
+        import torch
+
+        from refiner.refine import refine_scene
+
+        renderer, meshes, poses, K, A_obs, cfg = args
+        A_full = None
+        done = 0
+        for r, n in enumerate(self.abstraction.round_iterations(cfg.iterations)):
+            if r > 0:
+                if A_full is None:
+                    A_full = self.observe(frame, renderer.width, renderer.height)[0]
+                obs_inst = self.abstraction.segment_at(frame, renderer, meshes, poses, K)
+                obs_mask = torch.as_tensor(obs_inst > 0)
+                A_obs = A_full * obs_mask.to(A_full.device)
+                kwargs = {**kwargs, "obs_mask": obs_mask, "obs_inst": obs_inst}
+            result = refine_scene(renderer, meshes, poses, K, A_obs, replace(cfg, iterations=n), **kwargs)
+            poses, done = np.asarray(result.poses, dtype=np.float64), done + result.iterations
+        return poses, done
 
     def acceptance(
         self, frame, present: list[int], T_init: np.ndarray, T_refined: np.ndarray, refine_kwargs: dict
@@ -285,15 +316,20 @@ class Pipeline:
 
         w, h = self.image_size(frame)
         A_obs, label = self.observe(frame, w, h, present)
+        T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
         obs_mask = obs_inst = None
-        if label is not None:
+        if self.abstraction.segments_at_poses:
+            meshes = [self.mesh(c) for c in present]
+            obs_inst = self.abstraction.segment_at(frame, self.renderer(w, h), meshes, T_init, frame.K)
+            obs_mask = torch.as_tensor(obs_inst > 0)
+            A_obs = A_obs * obs_mask.to(A_obs.device)
+        elif label is not None:
             label = label.cpu().numpy()
             obs_mask = torch.as_tensor(label > 0)
             obs_inst = np.zeros(label.shape, dtype=np.int32)  # i + 1 = present[i]; other classes count as none
             for i, c in enumerate(present):
                 obs_inst[label == c] = i + 1
-        T_init = np.stack([np.asarray(estimates[c], dtype=np.float64) for c in present])
-        overrides = NO_OBSERVED_MASK if label is None else {}
+        overrides = NO_OBSERVED_MASK if obs_mask is None else {}
         cfg = RefineConfig.preset(
             self.config.refine_preset,
             iterations=self.config.iterations,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.abstractions import LearnedFeatures, NoAbstraction, OracleFeatures, make_abstraction
+from bench.abstractions import LearnedFeatures, NoAbstraction, OracleFeatures, TextureFeatures, make_abstraction
 from bench.errors import InputError
 from bench.paths import ycbv_dir
 from bench.runner import RunConfig
@@ -148,7 +148,7 @@ def test_each_abstraction_has_one_name():
     from bench import abstractions
     from bench.runner.config import ABSTRACTIONS
 
-    classes = {cls.name: cls for cls in (NoAbstraction, OracleFeatures, LearnedFeatures)}
+    classes = {cls.name: cls for cls in (NoAbstraction, OracleFeatures, LearnedFeatures, TextureFeatures)}
     assert tuple(sorted(classes)) == tuple(sorted(ABSTRACTIONS))
     assert all(cls.__name__.lower().startswith(name) for name, cls in classes.items() if name != "none")
     assert abstractions.GroundTruthFeatures is OracleFeatures

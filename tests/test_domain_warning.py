@@ -132,6 +132,8 @@ def test_bench_run_on_real_frames_prints_the_warning(real, tmp_path, capsys):
             str(real),
             "--init",
             "perturbed:15,0.02",
+            "--abstraction",
+            "learned",
             "--limit",
             "1",
             "--iterations",

@@ -61,26 +61,15 @@ def test_a_missing_shipped_network_is_an_error_that_says_how_to_get_one(monkeypa
     assert "\n" not in str(err.value) and "bench train-descriptors" in str(err.value)
 
 
+@pytest.mark.parametrize("where", ["synthetic default", "real, --abstraction learned"])
 def test_bench_run_without_its_network_exits_2_with_one_line_and_never_runs_the_oracle(
-    monkeypatch, tmp_path, capsys, ycbv_root
+    monkeypatch, tmp_path, capsys, ycbv_root, where
 ):
+    """The default on synthetic data, and --abstraction learned anywhere, need the shipped network."""
     monkeypatch.setattr(paths, "NETWORKS_DIR", tmp_path / "no_networks")
-    status = bench_main(
-        [
-            "run",
-            "--init",
-            "gt",
-            "--limit",
-            "1",
-            "--data-root",
-            str(ycbv_root),
-            "--workers",
-            "1",
-            "--no-progress",
-            "--out",
-            str(tmp_path / "out"),
-        ]
-    )  # no --abstraction: the default
+    data = [] if where == "synthetic default" else ["--data-root", str(ycbv_root), "--abstraction", "learned"]
+    run = ["run", "--init", "gt", "--limit", "1", *data, "--workers", "1", "--no-progress"]
+    status = bench_main([*run, "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2
     assert len(err) == 1 and err[0].startswith("bench run: error: ") and "shipped network not found" in err[0]

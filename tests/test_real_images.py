@@ -87,6 +87,8 @@ def test_frames_without_labels_refine_with_the_learned_abstraction(tmp_path, cap
             str(root),
             "--init",
             "perturbed:15,0.02",
+            "--abstraction",
+            "learned",
             "--iterations",
             "3",
             "--out",

@@ -155,6 +155,26 @@ class Frame:
         return img
 
 
+TEXTURE_MAP = "texture_map.png"
+
+
+def texture_map_path(models_root: Path, textures_root: Path, class_name: str) -> Path:
+    """The real texture map of ``class_name`` (e.g. ``002_master_chef_can``): ``models_root/<name>/texture_map.png``
+    if present, else ``textures_root/<name without the NNN_ prefix>/texture_map.png`` (the YCB object scans' layout,
+    :func:`bench.paths.textures_dir`); InputError if neither is."""
+    from bench.paths import TEXTURES_ENV
+
+    own = Path(models_root) / class_name / TEXTURE_MAP
+    if own.is_file():
+        return own
+    other = Path(textures_root) / class_name.split("_", 1)[-1] / TEXTURE_MAP
+    if other.is_file():
+        return other
+    raise InputError(
+        other, f"no texture map for {class_name} (set {TEXTURES_ENV} to the YCB textures folder)", "textures_root"
+    )
+
+
 def _read_lines(path: Path, what: str) -> list[str]:
     lines = [ln.strip() for ln in read_text(path, what).splitlines()]
     lines = [ln for ln in lines if ln]
@@ -271,6 +291,16 @@ class YCBVideo:
             pts.setflags(write=False)
             self._points[class_id] = pts
         return pts
+
+    def texture_path(self, class_id: int) -> Path:
+        """The texture map the frames show ``class_id`` with: a synthetic dataset's own
+        ``models/<name>/texture_map.png`` (the generator writes the maps it renders with), else
+        :func:`texture_map_path` of the models folder and :func:`bench.paths.textures_dir`; InputError if none."""
+        from bench.paths import textures_dir
+
+        name = self.class_name(class_id)
+        own = self.root / "models" / name / TEXTURE_MAP
+        return own if own.is_file() else texture_map_path(self.models_root, textures_dir(), name)
 
     def mesh_path(self, class_id: int) -> Path:
         """``models/<name>/textured.obj`` (existence is checked by the mesh loader)."""

@@ -13,6 +13,7 @@ import argparse
 import math
 import os
 import sys
+from pathlib import Path
 
 from bench.errors import InputError
 from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RENDER_DETAILS, RunConfig
@@ -56,7 +57,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
         "--abstraction",
         choices=ABSTRACTIONS,
         default=None,
-        help="learned (the method, default), oracle (GT-rendered "
+        help="learned (the descriptor network; the default on synthetic data), texture (image colours against the "
+        "models' texture maps, masks segmented at the poses; the default on real frames), oracle (GT-rendered "
         "features, a diagnostic), none (no refinement: refined = init; with --depth-weight W: the depth term alone)",
     )
     p.add_argument(
@@ -191,7 +193,7 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     from bench.datasets import resolve_data_root
 
     root = resolve_data_root(args.data_root)
-    abstraction = args.abstraction or default_abstraction()
+    abstraction = args.abstraction or default_abstraction(root, args.checkpoint)
     extra = {}
     if args.checkpoint is not None:
         extra["checkpoint"] = os.path.abspath(args.checkpoint)
@@ -231,12 +233,22 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
 
 
 DEFAULT_ABSTRACTION = "learned"
+"""The default abstraction on synthetic data (the shipped networks' training domain) and with ``--checkpoint``."""
+DEFAULT_REAL_ABSTRACTION = "texture"
+"""The default abstraction on real frames: the shipped networks were trained on synthetic frames only and do not
+transfer (``results/real_frames/``), the texture abstraction needs no network."""
 
 
-def default_abstraction() -> str:
-    """The method, ``learned``, always: without its network a run is an error that says how to get one
-    (:func:`bench.paths.shipped_network`), never the oracle, a ground-truth diagnostic, in the method's place."""
-    return DEFAULT_ABSTRACTION
+def default_abstraction(data_root=None, checkpoint=None) -> str:
+    """The method's abstraction for the data at ``data_root`` (None: the embedded synthetic benchmark):
+    ``learned`` on synthetic data (an arc6d synthetic dataset) or when a ``checkpoint`` is given, ``texture`` on real
+    frames. Never the oracle (a ground-truth diagnostic); without its network a learned run is an error that says
+    how to get one (:func:`bench.paths.shipped_network`)."""
+    from bench.datasets.ycbv import SYNTH_MARKER
+
+    if data_root is None or checkpoint is not None or (Path(data_root) / SYNTH_MARKER).is_file():
+        return DEFAULT_ABSTRACTION
+    return DEFAULT_REAL_ABSTRACTION
 
 
 def execution_from_args(args) -> dict:

@@ -86,7 +86,7 @@ def ci_run(out_dir: str | Path, workers: int = 2, abstraction: str | None = None
 
 def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
     """Re-run the CI configuration and write the baseline JSON (with how it was produced)."""
-    from bench.runner.config import git_commit, versions
+    from bench.runner.config import METHOD_ABSTRACTIONS, git_commit, versions
 
     with tempfile.TemporaryDirectory() as tmp:
         config, merged, seconds = ci_run(Path(tmp) / "run", workers)
@@ -101,7 +101,7 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
         f"{CI_RUN['iterations']} --shard-size {CI_RUN['shard_size']} --seed {CI_RUN['seed']} "
         f"--abstraction {config.abstraction} --refine-preset {config.refine_preset}",
         "abstraction": config.abstraction,
-        "abstraction_is_method": config.abstraction == "learned",
+        "abstraction_is_method": config.abstraction in METHOD_ABSTRACTIONS,
         "dataset": "embedded synthetic default (bench.synth.ensure_default_dataset), first 12 keyframes",
         "dataset_name": Path(config.data_root).name,
         "keyframes_sha256": merged.info["inputs"]["keyframes_sha256"],

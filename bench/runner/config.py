@@ -24,7 +24,9 @@ from refiner.presets import (  # torch-free
 )
 from refiner.presets import PRESET_NAMES as REFINE_PRESETS
 
-ABSTRACTIONS = ("learned", "oracle", "none")
+ABSTRACTIONS = ("learned", "texture", "oracle", "none")
+METHOD_ABSTRACTIONS = ("learned", "texture")
+"""The abstractions that are the method (the others: a ground-truth diagnostic, or no abstraction)."""
 DEFAULT_PIPELINE = "bench.pipeline:build_pipeline"
 CONFIG_FILE = "config.json"
 

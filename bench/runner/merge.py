@@ -58,6 +58,7 @@ def method_caption(info: dict) -> str:
     c = info["config"]
     abstraction = {
         "learned": "learned abstraction",
+        "texture": "texture abstraction (image colours against the texture maps, masks segmented at the poses)",
         "oracle": "ORACLE abstraction (GT-rendered features; a diagnostic, not the method)",
         "none": "NO refinement (--abstraction none: refined = init)",
     }[c["abstraction"]]

@@ -16,7 +16,15 @@ import pandas as pd
 from tqdm import tqdm
 
 from bench.errors import InputError, RunFailed
-from bench.runner.config import CONFIG_FILE, RunConfig, config_difference, config_hash, text_sha256, versions
+from bench.runner.config import (
+    CONFIG_FILE,
+    METHOD_ABSTRACTIONS,
+    RunConfig,
+    config_difference,
+    config_hash,
+    text_sha256,
+    versions,
+)
 from bench.runner.executors import LocalPool, run_inprocess, run_local_pool, run_ray
 from bench.runner.lock import run_lock
 from bench.runner.merge import MergedRun, frame_outcome, merge, read_run_info
@@ -121,7 +129,7 @@ def _run_info(config: RunConfig, pipeline, workers: int = 1, sliced: bool = Fals
         "config": cfg,
         "config_hash": run_hash,
         "abstraction": config.abstraction,
-        "abstraction_is_method": config.abstraction == "learned",
+        "abstraction_is_method": config.abstraction in METHOD_ABSTRACTIONS,
         "synthetic": bool(dataset.synthetic),
         "class_names": list(dataset.class_names),
         "inputs": inputs,
@@ -303,8 +311,8 @@ def _run_locked(
 
     n_frames = sum(len(s.positions) for s in jobs)
     depth_weight = float((info["inputs"].get("pipeline") or {}).get("depth_weight", 0.0) or 0.0)
-    if config.abstraction == "learned":
-        what = "learned abstraction" + (f" + depth (weight {depth_weight:g})" if depth_weight else "")
+    if config.abstraction in METHOD_ABSTRACTIONS:
+        what = f"{config.abstraction} abstraction" + (f" + depth (weight {depth_weight:g})" if depth_weight else "")
     elif config.abstraction == "none" and depth_weight:
         what = f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g}; the depth-only baseline)"
     else:

@@ -26,7 +26,6 @@ import cv2
 import numpy as np
 
 from bench.errors import InputError
-from bench.paths import TEXTURES_ENV
 from data_manifests import class_names
 
 from . import layout, noise, textures
@@ -55,17 +54,10 @@ def default_textures_root() -> Path:
 
 
 def texture_path(models_root: Path, textures_root: Path, class_name: str) -> Path:
-    """The real texture map of ``class_name`` (e.g. ``002_master_chef_can``): ``models_root/<name>/texture_map.png``
-    if present, else ``textures_root/<name without the NNN_ prefix>/texture_map.png``; InputError if neither is."""
-    own = Path(models_root) / class_name / "texture_map.png"
-    if own.is_file():
-        return own
-    other = Path(textures_root) / class_name.split("_", 1)[1] / "texture_map.png"
-    if other.is_file():
-        return other
-    raise InputError(
-        other, f"no texture map for {class_name} (set {TEXTURES_ENV} to the YCB textures folder)", "textures_root"
-    )
+    """The real texture map of ``class_name``: :func:`bench.datasets.ycbv.texture_map_path`."""
+    from bench.datasets.ycbv import texture_map_path
+
+    return texture_map_path(models_root, textures_root, class_name)
 
 
 _REAL_MESHES: dict[tuple[Path, str], object] = {}
