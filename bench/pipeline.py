@@ -212,6 +212,21 @@ class Pipeline:
         initialization reports present (the learned label map is restricted to them; None = all)."""
         return self.abstraction.observe(frame, w, h, self.renderer, self.mesh, classes)
 
+    def observation_at(self, frame, class_ids: list[int], T_cam_obj: np.ndarray) -> tuple:
+        """(A_obs (D, H, W) torch, class-id label (H, W) int numpy, 0 = background) as the refinement observes the
+        objects ``class_ids`` starting from the poses ``T_cam_obj`` (N, 4, 4): the texture abstraction's masks
+        segmented at those poses, the learned label map restricted to ``class_ids``, the oracle's GT label; no
+        label (all 0) for ``none``."""
+        import torch
+
+        w, h = self.image_size(frame)
+        A_obs, label = self.observe(frame, w, h, class_ids)
+        if self.abstraction.segments_at_poses:
+            meshes = [self.mesh(c) for c in class_ids]
+            inst = self.abstraction.segment_at(frame, self.renderer(w, h), meshes, np.asarray(T_cam_obj), frame.K)
+            return A_obs * torch.as_tensor(inst > 0).to(A_obs.device), np.array([0, *class_ids])[inst]
+        return A_obs, (np.zeros((h, w), np.int64) if label is None else label.cpu().numpy())
+
     def predict(self, frame, classes=None):
         """Learned abstraction only: (A_obs (D, H, W) torch, predicted class-id label (H, W) torch long), the
         label restricted to ``classes`` (None = all) and refined per ``mask_refinement``."""

@@ -141,8 +141,10 @@ def save_abstract_sheet(
     fg = np.abs(A_obs).sum(-1) > 0
     ref = A_obs[fg][:, :3] if fg.any() else np.zeros((1, 3))
     lo, hi = np.percentile(ref, 1, axis=0), np.percentile(ref, 99, axis=0)
-    a_obs_title = "A_O (network, synthetic-trained)" if abstraction == "learned" else f"A_O ({abstraction}: at GT)"
-    seg_title = "network segmentation" if abstraction == "learned" else "(no network)"
+    a_obs_title, seg_title = {
+        "learned": ("A_O (network, synthetic-trained)", "network segmentation (init's classes)"),
+        "texture": ("A_O (texture: image colours in the masks)", "segmentation at the init poses"),
+    }.get(abstraction, (f"A_O ({abstraction}: at GT)", "GT label (oracle)"))
     panels = [
         (rgb, "observed RGB"),
         (_features_rgb(A_obs, lo, hi), a_obs_title),
@@ -251,8 +253,7 @@ def check_frames(
             continue
         cids = [r.class_id for r in ok]
         with torch.no_grad():
-            A_obs, _ = pipe.observe(frame, rgb.shape[1], rgb.shape[0])
-            seg = pipe.predict(frame)[1].numpy() if abstraction == "learned" else np.zeros(rgb.shape[:2])
+            A_obs, seg = pipe.observation_at(frame, cids, np.stack([r.T_init for r in ok]))
         A_init = pipe.render_abstract(frame, cids, np.stack([r.T_init for r in ok]))
         A_ref = pipe.render_abstract(frame, cids, np.stack([r.T_refined for r in ok]))
         save_abstract_sheet(

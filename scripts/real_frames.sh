@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The real-frame validation report: every refinement preset, the depth-only baseline and the oracle abstraction
-# (a diagnostic) on real YCB-Video video 0000 (../shared/ycbv_real, frames 000001-000020), init perturbed:15,0.02,
+# The real-frame validation report: every refinement preset with the default abstraction on real frames (texture),
+# the learned abstraction (rgb, rgbd), the depth-only baseline and the oracle abstraction (a diagnostic) on real
+# YCB-Video video 0000 (../shared/ycbv_real, frames 000001-000020), init perturbed:15,0.02,
 # then scripts/real_frames_report.py (refined - init AUC with the acceptance check on and off, objects closer /
 # farther, pictures). Video 0000 is the validation video: videos 0001-0002 are for training.
 #
@@ -49,21 +50,23 @@ run() {  # NAME DATA_ROOT ARGS...
   "$BENCH" run --data-root "$root" --init perturbed:15,0.02 --workers 1 --no-progress --out "$RUNS/$name" "$@"
 }
 start=$(date +%s)
-run rgb "$ROOT" --refine-preset rgb "${EXTRA[@]}"
-run robust "$ROOT" --refine-preset robust "${EXTRA[@]}"
-run ray-pyramid "$ROOT" --refine-preset ray-pyramid "${EXTRA[@]}"
-run paper "$ROOT" --refine-preset paper "${EXTRA[@]}"
-run ray-pyramid-depth "$ROOT" --refine-preset ray-pyramid-depth "${EXTRA[@]}"
-run rgbd "$ROOT" --refine-preset rgbd "${EXTRA[@]}"
+run rgb "$ROOT" --refine-preset rgb
+run robust "$ROOT" --refine-preset robust
+run ray-pyramid "$ROOT" --refine-preset ray-pyramid
+run paper "$ROOT" --refine-preset paper
+run ray-pyramid-depth "$ROOT" --refine-preset ray-pyramid-depth
+run rgbd "$ROOT" --refine-preset rgbd
+run learned_rgb "$ROOT" --abstraction learned --refine-preset rgb "${EXTRA[@]}"
+run learned_rgbd "$ROOT" --abstraction learned --refine-preset rgbd "${EXTRA[@]}"
 run depth_only "$ROOT" --abstraction none --depth-weight 1
 run depth_only_ray-pyramid "$ROOT" --abstraction none --depth-weight 1 --refine-preset ray-pyramid
 run oracle_rgb "$ROOT" --abstraction oracle --refine-preset rgb
 run oracle_rgbd "$ROOT" --abstraction oracle --refine-preset rgbd
-run rgb_no_check "$ROOT" --refine-preset rgb --no-accept-check "${EXTRA[@]}"
-run rgb_no_labels "$NOLABEL" --refine-preset rgb "${EXTRA[@]}"
+run rgb_no_check "$ROOT" --refine-preset rgb --no-accept-check
+run rgb_no_labels "$NOLABEL" --refine-preset rgb
 "$PY" "$REPO/scripts/real_frames_report.py" --out "$OUT" \
-  "$RUNS"/{rgb,robust,ray-pyramid,paper,ray-pyramid-depth,rgbd,depth_only,depth_only_ray-pyramid,oracle_rgb,oracle_rgbd,rgb_no_check,rgb_no_labels} \
-  --pictures rgb rgbd depth_only oracle_rgbd --frames 0000/000001 0000/000011 \
+  "$RUNS"/{rgb,robust,ray-pyramid,paper,ray-pyramid-depth,rgbd,learned_rgb,learned_rgbd,depth_only,depth_only_ray-pyramid,oracle_rgb,oracle_rgbd,rgb_no_check,rgb_no_labels} \
+  --pictures rgb rgbd learned_rgb depth_only oracle_rgbd --frames 0000/000001 0000/000011 \
   --same rgb_no_check=rgb:T_optimised rgb_no_labels=rgb:T_refined
 echo "real_frames.sh: $(( $(date +%s) - start )) s wall; report in $OUT/summary.md; CPU (user, system: this shell, then its children):" >&2
 times >&2

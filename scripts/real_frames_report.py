@@ -125,8 +125,7 @@ def pictures(run: Path, cfg: dict, df: pd.DataFrame, out: Path, frames: list[str
             continue
         cids = rows["class_id"].astype(int).tolist()
         with torch.no_grad():
-            A_obs, _ = pipe.observe(frame, rgb.shape[1], rgb.shape[0])
-            seg = pipe.predict(frame)[1].numpy() if c["abstraction"] == "learned" else np.zeros(rgb.shape[:2])
+            A_obs, seg = pipe.observation_at(frame, cids, _poses(rows["T_init"]))
         A_init = pipe.render_abstract(frame, cids, _poses(rows["T_init"]))
         A_ref = pipe.render_abstract(frame, cids, _poses(rows["T_optimised"]))
         path = out / f"{run.name}_frame_{name}_abstract.jpg"
