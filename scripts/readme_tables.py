@@ -62,7 +62,7 @@ PRESETS: dict[str, tuple[str, str]] = {
     "rgb": (
         "`robust` with block AdaGrad (one accumulator per object for translation, one for rotation) and a "
         "2-px dead zone",
-        "RGB only, no registered depth (the default)",
+        "RGB only, no registered depth (the default; on real frames with the texture abstraction)",
     ),
     "ray-pyramid-depth": (
         "`ray-pyramid`'s optimiser + the depth term (weight 0.1; the `rgbd` preset until it was chosen on real frames)",
@@ -70,21 +70,22 @@ PRESETS: dict[str, tuple[str, str]] = {
     ),
     "rgbd": (
         "`rgb` + the depth term (weight 1)",
-        "frames with registered depth, real images (the recommended preset there)",
+        "frames with registered depth (the best on real images)",
     ),
 }
 """What each preset adds and when to use it (the presets table); the keys must be exactly
 :data:`refiner.presets.PRESET_NAMES`, so a new preset cannot be left out of the README."""
 
 PRESET_NOTE = (
-    "The measured columns are refined − init ADD / ADD-S AUC (MEAN) of the learned abstraction: on "
-    "synth-mini from the results table, and on real YCB-Video video 0000 (the validation video, 60 "
-    "objects, init `perturbed:15,0.02`, acceptance check on) from `results/real_frames/val0000` "
-    "(`scripts/real_frames.sh`); — where `results/` holds no such run."
+    "The measured columns are refined − init ADD / ADD-S AUC (MEAN) of the default abstraction of the data: the "
+    "learned one on synth-mini (from the results table), the texture one on real YCB-Video video 0000 (the "
+    "validation video, 60 objects, init `perturbed:15,0.02`, acceptance check on; `results/real_frames/val0000`, "
+    "`scripts/real_frames.sh`, where the learned abstraction's rows are `learned_rgb` and `learned_rgbd`); — where "
+    "`results/` holds no such run."
 )
 REAL_SUMMARY = "real_frames/val0000/summary.json"
-"""The real-frame report (``scripts/real_frames.sh``): per run name (a preset's name for its learned run) the
-refined − init AUCs with the acceptance check on and off."""
+"""The real-frame report (``scripts/real_frames.sh``): per run name (a preset's name for its run with the default
+abstraction on real frames) the refined − init AUCs with the acceptance check on and off."""
 
 
 @dataclass(frozen=True)
