@@ -19,8 +19,9 @@ Kinds:
   the object masks come from the poses (:mod:`refiner.abstraction.texture`); no network. The default on real frames.
 - :class:`NoAbstraction` (``none``): no channels and no label (the depth term alone, or no refinement).
 
-An abstraction whose masks follow the poses (``segments_at_poses``) also has ``segment_at(frame, renderer, meshes,
-T, K)`` (the observed instance map at poses ``T``) and ``round_iterations(n)`` (the refinement's rounds).
+An abstraction whose masks follow the poses (``segments_at_poses``) also has ``observe_at(frame, A_full, renderer,
+meshes, T, K)`` (A_O and the observed instance map at poses ``T``) and ``round_iterations(n)`` (the refinement's
+rounds).
 """
 
 from __future__ import annotations
@@ -151,20 +152,28 @@ class TextureFeatures(Abstraction):
         return mesh.with_features(texture_vertex_features(mesh.uv, texture))
 
     def observe(self, frame, w, h, renderer_for, mesh_of, classes=None):
-        """(A_obs (3, H, W), None): the colour image, unmasked; the masks come from :meth:`segment_at`."""
+        """(A_obs (3, H, W), None): the colour image, unmasked; the masks come from :meth:`observe_at`."""
         from refiner.abstraction.texture import colour_observation
 
         if not frame.has_color():
             raise InputError(frame.color_path, "the texture abstraction needs the colour image (not present)")
         return colour_observation(frame.color(), self.settings.blur_px).to(self.device), None
 
-    def segment_at(self, frame, renderer, meshes, T_cam_obj: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """(H, W) int32 observed instance map (i + 1 = ``meshes[i]``) segmented around the objects at ``T_cam_obj``."""
-        from refiner.abstraction.texture import segment_at_poses
+    def observe_at(self, frame, A_full, renderer, meshes, T_cam_obj: np.ndarray, K: np.ndarray) -> tuple:
+        """(A_obs (3, H, W), observed instance map (H, W) int32, i + 1 = ``meshes[i]``): the objects segmented around
+        their poses ``T_cam_obj`` and the colour image ``A_full`` (:meth:`observe`) inside their masks, each object's
+        colours matched to its texture's (:func:`refiner.abstraction.texture.match_colour_gain`)."""
+        import torch
+
+        from refiner.abstraction.texture import match_colour_gain, segment_at_poses
 
         T = np.asarray(T_cam_obj, dtype=np.float64)
-        inst = np.asarray(renderer.render(meshes, T, K).inst)
-        return segment_at_poses(frame.color(), inst, np.argsort(T[:, 2, 3], kind="stable"), self.settings.grabcut)
+        rendered = renderer.render(meshes, T, K)
+        order = np.argsort(T[:, 2, 3], kind="stable")
+        inst = segment_at_poses(frame.color(), np.asarray(rendered.inst), order, self.settings.grabcut)
+        if self.settings.colour_gain:
+            return match_colour_gain(A_full, inst, rendered.feat, rendered.inst), inst
+        return A_full * torch.as_tensor(inst > 0).to(A_full.device), inst
 
     def round_iterations(self, iterations: int) -> list[int]:
         return self.settings.round_iterations(iterations)

@@ -217,14 +217,14 @@ class Pipeline:
         objects ``class_ids`` starting from the poses ``T_cam_obj`` (N, 4, 4): the texture abstraction's masks
         segmented at those poses, the learned label map restricted to ``class_ids``, the oracle's GT label; no
         label (all 0) for ``none``."""
-        import torch
 
         w, h = self.image_size(frame)
         A_obs, label = self.observe(frame, w, h, class_ids)
         if self.abstraction.segments_at_poses:
             meshes = [self.mesh(c) for c in class_ids]
-            inst = self.abstraction.segment_at(frame, self.renderer(w, h), meshes, np.asarray(T_cam_obj), frame.K)
-            return A_obs * torch.as_tensor(inst > 0).to(A_obs.device), np.array([0, *class_ids])[inst]
+            T = np.asarray(T_cam_obj)
+            A_obs, inst = self.abstraction.observe_at(frame, A_obs, self.renderer(w, h), meshes, T, frame.K)
+            return A_obs, np.array([0, *class_ids])[inst]
         return A_obs, (np.zeros((h, w), np.int64) if label is None else label.cpu().numpy())
 
     def predict(self, frame, classes=None):
@@ -272,10 +272,8 @@ class Pipeline:
             if r > 0:
                 if A_full is None:
                     A_full = self.observe(frame, renderer.width, renderer.height)[0]
-                obs_inst = self.abstraction.segment_at(frame, renderer, meshes, poses, K)
-                obs_mask = torch.as_tensor(obs_inst > 0)
-                A_obs = A_full * obs_mask.to(A_full.device)
-                kwargs = {**kwargs, "obs_mask": obs_mask, "obs_inst": obs_inst}
+                A_obs, obs_inst = self.abstraction.observe_at(frame, A_full, renderer, meshes, poses, K)
+                kwargs = {**kwargs, "obs_mask": torch.as_tensor(obs_inst > 0), "obs_inst": obs_inst}
             result = refine_scene(renderer, meshes, poses, K, A_obs, replace(cfg, iterations=n), **kwargs)
             poses, done = np.asarray(result.poses, dtype=np.float64), done + result.iterations
         return poses, done
@@ -335,9 +333,8 @@ class Pipeline:
         obs_mask = obs_inst = None
         if self.abstraction.segments_at_poses:
             meshes = [self.mesh(c) for c in present]
-            obs_inst = self.abstraction.segment_at(frame, self.renderer(w, h), meshes, T_init, frame.K)
+            A_obs, obs_inst = self.abstraction.observe_at(frame, A_obs, self.renderer(w, h), meshes, T_init, frame.K)
             obs_mask = torch.as_tensor(obs_inst > 0)
-            A_obs = A_obs * obs_mask.to(A_obs.device)
         elif label is not None:
             label = label.cpu().numpy()
             obs_mask = torch.as_tensor(label > 0)

@@ -18,6 +18,7 @@ from refiner.abstraction.texture import (
     PoseSegmentation,
     colour_features,
     colour_observation,
+    match_colour_gain,
     segment_at_poses,
     texture_vertex_features,
 )
@@ -67,6 +68,22 @@ def test_colour_observation_is_the_mapped_blurred_image():
     blurred = colour_observation(rgb, 2.0)
     assert float(blurred.std()) < float(a.std()) * 0.5  # blurring noise lowers its contrast
     assert float(blurred.min()) >= FEATURE_LOW - 1e-6 and float(blurred.max()) <= 1.0 + 1e-6
+
+
+def test_match_colour_gain_undoes_an_exposure_and_white_balance_change():
+    """The texture's colours seen through a per-channel gain (0.5, 0.8, 1.2) come back to the texture's inside
+    the object's mask; outside every mask A_O is 0; an object with too few shared pixels keeps its colours."""
+    rng = np.random.default_rng(2)
+    texture = rng.uniform(0.1, 0.7, (60, 80, 3)).astype(np.float32)
+    rendered = colour_features(texture)
+    inst = np.zeros((60, 80), np.int32)
+    inst[10:50, 10:70] = 1
+    inst[0:3, 0:3] = 2  # 9 pixels: below MIN_GAIN_PIXELS
+    seen = torch.from_numpy(colour_features(texture * np.array([0.5, 0.8, 1.2], np.float32))).permute(2, 0, 1)
+    out = match_colour_gain(seen, inst, rendered, inst).permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(out[inst == 1], rendered[inst == 1], atol=1e-4)
+    np.testing.assert_allclose(out[inst == 2], seen.permute(1, 2, 0).numpy()[inst == 2], atol=1e-6)
+    assert not out[inst == 0].any()
 
 
 def _square_scene(shift_px: int):

@@ -59,6 +59,36 @@ def colour_observation(rgb: np.ndarray, blur_px: float) -> torch.Tensor:
     return torch.from_numpy(colour_features(blurred)).permute(2, 0, 1).contiguous()
 
 
+GAIN_LIMITS = (0.25, 4.0)
+"""The per-channel colour gain of :func:`match_colour_gain` is clipped to this range."""
+MIN_GAIN_PIXELS = 50
+"""An object whose observed and rendered masks share fewer pixels keeps its observed colours as they are."""
+
+
+def match_colour_gain(
+    A_full: torch.Tensor, obs_inst: np.ndarray, rendered_feat: np.ndarray, rendered_inst: np.ndarray
+) -> torch.Tensor:
+    """(3, H, W) A_O: the observed colours ``A_full`` (3, H, W; :func:`colour_observation`) inside each object's
+    observed mask (``obs_inst == i + 1``), divided per channel by the ratio of their mean to the rendered texture
+    colours' mean (``rendered_feat`` (H, W, 3) at ``rendered_inst == i + 1``) over the pixels both masks cover,
+    clipped to :data:`GAIN_LIMITS`; 0 outside the masks. The camera's exposure and white balance then do not count
+    as a colour difference, only the pattern does."""
+    scale = 1.0 - FEATURE_LOW
+    x = (A_full.permute(1, 2, 0).cpu().numpy() - FEATURE_LOW) / scale
+    rendered = (np.asarray(rendered_feat, np.float32) - FEATURE_LOW) / scale
+    obs_inst = np.asarray(obs_inst)
+    out = np.zeros_like(x)
+    for i in np.unique(obs_inst[obs_inst > 0]):
+        own = obs_inst == i
+        both = own & (np.asarray(rendered_inst) == i)
+        gain = np.ones(3, np.float32)
+        if both.sum() >= MIN_GAIN_PIXELS:
+            gain = np.clip(x[both].mean(0) / np.maximum(rendered[both].mean(0), 1e-3), *GAIN_LIMITS)
+        out[own] = x[own] / gain
+    features = colour_features(out) * (obs_inst > 0)[..., None]
+    return torch.from_numpy(features.astype(np.float32)).permute(2, 0, 1).to(A_full.device)
+
+
 @dataclass(frozen=True)
 class PoseSegmentation:
     """How the texture abstraction finds the objects in the image.
@@ -69,12 +99,15 @@ class PoseSegmentation:
     ``rounds``: the refinement runs in this many rounds of equal iteration counts, each segmenting at the poses the
     round before reached (the first at the initialization), so the masks follow the poses as they improve.
     ``blur_px``: sigma of the Gaussian blur of the observed colour image (pixels at the frame's resolution).
+    ``colour_gain``: each object's observed colours are matched to its texture's by a per-channel gain
+    (:func:`match_colour_gain`) each time it is segmented.
     Chosen on the real validation video 0000 (``results/real_frames/``), checked on videos 0001-0002.
     """
 
     grabcut: MaskRefinement = MaskRefinement(iterations=3, sure_object_px=21, band_px=61, context_px=32)
     rounds: int = 3
     blur_px: float = 2.0
+    colour_gain: bool = True
 
     def __post_init__(self):
         if self.rounds < 1 or not self.blur_px >= 0:
@@ -82,7 +115,12 @@ class PoseSegmentation:
 
     def describe(self) -> dict:
         """The settings as they enter the run hash."""
-        return {"grabcut": self.grabcut.describe(), "rounds": self.rounds, "blur_px": self.blur_px}
+        return {
+            "grabcut": self.grabcut.describe(),
+            "rounds": self.rounds,
+            "blur_px": self.blur_px,
+            "colour_gain": self.colour_gain,
+        }
 
     def round_iterations(self, iterations: int) -> list[int]:
         """``iterations`` split into :attr:`rounds` near-equal parts (earlier rounds take the remainder); rounds of
