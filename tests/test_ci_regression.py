@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bench.runner.ci import BASELINE, RGBD_RUN, ci_config, ci_run, scores
+from bench.runner.ci import BASELINE, RGBD_RUN, TEXTURE_ABSTRACTION, TEXTURE_RUN, ci_config, ci_run, scores
 
 torch.set_num_threads(1)
 pytestmark = [pytest.mark.slow, pytest.mark.gl, pytest.mark.shared]
@@ -43,15 +43,23 @@ def test_ci_regression(tmp_path):
     assert (merged.instances["status"] != "error").all()
 
 
-def test_ci_rgbd_gain_on_posecnn(tmp_path):
-    """The RGB-D method (preset rgbd) keeps its gain on the main job's PoseCNN-like init (12 frames)."""
-    block = json.loads(BASELINE.read_text())["rgbd_posecnn"]
-    _, merged, _ = ci_run(tmp_path / "rgbd", workers=2, run_spec=RGBD_RUN)
+@pytest.mark.parametrize(
+    "block_name, abstraction, run_spec",
+    [("rgbd_posecnn", None, RGBD_RUN), ("texture_posecnn", TEXTURE_ABSTRACTION, TEXTURE_RUN)],
+    ids=["rgbd", "texture"],
+)
+def test_ci_gain_on_posecnn(tmp_path, block_name, abstraction, run_spec):
+    """The RGB-D method (preset rgbd) and the texture abstraction keep their gains on the main job's PoseCNN-like
+    init (12 frames)."""
+    block = json.loads(BASELINE.read_text())[block_name]
+    _, merged, _ = ci_run(tmp_path / block_name, workers=2, abstraction=abstraction, run_spec=run_spec)
     got = scores(merged)
     for name, want in block["scores"]["init"].items():
         assert got["init"][name] == pytest.approx(want, abs=1e-3), name
     for name, want in block["scores"]["refined"].items():
-        assert abs(got["refined"][name] - want) <= 2.0, f"rgbd refined {name}: {got['refined'][name]:.2f} vs {want:.2f}"
+        assert abs(got["refined"][name] - want) <= 2.0, (
+            f"{block_name} refined {name}: {got['refined'][name]:.2f} vs {want:.2f}"
+        )
     for metric, gain in block["min_gain"].items():
         for row in ("MEAN", "ALL"):
             name = f"{metric} {row}"

@@ -10,6 +10,9 @@ A second run guards the RGB-D method's gain on the main job's init (``RGBD_RUN``
 --limit 12 --refine-preset rgbd``): its refined AUCs stay within ``tolerance_auc`` of the baseline's
 ``rgbd_posecnn`` block and refined − init stays at least ``RGBD_MIN_GAIN`` on MEAN and ALL.
 
+A third run guards the texture abstraction (the default on real frames) on the same frames (``TEXTURE_RUN``:
+``--abstraction texture``): the baseline's ``texture_posecnn`` block, with ``TEXTURE_MIN_GAIN``.
+
 Regenerate: ``python -m bench.runner.ci [--out results/ci_baseline.json] [--workers 2]``.
 """
 
@@ -38,6 +41,8 @@ RGBD_RUN = {
     "seed": 0,
     "refine_preset": "rgbd",
 }
+TEXTURE_RUN = dict(CI_RUN)
+TEXTURE_ABSTRACTION = "texture"
 RGB_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
 """Smallest refined − init AUC (points) the default RGB run must keep, on MEAN and ALL: the
 method's required ADD gain (+5); the baseline gains +8.2 / +9.6 ADD and +2.7 / +3.4 ADD-S (MEAN / ALL) on these
@@ -48,6 +53,9 @@ RGBD_MIN_GAIN = {"ADD": 12.0, "ADD-S": 6.0}
 """Smallest refined − init AUC (points) the rgbd run must keep, on MEAN and ALL: the baseline gains +14.8 / +17.3
 ADD and +8.2 / +8.6 ADD-S (MEAN / ALL) on these 12 frames (``rgbd`` is tuned for real frames; the former ``rgbd``,
 now ``ray-pyramid-depth``, gained +18.7 / +22.6 and +8.8 / +11.2 here)."""
+TEXTURE_MIN_GAIN = {"ADD": 5.0, "ADD-S": 1.0}
+"""Smallest refined − init AUC (points) the texture abstraction must keep on these 12 frames, on MEAN and ALL (the
+same floor as the default's; its own gains are in the baseline's ``texture_posecnn`` block)."""
 TOLERANCE_AUC = 2.0
 """Allowed |refined AUC - baseline| in percentage points (GL rasterisation and float summation order differ
 slightly between machines and drivers; same machine + seed gives identical numbers)."""
@@ -91,6 +99,7 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         config, merged, seconds = ci_run(Path(tmp) / "run", workers)
         rgbd_config, rgbd_merged, rgbd_seconds = ci_run(Path(tmp) / "rgbd", workers, run_spec=RGBD_RUN)
+        texture = ci_run(Path(tmp) / "texture", workers, TEXTURE_ABSTRACTION, TEXTURE_RUN)
     shown_path = Path(path).relative_to(REPO) if Path(path).is_relative_to(REPO) else path
     baseline = {
         "what": "CI regression baseline: refined AUC (percent) of the CI run; tests/test_ci_regression.py re-runs "
@@ -120,6 +129,17 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
             "min_gain": RGBD_MIN_GAIN,
             "scores": scores(rgbd_merged),
             "seconds": round(rgbd_seconds, 1),
+        },
+        "texture_posecnn": {
+            "what": "the texture abstraction (the default on real frames) on the PoseCNN-like init of the same 12 "
+            "frames; the test requires refined within tolerance_auc of these and refined - init >= min_gain on "
+            "MEAN and ALL",
+            "equivalent_bench_run": f"bench run --init {TEXTURE_RUN['init']} --limit {TEXTURE_RUN['limit']} "
+            f"--abstraction {TEXTURE_ABSTRACTION} --shard-size {TEXTURE_RUN['shard_size']}",
+            "config": {k: v for k, v in texture[0].to_dict().items() if k != "data_root"},
+            "min_gain": TEXTURE_MIN_GAIN,
+            "scores": scores(texture[1]),
+            "seconds": round(texture[2], 1),
         },
         "produced": {
             "commit": git_commit(),
