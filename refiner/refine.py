@@ -376,15 +376,48 @@ def refine_scene(
     channels refines with the depth term alone.
     """
     T, obs_mask, obs_inst = _checked_inputs(meshes, T_init, A_obs, config, obs_mask, obs_inst)
-    device, N = A_obs.device, len(T)
+    N = len(T)
     levels = [_level(s, renderer, K, A_obs, obs_mask, obs_inst, config, N) for s in (config.coarse_to_fine or (1,))]
     _attach_depth(levels, A_obs, depth_obs, config)
     radius = np.array([object_radius(m) for m in meshes]) if config.rotation_unit == "radius" else np.ones(N)
     optimiser = AdaGrad(config, radius)
-    losses: list[float] = []
-    history = [T.copy()] if config.record_history else None
-    best_loss, best_it, best_T = np.inf, 0, T.copy()
-    timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
+    plan = _render_plan(renderer, meshes, config, abstract_render, A_obs)
+    track = _Progress.start(T, config.record_history)
+    t_start = time.perf_counter()
+
+    for it in range(config.iterations):
+        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
+        t0 = time.perf_counter()
+        view = _render_view(plan, lv, T)
+        track.area += view.area
+        _sync(plan.device)
+        t1 = time.perf_counter()
+        loss, g = _loss_and_pose_gradient(view, lv, T, config, plan.device)
+        t2 = time.perf_counter()
+        T_prev, T = T, track.step(optimiser, T, g, loss, it)
+        track.time(t0, t1, t2, time.perf_counter())
+        if config.early_stop and lv is levels[-1] and track.settled(T_prev, T, config):
+            break
+
+    return track.result(T, time.perf_counter() - t_start)
+
+
+@dataclass(frozen=True)
+class _RenderPlan:
+    """What every iteration of :func:`refine_scene` renders and how: the (decimated) meshes, their hulls when the
+    render is cropped (None: the whole image), the render keywords, the crop's alignment (the loss pyramid's
+    coarsest block), the abstract render (None: the G-buffer features) and the torch device of the maths."""
+
+    meshes: list
+    hulls: list[np.ndarray] | None
+    render_kw: dict[str, bool]
+    align: int
+    abstract_render: AbstractRender | None
+    device: torch.device
+    channels: int
+
+
+def _render_plan(renderer, meshes, config: RefineConfig, abstract_render, A_obs: torch.Tensor) -> _RenderPlan:
     cropping = (
         config.crop
         and abstract_render is None
@@ -393,84 +426,136 @@ def refine_scene(
     )
     lod = config.lod_faces > 0 and abstract_render is None and all(hasattr(m, "faces") for m in meshes)
     render_meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)  # every level's
-    hulls = [hull_points(m) for m in render_meshes] if cropping else None
-    align = 2 ** (config.loss_pyramid - 1)
-    render_kw = {"cull_back_faces": True} if config.cull_back_faces else {}
-    area, still, done = 0.0, 0, 0
-    t_start = time.perf_counter()
-
-    for it in range(config.iterations):
-        lv = levels[min(it * len(levels) // config.iterations, len(levels) - 1)]
-        t0 = time.perf_counter()
-        H, W = lv.targets.height, lv.targets.width
-        box = crop_box(hulls, T, lv.K, W, H, lv.obs_box, align) if hulls is not None else None  # cropping
-        gbuf = lv.renderer.render(render_meshes, T, lv.K, **render_kw, **({} if box is None else {"region": box}))
-        if box is not None and not crop_holds(gbuf.inst, box, W, H):  # never expected: the bound is conservative
-            box, gbuf = None, lv.renderer.render(render_meshes, T, lv.K, **render_kw)
-        targets, K_it, depth = lv.targets, lv.K, lv.depth
-        if box is not None:  # the crop's pixel (0, 0) is the image's (x0, y0)
-            x0, y0, w, h = box
-            targets = lv.targets.crop(x0, y0, w, h)
-            K_it = lv.K.copy()
-            K_it[0, 2] -= x0
-            K_it[1, 2] -= y0
-            depth = None if lv.depth is None else lv.depth[y0 : y0 + h, x0 : x0 + w]
-        area += 1.0 if box is None else box[2] * box[3] / (W * H)
-        if abstract_render is None:
-            image, A_R, backward = _default_abstract_render(gbuf, device, A_obs.shape[0])
-        else:
-            image, A_R, backward = abstract_render(gbuf)
-        _sync(device)
-        t1 = time.perf_counter()
-
-        pixels = gbuffer_pixels(gbuf, device, config.occlusion_test)
-        loss, grad_image, dl = value_and_grad(targets, gbuf.inst, pixels, image, A_R, backward, config, N)
-        grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, K_it, num_objects=N)
-        if depth is not None:
-            w_level = float(lv.targets.scale**2)  # a pixel of level s stands for s² full-resolution pixels
-            d_loss, d_grad = depth_loss_and_gradient(
-                gbuf,
-                pixels,
-                depth,
-                T,
-                K_it,
-                weight=config.depth_weight,
-                scale_m=config.depth_scale_m,
-                outlier_m=config.depth_outlier_m,
-            )
-            loss += w_level * d_loss
-            grad = grad + w_level * d_grad.to(grad.dtype)
-        g = grad.detach().double().cpu().numpy()
-        t2 = time.perf_counter()
-
-        losses.append(loss)
-        if loss < best_loss:
-            best_loss, best_it, best_T = loss, it, T.copy()
-        T_prev, T = T, optimiser.step(T, g, it)
-        done = it + 1
-        if history is not None:
-            history.append(T.copy())
-        t3 = time.perf_counter()
-        timings["render"] += t1 - t0
-        timings["gradient"] += t2 - t1
-        timings["update"] += t3 - t2
-        if config.early_stop and lv is levels[-1]:
-            dt, dr = _step_sizes(T_prev, T)
-            still = still + 1 if (dt < config.stop_translation_m and dr < config.stop_rotation_deg) else 0
-            if still >= config.stop_patience:
-                break
-
-    return RefineResult(
-        poses=T,
-        loss=losses,
-        pose_history=history,
-        best_iteration=best_it,
-        best_poses=best_T,
-        seconds=time.perf_counter() - t_start,
-        timings=timings,
-        iterations=done,
-        crop_fraction=area / done if done else 1.0,
+    return _RenderPlan(
+        meshes=render_meshes,
+        hulls=[hull_points(m) for m in render_meshes] if cropping else None,
+        render_kw={"cull_back_faces": True} if config.cull_back_faces else {},
+        align=2 ** (config.loss_pyramid - 1),
+        abstract_render=abstract_render,
+        device=A_obs.device,
+        channels=A_obs.shape[0],
     )
+
+
+@dataclass(frozen=True)
+class _View:
+    """One iteration's render: the G-buffer (of the crop, when cropped), the targets, intrinsics and observed
+    depth of that same region, the fraction of the level's image rendered, and the abstract render's output."""
+
+    gbuf: Any
+    targets: Targets
+    K: np.ndarray
+    depth: torch.Tensor | None
+    area: float
+    image: torch.Tensor
+    A_R: torch.Tensor
+    backward: Callable[[torch.Tensor], torch.Tensor] | None
+
+
+def _render_view(plan: _RenderPlan, lv: _Level, T: np.ndarray) -> _View:
+    """Render the objects at poses T at level ``lv``, cropped to the region the loss reads where that is safe."""
+    H, W = lv.targets.height, lv.targets.width
+    box = crop_box(plan.hulls, T, lv.K, W, H, lv.obs_box, plan.align) if plan.hulls is not None else None
+    region = {} if box is None else {"region": box}
+    gbuf = lv.renderer.render(plan.meshes, T, lv.K, **plan.render_kw, **region)
+    if box is not None and not crop_holds(gbuf.inst, box, W, H):  # never expected: the bound is conservative
+        box, gbuf = None, lv.renderer.render(plan.meshes, T, lv.K, **plan.render_kw)
+    targets, K_it, depth = lv.targets, lv.K, lv.depth
+    if box is not None:  # the crop's pixel (0, 0) is the image's (x0, y0)
+        x0, y0, w, h = box
+        targets = lv.targets.crop(x0, y0, w, h)
+        K_it = lv.K.copy()
+        K_it[0, 2] -= x0
+        K_it[1, 2] -= y0
+        depth = None if lv.depth is None else lv.depth[y0 : y0 + h, x0 : x0 + w]
+    area = 1.0 if box is None else box[2] * box[3] / (W * H)
+    if plan.abstract_render is None:
+        image, A_R, backward = _default_abstract_render(gbuf, plan.device, plan.channels)
+    else:
+        image, A_R, backward = plan.abstract_render(gbuf)
+    return _View(gbuf, targets, K_it, depth, area, image, A_R, backward)
+
+
+def _loss_and_pose_gradient(view: _View, lv: _Level, T: np.ndarray, config: RefineConfig, device: torch.device):
+    """The iteration's loss (float) and pose gradient (N, 6) float64 numpy: the feature term's through LightDR's
+    pixels, plus the depth term's when the level has an observed depth."""
+    N = len(T)
+    pixels = gbuffer_pixels(view.gbuf, device, config.occlusion_test)
+    loss, grad_image, dl = value_and_grad(
+        view.targets, view.gbuf.inst, pixels, view.image, view.A_R, view.backward, config, N
+    )
+    grad = pose_gradient_from_pixels(pixels, grad_image, dl, T, view.K, num_objects=N)
+    if view.depth is not None:
+        w_level = float(lv.targets.scale**2)  # a pixel of level s stands for s² full-resolution pixels
+        d_loss, d_grad = depth_loss_and_gradient(
+            view.gbuf,
+            pixels,
+            view.depth,
+            T,
+            view.K,
+            weight=config.depth_weight,
+            scale_m=config.depth_scale_m,
+            outlier_m=config.depth_outlier_m,
+        )
+        loss += w_level * d_loss
+        grad = grad + w_level * d_grad.to(grad.dtype)
+    return loss, grad.detach().double().cpu().numpy()
+
+
+@dataclass
+class _Progress:
+    """What :func:`refine_scene` keeps across iterations: the losses, the best iterate, the pose history (None:
+    not recorded), the seconds per phase, the rendered area (in level images) and the still iterations in a row."""
+
+    losses: list[float]
+    history: list[np.ndarray] | None
+    best_loss: float
+    best_it: int
+    best_T: np.ndarray
+    timings: dict[str, float]
+    area: float = 0.0
+    still: int = 0
+    done: int = 0
+
+    @classmethod
+    def start(cls, T: np.ndarray, record_history: bool) -> "_Progress":
+        timings = {"render": 0.0, "gradient": 0.0, "update": 0.0}
+        return cls([], [T.copy()] if record_history else None, np.inf, 0, T.copy(), timings)
+
+    def step(self, optimiser: AdaGrad, T: np.ndarray, g: np.ndarray, loss: float, it: int) -> np.ndarray:
+        """Record iteration ``it``'s loss at poses T, then move them one optimiser step; the new poses."""
+        self.losses.append(loss)
+        if loss < self.best_loss:
+            self.best_loss, self.best_it, self.best_T = loss, it, T.copy()
+        T = optimiser.step(T, g, it)
+        self.done = it + 1
+        if self.history is not None:
+            self.history.append(T.copy())
+        return T
+
+    def time(self, t0: float, t1: float, t2: float, t3: float) -> None:
+        self.timings["render"] += t1 - t0
+        self.timings["gradient"] += t2 - t1
+        self.timings["update"] += t3 - t2
+
+    def settled(self, T_prev: np.ndarray, T: np.ndarray, config: RefineConfig) -> bool:
+        """Early stop: True once ``config.stop_patience`` steps in a row moved every pose less than the bounds."""
+        dt, dr = _step_sizes(T_prev, T)
+        self.still = self.still + 1 if (dt < config.stop_translation_m and dr < config.stop_rotation_deg) else 0
+        return self.still >= config.stop_patience
+
+    def result(self, T: np.ndarray, seconds: float) -> RefineResult:
+        return RefineResult(
+            poses=T,
+            loss=self.losses,
+            pose_history=self.history,
+            best_iteration=self.best_it,
+            best_poses=self.best_T,
+            seconds=seconds,
+            timings=self.timings,
+            iterations=self.done,
+            crop_fraction=self.area / self.done if self.done else 1.0,
+        )
 
 
 def _checked_inputs(meshes, T_init, A_obs, config: RefineConfig, obs_mask, obs_inst):

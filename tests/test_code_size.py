@@ -41,7 +41,6 @@ ALLOWED: dict[tuple[str, str], int] = {
     ("lines", "bench/train.py::_training_record"): 68,
     ("lines", "bench/train.py::train_descriptors"): 132,
     ("lines", "refiner/gbuffer.py::GBufferRenderer.render"): 61,
-    ("lines", "refiner/refine.py::refine_scene"): 96,
     ("parameters", "bench/runner/run.py::_run_locked"): 15,
     ("parameters", "bench/runner/run.py::run"): 11,
     ("parameters", "bench/runner/worker.py::_row"): 11,
