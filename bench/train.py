@@ -29,6 +29,7 @@ import threading
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -126,12 +127,15 @@ class TrainOptions:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of :class:`TrainOptions`, with its defaults."""
+    _add_objective_arguments(parser)
+    _add_stream_arguments(parser)
     _add_data_arguments(parser)
     _add_optimiser_arguments(parser)
     _add_run_arguments(parser)
 
 
-def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
+def _add_objective_arguments(parser: argparse.ArgumentParser) -> None:
+    """What is trained, on what, from which network, and where it goes."""
     d = TrainOptions
     parser.add_argument(
         "--objective",
@@ -167,6 +171,11 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"segmentation objective: a pixel within {hp.BOUNDARY_PX} px of a label change weighs "
         f"1 + this in the cross-entropy (default {d.boundary_weight:g})",
     )
+
+
+def _add_stream_arguments(parser: argparse.ArgumentParser) -> None:
+    """The synthetic training stream of the coords and segmentation objectives."""
+    d = TrainOptions
     parser.add_argument(
         "--stream-seed",
         type=int,
@@ -214,6 +223,11 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
         choices=[0, 1],
         help=f"coords / segmentation: processes that render the stream beside the trainer (default {d.data_workers})",
     )
+
+
+def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """Validation set, frame list, resolution and pair sampling."""
+    d = TrainOptions
     parser.add_argument(
         "--val-root",
         type=Path,
@@ -363,6 +377,13 @@ def _catch_sigterm(stop_signal: list[int]):
 
 
 def _check_arguments(args: TrainOptions) -> None:
+    """InputError naming the first option the command cannot run with."""
+    _check_training_arguments(args)
+    _check_start_arguments(args)
+    _check_data_arguments(args)
+
+
+def _check_training_arguments(args: TrainOptions) -> None:
     if args.steps < 1:
         raise InputError(None, f"must be at least 1, got {args.steps}", "--steps")
     if not 0.0 <= args.antialias_prob <= 1.0:
@@ -380,6 +401,10 @@ def _check_arguments(args: TrainOptions) -> None:
         raise InputError(
             None, f"the coords objective regresses 3 coordinates, got {args.descriptor_dim}", "--descriptor-dim"
         )
+
+
+def _check_start_arguments(args: TrainOptions) -> None:
+    """The network a run starts from: --init-weights (segmentation: required) or --backbone-weights."""
     if args.objective == "segmentation":
         if args.init_weights is None:
             raise InputError(
@@ -409,6 +434,9 @@ def _check_arguments(args: TrainOptions) -> None:
             raise InputError(
                 args.backbone_weights, "give --init-weights or --backbone-weights, not both", "--backbone-weights"
             )
+
+
+def _check_data_arguments(args: TrainOptions) -> None:
     if args.frames_per_scene < 1:
         raise InputError(None, f"must be at least 1, got {args.frames_per_scene}", "--frames-per-scene")
     if (args.real_root is None) != (args.real_videos is None):
@@ -529,31 +557,95 @@ def train_descriptors(args: TrainOptions) -> dict:
         raise InputError(None, "CUDA is not available in this torch build", "--device")
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
-    coords = args.objective == "coords"
-    stream = args.objective in STREAM_OBJECTIVES
     lr = args.effective_lr()
     width, height = args.resolution
     out = Path(args.out)
-    last = out / LAST
     trainer, dataset, held, split = _build_trainer(args, lr, width, height)
-    net, cfg = trainer.net, trainer.config
-    class_names = _class_names(dataset)
+    run = _TrainingRun(args, trainer, dataset, split, lr, width, height)
     out.mkdir(parents=True, exist_ok=True)
     if args.resume:
-        if not last.is_file():
-            raise InputError(last, "nothing to resume", "--resume")
-        try:
-            trainer.load(last)
-        except ValueError as err:
-            raise InputError(last, str(err).removeprefix(f"{last}: "), "--resume") from None
-        except Exception as exc:  # noqa: BLE001  (torch: RuntimeError, EOFError, UnpicklingError... on bad bytes)
-            from bench.checkpoint import _reason
+        _resume(trainer, out / LAST)
+    validate = _validator(run, out)
+    domain = training_domain(dataset, run.stream, args.real_root, args.init_weights)
+    extra = _checkpoint_extra(run, domain, validate)
+    data_description, close_source = None, lambda: None
+    if run.stream:  # started last: _run_steps stops its worker process however it ends
+        trainer.source, data_description, close_source = _coords_source(
+            args, width, height, start=trainer.step_count * args.batch
+        )
 
-            raise InputError(
-                last,
-                f"damaged or not a training checkpoint ({_reason(exc, last)}); delete it to start over",
-                "--resume",
-            ) from None
+    wall0 = _run_steps(args, trainer, validate, extra, out / LAST, close_source)
+    final_validation = validate()
+    trainer.save(out / LAST, extra)
+    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
+    exported = export_weights(trainer.state(extra), out / exported_name(args.objective))
+    record = _training_record(run, _Outcome(data_description, quality, final_validation, exported, wall0))
+    record["training_domain"] = domain
+    if record["command"] is None:
+        record["command"] = (
+            "train_descriptors("
+            + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items()) if not k.startswith("_"))
+            + ")"
+        )
+    (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
+    _print_summary(record, trainer, exported, out / RECORD)
+    return record
+
+
+@dataclass(frozen=True)
+class _TrainingRun:
+    """One training run as :func:`train_descriptors` sets it up: the options, the trainer (its ``net`` and
+    ``config``), the training dataset and its ``(train_idx, held_idx)`` frame split (None for the stream
+    objectives), the initial learning rate and the image size in pixels."""
+
+    args: TrainOptions
+    trainer: Any
+    dataset: Any
+    split: tuple[list[int], list[int]] | None
+    lr: float
+    width: int
+    height: int
+
+    @property
+    def stream(self) -> bool:
+        return self.args.objective in STREAM_OBJECTIVES
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """What a finished (or stopped) run produced besides its trainer: the training stream's description (None:
+    no stream), the held-out descriptor quality and the last validation (None: not measured), the exported
+    checkpoint and the wall-clock start of this run (``time.time()``)."""
+
+    data_description: dict | None
+    quality: dict | None
+    final_validation: dict | None
+    exported: Path
+    wall0: float
+
+
+def _resume(trainer, last: Path) -> None:
+    """Load the training state ``last`` into ``trainer`` (``--resume``); InputError naming it otherwise."""
+    if not last.is_file():
+        raise InputError(last, "nothing to resume", "--resume")
+    try:
+        trainer.load(last)
+    except ValueError as err:
+        raise InputError(last, str(err).removeprefix(f"{last}: "), "--resume") from None
+    except Exception as exc:  # noqa: BLE001  (torch: RuntimeError, EOFError, UnpicklingError... on bad bytes)
+        from bench.checkpoint import _reason
+
+        raise InputError(
+            last,
+            f"damaged or not a training checkpoint ({_reason(exc, last)}); delete it to start over",
+            "--resume",
+        ) from None
+
+
+def _validator(run: _TrainingRun, out: Path) -> Callable[[], dict | None]:
+    """``validate()``: measure the network on ``--val-root`` once per step count, log the figures, append them
+    to the trainer's validation list and redraw ``OUT/validation.png``; None without a validation set."""
+    args, trainer = run.args, run.trainer
     validation = None
     if args.val_root is not None:
         from bench.coord_data import CoordinateValidation
@@ -565,7 +657,7 @@ def train_descriptors(args: TrainOptions) -> dict:
             return None
         if trainer.validation and trainer.validation[-1]["step"] == trainer.step_count:
             return trainer.validation[-1]
-        metrics = validation.evaluate(trainer.net, width, coords=coords, device=args.device)
+        metrics = validation.evaluate(trainer.net, run.width, coords=args.objective == "coords", device=args.device)
         entry = {
             "step": trainer.step_count,
             "cpu_seconds": round(trainer.cpu_seconds + trainer.data_cpu_seconds, 1),
@@ -584,63 +676,39 @@ def train_descriptors(args: TrainOptions) -> dict:
         write_validation_curve(trainer.validation, out / CURVE)
         return entry
 
-    domain = training_domain(dataset, stream, args.real_root, args.init_weights)
+    return validate
+
+
+def _checkpoint_extra(run: _TrainingRun, domain: str, validate: Callable[[], dict | None]) -> dict:
+    """The fields every checkpoint of this run carries beside the weights; a segmentation fine-tune from step 0
+    also validates its warm start (the curve's first point)."""
+    args = run.args
     if args.objective == "segmentation":  # the fields of the shipped bench/networks/segmentation_net.pt
         extra = {
-            "resolution": [width, height],
+            "resolution": [run.width, run.height],
             "objective": args.objective,
             "init_weights": str(args.init_weights),
             "stream_seed": args.effective_stream_seed(),
             "training_domain": domain,
         }
-        if trainer.step_count == 0:
-            validate()  # the warm start's figures: the curve's first point
-    else:
-        extra = {
-            "resolution": [width, height],
-            "class_names": class_names,
-            "objective": args.objective,
-            "data_root": None if dataset is None else str(dataset.root),
-            "seed": args.seed,
-            "training_domain": domain,
-        }
-        if args.init_weights is not None:
-            extra["init_weights"] = str(args.init_weights)
-    data_description, close_source = None, lambda: None
-    if stream:  # started last: _run_steps stops its worker process however it ends
-        trainer.source, data_description, close_source = _coords_source(
-            args, width, height, start=trainer.step_count * args.batch
-        )
+        if run.trainer.step_count == 0:
+            validate()
+        return extra
+    extra = {
+        "resolution": [run.width, run.height],
+        "class_names": _class_names(run.dataset),
+        "objective": args.objective,
+        "data_root": None if run.dataset is None else str(run.dataset.root),
+        "seed": args.seed,
+        "training_domain": domain,
+    }
+    if args.init_weights is not None:
+        extra["init_weights"] = str(args.init_weights)
+    return extra
 
-    wall0 = _run_steps(args, trainer, validate, extra, last, close_source)
-    final_validation = validate()
-    trainer.save(last, extra)
-    quality = trainer.evaluate([held(i) for i in range(args.eval_pairs)]) if held is not None else None
-    exported = export_weights(trainer.state(extra), out / exported_name(args.objective))
-    record = _training_record(
-        args,
-        trainer,
-        cfg,
-        net,
-        dataset,
-        split,
-        data_description,
-        quality,
-        final_validation,
-        exported,
-        lr,
-        width,
-        height,
-        wall0,
-    )
-    record["training_domain"] = domain
-    if record["command"] is None:
-        record["command"] = (
-            "train_descriptors("
-            + ", ".join(f"{k}={v!r}" for k, v in sorted(vars(args).items()) if not k.startswith("_"))
-            + ")"
-        )
-    (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
+
+def _print_summary(record: dict, trainer, exported: Path, record_path: Path) -> None:
+    quality = record["descriptor_quality"]
     if quality is not None:
         print(
             f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
@@ -649,9 +717,8 @@ def train_descriptors(args: TrainOptions) -> dict:
     print(
         f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, "
         f"loss {record['final_loss_mean_last_50']['total']:.4f}; "
-        f"wrote {exported} and {out / RECORD}"
+        f"wrote {exported} and {record_path}"
     )
-    return record
 
 
 def _class_names(dataset) -> list[str]:
@@ -706,40 +773,10 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
         the stream objectives).
     """
     from refiner.abstraction.loss import LossConfig
-    from refiner.abstraction.network import DescriptorNet
-    from refiner.abstraction.resnet import load_backbone_weights
     from refiner.abstraction.training import CoordinateTrainer, DescriptorTrainer, SegmentationTrainer, TrainConfig
 
-    dataset = None
-    if args.objective == "contrastive":
-        from bench.datasets.ycbv_train import open_training_set
-
-        dataset = open_training_set(args.data_root, args.keyframes)  # a full YCB-Video copy: train.txt + data_syn
-        if len(dataset) == 0:
-            raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
-        first = dataset.frame(0)
-        if not first.has_images():
-            raise InputError(first.color_path, "training needs colour, depth and label images", "color")
-    if args.init_weights is not None:  # segmentation (always) or coords: fine-tune a trained network
-        net = _init_network(args.init_weights)
-        if args.objective == "coords" and int(net.config["descriptor_dim"]) != 3:
-            raise InputError(
-                args.init_weights,
-                f"outputs {net.config['descriptor_dim']} channels; the coords objective regresses 3 coordinates",
-                "--init-weights",
-            )
-    else:
-        net = DescriptorNet(
-            descriptor_dim=args.descriptor_dim,
-            num_classes=len(_class_names(dataset)) + 1,
-            depth=args.depth,
-            width=args.width,
-        )
-    if args.backbone_weights is not None:
-        try:
-            load_backbone_weights(net.encoder, args.backbone_weights)
-        except (KeyError, ValueError, RuntimeError, OSError) as err:
-            raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
+    dataset = _training_set(args) if args.objective == "contrastive" else None
+    net = _network(args, dataset)
     cfg = TrainConfig(
         lr=lr,
         weight_decay=args.weight_decay,
@@ -769,6 +806,48 @@ def _build_trainer(args: TrainOptions, lr: float, width: int, height: int):
         trainer = DescriptorTrainer(net, source, cfg, device=args.device)
         split = (train_idx, held_idx)
     return trainer, dataset, held, split
+
+
+def _training_set(args: TrainOptions):
+    """The contrastive objective's dataset with images; InputError when it lists no frames or has no images."""
+    from bench.datasets.ycbv_train import open_training_set
+
+    dataset = open_training_set(args.data_root, args.keyframes)  # a full YCB-Video copy: train.txt + data_syn
+    if len(dataset) == 0:
+        raise InputError(dataset.root / "image_sets", "no frames listed", "keyframes")
+    first = dataset.frame(0)
+    if not first.has_images():
+        raise InputError(first.color_path, "training needs colour, depth and label images", "color")
+    return dataset
+
+
+def _network(args: TrainOptions, dataset):
+    """The network to train: ``--init-weights``' (fine-tune), else a new one, its encoder from
+    ``--backbone-weights`` when given."""
+    from refiner.abstraction.network import DescriptorNet
+    from refiner.abstraction.resnet import load_backbone_weights
+
+    if args.init_weights is not None:  # segmentation (always) or coords: fine-tune a trained network
+        net = _init_network(args.init_weights)
+        if args.objective == "coords" and int(net.config["descriptor_dim"]) != 3:
+            raise InputError(
+                args.init_weights,
+                f"outputs {net.config['descriptor_dim']} channels; the coords objective regresses 3 coordinates",
+                "--init-weights",
+            )
+    else:
+        net = DescriptorNet(
+            descriptor_dim=args.descriptor_dim,
+            num_classes=len(_class_names(dataset)) + 1,
+            depth=args.depth,
+            width=args.width,
+        )
+    if args.backbone_weights is not None:
+        try:
+            load_backbone_weights(net.encoder, args.backbone_weights)
+        except (KeyError, ValueError, RuntimeError, OSError) as err:
+            raise InputError(args.backbone_weights, str(err), "--backbone-weights") from None
+    return net
 
 
 SHOWN_TERMS = {
@@ -855,31 +934,36 @@ def training_domain(dataset, stream: bool, real_root=None, init_weights=None) ->
     return domain_union(*seen)
 
 
-def _training_record(
-    args,
-    trainer,
-    cfg,
-    net,
-    dataset,
-    split,
-    data_description,
-    quality,
-    final_validation,
-    exported: Path,
-    lr: float,
-    width: int,
-    height: int,
-    wall0: float,
-) -> dict:
+def _training_record(run: _TrainingRun, outcome: _Outcome) -> dict:
     """The ``training.json`` record of a finished (or stopped) training run."""
     import torch
 
     from data_manifests import file_sha256
 
-    train_idx, held_idx = split if split is not None else (None, None)
-    recent = trainer.history[-50:]
+    exported = outcome.exported
+    return {
+        **_data_fields(run, outcome),
+        "network": dict(run.trainer.net.config),
+        "resolution": [run.width, run.height],
+        **_optimiser_fields(run),
+        **_cost_fields(run, outcome.wall0),
+        **_quality_fields(run, outcome),
+        "checkpoint": exported.name,
+        "checkpoint_sha256": file_sha256(exported),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+
+
+def _data_fields(run: _TrainingRun, outcome: _Outcome) -> dict:
+    """The record's command, status and what the network was trained on."""
+    from data_manifests import file_sha256
+
+    args, trainer, dataset = run.args, run.trainer, run.dataset
+    train_idx, held_idx = run.split if run.split is not None else (None, None)
     finished = trainer.step_count >= args.steps
-    record = {
+    return {
         "command": "bench train-descriptors " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train-descriptors"
         else None,
@@ -889,7 +973,7 @@ def _training_record(
         else f"stopped at step {trainer.step_count} of {args.steps} (--max-minutes); continue with --resume",
         "data_root": None if dataset is None else str(dataset.root),
         "data_generator": None if dataset is None else _synth_description(dataset.root),
-        "training_stream": data_description,
+        "training_stream": outcome.data_description,
         "samples_seen": trainer.step_count * args.batch if args.objective in STREAM_OBJECTIVES else None,
         "init_weights": None
         if args.init_weights is None
@@ -902,20 +986,32 @@ def _training_record(
             "held_out": len(held_idx),
             "held_out_rule": f"index % {HELD_OUT_EVERY} == {HELD_OUT_EVERY - 1}",
         },
-        "network": dict(net.config),
-        "resolution": [width, height],
+    }
+
+
+def _optimiser_fields(run: _TrainingRun) -> dict:
+    """The record's seed, steps and optimiser and loss settings."""
+    args = run.args
+    return {
         "seed": args.seed,
-        "steps": trainer.step_count,
+        "steps": run.trainer.step_count,
         "steps_requested": args.steps,
         "batch": args.batch,
-        "lr": lr,
-        "schedule": cfg.schedule.to_dict(),
+        "lr": run.lr,
+        "schedule": run.trainer.config.schedule.to_dict(),
         "weight_decay": args.weight_decay,
         "margin": args.margin,
         "non_match_scope": args.non_match_scope,
         "non_matches_per_match": args.non_matches,
         "num_matches": args.num_matches,
         "antialias_prob": args.antialias_prob,
+    }
+
+
+def _cost_fields(run: _TrainingRun, wall0: float) -> dict:
+    """The record's threads, environment, device and the time the run took."""
+    args, trainer = run.args, run.trainer
+    return {
         "threads": args.threads,
         "environment": {
             k: os.environ[k] for k in ("LP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_NUM_THREADS") if k in os.environ
@@ -927,19 +1023,21 @@ def _training_record(
         "cpu_seconds_note": "cpu_seconds: the trainer process's time in step() (with --data-workers 0 the stream "
         "is rendered there); data_worker_cpu_seconds: the stream's worker process",
         "wall_seconds_this_run": round(time.time() - wall0, 1),
+    }
+
+
+def _quality_fields(run: _TrainingRun, outcome: _Outcome) -> dict:
+    """The record's final loss, descriptor quality and validation figures."""
+    args, trainer = run.args, run.trainer
+    recent = trainer.history[-50:]
+    return {
         "final_loss_mean_last_50": {k: sum(h[k] for h in recent) / len(recent) for k in recent[-1]},
-        "descriptor_quality": quality,
+        "descriptor_quality": outcome.quality,
         "validation_root": None if args.val_root is None else str(Path(args.val_root).resolve()),
-        "validation_final": final_validation,
+        "validation_final": outcome.final_validation,
         "validation": trainer.validation,
         "validation_curve": CURVE if trainer.validation else None,
-        "checkpoint": exported.name,
-        "checkpoint_sha256": file_sha256(exported),
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "machine": platform.machine(),
     }
-    return record
 
 
 def main(args: argparse.Namespace) -> int:
