@@ -46,6 +46,12 @@ INIT_HELP = (
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments shared by ``bench run`` and ``bench basin`` (dataset, method, execution)."""
+    _add_data_and_abstraction_arguments(p)
+    _add_refinement_arguments(p)
+    _add_execution_arguments(p)
+
+
+def _add_data_and_abstraction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data-root",
         default=None,
@@ -82,6 +88,9 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
         help="learned abstraction: snap each object's mask to image edges with GrabCut (default) or "
         "use the network's argmax as it is (none)",
     )
+
+
+def _add_refinement_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--iterations",
         type=int,
@@ -130,6 +139,9 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
         "default on); --no-accept-check keeps every refined "
         "pose. Decisions and scores: instances.parquet's accepted / accept_* columns",
     )
+
+
+def _add_execution_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=RunConfig.device, help="cpu or cuda")
     p.add_argument(
         "--seed", type=int, default=RunConfig.seed, help="seed of every RNG (per frame: seed and frame index)"

@@ -81,60 +81,24 @@ def run_local_pool(
     when this call is interrupted (Ctrl-C, SIGTERM, an unexpected error).
     """
     pool = workers if isinstance(workers, LocalPool) else LocalPool(workers)
-    todo, lock = collections.deque(jobs), threading.Lock()
-    outcomes: list[ShardOutcome] = []
-    failures: list[str] = []
-    errors: list[BaseException] = []
-
-    def take():
-        with lock:
-            return todo.popleft() if todo and not failures and not errors else None
-
-    def left():
-        with lock:
-            return bool(todo) and not failures and not errors
-
-    ticked = [0]
-
-    def locked_tick(n):
-        with lock:
-            ticked[0] += n
-            tick(n)
-
-    def run_one(shard, submit):
-        try:
-            outcomes.append(submit(shard))
-        except FrameFailed as exc:
-            failures.append(str(exc))
-
-    def feed(ready):
-        try:
-            while not ready.done():  # a worker still starting takes no shard: whoever is free may run it
-                if not left():
-                    return
-                wait([ready], timeout=0.2)
-            while (shard := take()) is not None:
-                run_one(shard, lambda s: pool.executor.submit(run_shard, shard=s, **common).result())
-        except BaseException as exc:  # noqa: BLE001  (re-raised in the main thread)
-            errors.append(exc)
-
-    first = take() if parent_works else None
+    queue = _ShardQueue(jobs, tick)
+    first = queue.take() if parent_works else None
     stop = threading.Event()
-    drainer = threading.Thread(target=_drain, args=(pool.ticks, locked_tick, stop), daemon=True)
-    feeders = [threading.Thread(target=feed, args=(ready,), daemon=True) for ready in pool.ready]
+    drainer = threading.Thread(target=_drain, args=(pool.ticks, queue.locked_tick, stop), daemon=True)
+    feeders = [threading.Thread(target=queue.feed, args=(pool, common, ready), daemon=True) for ready in pool.ready]
     try:
         drainer.start()
         for thread in feeders:
             thread.start()
         shard = first
         while shard is not None:
-            run_one(shard, lambda s: run_shard(shard=s, progress=locked_tick, **common))
-            shard = take()
+            queue.run_one(shard, lambda s: run_shard(shard=s, progress=queue.locked_tick, **common))
+            shard = queue.take()
         for thread in feeders:
             while thread.is_alive():
                 thread.join(timeout=0.2)
-        if errors:
-            raise errors[0]
+        if queue.errors:
+            raise queue.errors[0]
     except BaseException:
         stop.set()
         pool.kill()
@@ -143,9 +107,54 @@ def run_local_pool(
         pool.ticks.put(END_OF_TICKS)  # the ticks in the queue are passed on, then the workers are stopped:
         drainer.join(timeout=2)  # every shard is written, waiting for them to exit would be serial time
         pool.kill()
-        with lock:  # ticks a worker had not flushed yet: counted from the shards done
-            tick(max(0, sum(o.frames for o in outcomes) - ticked[0]))
-    return outcomes, (failures[0] if failures else None)
+        with queue.lock:  # ticks a worker had not flushed yet: counted from the shards done
+            tick(max(0, sum(o.frames for o in queue.outcomes) - queue.ticked))
+    return queue.outcomes, (queue.failures[0] if queue.failures else None)
+
+
+class _ShardQueue:
+    """The shards of :func:`run_local_pool` still to run, handed out in order under one lock, and what came back:
+    outcomes, frame failures (``--on-error fail``: nobody takes a new shard after one), unexpected errors of the
+    feeder threads, and the progress ticks passed on."""
+
+    def __init__(self, jobs: list[Shard], tick: Tick):
+        self.todo, self.lock = collections.deque(jobs), threading.Lock()
+        self.tick = tick
+        self.outcomes: list[ShardOutcome] = []
+        self.failures: list[str] = []
+        self.errors: list[BaseException] = []
+        self.ticked = 0
+
+    def take(self) -> Shard | None:
+        with self.lock:
+            return self.todo.popleft() if self.todo and not self.failures and not self.errors else None
+
+    def left(self) -> bool:
+        with self.lock:
+            return bool(self.todo) and not self.failures and not self.errors
+
+    def locked_tick(self, n: int) -> None:
+        with self.lock:
+            self.ticked += n
+            self.tick(n)
+
+    def run_one(self, shard: Shard, submit) -> None:
+        try:
+            self.outcomes.append(submit(shard))
+        except FrameFailed as exc:
+            self.failures.append(str(exc))
+
+    def feed(self, pool: LocalPool, common: dict, ready) -> None:
+        """One worker's thread: once the worker has started, run shards on it until none is left."""
+        try:
+            while not ready.done():  # a worker still starting takes no shard: whoever is free may run it
+                if not self.left():
+                    return
+                wait([ready], timeout=0.2)
+            while (shard := self.take()) is not None:
+                self.run_one(shard, lambda s: pool.executor.submit(run_shard, shard=s, **common).result())
+        except BaseException as exc:  # noqa: BLE001  (re-raised in the main thread)
+            self.errors.append(exc)
 
 
 END_OF_TICKS = None

@@ -10,7 +10,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import pandas as pd
 from tqdm import tqdm
@@ -229,23 +229,8 @@ def run(
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
         info = _run_info(config, pipeline, workers, sliced=part is not None)
         with run_lock(run_dir, part):  # also checks that --out can be written, before any work
-            return _run_locked(
-                config,
-                pipeline,
-                info,
-                run_dir,
-                workers,
-                executor,
-                address,
-                part,
-                resume,
-                on_error,
-                progress,
-                quiet,
-                pool,
-                ready,
-                keep_failed,
-            )
+            how = _Execution(workers, executor, address, resume, on_error, progress, quiet, keep_failed)
+            return _run_locked(config, _Started(pipeline, info, pool, ready), run_dir, part, how)
     finally:
         if pool is not None:
             pool.kill()  # workers left unused (nothing to run, an error); no-op once
@@ -267,30 +252,69 @@ def _render_threads(n: int):
         os.environ.pop("LP_NUM_THREADS", None)
 
 
-def _run_locked(
-    config,
-    pipeline,
-    info,
-    run_dir,
-    workers,
-    executor,
-    address,
-    part,
-    resume,
-    on_error,
-    progress,
-    quiet,
-    pool=None,
-    ready=None,
-    keep_failed=False,
-) -> RunResult:
-    info = _prepare_run_dir(run_dir, info)
+@dataclass(frozen=True)
+class _Execution:
+    """How :func:`run` runs its shards (its keyword arguments of the same names): local processes, executor and
+    Ray address, resume, error policy, progress bar, quiet, and whether finished shards with failed frames are
+    kept."""
+
+    workers: int
+    executor: str
+    address: str | None
+    resume: bool
+    on_error: str
+    progress: bool
+    quiet: bool
+    keep_failed: bool
+
+
+@dataclass(frozen=True)
+class _Started:
+    """What :func:`run` has made before it takes the run directory's lock: the pipeline and the run's info, the
+    local worker pool (None: no pool) and the time the pipeline was ready."""
+
+    pipeline: Any
+    info: dict
+    pool: LocalPool | None = None
+    ready: float | None = None
+
+
+def _run_locked(config, started: _Started, run_dir: Path, part, how: _Execution) -> RunResult:
+    info = _prepare_run_dir(run_dir, started.info)
     run_hash = info["config_hash"]
     all_shards = planned_shards(info["plan"])
     mine = select_slice(all_shards, part)
     removed = remove_leftovers(run_dir, [s.index for s in mine])
-    done = finished_shards(run_dir, run_hash, all_shards) if resume else set()
-    if done and not keep_failed:
+    jobs = _jobs_to_run(run_dir, run_hash, all_shards, mine, how)
+    header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
+    common = {
+        "run_dir": str(run_dir),
+        "config_dict": config.to_dict(),
+        "run_hash": run_hash,
+        "header": header,
+        "on_error": how.on_error,
+    }
+    if not how.quiet:
+        print(
+            f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; "
+            f"{_what_runs(config, info)}"
+            f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
+            f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}"
+        )
+    failure = _execute(jobs, common, config, started, how)
+    if failure:
+        raise RunFailed(f"{failure} (finished shards kept in {run_dir / 'shards'}; fix and rerun to resume)")
+    merged, outcome = _merged_or_slice_outcome(run_dir, run_hash, all_shards, mine, how.quiet)
+    return RunResult(
+        run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"], outcome["frames_failed"]
+    )
+
+
+def _jobs_to_run(run_dir: Path, run_hash: str, all_shards: list, mine: list, how: _Execution) -> list:
+    """This slice's shards not yet finished for this config (all of them without ``resume``); finished shards
+    with failed frames run again unless ``keep_failed`` (one line on stderr says so)."""
+    done = finished_shards(run_dir, run_hash, all_shards) if how.resume else set()
+    if done and not how.keep_failed:
         retried = _failed_shards(run_dir, [s for s in mine if s.index in done])
         if retried:
             done -= set(retried)
@@ -299,67 +323,60 @@ def _run_locked(
                 "(--keep-failed keeps them)",
                 file=sys.stderr,
             )
-    jobs = [s for s in mine if s.index not in done]
-    header = {k: info[k] for k in ("config", "config_hash", "abstraction", "synthetic", "versions", "inputs")}
-    common = {
-        "run_dir": str(run_dir),
-        "config_dict": config.to_dict(),
-        "run_hash": run_hash,
-        "header": header,
-        "on_error": on_error,
-    }
+    return [s for s in mine if s.index not in done]
 
-    n_frames = sum(len(s.positions) for s in jobs)
+
+def _what_runs(config, info: dict) -> str:
+    """The run's abstraction as the start line names it; a diagnostic one in capitals."""
     depth_weight = float((info["inputs"].get("pipeline") or {}).get("depth_weight", 0.0) or 0.0)
     if config.abstraction in METHOD_ABSTRACTIONS:
-        what = f"{config.abstraction} abstraction" + (f" + depth (weight {depth_weight:g})" if depth_weight else "")
-    elif config.abstraction == "none" and depth_weight:
-        what = f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g}; the depth-only baseline)"
-    else:
-        what = f"ABSTRACTION {config.abstraction.upper()} (diagnostic)"
-    if not quiet:
-        print(
-            f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; {what}"
-            f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
-            f"{f'; removed {len(removed)} temp file(s) of a killed run' if removed else ''}"
-        )
-    bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not progress or n_frames == 0, smoothing=0.1)
+        return f"{config.abstraction} abstraction" + (f" + depth (weight {depth_weight:g})" if depth_weight else "")
+    if config.abstraction == "none" and depth_weight:
+        return f"DEPTH ONLY (--abstraction none, depth weight {depth_weight:g}; the depth-only baseline)"
+    return f"ABSTRACTION {config.abstraction.upper()} (diagnostic)"
+
+
+def _execute(jobs: list, common: dict, config, started: _Started, how: _Execution):
+    """Run ``jobs`` on the chosen executor with a progress bar; the first failure's message, or None."""
+    n_frames = sum(len(s.positions) for s in jobs)
+    bar = tqdm(total=n_frames, unit="frame", desc="refine", disable=not how.progress or n_frames == 0, smoothing=0.1)
+    run_hash, pool = common["run_hash"], started.pool
     try:
         with _render_threads(FRAME_RENDER_THREADS):  # this process refines like the pool workers do
             if not jobs:
                 failure = None
-            elif executor == "ray":
-                _, failure = run_ray(jobs, common, bar.update, address, config.device.startswith("cuda"))
-            elif workers == 1 or len(jobs) == 1 or pool is None:
-                set_pipeline(run_hash, pipeline, ready)
+            elif how.executor == "ray":
+                _, failure = run_ray(jobs, common, bar.update, how.address, config.device.startswith("cuda"))
+            elif how.workers == 1 or len(jobs) == 1 or pool is None:
+                set_pipeline(run_hash, started.pipeline, started.ready)
                 _, failure = run_inprocess(jobs, common, bar.update)
             else:  # this process is one of the workers, with the pipeline it built for the header
-                set_pipeline(run_hash, pipeline, ready)
+                set_pipeline(run_hash, started.pipeline, started.ready)
                 _, failure = run_local_pool(jobs, common, bar.update, pool, parent_works=True)
     finally:
         bar.close()
-    if failure:
-        raise RunFailed(f"{failure} (finished shards kept in {run_dir / 'shards'}; fix and rerun to resume)")
+    return failure
+
+
+def _merged_or_slice_outcome(run_dir: Path, run_hash: str, all_shards: list, mine: list, quiet: bool):
+    """``(merged run, outcome)`` once every shard is finished; else ``(None, this slice's outcome)``, RunFailed
+    when no frame of the slice succeeded."""
     finished = finished_shards(run_dir, run_hash, all_shards)
-    merged = None
     if len(finished) == len(all_shards):
         merged = merge(run_dir, quiet=quiet)
-        outcome = merged.info["outcome"]
-    else:
-        if not quiet:
-            print(
-                f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
-                f"`bench merge {run_dir}`"
-            )
-        outcome = _slice_outcome(run_dir, mine)
-        if outcome["frames"] and outcome["frames_failed"] == outcome["frames"]:
-            raise RunFailed(
-                f"{run_dir}: no frame of this slice succeeded ({outcome['frames_failed']} of "
-                f"{outcome['frames']} failed; first error: {outcome['first_error']})"
-            )
-    return RunResult(
-        run_dir, len(jobs), len(mine) - len(jobs), len(all_shards), merged, outcome["frames"], outcome["frames_failed"]
-    )
+        return merged, merged.info["outcome"]
+    if not quiet:
+        print(
+            f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
+            f"`bench merge {run_dir}`"
+        )
+    outcome = _slice_outcome(run_dir, mine)
+    if outcome["frames"] and outcome["frames_failed"] == outcome["frames"]:
+        raise RunFailed(
+            f"{run_dir}: no frame of this slice succeeded ({outcome['frames_failed']} of "
+            f"{outcome['frames']} failed; first error: {outcome['first_error']})"
+        )
+    return None, outcome
 
 
 def _failed_shards(run_dir: Path, shards: list) -> dict[int, int]:

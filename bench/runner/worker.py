@@ -196,8 +196,6 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
     A failing frame (bad file, exception, NaN pose) gives rows with status ``error`` and the reason; under
     ``on_error == "fail"`` it raises :class:`FrameFailed` instead.
     """
-    import metrics
-
     dataset = pipeline.dataset
     key = dataset.keys[position]
     frame, estimates, results, error = None, {}, None, ""
@@ -213,40 +211,15 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
             raise FrameFailed(f"frame {key}: {error}") from exc
     seconds = time.perf_counter() - t0
     if frame is None:
-        return [_row(key, position, 0, "", None, None, None, seconds, 0, STATUS_ERROR, error)]
+        return [_row(key, position, 0, "", _ObjectOutcome(None, None, None, 0, STATUS_ERROR, error), seconds)]
     rows = []
     for obj in frame.objects:
         cid = int(obj.class_id)
-        T_gt = np.asarray(obj.T_cam_obj, dtype=np.float64)
-        T_init = estimates.get(cid) if estimates else None
         res = results.get(cid) if results else None
-        status, err, T_ref, iters = STATUS_ERROR, error, None, 0
-        checked = {} if res is None else {k: getattr(res, k) for k in ACCEPT_COLUMNS if hasattr(res, k)}
-        if res is not None:
-            status, err, T_ref, iters = res.status, res.error, res.T_refined, res.iterations
-        elif results is not None:
-            status, err = STATUS_ERROR, "pipeline returned no result for this object"
-        if status == STATUS_OK and (T_ref is None or not np.isfinite(T_ref).all()):
-            status, err = STATUS_ERROR, "non-finite refined pose"
-        if T_init is None and status != STATUS_ERROR:
-            status = STATUS_MISS
+        outcome = _object_outcome(obj, estimates.get(cid) if estimates else None, res, results, error)
+        row = _row(key, frame.index, cid, dataset.class_names[cid - 1], outcome, seconds)
         try:
-            row = _row(
-                key, frame.index, cid, dataset.class_names[cid - 1], T_gt, T_init, T_ref, seconds, iters, status, err
-            )
-            row.update(checked)
-            if res is not None and getattr(res, "T_optimised", None) is not None:
-                row["T_optimised"] = _flat(res.T_optimised)
-            row["add_init"], row["adds_init"] = _score(dataset, cid, T_init, T_gt)
-            row["add_refined"], row["adds_refined"] = _score(dataset, cid, T_ref if status == STATUS_OK else None, T_gt)
-            if T_init is not None and np.isfinite(T_init).all():
-                row["rot_init_deg"], row["trans_init_m"] = init_offset(T_init, T_gt)
-                if config.overlap:  # two renders per object: only when asked (basin trans)
-                    row["overlap_init_pct"] = float(
-                        metrics.mask_overlap_pct(
-                            pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt)
-                        )
-                    )
+            _score_row(row, pipeline, frame, res, outcome, config)
         except Exception as exc:
             if on_error == "fail":
                 raise FrameFailed(f"frame {key} class {cid}: {type(exc).__name__}: {exc}") from exc
@@ -260,16 +233,65 @@ def frame_rows(pipeline, position: int, config: RunConfig, on_error: str) -> lis
     return rows
 
 
-def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, error) -> dict:
+@dataclass(frozen=True)
+class _ObjectOutcome:
+    """One object's result in a frame: GT, init and refined poses (4x4 object-to-camera, metres; None where there
+    is none), the refinement's iterations, its status and the error (empty when none)."""
+
+    T_gt: np.ndarray | None
+    T_init: np.ndarray | None
+    T_ref: np.ndarray | None
+    iterations: int
+    status: str
+    error: str
+
+
+def _object_outcome(obj, T_init, res, results, error: str) -> _ObjectOutcome:
+    """The status of GT object ``obj`` from its init estimate (None: missed) and the pipeline's result ``res``
+    (None: none; ``results`` None: the frame failed with ``error``)."""
+    T_gt = np.asarray(obj.T_cam_obj, dtype=np.float64)
+    status, err, T_ref, iters = STATUS_ERROR, error, None, 0
+    if res is not None:
+        status, err, T_ref, iters = res.status, res.error, res.T_refined, res.iterations
+    elif results is not None:
+        status, err = STATUS_ERROR, "pipeline returned no result for this object"
+    if status == STATUS_OK and (T_ref is None or not np.isfinite(T_ref).all()):
+        status, err = STATUS_ERROR, "non-finite refined pose"
+    if T_init is None and status != STATUS_ERROR:
+        status = STATUS_MISS
+    return _ObjectOutcome(T_gt, T_init, T_ref, iters, status, err)
+
+
+def _score_row(row: dict, pipeline, frame, res, outcome: _ObjectOutcome, config: RunConfig) -> None:
+    """Fill ``row``'s acceptance columns, scores and init offsets (in place)."""
+    import metrics
+
+    dataset, cid = pipeline.dataset, row["class_id"]
+    T_gt, T_init = outcome.T_gt, outcome.T_init
+    row.update({} if res is None else {k: getattr(res, k) for k in ACCEPT_COLUMNS if hasattr(res, k)})
+    if res is not None and getattr(res, "T_optimised", None) is not None:
+        row["T_optimised"] = _flat(res.T_optimised)
+    row["add_init"], row["adds_init"] = _score(dataset, cid, T_init, T_gt)
+    T_scored = outcome.T_ref if outcome.status == STATUS_OK else None
+    row["add_refined"], row["adds_refined"] = _score(dataset, cid, T_scored, T_gt)
+    if T_init is not None and np.isfinite(T_init).all():
+        row["rot_init_deg"], row["trans_init_m"] = init_offset(T_init, T_gt)
+        if config.overlap:  # two renders per object: only when asked (basin trans)
+            row["overlap_init_pct"] = float(
+                metrics.mask_overlap_pct(pipeline.silhouette(frame, cid, T_init), pipeline.silhouette(frame, cid, T_gt))
+            )
+
+
+def _row(key, position, cid, name, outcome: _ObjectOutcome, seconds: float) -> dict:
     inf, nan = float("inf"), float("nan")
     return {
         "key": key,
         "index": int(position),
         "class_id": int(cid),
         "object": name,
-        "T_gt": _flat(T_gt),
-        "T_init": _flat(T_init),
-        "T_refined": _flat(T_ref),
+        "T_gt": _flat(outcome.T_gt),
+        "T_init": _flat(outcome.T_init),
+        "T_refined": _flat(outcome.T_ref),
         "add_init": inf,
         "adds_init": inf,
         "add_refined": inf,
@@ -277,11 +299,11 @@ def _row(key, position, cid, name, T_gt, T_init, T_ref, seconds, iters, status, 
         "rot_init_deg": nan,
         "trans_init_m": nan,
         "overlap_init_pct": nan,
-        "iterations": int(iters),
+        "iterations": int(outcome.iterations),
         "seconds": float(seconds),
-        "status": status,
-        "error": error or "",
-        "T_optimised": _flat(T_ref),
+        "status": outcome.status,
+        "error": outcome.error or "",
+        "T_optimised": _flat(outcome.T_ref),
         "accepted": True,
         "accept_basis": "",
         **{k: nan for k in ACCEPT_COLUMNS if k.endswith(("_init", "_refined"))},
@@ -305,7 +327,7 @@ ACCEPT_COLUMNS = (
 ``accept_basis`` is ``""`` where no check ran (``--no-accept-check``, no refinement, a miss)."""
 
 
-COLUMNS = list(_row("", 0, 0, "", None, None, None, 0.0, 0, STATUS_OK, "").keys())
+COLUMNS = list(_row("", 0, 0, "", _ObjectOutcome(None, None, None, 0, STATUS_OK, ""), 0.0).keys())
 
 
 def shard_timing(started: float, cpu_started: float) -> dict:
