@@ -172,45 +172,19 @@ def fuse(args: FuseConfig) -> dict:
         raise InputError(None, "need --views >= 0, --frame-views >= 0 (not both 0) and --voxels >= 10", "--views")
     import torch
 
-    from bench.checkpoint import load_checkpoint_network
     from bench.datasets import YCBVideo, resolve_data_root
+    from bench.paths import FUSED_DIR_NAME
     from data_manifests import file_sha256
-    from refiner.abstraction import LearnedAbstraction, save_fused
+    from refiner.abstraction import save_fused
     from refiner.abstraction.fusion import fuse_object
     from refiner.abstraction.pairs import dataset_meshes, random_background
-    from refiner.geometry import scale_intrinsics
 
     torch.set_num_threads(max(1, args.threads))
     dataset = YCBVideo(resolve_data_root(args.data_root))
-    from refiner.abstraction.training import checkpoint_objective
-
-    load_checkpoint_network(args.checkpoint, "cpu")  # a bad file is one clear line, before any work
-    try:
-        objective = checkpoint_objective(args.checkpoint)
-        abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
-    except ValueError as err:
-        raise InputError(args.checkpoint, str(err), "--checkpoint") from None
-    if objective != "contrastive":
-        raise InputError(
-            args.checkpoint,
-            f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
-            "regression target itself (bench run uses them directly)",
-            "--checkpoint",
-        )
-    from bench.paths import FUSED_DIR_NAME
-
+    abstraction = _contrastive_abstraction(args)
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / FUSED_DIR_NAME
     sha = file_sha256(args.checkpoint)
-    width = abstraction.network_width_px or 320
-    frame = dataset.frame(0)
-    K_full = np.asarray(frame.K, np.float64)
-    if frame.has_images():
-        full_h, full_w = frame.color().shape[:2]
-    else:  # assume the principal point at the image centre
-        full_w, full_h = 2 * (K_full[0, 2] + 0.5), 2 * (K_full[1, 2] + 0.5)
-    scale = width / full_w
-    height = int(round(full_h * scale))
-    K = scale_intrinsics(K_full, scale, scale)
+    K, width, height = _fusion_camera(dataset, abstraction.network_width_px or 320)
     mesh_for = dataset_meshes(dataset)
 
     def describe(rgb):
@@ -218,17 +192,7 @@ def fuse(args: FuseConfig) -> dict:
 
     class_ids = _class_ids(args.classes, dataset.class_names)
     extra = _frame_points(describe, dataset, args.frame_views, set(class_ids))
-    record = {
-        "checkpoint": str(args.checkpoint),
-        "checkpoint_sha256": sha,
-        "data_root": str(dataset.root),
-        "views": args.views,
-        "frame_views": args.frame_views,
-        "voxels_target": args.voxels,
-        "seed": args.seed,
-        "resolution": [width, height],
-        "objects": {},
-    }
+    record = _fusion_record(args, sha, dataset.root, width, height)
     meshes, feats = [], []
     t0 = time.time()
     for cid in class_ids:
@@ -251,16 +215,72 @@ def fuse(args: FuseConfig) -> dict:
         record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
         meshes.append(mesh)
         feats.append(fused)
-        print(
-            f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> "
-            f"{info['voxels']} voxels ({1000 * info['voxel_size_m']:.1f} mm), {len(fused)} vertices"
-        )
+        print(_fused_line(name, info, len(fused)))
     record["seconds"] = round(time.time() - t0, 1)
     if not args.no_figure:
         record["figure"] = str(fused_figure(meshes, feats, out / "fused_meshes.png"))
     (out / "fusion.json").write_text(json.dumps(record, indent=2) + "\n")
     print(f"wrote {len(meshes)} fused meshes to {out}")
     return record
+
+
+def _fusion_record(args: FuseConfig, sha: str, data_root: Path, width: int, height: int) -> dict:
+    """``fusion.json``'s fields known before any object is fused."""
+    return {
+        "checkpoint": str(args.checkpoint),
+        "checkpoint_sha256": sha,
+        "data_root": str(data_root),
+        "views": args.views,
+        "frame_views": args.frame_views,
+        "voxels_target": args.voxels,
+        "seed": args.seed,
+        "resolution": [width, height],
+        "objects": {},
+    }
+
+
+def _fused_line(name: str, info: dict, vertices: int) -> str:
+    return (
+        f"{name}: {info['views']} views + {info['extra_points']} frame points, {info['points']} points -> "
+        f"{info['voxels']} voxels ({1000 * info['voxel_size_m']:.1f} mm), {vertices} vertices"
+    )
+
+
+def _contrastive_abstraction(args: FuseConfig):
+    """The learned abstraction of ``--checkpoint`` (no background masking); InputError naming ``--checkpoint``
+    when the file is not a network or its objective needs no fusion."""
+    from bench.checkpoint import load_checkpoint_network
+    from refiner.abstraction import LearnedAbstraction
+    from refiner.abstraction.training import checkpoint_objective
+
+    load_checkpoint_network(args.checkpoint, "cpu")  # a bad file is one clear line, before any work
+    try:
+        objective = checkpoint_objective(args.checkpoint)
+        abstraction = LearnedAbstraction(args.checkpoint, device=args.device, mask_background=False)
+    except ValueError as err:
+        raise InputError(args.checkpoint, str(err), "--checkpoint") from None
+    if objective != "contrastive":
+        raise InputError(
+            args.checkpoint,
+            f"a {objective!r} checkpoint needs no fusion: its mesh features are the "
+            "regression target itself (bench run uses them directly)",
+            "--checkpoint",
+        )
+    return abstraction
+
+
+def _fusion_camera(dataset, width: int) -> tuple[np.ndarray, int, int]:
+    """``(K, width, height)`` of the rendered views: the dataset's first frame scaled to ``width`` pixels."""
+    from refiner.geometry import scale_intrinsics
+
+    frame = dataset.frame(0)
+    K_full = np.asarray(frame.K, np.float64)
+    if frame.has_images():
+        full_h, full_w = frame.color().shape[:2]
+    else:  # assume the principal point at the image centre
+        full_w, full_h = 2 * (K_full[0, 2] + 0.5), 2 * (K_full[1, 2] + 0.5)
+    scale = width / full_w
+    return scale_intrinsics(K_full, scale, scale), width, int(round(full_h * scale))
 
 
 def main(args: argparse.Namespace) -> int:

@@ -28,7 +28,6 @@ MAX_PARAMETERS = 8
 ALLOWED: dict[tuple[str, str], int] = {
     ("lines", "bench/curves.py::plot_accuracy_curves"): 78,
     ("lines", "bench/datasets/ycbv.py::YCBVideo._read_frame"): 69,
-    ("lines", "bench/fuse.py::fuse"): 95,
     ("lines", "bench/report.py::qualitative_figure"): 71,
     ("lines", "bench/scoring.py::start_scoring"): 61,
     ("lines", "refiner/gbuffer.py::GBufferRenderer.render"): 61,
