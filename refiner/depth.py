@@ -28,6 +28,8 @@ Pose gradient, the two LightDR rules (δ = (a, b, c, α, β, γ) object frame, :
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -85,23 +87,10 @@ def depth_loss_and_gradient(
     H, W = pixels.height, pixels.width
     if tuple(depth_obs.shape) != (H, W):
         raise ValueError(f"depth_obs must be (H, W) = ({H}, {W}) like the render, got {tuple(depth_obs.shape)}")
-    T = _as_tensor(T_cam_obj, device, torch.float32).reshape(-1, 4, 4)
-    N = T.shape[0]
-    Kt = _as_tensor(K, device, torch.float32)
-    fx, fy = Kt[0, 0], Kt[1, 1]
-    inst_flat = _as_tensor(gbuf.inst, device, torch.int32).reshape(-1)
-    zR_flat = _as_tensor(gbuf.depth, device, torch.float32).reshape(-1)
+    f = _surface(gbuf, pixels, T_cam_obj, K, device)
     zO = depth_obs.to(torch.float32).reshape(-1).index_select(0, pixels.pix)
 
-    # Camera-frame surface point of every dilated pixel (ring pixels: the in-mask neighbour's point).
-    obj = pixels.obj
-    Rg = T[:, :3, :3].reshape(N, 9).T.contiguous().index_select(1, obj)
-    tg = T[:, :3, 3].T.contiguous().index_select(1, obj)
-    X = pixels.xyz.T.contiguous()
-    RX = [Rg[3 * i] * X[0] + Rg[3 * i + 1] * X[1] + Rg[3 * i + 2] * X[2] for i in range(3)]
-    xc, yc, zc = RX[0] + tg[0], RX[1] + tg[1], RX[2] + tg[2]
-
-    r = zc - zO
+    r = f.zc - zO
     inlier = (zO > 0) & (r.abs() < outlier_m)
     rho, drho = huber(r / scale_m)
     c = outlier_m / scale_m
@@ -113,34 +102,78 @@ def depth_loss_and_gradient(
     cost_image[pixels.pix[covered]] = cost[covered]
     loss = float(cost_image.sum())
 
-    # Interior rule at covered inlier pixels: dz_R/dX_cam = e_z − J_projᵀ ∇z_R (own-surface differences).
-    (left, right, up, down) = _same_instance_neighbours(inst_flat, pixels.pix, H, W)
+    g_z = weight * drho / scale_m * (inlier & covered).to(drho.dtype)
+    grad = _interior_gradient(f, g_z)
+    if bool(pixels.ring.any()):
+        grad = grad + _ring_gradient(f, cost)
+    return loss, grad
+
+
+@dataclass(frozen=True)
+class _Surface:
+    """One iteration's render as the depth term reads it: the dilated pixels, the poses T (N, 4, 4) and focal
+    lengths as float32 tensors, the flat rendered instance (int32) and depth (metres) images, and per dilated
+    pixel its camera-frame surface point (ring pixels: the in-mask neighbour's): ``RX`` the rotated object point
+    (three tensors), ``xc, yc, zc`` the camera point and ``inv_z`` 1 / zc."""
+
+    pixels: DilatedPixels
+    T: torch.Tensor
+    fx: torch.Tensor
+    fy: torch.Tensor
+    inst_flat: torch.Tensor
+    zR_flat: torch.Tensor
+    RX: list[torch.Tensor]
+    xc: torch.Tensor
+    yc: torch.Tensor
+    zc: torch.Tensor
+    inv_z: torch.Tensor
+
+
+def _surface(gbuf, pixels: DilatedPixels, T_cam_obj, K, device: torch.device) -> _Surface:
+    T = _as_tensor(T_cam_obj, device, torch.float32).reshape(-1, 4, 4)
+    N = T.shape[0]
+    Kt = _as_tensor(K, device, torch.float32)
+    inst_flat = _as_tensor(gbuf.inst, device, torch.int32).reshape(-1)
+    zR_flat = _as_tensor(gbuf.depth, device, torch.float32).reshape(-1)
+    obj = pixels.obj
+    Rg = T[:, :3, :3].reshape(N, 9).T.contiguous().index_select(1, obj)
+    tg = T[:, :3, 3].T.contiguous().index_select(1, obj)
+    X = pixels.xyz.T.contiguous()
+    RX = [Rg[3 * i] * X[0] + Rg[3 * i + 1] * X[1] + Rg[3 * i + 2] * X[2] for i in range(3)]
+    xc, yc, zc = RX[0] + tg[0], RX[1] + tg[1], RX[2] + tg[2]
+    inv_z = 1.0 / zc.clamp(min=1e-6)
+    return _Surface(pixels, T, Kt[0, 0], Kt[1, 1], inst_flat, zR_flat, RX, xc, yc, zc, inv_z)
+
+
+def _interior_gradient(f: _Surface, g_z: torch.Tensor) -> torch.Tensor:
+    """Interior rule at covered inlier pixels: dz_R/dX_cam = e_z − J_projᵀ ∇z_R (own-surface differences);
+    ``g_z`` dL/dz per dilated pixel (0 off the covered inliers). The pose gradient (N, 6)."""
+    W = f.pixels.width
+    (left, right, up, down) = _same_instance_neighbours(f.inst_flat, f.pixels.pix, f.pixels.height, W)
     dx = ((right - left).abs()).clamp(min=1).to(torch.float32)
     dy = ((down - up).abs() // W).clamp(min=1).to(torch.float32)
-    gx = (zR_flat[right] - zR_flat[left]) / dx
-    gy = (zR_flat[down] - zR_flat[up]) / dy
-    inv_z = 1.0 / zc.clamp(min=1e-6)
-    g_z = weight * drho / scale_m * (inlier & covered).to(drho.dtype)
-    ja, jb = fx * gx * inv_z, fy * gy * inv_z
-    g_cam = (-g_z * ja, -g_z * jb, g_z * (1.0 + (ja * xc + jb * yc) * inv_z))
-    grad = point_gradient_to_pose(g_cam, RX, obj, T, N)
+    gx = (f.zR_flat[right] - f.zR_flat[left]) / dx
+    gy = (f.zR_flat[down] - f.zR_flat[up]) / dy
+    ja, jb = f.fx * gx * f.inv_z, f.fy * gy * f.inv_z
+    g_cam = (-g_z * ja, -g_z * jb, g_z * (1.0 + (ja * f.xc + jb * f.yc) * f.inv_z))
+    return point_gradient_to_pose(g_cam, f.RX, f.pixels.obj, f.T, f.T.shape[0])
 
-    # Silhouette rule at the dilation ring: covering ring pixel p would cost cost(p) (its own observed depth
-    # against the in-mask neighbour's surface point); the object's coverage m_o moves with the image,
-    # dm_o(p)/dd = −∇m_o(p) (central differences), so dL/dd = −cost(p) ∇m_o(p).
-    ring = pixels.ring
-    if bool(ring.any()):
-        pix, o = pixels.pix[ring], obj[ring] + 1
-        x = pix % W
-        m = lambda q: (inst_flat[q] == o).to(torch.float32)  # noqa: E731
-        gxm = 0.5 * (m(torch.where(x < W - 1, pix + 1, pix)) - m(torch.where(x > 0, pix - 1, pix)))
-        gym = 0.5 * (m(torch.where(pix < (H - 1) * W, pix + W, pix)) - m(torch.where(pix >= W, pix - W, pix)))
-        gu, gv = -cost[ring] * gxm, -cost[ring] * gym
-        iz = inv_z[ring]
-        a, b = fx * gu * iz, fy * gv * iz
-        ring_cam = (a, b, -(a * xc[ring] + b * yc[ring]) * iz)
-        grad = grad + point_gradient_to_pose(ring_cam, [v[ring] for v in RX], obj[ring], T, N)
-    return loss, grad
+
+def _ring_gradient(f: _Surface, cost: torch.Tensor) -> torch.Tensor:
+    """Silhouette rule at the dilation ring: covering ring pixel p would cost cost(p) (its own observed depth
+    against the in-mask neighbour's surface point); the object's coverage m_o moves with the image,
+    dm_o(p)/dd = −∇m_o(p) (central differences), so dL/dd = −cost(p) ∇m_o(p). The pose gradient (N, 6)."""
+    H, W, ring, obj = f.pixels.height, f.pixels.width, f.pixels.ring, f.pixels.obj
+    pix, o = f.pixels.pix[ring], obj[ring] + 1
+    x = pix % W
+    m = lambda q: (f.inst_flat[q] == o).to(torch.float32)  # noqa: E731
+    gxm = 0.5 * (m(torch.where(x < W - 1, pix + 1, pix)) - m(torch.where(x > 0, pix - 1, pix)))
+    gym = 0.5 * (m(torch.where(pix < (H - 1) * W, pix + W, pix)) - m(torch.where(pix >= W, pix - W, pix)))
+    gu, gv = -cost[ring] * gxm, -cost[ring] * gym
+    iz = f.inv_z[ring]
+    a, b = f.fx * gu * iz, f.fy * gv * iz
+    ring_cam = (a, b, -(a * f.xc[ring] + b * f.yc[ring]) * iz)
+    return point_gradient_to_pose(ring_cam, [v[ring] for v in f.RX], obj[ring], f.T, f.T.shape[0])
 
 
 def downsample_depth(depth: torch.Tensor, scale: int) -> torch.Tensor:
