@@ -68,9 +68,8 @@ def plot_accuracy_curves(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
 
-    from metrics import symmetric_set, vocap_auc
+    from metrics import symmetric_set
 
     symmetric = set(symmetric_set("posecnn") if symmetric is None else symmetric)
     instances = instances.assign(
@@ -86,29 +85,52 @@ def plot_accuracy_curves(
     footer = 0.12 * len(lines) + 0.1  # inches
     fig, axes = plt.subplots(rows, cols, figsize=(2.5 * cols, 2.35 * rows + footer), squeeze=False)
     for ax, (name, part) in zip(axes.ravel(), panels):
-        texts = []
-        for col, label, colour, style in CURVES:
-            t, acc = accuracy_curve(part[col], max_threshold)
-            ax.plot(100 * t, 100 * acc, color=colour, ls=style, lw=1.2)
-            texts.append((f"{label} {100 * vocap_auc(part[col], max_threshold):.1f}", colour))
-        for k, (text, colour) in enumerate(texts):
-            ax.text(
-                0.97,
-                0.05 + 0.1 * (len(texts) - 1 - k),
-                text,
-                transform=ax.transAxes,
-                ha="right",
-                fontsize=6,
-                color=colour,
-            )
-        ax.set_title(f"{name} (n={len(part)})", fontsize=7, fontweight="bold" if name == "ALL" else None)
-        ax.set_xlim(0, 100 * max_threshold)
-        ax.set_ylim(0, 100)
-        ax.grid(alpha=0.3)
-        ax.tick_params(labelsize=6)
-        ax.set_xlabel("threshold [cm]", fontsize=6, labelpad=1)
-        ax.set_ylabel("accuracy [%]", fontsize=6, labelpad=1)
+        _plot_panel(ax, name, part, max_threshold)
     spare = axes.ravel()[len(panels) :]
+    _fill_spare_panels(fig, spare)
+    fig.text(0.01, 0.02 / fig.get_figheight(), "\n".join(lines), fontsize=6, va="bottom")
+    fig.tight_layout(rect=(0, footer / fig.get_figheight(), 1, 1), h_pad=0.6, w_pad=0.4)
+    paths = []
+    for suffix in (".png", ".pdf"):
+        path = Path(out_stem).with_suffix(suffix)
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _plot_panel(ax, name: str, part: pd.DataFrame, max_threshold: float) -> None:
+    """One class's (or ALL's) panel: every curve of :data:`CURVES` with its AUC written in the corner."""
+    from metrics import vocap_auc
+
+    texts = []
+    for col, label, colour, style in CURVES:
+        t, acc = accuracy_curve(part[col], max_threshold)
+        ax.plot(100 * t, 100 * acc, color=colour, ls=style, lw=1.2)
+        texts.append((f"{label} {100 * vocap_auc(part[col], max_threshold):.1f}", colour))
+    for k, (text, colour) in enumerate(texts):
+        ax.text(
+            0.97,
+            0.05 + 0.1 * (len(texts) - 1 - k),
+            text,
+            transform=ax.transAxes,
+            ha="right",
+            fontsize=6,
+            color=colour,
+        )
+    ax.set_title(f"{name} (n={len(part)})", fontsize=7, fontweight="bold" if name == "ALL" else None)
+    ax.set_xlim(0, 100 * max_threshold)
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=6)
+    ax.set_xlabel("threshold [cm]", fontsize=6, labelpad=1)
+    ax.set_ylabel("accuracy [%]", fontsize=6, labelpad=1)
+
+
+def _fill_spare_panels(fig, spare) -> None:
+    """The grid's unused panels: the legend in the first, the reading note in the second, the rest removed."""
+    from matplotlib.lines import Line2D
+
     for ax in spare:
         ax.axis("off")
     handles = [Line2D([], [], color=colour, ls=style, lw=1.5) for _, _, colour, style in CURVES]
@@ -133,12 +155,3 @@ def plot_accuracy_curves(
         )
     for ax in spare[2:]:
         fig.delaxes(ax)
-    fig.text(0.01, 0.02 / fig.get_figheight(), "\n".join(lines), fontsize=6, va="bottom")
-    fig.tight_layout(rect=(0, footer / fig.get_figheight(), 1, 1), h_pad=0.6, w_pad=0.4)
-    paths = []
-    for suffix in (".png", ".pdf"):
-        path = Path(out_stem).with_suffix(suffix)
-        fig.savefig(path, dpi=110)
-        paths.append(path)
-    plt.close(fig)
-    return paths
