@@ -336,70 +336,10 @@ class YCBVideo:
         meta = load_mat(
             path, what=f"meta file of keyframe {key} (listed in {self.keyframes_path})", variables=META_FIELDS
         )
-        class_ids = mat_field(meta, path, "cls_indexes")
-        try:
-            class_ids = np.asarray(class_ids, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise InputError(path, "not numeric", field="cls_indexes") from None
-        if not np.isfinite(class_ids).all() or (class_ids != np.round(class_ids)).any():
-            raise InputError(path, "class ids must be integers", field="cls_indexes")
-        class_ids = class_ids.astype(np.int64)
-        bad = [int(c) for c in class_ids if not 1 <= c <= len(self.class_names)]
-        if bad:
-            raise InputError(
-                path, f"unknown class id {bad[0]} (valid: 1..{len(self.class_names)})", field="cls_indexes"
-            )
-        poses = np.asarray(mat_field(meta, path, "poses"))
-        if poses.ndim == 2:
-            poses = poses[:, :, None]
-        if poses.ndim != 3 or poses.shape[:2] != (3, 4) or poses.shape[2] != len(class_ids):
-            raise InputError(
-                path,
-                f"expected shape (3, 4, {len(class_ids)}) for {len(class_ids)} objects, got {poses.shape}",
-                field="poses",
-            )
-        try:
-            poses = poses.astype(np.float64)
-        except (TypeError, ValueError):
-            raise InputError(path, "not numeric", field="poses") from None
-        poses = np.moveaxis(poses, 2, 0)  # (N, 3, 4)
-        finite = np.isfinite(poses).all(axis=(1, 2))
-        if not finite.all():
-            n = int(np.flatnonzero(~finite)[0])
-            raise InputError(path, f"object {n} (class {class_ids[n]}): NaN or inf in the pose", field="poses")
-        rotation_ok = is_rotation(poses[:, :, :3], tol=ROTATION_TOLERANCE)
-        if not rotation_ok.all():
-            n = int(np.flatnonzero(~rotation_ok)[0])
-            raise InputError(
-                path,
-                f"object {n} (class {class_ids[n]}): rotation is not orthonormal with det +1 "
-                f"(tolerance {ROTATION_TOLERANCE})",
-                field="poses",
-            )
-        T_all = make_T(orthonormalize(poses[:, :, :3]), poses[:, :, 3]) if len(poses) else np.zeros((0, 4, 4))
-        T_all.setflags(write=False)
+        class_ids = _meta_class_ids(meta, path, len(self.class_names))
+        T_all = _meta_poses(meta, path, class_ids)
         objects = [GTObject(int(c), T_all[n]) for n, c in enumerate(class_ids)]
-        video = self.video_of(key)
-        if "intrinsic_matrix" in meta:
-            K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
-            if K.shape != (3, 3) or not np.isfinite(K).all():
-                raise InputError(path, f"expected a finite 3x3 matrix, got shape {K.shape}", field="intrinsic_matrix")
-            default_factor = None
-        else:
-            from data_manifests import camera_for_video
-
-            K, default_factor = camera_for_video(video)
-        if "factor_depth" in meta:
-            factor = np.asarray(meta["factor_depth"], dtype=np.float64).reshape(-1)
-            if factor.size != 1 or not np.isfinite(factor[0]) or factor[0] <= 0:
-                raise InputError(path, "expected one positive number", field="factor_depth")
-            factor_depth = float(factor[0])
-        else:
-            if default_factor is None:
-                from data_manifests import camera_for_video
-
-                _, default_factor = camera_for_video(video)
-            factor_depth = default_factor
+        K, factor_depth = _meta_camera(meta, path, self.video_of(key))
         return self.make_frame(key, K, factor_depth, objects)
 
     def frame_index(self, key: str) -> int:
@@ -434,3 +374,77 @@ class YCBVideo:
                 path = self.model_dir(c) / "points.xyz"
                 if not path.is_file():
                     raise InputError(path, "model points not found")
+
+
+def _meta_class_ids(meta: dict, path: Path, num_classes: int) -> np.ndarray:
+    """``cls_indexes`` of a meta file as int64 class ids in 1..num_classes; InputError naming the field otherwise."""
+    class_ids = mat_field(meta, path, "cls_indexes")
+    try:
+        class_ids = np.asarray(class_ids, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(path, "not numeric", field="cls_indexes") from None
+    if not np.isfinite(class_ids).all() or (class_ids != np.round(class_ids)).any():
+        raise InputError(path, "class ids must be integers", field="cls_indexes")
+    class_ids = class_ids.astype(np.int64)
+    bad = [int(c) for c in class_ids if not 1 <= c <= num_classes]
+    if bad:
+        raise InputError(path, f"unknown class id {bad[0]} (valid: 1..{num_classes})", field="cls_indexes")
+    return class_ids
+
+
+def _meta_poses(meta: dict, path: Path, class_ids: np.ndarray) -> np.ndarray:
+    """``poses`` (3, 4, N) of a meta file as read-only (N, 4, 4) object-to-camera poses, metres, their rotations
+    orthonormalised; InputError naming the field when the shape, the numbers or a rotation is wrong."""
+    poses = np.asarray(mat_field(meta, path, "poses"))
+    if poses.ndim == 2:
+        poses = poses[:, :, None]
+    if poses.ndim != 3 or poses.shape[:2] != (3, 4) or poses.shape[2] != len(class_ids):
+        raise InputError(
+            path,
+            f"expected shape (3, 4, {len(class_ids)}) for {len(class_ids)} objects, got {poses.shape}",
+            field="poses",
+        )
+    try:
+        poses = poses.astype(np.float64)
+    except (TypeError, ValueError):
+        raise InputError(path, "not numeric", field="poses") from None
+    poses = np.moveaxis(poses, 2, 0)  # (N, 3, 4)
+    finite = np.isfinite(poses).all(axis=(1, 2))
+    if not finite.all():
+        n = int(np.flatnonzero(~finite)[0])
+        raise InputError(path, f"object {n} (class {class_ids[n]}): NaN or inf in the pose", field="poses")
+    rotation_ok = is_rotation(poses[:, :, :3], tol=ROTATION_TOLERANCE)
+    if not rotation_ok.all():
+        n = int(np.flatnonzero(~rotation_ok)[0])
+        raise InputError(
+            path,
+            f"object {n} (class {class_ids[n]}): rotation is not orthonormal with det +1 "
+            f"(tolerance {ROTATION_TOLERANCE})",
+            field="poses",
+        )
+    T_all = make_T(orthonormalize(poses[:, :, :3]), poses[:, :, 3]) if len(poses) else np.zeros((0, 4, 4))
+    T_all.setflags(write=False)
+    return T_all
+
+
+def _meta_camera(meta: dict, path: Path, video: int) -> tuple[np.ndarray, float]:
+    """``(K, factor_depth)`` of a meta file; where it has none, the video's camera's (data_manifests)."""
+    if "intrinsic_matrix" in meta:
+        K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
+        if K.shape != (3, 3) or not np.isfinite(K).all():
+            raise InputError(path, f"expected a finite 3x3 matrix, got shape {K.shape}", field="intrinsic_matrix")
+        default_factor = None
+    else:
+        from data_manifests import camera_for_video
+
+        K, default_factor = camera_for_video(video)
+    if "factor_depth" in meta:
+        factor = np.asarray(meta["factor_depth"], dtype=np.float64).reshape(-1)
+        if factor.size != 1 or not np.isfinite(factor[0]) or factor[0] <= 0:
+            raise InputError(path, "expected one positive number", field="factor_depth")
+        return K, float(factor[0])
+    if default_factor is None:
+        from data_manifests import camera_for_video
+
+        _, default_factor = camera_for_video(video)
+    return K, default_factor
