@@ -348,7 +348,7 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
 
     from bench.runner.config import RunConfig
     from bench.runner.merge import method_caption
-    from bench.runner.worker import STATUS_MISS, load_factory
+    from bench.runner.worker import load_factory
 
     config = RunConfig.from_dict(run.info["config"])
     pipeline = load_factory(config.pipeline)(config)
@@ -359,49 +359,7 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
         raise InputError(run.run_dir, "no refined instance to show")
     fig, axes = plt.subplots(len(keys), 5, figsize=(15, 2.6 * len(keys) + 0.5), squeeze=False)
     for row, key in zip(axes, keys):
-        frame = pipeline.dataset.frame(pipeline.dataset.keys.index(key))
-        w, h = pipeline.image_size(frame)
-        image = frame.color() / 255.0 if frame.has_color() else np.full((h, w, 3), 0.35)
-        inst = ok[ok["key"] == key]
-        missed = scored[(scored["key"] == key) & (scored["status"] == STATUS_MISS)]
-        cids = inst["class_id"].astype(int).tolist()
-        poses = {
-            name: np.stack([np.asarray(v, float).reshape(4, 4) for v in inst[col]])
-            for name, col in (("gt", "T_gt"), ("init", "T_init"), ("refined", "T_refined"))
-        }
-        for ax, which, colour in ((row[1], "init", INIT_COLOUR), (row[2], "refined", REFINED_COLOUR)):
-            canvas = image.copy()
-            for i, c in enumerate(cids):
-                canvas[_outline(pipeline.silhouette(frame, c, poses["gt"][i]))] = GT_COLOUR
-                canvas[_outline(pipeline.silhouette(frame, c, poses[which][i]))] = colour
-            for _, m in missed.iterrows():
-                T = np.asarray(m["T_gt"], float).reshape(4, 4)
-                canvas[_outline(pipeline.silhouette(frame, int(m["class_id"]), T))] = MISSED_COLOUR
-            ax.imshow(canvas)
-            ax.set_title(f"{which} ({'red' if which == 'init' else 'green'}; GT white)", fontsize=8)
-        row[0].imshow(image)
-        row[0].set_title(f"{key}" + ("" if frame.has_color() else " (no image on disk)"), fontsize=8)
-        if len(missed):
-            row[0].text(
-                0.0,
-                -0.04,
-                "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
-                transform=row[0].transAxes,
-                fontsize=7,
-                va="top",
-                color="#8a6d00",
-            )
-        A_obs = None
-        if config.abstraction != "none":
-            A, _ = pipeline.observe(frame, w, h)
-            A_obs = A.detach().cpu().numpy().transpose(1, 2, 0)
-        scale = _feature_range(A_obs)
-        row[3].imshow(_to_rgb(A_obs, (h, w), scale))
-        row[3].set_title("A_O observed abstraction" if A_obs is not None else "no abstraction (none)", fontsize=8)
-        row[4].imshow(_to_rgb(pipeline.render_abstract(frame, cids, poses["refined"]), (h, w), scale))
-        row[4].set_title("A_R at refined poses", fontsize=8)
-        for ax in row:
-            ax.axis("off")
+        _qualitative_row(row, pipeline, config, ok[ok["key"] == key], scored[scored["key"] == key])
     handles = [Patch(facecolor=c, edgecolor="black") for c in (INIT_COLOUR, REFINED_COLOUR, GT_COLOUR, MISSED_COLOUR)]
     names = ["init pose outline", "refined pose outline", "ground truth outline", "ground truth of a missed object"]
     fig.legend(handles, names, loc="upper center", ncol=4, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1.0))
@@ -411,6 +369,55 @@ def qualitative_figure(run: ReportRun, path: Path, n_frames: int = 3) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _qualitative_row(row, pipeline, config, inst: pd.DataFrame, frame_scored: pd.DataFrame) -> None:
+    """One frame's row of :func:`qualitative_figure`: its refined instances ``inst`` and all its scored ones."""
+    from bench.runner.worker import STATUS_MISS
+
+    key = inst["key"].iloc[0]
+    frame = pipeline.dataset.frame(pipeline.dataset.keys.index(key))
+    w, h = pipeline.image_size(frame)
+    image = frame.color() / 255.0 if frame.has_color() else np.full((h, w, 3), 0.35)
+    missed = frame_scored[frame_scored["status"] == STATUS_MISS]
+    cids = inst["class_id"].astype(int).tolist()
+    poses = {
+        name: np.stack([np.asarray(v, float).reshape(4, 4) for v in inst[col]])
+        for name, col in (("gt", "T_gt"), ("init", "T_init"), ("refined", "T_refined"))
+    }
+    for ax, which, colour in ((row[1], "init", INIT_COLOUR), (row[2], "refined", REFINED_COLOUR)):
+        canvas = image.copy()
+        for i, c in enumerate(cids):
+            canvas[_outline(pipeline.silhouette(frame, c, poses["gt"][i]))] = GT_COLOUR
+            canvas[_outline(pipeline.silhouette(frame, c, poses[which][i]))] = colour
+        for _, m in missed.iterrows():
+            T = np.asarray(m["T_gt"], float).reshape(4, 4)
+            canvas[_outline(pipeline.silhouette(frame, int(m["class_id"]), T))] = MISSED_COLOUR
+        ax.imshow(canvas)
+        ax.set_title(f"{which} ({'red' if which == 'init' else 'green'}; GT white)", fontsize=8)
+    row[0].imshow(image)
+    row[0].set_title(f"{key}" + ("" if frame.has_color() else " (no image on disk)"), fontsize=8)
+    if len(missed):
+        row[0].text(
+            0.0,
+            -0.04,
+            "missed (no estimate, GT yellow): " + ", ".join(missed["object"]),
+            transform=row[0].transAxes,
+            fontsize=7,
+            va="top",
+            color="#8a6d00",
+        )
+    A_obs = None
+    if config.abstraction != "none":
+        A, _ = pipeline.observe(frame, w, h)
+        A_obs = A.detach().cpu().numpy().transpose(1, 2, 0)
+    scale = _feature_range(A_obs)
+    row[3].imshow(_to_rgb(A_obs, (h, w), scale))
+    row[3].set_title("A_O observed abstraction" if A_obs is not None else "no abstraction (none)", fontsize=8)
+    row[4].imshow(_to_rgb(pipeline.render_abstract(frame, cids, poses["refined"]), (h, w), scale))
+    row[4].set_title("A_R at refined poses", fontsize=8)
+    for ax in row:
+        ax.axis("off")
 
 
 LATEX_REQUIRES = "% requires \\usepackage{booktabs,xcolor} (\\toprule/\\cmidrule; \\textcolor of the deltas)"
