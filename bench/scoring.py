@@ -133,59 +133,28 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
     """:func:`score_instances` on threads that work while the caller goes on: returns ``wait()``, which returns
     its result (or raises its error) once every class is scored. Model points are read, and the grid kernels
     loaded, before this returns (a model's :class:`bench.errors.InputError` is raised here)."""
-    import metrics
-    from metrics.pose_error import GRID_MIN_QUERIES
-
-    class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
-    T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
-    T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
-    out = {k: np.full(len(class_ids), np.inf) for k in ERROR_COLUMNS}
-    classes = [int(c) for c in np.unique(class_ids)]
-    # Model reading stays on this thread (InputError); a class with many query points gets its grid, read from
-    # its cache file by the class's ADD task.
-    counts = {c: int((class_ids == c).sum()) for c in classes}
-    points = {c: dataset.model_points(c) for c in classes}
-    grid = {c: counts[c] * len(points[c]) >= GRID_MIN_QUERIES for c in classes}
-
-    def poses(c: int):
-        sel = np.flatnonzero(class_ids == c)
-        return sel, T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3]
-
-    def score_add(c: int) -> None:
-        if grid[c]:
-            model_tree(dataset, c, grid=True)  # read (or built) now: reading it needs no numba
-        sel, Re, te, Rg, tg = poses(c)
-        out["add"][sel] = metrics.add(points[c], Re, te, Rg, tg)
-        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
-        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
-        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
-
-    def score_adds(c: int) -> None:
-        sel, Re, te, Rg, tg = poses(c)
-        tree = model_tree(dataset, c, grid=grid[c])
-        out["adds"][sel] = metrics.adds(points[c], Re, te, Rg, tg, tree=tree)
-
+    scorer = _ClassScorer(dataset, class_ids, T_est, T_gt)
+    classes, grid, out = scorer.classes, scorer.grid, scorer.out
     # Tasks, largest class first: all ADDs (numpy), then all ADD-S (the grid kernels). numpy and the kernels
     # release the GIL, so threads use every core. With grids, this thread loads numba and the kernels (holding
     # the GIL, about half a second) while the ADD tasks run, and returns once the ADD-S tasks are queued (the
     # caller's own work then runs beside kernels that need no GIL). Each task writes only its own rows and
     # columns: the result does not depend on the schedule.
-    classes.sort(key=lambda c: -counts[c])
     threads = min(scoring_threads(), len(classes))
     if threads <= 1:
-        for fn in (score_add, score_adds):
+        for fn in (scorer.score_add, scorer.score_adds):
             for c in classes:
                 fn(c)
         return lambda: out
     from concurrent.futures import ThreadPoolExecutor
 
     pool = ThreadPoolExecutor(threads)
-    futures = [pool.submit(score_add, c) for c in classes]
+    futures = [pool.submit(scorer.score_add, c) for c in classes]
     if any(grid.values()):
         from metrics.nearest import load_kernels
 
         load_kernels()
-    futures += [pool.submit(score_adds, c) for c in classes]
+    futures += [pool.submit(scorer.score_adds, c) for c in classes]
     pool.shutdown(wait=False)  # its threads end once the tasks are done
 
     def wait() -> dict[str, np.ndarray]:
@@ -194,6 +163,52 @@ def start_scoring(dataset, class_ids, T_est, T_gt) -> Callable[[], dict[str, np.
         return out
 
     return wait
+
+
+class _ClassScorer:
+    """The per-class tasks of :func:`start_scoring`: the result columns (inf until scored), the classes largest
+    first, and per class its model points and whether it gets a grid. Model reading happens here, on the caller's
+    thread (InputError); a class with many query points gets its grid, read from its cache file by its ADD task.
+    """
+
+    def __init__(self, dataset, class_ids, T_est, T_gt):
+        import metrics  # on the caller's thread, before any task
+        from metrics.pose_error import GRID_MIN_QUERIES
+
+        self.metrics = metrics
+        self.dataset = dataset
+        self.class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
+        self.T_est = np.asarray(T_est, dtype=np.float64).reshape(-1, 4, 4)
+        self.T_gt = np.asarray(T_gt, dtype=np.float64).reshape(-1, 4, 4)
+        self.out = {k: np.full(len(self.class_ids), np.inf) for k in ERROR_COLUMNS}
+        classes = [int(c) for c in np.unique(self.class_ids)]
+        counts = {c: int((self.class_ids == c).sum()) for c in classes}
+        self.points = {c: dataset.model_points(c) for c in classes}
+        self.grid = {c: counts[c] * len(self.points[c]) >= GRID_MIN_QUERIES for c in classes}
+        classes.sort(key=lambda c: -counts[c])
+        self.classes = classes
+
+    def _poses(self, c: int):
+        sel = np.flatnonzero(self.class_ids == c)
+        T_est, T_gt = self.T_est, self.T_gt
+        return sel, T_est[sel, :3, :3], T_est[sel, :3, 3], T_gt[sel, :3, :3], T_gt[sel, :3, 3]
+
+    def score_add(self, c: int) -> None:
+        metrics = self.metrics
+        if self.grid[c]:
+            model_tree(self.dataset, c, grid=True)  # read (or built) now: reading it needs no numba
+        sel, Re, te, Rg, tg = self._poses(c)
+        out = self.out
+        out["add"][sel] = metrics.add(self.points[c], Re, te, Rg, tg)
+        ok = np.isfinite(Re).all(axis=(1, 2)) & np.isfinite(te).all(axis=1)
+        out["rot_err_deg"][sel[ok]] = metrics.rotation_error_deg(Re[ok], Rg[ok])
+        out["trans_err_m"][sel[ok]] = metrics.translation_error(te[ok], tg[ok])
+
+    def score_adds(self, c: int) -> None:
+        metrics = self.metrics
+        sel, Re, te, Rg, tg = self._poses(c)
+        tree = model_tree(self.dataset, c, grid=self.grid[c])
+        self.out["adds"][sel] = metrics.adds(self.points[c], Re, te, Rg, tg, tree=tree)
 
 
 def scoring_threads() -> int:
