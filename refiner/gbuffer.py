@@ -231,6 +231,17 @@ class GBufferRenderer:
             entry = self._fbos[D] = (self._ctx.framebuffer(colors, depth), colors)
         return entry[0]
 
+    def _checked_region(self, region: tuple[int, int, int, int] | None) -> tuple[int, int, int, int]:
+        """``region`` (default: the whole image) as ints; ValueError unless it is a non-empty rectangle inside."""
+        if region is None:
+            region = (0, 0, self.width, self.height)
+        x0, y0, W, H = (int(v) for v in region)
+        if not (0 <= x0 and 0 <= y0 and W > 0 and H > 0 and x0 + W <= self.width and y0 + H <= self.height):
+            raise ValueError(
+                f"region {tuple(region)} is not a non-empty rectangle inside the {self.width} x {self.height} image"
+            )
+        return x0, y0, W, H
+
     def render(
         self,
         meshes: list[Mesh],
@@ -253,23 +264,12 @@ class GBufferRenderer:
         T = np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
         if len(T) != len(meshes):
             raise ValueError(f"{len(meshes)} meshes but {len(T)} poses")
-        dims = {m.feature_dim for m in meshes if m.feature_dim}
-        if len(dims) > 1:
-            raise ValueError(f"meshes have different feature dimensions {sorted(dims)}")
-        D = dims.pop() if dims else 0
-        if D > MAX_FEATURE_DIM:
-            raise ValueError(f"feature dimension {D} exceeds MAX_FEATURE_DIM = {MAX_FEATURE_DIM}")
+        D = _feature_dim(meshes)
         comps = [4] + packed_target_components(D)
         P = opencv_projection(K, self.width, self.height)
-        if region is None:
-            region = (0, 0, self.width, self.height)
-        x0, y0, W, H = (int(v) for v in region)
-        if not (0 <= x0 and 0 <= y0 and W > 0 and H > 0 and x0 + W <= self.width and y0 + H <= self.height):
-            raise ValueError(
-                f"region {tuple(region)} is not a non-empty rectangle inside the {self.width} x {self.height} image"
-            )
-        full = (x0, y0, W, H) == (0, 0, self.width, self.height)
-        box = (x0, y0, W, H)  # GL window row v = image row v (see opencv_projection): no flip
+        box = self._checked_region(region)  # GL window row v = image row v (see opencv_projection): no flip
+        full = box == (0, 0, self.width, self.height)
+        W, H = box[2], box[3]
         with self._ctx as ctx:
             self._cache.release_dead()
             fbo = self._framebuffer(D)
@@ -311,3 +311,15 @@ class GBufferRenderer:
             xyz_obj=np.ascontiguousarray(xyz_z[..., :3]),
             feat=feat,
         )
+
+
+def _feature_dim(meshes: list[Mesh]) -> int:
+    """The feature dimension D shared by ``meshes`` (0: none has features); ValueError when they differ or D
+    exceeds :data:`MAX_FEATURE_DIM`."""
+    dims = {m.feature_dim for m in meshes if m.feature_dim}
+    if len(dims) > 1:
+        raise ValueError(f"meshes have different feature dimensions {sorted(dims)}")
+    D = dims.pop() if dims else 0
+    if D > MAX_FEATURE_DIM:
+        raise ValueError(f"feature dimension {D} exceeds MAX_FEATURE_DIM = {MAX_FEATURE_DIM}")
+    return D

@@ -26,11 +26,6 @@ MAX_PARAMETERS = 8
 
 # (kind, "path::qualified.name") -> size today; kind is "lines" or "parameters".
 ALLOWED: dict[tuple[str, str], int] = {
-    ("lines", "bench/curves.py::plot_accuracy_curves"): 78,
-    ("lines", "bench/datasets/ycbv.py::YCBVideo._read_frame"): 69,
-    ("lines", "bench/report.py::qualitative_figure"): 71,
-    ("lines", "bench/scoring.py::start_scoring"): 61,
-    ("lines", "refiner/gbuffer.py::GBufferRenderer.render"): 61,
     ("parameters", "bench/runner/run.py::run"): 11,
     ("parameters", "bench/synth/dataset.py::_write_frame"): 9,
     ("parameters", "bench/synth/dataset.py::generate"): 13,
