@@ -27,10 +27,7 @@ MAX_PARAMETERS = 8
 # (kind, "path::qualified.name") -> size today; kind is "lines" or "parameters".
 ALLOWED: dict[tuple[str, str], int] = {
     ("parameters", "bench/runner/run.py::run"): 11,
-    ("parameters", "bench/synth/dataset.py::_write_frame"): 9,
     ("parameters", "bench/synth/dataset.py::generate"): 13,
-    ("parameters", "bench/synth/dataset.py::render_frame"): 10,
-    ("parameters", "bench/synth/layout.py::visible_camera_path"): 9,
     ("parameters", "metrics/_nearest_kernels.py::scatter_candidates"): 10,
     ("parameters", "refiner/abstraction/correspondence.py::find_correspondences"): 12,
     ("parameters", "refiner/abstraction/fusion.py::fuse_object"): 12,

@@ -165,38 +165,6 @@ def table_mesh(texture: np.ndarray):
     return Mesh("table", v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), uv=uv, texture=texture)
 
 
-def render_frame(
-    meshes,
-    table,
-    T_cam_obj,
-    T_cam_table,
-    K,
-    width,
-    height,
-    light: noise.LightSample,
-    background,
-    antialias: bool = True,
-):
-    """Render objects + table; returns ``(colour (H,W,3) uint8, depth_m (H,W) float32, label_inst (H,W) int32)``,
-    ``label_inst`` i+1 = object i, 0 = table/background."""
-    from refiner.render import render_rgb
-
-    poses = np.concatenate([T_cam_obj, T_cam_table[None]], axis=0)
-    out = render_rgb(
-        list(meshes) + [table],
-        poses,
-        K,
-        width,
-        height,
-        light=noise.light_spec(light),
-        background=background,
-        ambient=(light.ambient,) * 3,
-        antialias=antialias,
-    )
-    inst = np.where(out.inst == len(meshes) + 1, 0, out.inst).astype(np.int32)
-    return out.color, out.depth, inst
-
-
 @dataclass
 class Scene:
     """One sampled arrangement: objects on a table, a background and a camera path.
@@ -218,21 +186,23 @@ class Scene:
         """Frame ``f`` of the path: ``(T_cam_obj (N, 4, 4), colour (H, W, 3) uint8 with camera noise, depth_m (H, W),
         inst (H, W) int32: i + 1 = object i, 0 = table/background)``; light from ``frame_rng``; ``antialias``: 4x
         MSAA on the colour (the generator's datasets always have it)."""
+        from refiner.render import render_rgb
+
         T_cam_obj = self.cams[f] @ self.layout.T_table_obj
         light = noise.sample_light(frame_rng, self.cams[f])
-        colour, depth, inst = render_frame(
-            self.meshes,
-            self.table,
-            T_cam_obj,
-            self.cams[f],
+        out = render_rgb(
+            list(self.meshes) + [self.table],
+            np.concatenate([T_cam_obj, self.cams[f][None]], axis=0),
             self.K,
             self.width,
             self.height,
-            light,
-            self.background,
-            antialias,
+            light=noise.light_spec(light),
+            background=self.background,
+            ambient=(light.ambient,) * 3,
+            antialias=antialias,
         )
-        return T_cam_obj, noise.camera_noise(colour, noise_rng), depth, inst
+        inst = np.where(out.inst == len(self.meshes) + 1, 0, out.inst).astype(np.int32)  # the table is background
+        return T_cam_obj, noise.camera_noise(out.color, noise_rng), out.depth, inst
 
 
 def sample_scene(
@@ -322,7 +292,7 @@ def generate(
         names = [YCBV_CLASSES[int(c) - 1] for c in scene.layout.class_ids]
         for f in range(frames_per_scene):
             key = f"{sid:04d}/{f + 1:06d}"
-            colour, label, depth_u16 = _write_frame(out, key, len(keys), scene, f, names, seed, draw, hashes)
+            colour, label, depth_u16 = _write_frame(_Output(out, hashes), key, len(keys), scene, f, names, seed, draw)
             keys.append(key)
             if preview and len(sheet_frames) < 4 and (f == 0 or f == frames_per_scene // 2):
                 sheet_frames.append((key, colour, label, depth_u16.astype(np.float32) / FACTOR_DEPTH))
@@ -344,25 +314,24 @@ def generate(
     return out
 
 
-def _write_frame(
-    out: Path,
-    key: str,
-    position: int,
-    scene: Scene,
-    f: int,
-    names: list[str],
-    seed: int,
-    draw: int,
-    hashes: dict[str, str],
-):
+@dataclass(frozen=True)
+class _Output:
+    """Where :func:`generate` writes: the dataset folder and the SHA-256 of every file written, by relative path."""
+
+    root: Path
+    hashes: dict[str, str]
+
+
+def _write_frame(dest: _Output, key: str, position: int, scene: Scene, f: int, names: list[str], seed: int, draw: int):
     """Render frame ``f`` of ``scene`` and write its colour/depth/label PNGs, meta.mat and PoseCNN-like result
-    file (the ``position``-th keyframe), recording each file's SHA-256 in ``hashes``.
+    file (the ``position``-th keyframe) into ``dest``, recording each file's SHA-256 there.
 
     Returns:
         ``(colour (H, W, 3) uint8, label (H, W) uint8 class ids, depth (H, W) uint16 in 1/FACTOR_DEPTH m)``.
     """
     from bench.datasets.ycbv_write import write_meta_mat
 
+    out, hashes = dest.root, dest.hashes
     lay, K, frame_id = scene.layout, scene.K, f + 1
     T_cam_obj, colour, depth, inst = scene.render(
         f, _rng(seed, draw, frame_id, STREAM_FRAME), _rng(seed, draw, frame_id, STREAM_NOISE)

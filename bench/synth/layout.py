@@ -201,11 +201,16 @@ def sample_camera_path(
     return np.stack(out)
 
 
-def visible_camera_path(rng, n_frames, target, T_table_obj, K, width, height, tries=20, **path_ranges):
+CAMERA_PATH_TRIES = 20
+"""Camera paths :func:`visible_camera_path` draws before it keeps the last one drawn."""
+
+
+def visible_camera_path(rng, n_frames, target, T_table_obj, K, width, height, **path_ranges):
     """A camera path along which every object origin projects inside the image with a 20 px border
-    (``path_ranges``: distance / elevation ranges of :func:`sample_camera_path`)."""
+    (``path_ranges``: distance / elevation ranges of :func:`sample_camera_path`); after
+    :data:`CAMERA_PATH_TRIES` draws, the last one."""
     origins = np.concatenate([T_table_obj[:, :3, 3], np.ones((len(T_table_obj), 1))], axis=1)
-    for _ in range(tries):
+    for _ in range(CAMERA_PATH_TRIES):
         path = sample_camera_path(rng, n_frames, target, **path_ranges)
         cam = np.einsum("mij,nj->mni", path, origins)[..., :3]
         uv = cam[..., :2] / cam[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
