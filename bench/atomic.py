@@ -67,7 +67,7 @@ def load_npz_cache(path: str | Path, names: tuple[str, ...] | None = None) -> di
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            if not hasattr(z, "files"):
+            if not isinstance(z, np.lib.npyio.NpzFile):
                 raise ValueError("not an .npz archive")
             return {k: z[k] for k in (z.files if names is None else names)}
     except Exception as exc:  # noqa: BLE001  (BadZipFile, EOFError, ValueError, KeyError, OSError, zlib.error...)

@@ -10,6 +10,8 @@ by its three rotation parameters (``cache_t += |g_t|²``), so a step keeps the g
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numpy as np
 
 from refiner.lightdr import apply_delta
@@ -82,11 +84,18 @@ def ray_frame(t_cam: np.ndarray) -> np.ndarray:
     return np.stack([ex, ey, ez], axis=2)
 
 
+@runtime_checkable
+class HasRadius(Protocol):
+    """A shape that states its radius (metres) instead of carrying vertices (the tests' analytic shapes)."""
+
+    radius: float
+
+
 def object_radius(mesh) -> float:
     """Largest distance of the mesh's vertices from its origin (metres); objects without ``vertices`` (test
     shapes) give their ``radius`` attribute."""
     if getattr(mesh, "vertices", None) is not None:
         return float(np.linalg.norm(np.asarray(mesh.vertices, dtype=np.float64), axis=1).max())
-    if hasattr(mesh, "radius"):
+    if isinstance(mesh, HasRadius):
         return float(mesh.radius)
     raise ValueError(f"cannot tell the radius of {type(mesh).__name__} (no vertices, no radius)")

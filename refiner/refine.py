@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 import weakref
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -39,6 +39,22 @@ TRANSLATION_FRAMES = ("ray", "camera", "object")
 FEATURE_REGIONS = ("union", "agree")
 ROTATION_UNITS = ("radius", "radian")
 ADAGRAD_STATES = ("parameter", "block")
+
+
+@runtime_checkable
+class HasVertices(Protocol):
+    """A mesh whose vertices (V, 3) object frame, metres, bound what it renders: its renders can be cropped to the
+    projection of their convex hull (:func:`hull_points`)."""
+
+    vertices: Any
+
+
+@runtime_checkable
+class HasFaces(Protocol):
+    """A triangle mesh (``faces`` (F, 3) vertex indices) that :func:`refiner.lod.decimated` can simplify."""
+
+    faces: Any
+
 
 AbstractRender = Callable[[object], tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]]
 """``(gbuf) -> (image (C,H,W), A_R (D,H,W), backward)``, ``backward(dL_dA_R (D,H,W)) -> dL_dimage (C,H,W)``."""
@@ -422,9 +438,9 @@ def _render_plan(renderer, meshes, config: RefineConfig, abstract_render, A_obs:
         config.crop
         and abstract_render is None
         and getattr(renderer, "supports_region", False)
-        and all(hasattr(m, "vertices") for m in meshes)
+        and all(isinstance(m, HasVertices) for m in meshes)
     )
-    lod = config.lod_faces > 0 and abstract_render is None and all(hasattr(m, "faces") for m in meshes)
+    lod = config.lod_faces > 0 and abstract_render is None and all(isinstance(m, HasFaces) for m in meshes)
     render_meshes = [decimated(m, config.lod_faces) for m in meshes] if lod else list(meshes)  # every level's
     return _RenderPlan(
         meshes=render_meshes,

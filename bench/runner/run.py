@@ -54,6 +54,14 @@ class ChecksInputs(Protocol):
     def check_inputs(self) -> None: ...
 
 
+@runtime_checkable
+class KnowsTrainingDomains(Protocol):
+    """An abstraction that names the images its networks were trained on (:class:`bench.abstractions.Abstraction`
+    is one); a run warns when the data is outside them (:func:`bench.abstractions.domain_warning`)."""
+
+    def training_domains(self) -> dict[str, str]: ...
+
+
 @dataclass
 class RunResult:
     run_dir: Path
@@ -97,7 +105,7 @@ GT_DRIFT_NOTE = (
 def pipeline_domain_warning(pipeline) -> str | None:
     """:func:`bench.abstractions.domain_warning` of a pipeline that has an abstraction (None otherwise)."""
     abstraction = getattr(pipeline, "abstraction", None)
-    if abstraction is None or not hasattr(abstraction, "training_domains"):
+    if abstraction is None or not isinstance(abstraction, KnowsTrainingDomains):
         return None
     from bench.abstractions import domain_warning
 

@@ -11,6 +11,7 @@ import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pandas as pd
@@ -268,7 +269,8 @@ def _score_row(row: dict, pipeline, frame, res, outcome: _ObjectOutcome, config:
 
     dataset, cid = pipeline.dataset, row["class_id"]
     T_gt, T_init = outcome.T_gt, outcome.T_init
-    row.update({} if res is None else {k: getattr(res, k) for k in ACCEPT_COLUMNS if hasattr(res, k)})
+    if isinstance(res, AcceptDecision):
+        row.update({k: getattr(res, k) for k in ACCEPT_COLUMNS})
     if res is not None and getattr(res, "T_optimised", None) is not None:
         row["T_optimised"] = _flat(res.T_optimised)
     row["add_init"], row["adds_init"] = _score(dataset, cid, T_init, T_gt)
@@ -325,6 +327,24 @@ ACCEPT_COLUMNS = (
 """The acceptance check's columns of ``instances.parquet`` (:class:`bench.pipeline.ObjectResult`,
 :mod:`bench.accept`); ``T_optimised`` beside them is the optimiser's pose (``T_refined`` the one kept).
 ``accept_basis`` is ``""`` where no check ran (``--no-accept-check``, no refinement, a miss)."""
+
+
+@runtime_checkable
+class AcceptDecision(Protocol):
+    """A refinement result that carries the acceptance check's decision and scores, one attribute per
+    :data:`ACCEPT_COLUMNS` entry (:class:`bench.pipeline.ObjectResult` is one); a result without them keeps the
+    columns' defaults (accepted, no basis, NaN scores)."""
+
+    accepted: bool
+    accept_basis: str
+    accept_score_init: float
+    accept_score_refined: float
+    depth_score_init: float
+    depth_score_refined: float
+    mask_score_init: float
+    mask_score_refined: float
+    edge_score_init: float
+    edge_score_refined: float
 
 
 COLUMNS = list(_row("", 0, 0, "", _ObjectOutcome(None, None, None, 0, STATUS_OK, ""), 0.0).keys())
