@@ -4,11 +4,13 @@ not ``mkstemp``'s 0600."""
 
 from __future__ import annotations
 
+import logging
 import os
-import sys
 import tempfile
 from pathlib import Path
 from typing import BinaryIO, Callable
+
+log = logging.getLogger(__name__)
 
 
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
@@ -72,7 +74,7 @@ def load_npz_cache(path: str | Path, names: tuple[str, ...] | None = None) -> di
             return {k: z[k] for k in (z.files if names is None else names)}
     except Exception as exc:  # noqa: BLE001  (BadZipFile, EOFError, ValueError, KeyError, OSError, zlib.error...)
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {reason})", file=sys.stderr)
+        log.warning(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {reason})")
         try:
             path.unlink()
         except OSError:

@@ -24,6 +24,7 @@ initial and the refined poses; also ``.md``/``.tex`` and ``basin_<axis>.provenan
 from __future__ import annotations
 
 import argparse
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,8 @@ import pandas as pd
 
 from bench.errors import InputError
 from bench.inits.from_gt import PERTURB_ROT_DEG, PERTURB_TRANS_M
+
+log = logging.getLogger(__name__)
 
 AXES = {
     # axis: (init spec template, per-instance column binned, x label)
@@ -297,8 +300,8 @@ def main(args) -> int:
     res = terminated_status("basin", body, "finished shards are kept; rerun the same command to resume")
     if isinstance(res, int):
         return res
-    print(res.caption)
-    print(display_table(res.table, args.min_count).to_string(index=False))
-    print(min_count_rule(args.min_count))
-    print(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")
+    log.info(res.caption)
+    log.info(display_table(res.table, args.min_count).to_string(index=False))
+    log.info(min_count_rule(args.min_count))
+    log.info(f"bench basin: wrote {res.paths['csv']}, {res.paths['png']}, {res.paths['pdf']}")
     return 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import logging
 import os
 import re
 import shutil
@@ -23,6 +24,8 @@ from pathlib import Path
 from bench.atomic import default_cache_dir
 from bench.errors import InputError
 from bench.synth import DEFAULT_DATASET_PREFIX, generation_lock
+
+log = logging.getLogger(__name__)
 
 KINDS = {
     "gt": "ground truth of a keyframe list (bench.datasets.gt_cache)",
@@ -206,15 +209,15 @@ def main(args) -> int:
     root = default_cache_dir()
     found = entries(root)
     if not trimming:
-        print(report(found, root))
+        log.info(report(found, root))
         return 0
     now = time.time()
     chosen = to_remove(found, older_than_days=args.older_than, max_mib=args.max_size, now=now)
     stale = leftovers(root, now)
     if args.dry_run:
         for e in chosen:
-            print(f"would remove {e.path.relative_to(root)}  {_size(e.size)}, last used {_when(e.last_used)}")
-        print(
+            log.info(f"would remove {e.path.relative_to(root)}  {_size(e.size)}, last used {_when(e.last_used)}")
+        log.info(
             f"would remove {len(chosen)} entries ({_size(sum(e.size for e in chosen))}) "
             f"and {len(stale)} leftover temporary files"
         )
@@ -224,11 +227,11 @@ def main(args) -> int:
         if remove(e):
             removed.append(e)
         elif e.path.exists():
-            print(f"kept {e.path.relative_to(root)}: its generation is running")
+            log.info(f"kept {e.path.relative_to(root)}: its generation is running")
     for path in stale:
         path.unlink(missing_ok=True)
     freed = sum(e.size for e in removed)
-    print(
+    log.info(
         f"removed {len(removed)} entries ({_size(freed)}) and {len(stale)} leftover temporary files; "
         f"{_size(sum(e.size for e in found) - freed)} left in {root}"
     )

@@ -1,8 +1,10 @@
 """The ``bench`` command line: thin. Each sub-command lives in its own module, which provides
 ``add_arguments(parser)`` and ``main(args) -> int``; every command is also a plain Python function there.
 
-User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileError`) print one clear line and
-exit with status 2, no traceback; a run without any usable result (:class:`bench.errors.RunFailed`) exits 1.
+The library logs and prints nothing; :func:`main` shows its records, results on stdout and notes and warnings
+on stderr (:mod:`bench.logs`). User errors (:class:`bench.errors.InputError`, :class:`refiner.mesh.MeshFileError`)
+print one clear line and exit with status 2, no traceback; a run without any usable result
+(:class:`bench.errors.RunFailed`) exits 1.
 The ``bench`` script (:func:`console_main`) ends without the interpreter's teardown once a command has returned.
 """
 
@@ -56,7 +58,10 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from bench.errors import InputError, RunFailed
+    from bench.logs import show_on_std_streams
     from refiner.mesh import MeshFileError  # the library's own file error (refiner never imports bench)
+
+    show_on_std_streams()  # the library logs (bench.logs); the command line shows its records on stdout / stderr
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)

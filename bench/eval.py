@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import platform
 import sys
@@ -27,6 +28,8 @@ import numpy as np
 
 import bench
 from bench.errors import InputError
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:  # imported where used: loading pandas costs start-up time
     import pandas as pd
@@ -224,11 +227,11 @@ def main(args: argparse.Namespace) -> int:
     instances.to_parquet(out / "instances.parquet", index=False)
     config = run_config(dataset, init, args, seconds=seconds, instances=instances, init_description=init_description)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str) + "\n", encoding="utf-8")
-    print(caption)
+    log.info(caption)
     with pd.option_context("display.max_rows", 100, "display.width", 120):
-        print(with_counts(table, counts).to_string(index=False, float_format=lambda v: f"{v:.1f}"))
-    print(COUNT_NOTE)
-    print(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
+        log.info(with_counts(table, counts).to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    log.info(COUNT_NOTE)
+    log.info(f"{len(instances)} instances, {int((~instances['found']).sum())} misses, {seconds:.1f} s; wrote {out}")
     return 0
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -18,6 +19,8 @@ import numpy as np
 
 from bench.errors import InputError
 from refiner import training_defaults as hp
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -215,12 +218,12 @@ def fuse(args: FuseConfig) -> dict:
         record["objects"][name] = {k: (float(v) if isinstance(v, float) else v) for k, v in info.items()}
         meshes.append(mesh)
         feats.append(fused)
-        print(_fused_line(name, info, len(fused)))
+        log.info(_fused_line(name, info, len(fused)))
     record["seconds"] = round(time.time() - t0, 1)
     if not args.no_figure:
         record["figure"] = str(fused_figure(meshes, feats, out / "fused_meshes.png"))
     (out / "fusion.json").write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {len(meshes)} fused meshes to {out}")
+    log.info(f"wrote {len(meshes)} fused meshes to {out}")
     return record
 
 

@@ -18,7 +18,7 @@ the OBJ has none), ``name`` () str, ``materials`` (M,) str (names relative to th
 from __future__ import annotations
 
 import hashlib
-import sys
+import logging
 import threading
 from pathlib import Path
 
@@ -27,6 +27,8 @@ import numpy as np
 from bench.atomic import default_cache_dir, load_npz_cache, mark_used, save_npz_cache
 from bench.file_digests import file_digests
 from refiner.mesh import Mesh, material_libraries, parse_mesh
+
+log = logging.getLogger(__name__)
 
 FORMAT_VERSION = b"arc6d-mesh-cache-1"
 _NO_FILE = bytes(32)
@@ -100,7 +102,7 @@ def _read(entry: Path, obj: Path) -> Mesh | None:
             return None  # a material file changed: parse again
         return Mesh(name=str(arrays["name"]), vertices=vertices, faces=faces, uv=uv)
     except (ValueError, KeyError, TypeError) as exc:
-        print(f"bench: rebuilding the unreadable cache entry {entry} ({type(exc).__name__}: {exc})", file=sys.stderr)
+        log.warning(f"bench: rebuilding the unreadable cache entry {entry} ({type(exc).__name__}: {exc})")
         entry.unlink(missing_ok=True)
         return None
 

@@ -21,6 +21,7 @@ Every file name is unique per run (:func:`run_file_stems`). docs/outputs.md desc
 from __future__ import annotations
 
 import argparse
+import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,8 @@ import pandas as pd
 
 from bench.errors import InputError
 from bench.tables_io import CSV_FLOAT_FORMAT, format_signed, format_value, latex_delta, latex_escape
+
+log = logging.getLogger(__name__)
 
 VALUE_KEYS = ["init ADD", "init ADD-S", "refined ADD", "delta ADD", "refined ADD-S", "delta ADD-S"]
 EXTRA_KEYS = ["ADD(-S)", "<2cm"]
@@ -505,6 +508,6 @@ def main(args) -> int:
     paths = terminated_status("report", body, "files written so far are complete (each is written atomically)")
     if isinstance(paths, int):
         return paths
-    print((Path(args.out) / "table1.md").read_text())
-    print("bench report: wrote " + ", ".join(str(p) for p in paths.values()))
+    log.info((Path(args.out) / "table1.md").read_text())
+    log.info("bench report: wrote " + ", ".join(str(p) for p in paths.values()))
     return 0

@@ -9,13 +9,15 @@ poses are (4, 4) object-to-camera in metres, NaN everywhere for a miss.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:  # imported where used: loading pandas costs start-up time
     import pandas as pd
@@ -78,7 +80,7 @@ def _cached_tree(pts: np.ndarray):
             mark_used(path)
             return tree
         except (ValueError, KeyError, IndexError, TypeError) as exc:
-            print(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {exc})", file=sys.stderr)
+            log.warning(f"bench: rebuilding the unreadable cache entry {path} ({type(exc).__name__}: {exc})")
     tree = ModelTree(pts)
     tree.build_grid()
     save_npz_cache(path, _pack_state(tree.state(), pts))

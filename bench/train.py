@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import pickle
@@ -34,8 +35,11 @@ from typing import Any, Callable
 import numpy as np
 
 from bench.errors import InputError
+from bench.logs import NOTE
 from bench.paths import SEGMENTATION_CHECKPOINT_NAME
 from refiner import training_defaults as hp
+
+log = logging.getLogger(__name__)
 
 HELD_OUT_EVERY = 10  # every 10th frame (index % 10 == 9) is held out for the descriptor-quality figure
 LAST = "last.pt"
@@ -588,7 +592,7 @@ def train_descriptors(args: TrainOptions) -> dict:
             + ")"
         )
     (out / RECORD).write_text(json.dumps(record, indent=2, default=str) + "\n")
-    _print_summary(record, trainer, exported, out / RECORD)
+    _log_summary(record, trainer, exported, out / RECORD)
     return record
 
 
@@ -665,13 +669,13 @@ def _validator(run: _TrainingRun, out: Path) -> Callable[[], dict | None]:
         }
         trainer.validation.append(entry)
         err = entry["coord_error_mm_median"]
-        print(
+        log.log(
+            NOTE,
             f"validation at step {trainer.step_count}: "
             + (f"coord error {err:.1f} mm, " if err is not None else "")
             + f"IoU {entry['iou']:.3f}, class IoU {entry['iou_class']:.3f}, object IoU (frame's classes) "
             f"{entry['iou_object_restricted']:.3f}, false foreground {entry['false_foreground']:.3f}, "
             f"boundary {entry['boundary_px']:.2f} px",
-            file=sys.stderr,
         )
         write_validation_curve(trainer.validation, out / CURVE)
         return entry
@@ -707,14 +711,14 @@ def _checkpoint_extra(run: _TrainingRun, domain: str, validate: Callable[[], dic
     return extra
 
 
-def _print_summary(record: dict, trainer, exported: Path, record_path: Path) -> None:
+def _log_summary(record: dict, trainer, exported: Path, record_path: Path) -> None:
     quality = record["descriptor_quality"]
     if quality is not None:
-        print(
+        log.info(
             f"descriptor quality: {quality['fraction']:.3f} of {quality['matches']} held-out matches within "
             f"{quality['match_within_px']:.0f} px ({quality['pairs']} pairs)"
         )
-    print(
+    log.info(
         f"steps {trainer.step_count}, CPU {trainer.cpu_seconds:.0f} s, "
         f"loss {record['final_loss_mean_last_50']['total']:.4f}; "
         f"wrote {exported} and {record_path}"
@@ -878,15 +882,10 @@ def _run_steps(args: TrainOptions, trainer, validate, extra: dict, last: Path, c
     try:
         while trainer.step_count < args.steps:
             if stop_signal:
-                print(
-                    f"stopping at step {trainer.step_count}: SIGTERM (saved {last}; continue with --resume)",
-                    file=sys.stderr,
-                )
+                log.warning(f"stopping at step {trainer.step_count}: SIGTERM (saved {last}; continue with --resume)")
                 break
             if args.max_minutes is not None and time.time() - wall0 > 60.0 * args.max_minutes:
-                print(
-                    f"stopping at step {trainer.step_count}: --max-minutes {args.max_minutes} reached", file=sys.stderr
-                )
+                log.warning(f"stopping at step {trainer.step_count}: --max-minutes {args.max_minutes} reached")
                 break
             terms = trainer.step()
             bar.update(1)

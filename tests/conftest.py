@@ -9,8 +9,10 @@ from pathlib import Path
 import pytest
 
 from bench import paths
+from bench.logs import show_on_std_streams
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+show_on_std_streams()  # tests that call the library directly see its output where the command line shows it
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = paths.shared_dir()

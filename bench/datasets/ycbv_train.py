@@ -17,13 +17,15 @@ file, as :class:`bench.datasets.YCBVideo` does (whose frame reading this reuses)
 
 from __future__ import annotations
 
+import logging
 import os
-import sys
 from pathlib import Path
 
 from bench.datasets.textfile import read_text
 from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _models_folder, _parse_key, _read_lines
 from bench.errors import InputError
+
+log = logging.getLogger(__name__)
 
 DATA_SYN = "data_syn"
 SYN_PREFIX = DATA_SYN + "/"
@@ -93,10 +95,7 @@ class YCBVideoTraining(YCBVideo):
         else:
             self.keyframes_path = sets / TRAIN_LIST
             if not self.keyframes_path.is_file() and (sets / FALLBACK_LIST).is_file():
-                print(
-                    f"bench: {self.keyframes_path} not found; training on the frames of {sets / FALLBACK_LIST}",
-                    file=sys.stderr,
-                )
+                log.warning(f"bench: {self.keyframes_path} not found; training on the frames of {sets / FALLBACK_LIST}")
                 self.keyframes_path = sets / FALLBACK_LIST
             keys = read_frame_list(self.keyframes_path) if (self.keyframes_path.is_file() or not data_syn) else []
             syn = synthetic_keys(self.root) if data_syn else []

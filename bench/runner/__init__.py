@@ -10,9 +10,9 @@ directory), ``processes`` (workers die with their parent; SIGTERM stops a run li
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
-import sys
 from pathlib import Path
 
 from bench.errors import InputError
@@ -21,6 +21,8 @@ from bench.runner.merge import MergedRun, merge
 from bench.runner.run import EXIT_SOME_FRAMES_FAILED, RunFailed, RunResult, run
 from bench.runner.shards import parse_slice
 from refiner.presets import PRESET_ALIASES
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "RunConfig",
@@ -215,10 +217,9 @@ def config_from_args(args, init: str | None = None) -> RunConfig:
     if getattr(args, "mask_refinement", None) is not None:
         extra["mask_refinement"] = args.mask_refinement
     if args.refine_preset in PRESET_ALIASES:
-        print(
+        log.warning(
             f"bench: preset {args.refine_preset!r} is deprecated; it is {PRESET_ALIASES[args.refine_preset]!r} "
-            "(the same setting): use that name",
-            file=sys.stderr,
+            "(the same setting): use that name"
         )
     if getattr(args, "depth_weight", None) is not None:
         if not (args.depth_weight >= 0 and math.isfinite(args.depth_weight)):
@@ -286,20 +287,16 @@ def run_main(args) -> int:
         try:
             result = run(config, args.out, part=part, **execution_from_args(args))
         except Terminated:
-            print(
-                "bench run: terminated (SIGTERM); finished shards are kept, rerun the same command to resume",
-                file=sys.stderr,
-            )
+            log.warning("bench run: terminated (SIGTERM); finished shards are kept, rerun the same command to resume")
             return SIGTERM_EXIT_STATUS
     return _frames_status(result.frames, result.frames_failed)
 
 
 def _frames_status(frames: int, failed: int) -> int:
     if failed:
-        print(
+        log.warning(
             f"bench run: {failed} of {frames} frame(s) failed (status 'error' in instances.parquet; scored as "
-            f"misses); exit status {EXIT_SOME_FRAMES_FAILED}",
-            file=sys.stderr,
+            f"misses); exit status {EXIT_SOME_FRAMES_FAILED}"
         )
         return EXIT_SOME_FRAMES_FAILED
     return 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import platform
 import socket
@@ -29,6 +30,8 @@ import time
 from pathlib import Path
 
 from refiner.presets import DEFAULT_ITERATIONS  # torch-free
+
+log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 BASELINE = REPO / "results" / "ci_baseline.json"
@@ -156,13 +159,16 @@ def regenerate(path: str | Path = BASELINE, workers: int = 2) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bench.logs import show_on_std_streams
+
+    show_on_std_streams()  # a command line: the library's records on stdout / stderr, as `bench` shows them
     p = argparse.ArgumentParser(prog="python -m bench.runner.ci", description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(BASELINE))
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
     b = regenerate(args.out, args.workers)
-    print(json.dumps(b["scores"], indent=2))
-    print(f"wrote {args.out} ({b['abstraction']} abstraction, {b['produced']['seconds']} s)")
+    log.info(json.dumps(b["scores"], indent=2))
+    log.info(f"wrote {args.out} ({b['abstraction']} abstraction, {b['produced']['seconds']} s)")
     return 0
 
 

@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import socket
-import sys
 import time
 from pathlib import Path
 
 from bench.errors import InputError
 from bench.tables_io import ensure_out_dir
+
+log = logging.getLogger(__name__)
 
 WHOLE_RUN_LOCK = "run.lock"
 
@@ -85,7 +87,7 @@ def run_lock(run_dir: Path, part: tuple[int, int] | None = None, *, command: str
                 "this file if that process is gone",
                 field,
             )
-        print(f"bench {command}: removed a stale lock {path} (PID {owner.get('pid', '?')} is gone)", file=sys.stderr)
+        log.warning(f"bench {command}: removed a stale lock {path} (PID {owner.get('pid', '?')} is gone)")
         try:
             path.unlink()
         except FileNotFoundError:

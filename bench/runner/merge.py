@@ -5,6 +5,7 @@ printed summary (init vs refined ADD / ADD-S, ``ALL`` pooled and ``MEAN`` class 
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from bench.runner.shards import check_shard, planned_shards, read_header, read_r
 from bench.runner.worker import COLUMNS, STATUS_ERROR, STATUS_MISS
 from bench.scoring import auc_tables
 from bench.tables_io import caption_spec, data_label
+
+log = logging.getLogger(__name__)
 
 INSTANCES_FILE = "instances.parquet"
 
@@ -227,7 +230,7 @@ def merge(run_dir: str | Path, *, quiet: bool = False) -> MergedRun:
     header["plan"] = info["plan"]
     write_shard(run_dir / INSTANCES_FILE, instances, header)
     if not quiet:
-        print(summary_text(instances, init_table, refined_table, info))
+        log.info(summary_text(instances, init_table, refined_table, info))
     return MergedRun(run_dir, instances, init_table, refined_table, info)
 
 

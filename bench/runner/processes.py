@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import os
 import signal
 import sys
 import threading
+
+log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1
 SIGTERM_EXIT_STATUS = 128 + signal.SIGTERM  # 143
@@ -63,5 +66,5 @@ def terminated_status(command: str, body, kept: str = "finished files are kept")
         try:
             return body()
         except Terminated:
-            print(f"bench {command}: terminated (SIGTERM); {kept}", file=sys.stderr)
+            log.warning(f"bench {command}: terminated (SIGTERM); {kept}")
             return SIGTERM_EXIT_STATUS

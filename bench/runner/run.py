@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import re
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +39,8 @@ from bench.runner.shards import (
 )
 from bench.runner.worker import COLUMNS, FRAME_RENDER_THREADS, load_factory, set_pipeline
 from bench.tables_io import atomic_write_text
+
+log = logging.getLogger(__name__)
 
 EXECUTORS = ("local", "ray")
 ON_ERROR = ("skip", "fail")
@@ -230,9 +232,9 @@ def run(
             pipeline.check_inputs()
         warning = pipeline_domain_warning(pipeline)
         if warning:
-            print(f"bench run: {warning}", file=sys.stderr, flush=True)
+            log.warning(f"bench run: {warning}")
         if config.init == "gt" and getattr(pipeline, "refines", False) and not quiet:
-            print(f"bench run: note: {GT_DRIFT_NOTE}", flush=True)
+            log.info(f"bench run: note: {GT_DRIFT_NOTE}")
         ready = time.time()
         # Slices of one run (--shard i/N) must agree on the plan without knowing each other's workers.
         info = _run_info(config, pipeline, workers, sliced=part is not None)
@@ -303,7 +305,7 @@ def _run_locked(config, started: _Started, run_dir: Path, part, how: _Execution)
         "on_error": how.on_error,
     }
     if not how.quiet:
-        print(
+        log.info(
             f"bench run: {run_dir}: {len(jobs)} shard(s) to run, {len(mine) - len(jobs)} already finished; "
             f"{_what_runs(config, info)}"
             f"{'; SYNTHETIC data' if info['synthetic'] else ''}"
@@ -326,10 +328,9 @@ def _jobs_to_run(run_dir: Path, run_hash: str, all_shards: list, mine: list, how
         retried = _failed_shards(run_dir, [s for s in mine if s.index in done])
         if retried:
             done -= set(retried)
-            print(
+            log.warning(
                 f"bench run: retrying {sum(retried.values())} failed frame(s) of {len(retried)} finished shard(s) "
-                "(--keep-failed keeps them)",
-                file=sys.stderr,
+                "(--keep-failed keeps them)"
             )
     return [s for s in mine if s.index not in done]
 
@@ -374,7 +375,7 @@ def _merged_or_slice_outcome(run_dir: Path, run_hash: str, all_shards: list, min
         merged = merge(run_dir, quiet=quiet)
         return merged, merged.info["outcome"]
     if not quiet:
-        print(
+        log.info(
             f"bench run: {len(finished)}/{len(all_shards)} shards finished; run the other slices, then "
             f"`bench merge {run_dir}`"
         )

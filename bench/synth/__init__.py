@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import fcntl
 import json
+import logging
 from pathlib import Path
 
 from bench.atomic import default_cache_dir, mark_used  # default_cache_dir: its home is the light bench.atomic
@@ -16,6 +17,8 @@ from bench.errors import InputError
 
 from .dataset import GENERATOR_VERSION, default_models_root, generate
 from .realistic import APPEARANCES
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -101,9 +104,9 @@ def main(args: argparse.Namespace) -> int:
         appearance=args.appearance,
         textures_root=args.textures_root,
     )
-    print(f"synthetic dataset written to {out}")
+    log.info(f"synthetic dataset written to {out}")
     if args.preview:
-        print(f"preview: {out / 'preview.png'}")
+        log.info(f"preview: {out / 'preview.png'}")
     return 0
 
 
