@@ -68,5 +68,15 @@ def ycbv_root(shared_dir) -> Path:
 
 
 @pytest.fixture(scope="session")
+def ycbv_models() -> Path:
+    """The YCB-Video models (:func:`bench.paths.models_dir`: ``$ARC6D_MODELS``, else the shared copy's); the test
+    skips, with the reason, where they are absent."""
+    models = paths.models_dir()
+    if not models.is_dir():
+        pytest.skip(f"needs the YCB-Video models: {models} not found (set ${paths.MODELS_ENV} or ${paths.SHARED_ENV})")
+    return models
+
+
+@pytest.fixture(scope="session")
 def repo_dir() -> Path:
     return REPO

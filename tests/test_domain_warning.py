@@ -19,7 +19,7 @@ SHIPPED = DESCRIPTOR_CHECKPOINT
 
 
 @pytest.fixture(scope="module")
-def real(tmp_path_factory) -> Path:
+def real(tmp_path_factory, shared_dir) -> Path:
     """../shared/ycbv_real with its models folder linked (the shared copy holds the link's target as a text file)."""
     root = tmp_path_factory.mktemp("real") / "ycbv_real"
     root.mkdir()
@@ -30,7 +30,7 @@ def real(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def synthetic(tmp_path_factory) -> Path:
+def synthetic(tmp_path_factory, ycbv_models) -> Path:
     return synth.generate(
         tmp_path_factory.mktemp("domain") / "synth",
         scenes=1,
@@ -38,7 +38,7 @@ def synthetic(tmp_path_factory) -> Path:
         seed=1,
         width=160,
         height=120,
-        models_root=SHARED / "ycbv" / "models",
+        models_root=ycbv_models,
         progress=False,
     )
 
@@ -151,6 +151,7 @@ def test_bench_run_on_real_frames_prints_the_warning(real, tmp_path, capsys):
     assert len(lines) == 1 and lines[0].startswith("bench run: warning: these are real frames")
 
 
+@pytest.mark.shared
 def test_a_gt_run_that_refines_says_why_it_drifts(tmp_path, capsys):
     from bench.runner import RunConfig, run
     from bench.runner.run import GT_DRIFT_NOTE

@@ -25,6 +25,7 @@ def config(abstraction: str, tmp_path, **kw) -> RunConfig:
     )
 
 
+@pytest.mark.shared
 def test_none_is_no_refinement(tmp_path):
     p = build_pipeline(config("none", tmp_path))
     frame = p.dataset.frame(0)
@@ -38,6 +39,7 @@ def test_none_is_no_refinement(tmp_path):
     assert p.describe()["refines"] is False
 
 
+@pytest.mark.shared
 @pytest.mark.slow
 def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
     p = build_pipeline(config("oracle", tmp_path, iterations=15))
@@ -56,6 +58,7 @@ def test_oracle_refinement_reduces_error_and_silhouettes(tmp_path):
     assert not p.silhouette(frame, obj.class_id, far).any()
 
 
+@pytest.mark.shared
 def test_render_detail_reaches_the_refinement(tmp_path):
     """``render_detail``: ``lod`` refines coarse-to-fine with decimated meshes, ``full`` at full resolution with
     the full meshes (the paper's); the preset's own settings stay."""
@@ -73,12 +76,14 @@ def test_render_detail_reaches_the_refinement(tmp_path):
     assert (args[5].coarse_to_fine, args[5].lod_faces, args[5].adagrad_state) == ((), 0, "parameter")
 
 
+@pytest.mark.shared
 def test_learned_needs_a_checkpoint(tmp_path):
     cfg = config("learned", tmp_path, extra=(("checkpoint", str(tmp_path / "missing.pt")),))
     with pytest.raises(InputError, match="checkpoint"):
         build_pipeline(cfg)
 
 
+@pytest.mark.shared
 @pytest.mark.slow
 def test_oracle_refinement_is_deterministic(tmp_path):
     poses = []

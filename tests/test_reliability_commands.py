@@ -47,6 +47,7 @@ def _live_lock(folder: Path, name: str = "run.lock") -> subprocess.Popen:
 # ---- 1. shards of another plan are never merged -----------------------------------------------------------
 
 
+@pytest.mark.shared
 def test_a_shard_of_another_plan_is_refused_on_resume(tmp_path):
     """A run of plan 2,1,1 (one worker), its config.json and later shards deleted, resumed with two workers (plan
     1,1,1,1): the old first shard holds frames 0 and 1, the new plan's second shard frame 1 again."""
@@ -63,6 +64,7 @@ def test_a_shard_of_another_plan_is_refused_on_resume(tmp_path):
     assert err.value.path == str(shard_path(out, 0))
 
 
+@pytest.mark.shared
 def test_a_copied_shard_is_refused_by_merge(tmp_path):
     cfg = fake_config(keyframe_list(tmp_path, 3), shard_size=1)
     out = quiet_run(cfg, tmp_path / "run").run_dir
@@ -74,6 +76,7 @@ def test_a_copied_shard_is_refused_by_merge(tmp_path):
         merge(out, quiet=True)
 
 
+@pytest.mark.shared
 def test_a_frame_in_two_shards_is_refused(tmp_path, monkeypatch):
     """Even with headers that claim the planned frames, a frame counted twice is an error."""
     from bench.runner import shards as shards_mod
@@ -91,6 +94,7 @@ def test_a_frame_in_two_shards_is_refused(tmp_path, monkeypatch):
 # ---- 2. report reads only this run's merge -----------------------------------------------------------------
 
 
+@pytest.mark.shared
 def test_report_refuses_another_runs_instances(tmp_path, capsys):
     from bench.cli import main
 
@@ -142,6 +146,7 @@ def test_cache_never_follows_a_symlink_out_of_its_folder_nor_removes_other_files
 # ---- 4. report never overwrites one run's files with another's -----------------------------------------------
 
 
+@pytest.mark.shared
 def test_report_of_runs_sharing_a_label_writes_one_file_each(tmp_path):
     from bench.report import report
 
@@ -173,6 +178,7 @@ def _damage(path: Path, how: str) -> None:
 DAMAGES = ["truncated", "flipped", "empty"]
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("how", DAMAGES)
 def test_damaged_gt_and_digest_entries_are_rebuilt(tmp_path, monkeypatch, capsys, how):
     from bench.datasets import YCBVideo
@@ -198,6 +204,7 @@ def test_damaged_gt_and_digest_entries_are_rebuilt(tmp_path, monkeypatch, capsys
     assert "rebuilding" not in capsys.readouterr().err  # the rebuilt entries read back
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("how", DAMAGES)
 def test_damaged_init_tree_and_mesh_entries_are_rebuilt(tmp_path, monkeypatch, capsys, how):
     import scipy.io
@@ -239,6 +246,7 @@ def test_damaged_init_tree_and_mesh_entries_are_rebuilt(tmp_path, monkeypatch, c
         assert e.is_file()
 
 
+@pytest.mark.shared
 def test_run_with_an_empty_mesh_entry_refines_every_frame(tmp_path, monkeypatch):
     """The silhouettes of the fake pipeline need no mesh; the real one reads every model through the cache: an
     empty entry there used to fail each frame. Here: the mesh loader itself after an empty entry."""
@@ -404,6 +412,7 @@ def test_a_killed_trainer_leaves_no_stream_worker(tmp_path):
 # ---- 7. merge takes the run's lock ------------------------------------------------------------------------
 
 
+@pytest.mark.shared
 def test_merge_refuses_a_run_directory_in_use(tmp_path):
     out = quiet_run(fake_config(keyframe_list(tmp_path, 2)), tmp_path / "run").run_dir
     holder = _live_lock(out)
@@ -428,6 +437,7 @@ def _footer_positions(path: Path, n: int) -> list[int]:
     return sorted({start + (k * (footer - 1)) // (n - 1) for k in range(n)})
 
 
+@pytest.mark.shared
 @pytest.mark.slow
 def test_bit_flips_in_shard_and_instances_headers_are_errors_or_harmless(tmp_path):
     from bench.runner.merge import read_merged_instances, read_run_info
@@ -458,6 +468,7 @@ def test_bit_flips_in_shard_and_instances_headers_are_errors_or_harmless(tmp_pat
 # ---- 9. basin: SIGTERM like bench run ------------------------------------------------------------------------
 
 
+@pytest.mark.shared
 @pytest.mark.slow
 def test_basin_sigterm_is_one_line_and_releases_the_locks(tmp_path):
     keys = keyframe_list(tmp_path, 6)
@@ -490,6 +501,7 @@ def test_basin_sigterm_is_one_line_and_releases_the_locks(tmp_path):
 # ---- 10. a resumed run retries failed frames ---------------------------------------------------------------
 
 
+@pytest.mark.shared
 def test_resume_retries_the_frames_that_failed(tmp_path, monkeypatch, capsys):
     keys = keyframe_list(tmp_path, 4)
     bad = keys.read_text().split()[2]
@@ -556,6 +568,7 @@ def test_bad_values_are_one_line(tmp_path, args, expected):
     assert expected in line
 
 
+@pytest.mark.shared
 def test_a_lock_that_is_a_folder_is_one_line(tmp_path):
     keys = keyframe_list(tmp_path, 2)
     out = tmp_path / "run"
@@ -564,6 +577,7 @@ def test_a_lock_that_is_a_folder_is_one_line(tmp_path):
     assert f"{out / 'run.lock'}: field '--out': is not a lock file" in line
 
 
+@pytest.mark.shared
 def test_a_full_disk_while_writing_a_shard_is_one_line(tmp_path, monkeypatch, capsys):
     import pyarrow.parquet as pq
 
@@ -585,7 +599,7 @@ def test_a_full_disk_while_writing_a_shard_is_one_line(tmp_path, monkeypatch, ca
     assert not (out / "run.lock").exists()
 
 
-def test_synth_into_an_unwritable_out_is_one_line(tmp_path):
+def test_synth_into_an_unwritable_out_is_one_line(tmp_path, ycbv_models):
     line = _one_line(_bench(["synth", "--out", "/proc/arc6d-synth-out", "--scenes", "1", "--frames-per-scene", "1"]))
     assert "/proc/arc6d-synth-out: field '--out': cannot create or write the output folder" in line
 

@@ -20,7 +20,7 @@ YCBV = ycbv_dir()
 
 
 @pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
+def two_runs(tmp_path_factory, shared_dir):
     tmp = tmp_path_factory.mktemp("report")
     keys = tmp / "keys.txt"
     keys.write_text("\n".join((YCBV / "image_sets" / "keyframe.txt").read_text().split()[:2]) + "\n")

@@ -36,7 +36,7 @@ def _files(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
+def dataset(tmp_path_factory, ycbv_models) -> Path:
     out = tmp_path_factory.mktemp("synth") / "a"
     return synth.generate(
         out, scenes=1, frames_per_scene=2, seed=3, width=W, height=H, models_root=MODELS, preview=True, progress=False
@@ -184,7 +184,7 @@ def test_bad_parameters_and_missing_models_raise_input_error(tmp_path, monkeypat
         synth.ensure_default_dataset(tmp_path / "cache")
 
 
-def test_ensure_default_dataset_generates_once_and_on_version_change(tmp_path, monkeypatch):
+def test_ensure_default_dataset_generates_once_and_on_version_change(tmp_path, monkeypatch, ycbv_models):
     monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
     monkeypatch.setattr(
         synth, "DEFAULT_DATASET", dict(scenes=1, frames_per_scene=1, seed=0, split="test", width=64, height=48)
@@ -201,7 +201,7 @@ def test_ensure_default_dataset_generates_once_and_on_version_change(tmp_path, m
     assert json.loads(manifest.read_text())["generator_version"] == synth.GENERATOR_VERSION
 
 
-def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypatch):
+def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypatch, ycbv_models):
     from bench.cli import main
 
     monkeypatch.setenv("ARC6D_MODELS", str(MODELS))
@@ -234,7 +234,7 @@ def test_cli_writes_a_dataset_and_rejects_bad_options(tmp_path, capsys, monkeypa
     assert "--scenes" in capsys.readouterr().err
 
 
-def test_cli_refuses_a_used_folder_unless_overwrite(tmp_path, capsys, monkeypatch):
+def test_cli_refuses_a_used_folder_unless_overwrite(tmp_path, capsys, monkeypatch, ycbv_models):
     from bench.cli import main
 
     monkeypatch.setenv("ARC6D_MODELS", str(MODELS))

@@ -15,7 +15,7 @@ CLASSES = {1: "002_master_chef_can", 2: "003_cracker_box", 13: "024_bowl", 21: "
 
 
 @pytest.fixture(scope="module")
-def vertices() -> dict[int, np.ndarray]:
+def vertices(ycbv_models) -> dict[int, np.ndarray]:
     import trimesh
 
     out = {}

@@ -13,11 +13,10 @@ from bench.tables_io import SYNTHETIC_LABEL, provenance_path
 
 pytestmark = pytest.mark.gl
 torch.set_num_threads(1)
-MODELS = Path(__file__).resolve().parents[1].parent / "shared" / "ycbv" / "models"
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
+def data(tmp_path_factory, ycbv_models) -> Path:
     return synth.generate(
         tmp_path_factory.mktemp("marks") / "synth",
         scenes=1,
@@ -25,7 +24,7 @@ def data(tmp_path_factory) -> Path:
         seed=1,
         width=160,
         height=120,
-        models_root=MODELS,
+        models_root=ycbv_models,
         progress=False,
     )
 
