@@ -604,7 +604,9 @@ def test_synth_into_an_unwritable_out_is_one_line(tmp_path, ycbv_models):
     assert "/proc/arc6d-synth-out: field '--out': cannot create or write the output folder" in line
 
 
-def test_an_unwritable_cache_or_a_full_disk_while_synth_mini_is_generated_is_one_line(tmp_path, monkeypatch):
+def test_an_unwritable_cache_or_a_full_disk_while_synth_mini_is_generated_is_one_line(
+    tmp_path, monkeypatch, ycbv_models
+):
     import bench.synth as synth
 
     with pytest.raises(InputError, match="cannot write the cache folder") as err:

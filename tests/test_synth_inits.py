@@ -70,7 +70,7 @@ def test_class_difficulty_is_fixed_per_class():
 
 
 @pytest.fixture(scope="module")
-def real_gt():
+def real_gt(shared_dir):
     """(class_id, T_cam_obj) of the real YCB-Video test keyframes (every 15th keyframe)."""
     keys = (YCBV / "image_sets" / "keyframe.txt").read_text().split()[::15]
     out = []
