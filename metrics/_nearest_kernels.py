@@ -42,9 +42,11 @@ def centre_distances(pts, origin, cell, dims, reach, dist):
 
 
 @numba.njit(cache=True, nogil=True)
-def scatter_candidates(pts, origin, cell, dims, bound, reach, start, fill, cand, margin):
+def scatter_candidates(pts, grid, bound, reach, start, fill, cand, margin):
     # Point p is a candidate of cell f (bound[f] >= 0) when its distance to f's box is at most bound[f].
     # Pass 1 (fill False) counts into start[f + 1]; pass 2 writes rows, start[f] being a running cursor.
+    # grid: (origin (3,), cell size, dims (3,)) of the cell grid, the values centre_distances takes one by one.
+    origin, cell, dims = grid
     ny, nz = dims[1], dims[2]
     inv = 1.0 / cell
     half_diag = 0.5 * math.sqrt(3.0) * cell

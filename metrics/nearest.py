@@ -126,9 +126,7 @@ class PointGrid:
         self._start: np.ndarray = np.zeros(n_cells + 1, dtype=np.int64)
         k.scatter_candidates(
             pts,
-            self.origin,
-            self.cell,
-            self.dims,
+            (self.origin, self.cell, self.dims),
             bound,
             list_cells,
             self._start,
@@ -140,9 +138,7 @@ class PointGrid:
         self._cand: np.ndarray = np.empty((int(self._start[-1]), 4))
         k.scatter_candidates(
             pts,
-            self.origin,
-            self.cell,
-            self.dims,
+            (self.origin, self.cell, self.dims),
             bound,
             list_cells,
             self._start[:-1].copy(),

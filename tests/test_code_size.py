@@ -28,7 +28,6 @@ MAX_PARAMETERS = 8
 ALLOWED: dict[tuple[str, str], int] = {
     ("parameters", "bench/runner/run.py::run"): 11,
     ("parameters", "bench/synth/dataset.py::generate"): 13,
-    ("parameters", "metrics/_nearest_kernels.py::scatter_candidates"): 10,
     ("parameters", "refiner/abstraction/correspondence.py::find_correspondences"): 12,
     ("parameters", "refiner/abstraction/fusion.py::fuse_object"): 12,
     ("parameters", "refiner/refine.py::refine_scene"): 10,
