@@ -3,14 +3,13 @@ images (an own capture, a dataset copy without -label.png) refining with the lea
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from real_frames_copy import real_frames_copy
 
 from bench.runner import RunConfig
 from refiner.presets import PRESET_NAMES
@@ -53,17 +52,7 @@ def test_depth_only_baseline_runs_with_every_preset(tmp_path, preset):
 
 def _labelless_copy(tmp_path: Path, frames: int) -> Path:
     """The first ``frames`` frames of real video 0000 without their -label.png (colour, depth, meta linked)."""
-    root = tmp_path / "capture"
-    (root / "data" / "0000").mkdir(parents=True)
-    (root / "image_sets").mkdir()
-    os.symlink(MODELS, root / "models")
-    shutil.copy(REAL / "image_sets" / "classes.txt", root / "image_sets")
-    keys = [f"0000/{n:06d}" for n in range(1, frames + 1)]
-    (root / "image_sets" / "keyframe.txt").write_text("\n".join(keys) + "\n")
-    for k in keys:
-        for suffix in ("-color.png", "-depth.png", "-meta.mat"):
-            os.symlink(REAL / "data" / f"{k}{suffix}", root / "data" / f"{k}{suffix}")
-    return root
+    return real_frames_copy(tmp_path / "capture", frames, labels=False)
 
 
 @pytest.mark.gl

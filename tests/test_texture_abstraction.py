@@ -4,13 +4,13 @@ refinement in rounds; the default abstraction on real frames."""
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from real_frames_copy import real_frames_copy
 
 from refiner.abstraction.segmentation import MaskRefinement
 from refiner.abstraction.texture import (
@@ -194,22 +194,6 @@ def test_dataset_texture_path_prefers_the_datasets_own_maps(tmp_path, monkeypatc
         ds.texture_path(2)
 
 
-def _real_frames(tmp_path: Path, frames: int, labels: bool) -> Path:
-    """The first ``frames`` frames of real video 0000 (colour, depth, meta linked; label images if ``labels``)."""
-    root = tmp_path / "real"
-    (root / "data" / "0000").mkdir(parents=True)
-    (root / "image_sets").mkdir()
-    os.symlink(MODELS, root / "models")
-    shutil.copy(REAL / "image_sets" / "classes.txt", root / "image_sets")
-    keys = [f"0000/{n:06d}" for n in range(1, frames + 1)]
-    (root / "image_sets" / "keyframe.txt").write_text("\n".join(keys) + "\n")
-    suffixes = ("-color.png", "-depth.png", "-meta.mat") + (("-label.png",) if labels else ())
-    for k in keys:
-        for suffix in suffixes:
-            os.symlink(REAL / "data" / f"{k}{suffix}", root / "data" / f"{k}{suffix}")
-    return root
-
-
 @pytest.mark.gl
 @pytest.mark.slow
 @needs_real
@@ -219,7 +203,7 @@ def test_the_default_method_brings_real_frames_closer(tmp_path, capsys):
     about 11 mm; it must get below 80 % of the init's)."""
     from bench.cli import main
 
-    root = _real_frames(tmp_path, 2, labels=False)
+    root = real_frames_copy(tmp_path / "real", 2, labels=False)
     out = tmp_path / "run"
     args = ["run", "--data-root", str(root), "--init", "perturbed:15,0.02", "--out", str(out)]
     rc = main([*args, "--workers", "1", "--no-progress"])
