@@ -140,13 +140,13 @@ class TextureFeatures(Abstraction):
 
     def annotate(self, class_id, mesh):
         from refiner.abstraction.texture import texture_vertex_features
-        from refiner.mesh import MeshFileError, _as_texture
+        from refiner.mesh import MeshFileError
 
         path = Path(self.texture_of(class_id))
         if mesh.uv is None:
             raise InputError(path.parent, f"mesh {mesh.name!r} has no UV coordinates for its texture map", "models")
         try:
-            texture = _as_texture(path, mesh.name)
+            texture = mesh.with_texture(path).texture
         except (MeshFileError, ValueError) as err:
             raise InputError(path, str(err), "texture") from None
         return mesh.with_features(texture_vertex_features(mesh.uv, texture))

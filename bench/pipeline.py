@@ -217,7 +217,6 @@ class Pipeline:
         objects ``class_ids`` starting from the poses ``T_cam_obj`` (N, 4, 4): the texture abstraction's masks
         segmented at those poses, the learned label map restricted to ``class_ids``, the oracle's GT label; no
         label (all 0) for ``none``."""
-
         w, h = self.image_size(frame)
         A_obs, label = self.observe(frame, w, h, class_ids)
         if self.abstraction.segments_at_poses:

@@ -11,6 +11,7 @@ import torch
 import bench.synth as synth
 from bench.coord_data import MixedSamples, RealFrameSamples, real_training_keys
 from bench.datasets import YCBVideo
+from bench.datasets.ycbv import texture_map_path
 from bench.errors import InputError
 from bench.paths import shared_dir
 from bench.synth import realistic
@@ -26,7 +27,7 @@ pytestmark = pytest.mark.shared  # the real YCB-Video material (skipped where it
 
 
 def test_every_class_has_a_real_texture():
-    paths = [realistic.texture_path(MODELS, realistic.default_textures_root(), name) for name in YCBV_CLASSES]
+    paths = [texture_map_path(MODELS, realistic.default_textures_root(), name) for name in YCBV_CLASSES]
     assert all(p.is_file() for p in paths)
     own = {p.parent.name for p in paths if p.parent.parent == MODELS}
     assert own == {"011_banana", "037_scissors", "040_large_marker", "051_large_clamp", "061_foam_brick"}
@@ -34,7 +35,7 @@ def test_every_class_has_a_real_texture():
 
 def test_a_missing_texture_is_one_input_error(tmp_path):
     with pytest.raises(InputError, match="no texture map for 002_master_chef_can"):
-        realistic.texture_path(tmp_path, tmp_path, "002_master_chef_can")
+        texture_map_path(tmp_path, tmp_path, "002_master_chef_can")
 
 
 def test_context_meshes_are_closed_and_sized():

@@ -3,7 +3,8 @@
 What differs from the ``procedural`` appearance (the embedded synth-mini's):
 
 - **Real object textures** on all 21 objects: the models folder's own ``texture_map.png`` where it has one, else
-  the YCB google_16k map of the same object from the textures folder (same UV layout; :func:`texture_path`).
+  the YCB google_16k map of the same object from the textures folder (same UV layout;
+  :func:`bench.datasets.ycbv.texture_map_path`).
 - **YCB-Video-like context**: the objects stand on a desk (dark laminate, a keyboard, papers, cables, a mug-sized
   clutter of untextured boxes and cylinders), or on a white board lying on a carpet, or on a procedural table;
   a carpet floor lies below and around; untextured *distractors* (boxes, cylinders, flat sheets and cables with
@@ -25,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.datasets.ycbv import texture_map_path
 from bench.errors import InputError
 from data_manifests import class_names
 
@@ -53,13 +55,6 @@ def default_textures_root() -> Path:
     return textures_dir()
 
 
-def texture_path(models_root: Path, textures_root: Path, class_name: str) -> Path:
-    """The real texture map of ``class_name``: :func:`bench.datasets.ycbv.texture_map_path`."""
-    from bench.datasets.ycbv import texture_map_path
-
-    return texture_map_path(models_root, textures_root, class_name)
-
-
 _REAL_MESHES: dict[tuple[Path, str], object] = {}
 
 
@@ -69,7 +64,7 @@ def real_textured_mesh(models_root: Path, textures_root: Path, class_name: str):
 
     key = (Path(models_root), class_name)
     if key not in _REAL_MESHES:
-        path = texture_path(models_root, textures_root, class_name)
+        path = texture_map_path(models_root, textures_root, class_name)
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise InputError(path, "texture map is not a readable image", "textures_root")
