@@ -19,6 +19,11 @@ REAL = SHARED / "ycbv_real"
 MODELS = SHARED / "ycbv" / "models"
 FRAME = "0000/000001"
 SUFFIXES = ("-color.png", "-depth.png", "-label.png", "-meta.mat")
+TINY_TRAINING = (
+    *("--batch", "1", "--resolution", "64x48", "--width", "8", "--num-matches", "20", "--non-matches", "2"),
+    *("--eval-pairs", "1", "--threads", "1", "--no-progress"),
+)
+"""The smallest contrastive training `bench train-descriptors` runs (one pair per step, a width-8 net)."""
 
 needs_real = pytest.mark.skipif(
     not (REAL / "data" / "0000").is_dir() or not MODELS.is_dir(),
@@ -110,21 +115,7 @@ def test_train_descriptors_on_a_ycb_video_copy(tmp_path):
                 str(out),
                 "--steps",
                 "2",
-                "--batch",
-                "1",
-                "--resolution",
-                "64x48",
-                "--width",
-                "8",
-                "--num-matches",
-                "20",
-                "--non-matches",
-                "2",
-                "--eval-pairs",
-                "1",
-                "--threads",
-                "1",
-                "--no-progress",
+                *TINY_TRAINING,
             ]
         )
         == 0
@@ -156,21 +147,7 @@ def test_train_descriptors_on_shared_ycbv_real_as_it_is(tmp_path, capsys):
                 str(out),
                 "--steps",
                 "1",
-                "--batch",
-                "1",
-                "--resolution",
-                "64x48",
-                "--width",
-                "8",
-                "--num-matches",
-                "20",
-                "--non-matches",
-                "2",
-                "--eval-pairs",
-                "1",
-                "--threads",
-                "1",
-                "--no-progress",
+                *TINY_TRAINING,
             ]
         )
         == 0
