@@ -158,6 +158,11 @@ class Frame:
 TEXTURE_MAP = "texture_map.png"
 
 
+def is_synthetic_root(root: str | Path) -> bool:
+    """Whether ``root`` is an arc6d synthetic dataset (it holds :data:`SYNTH_MARKER`)."""
+    return (Path(root) / SYNTH_MARKER).is_file()
+
+
 def texture_map_path(models_root: Path, textures_root: Path, class_name: str) -> Path:
     """The real texture map of ``class_name`` (e.g. ``002_master_chef_can``): ``models_root/<name>/texture_map.png``
     if present, else ``textures_root/<name without the NNN_ prefix>/texture_map.png`` (the YCB object scans' layout,
@@ -222,7 +227,7 @@ class YCBVideo:
         if not self.root.is_dir():
             raise InputError(self.root, "dataset root is not a directory")
         marker = self.root / SYNTH_MARKER
-        self.synthetic = marker.is_file()
+        self.synthetic = is_synthetic_root(self.root)
         self.models_root = _models_folder(self.root / "models")
         if self.synthetic:
             try:

@@ -22,7 +22,7 @@ import os
 from pathlib import Path
 
 from bench.datasets.textfile import read_text
-from bench.datasets.ycbv import SYNTH_MARKER, YCBVideo, _models_folder, _parse_key, _read_lines
+from bench.datasets.ycbv import YCBVideo, _models_folder, _parse_key, _read_lines, is_synthetic_root
 from bench.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -125,6 +125,6 @@ class YCBVideoTraining(YCBVideo):
 def open_training_set(root: str | Path, frames: str | Path | None = None):
     """The training frames of ``root``: an arc6d synthetic dataset (``arc6d_synth.json``) as
     :class:`YCBVideo` reads it (its keyframe list), any other YCB-Video-layout root as :class:`YCBVideoTraining`."""
-    if (Path(root) / SYNTH_MARKER).is_file():
+    if is_synthetic_root(root):
         return YCBVideo(root, frames)
     return YCBVideoTraining(root, frames)

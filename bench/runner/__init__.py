@@ -13,7 +13,6 @@ import argparse
 import logging
 import math
 import os
-from pathlib import Path
 
 from bench.errors import InputError
 from bench.runner.config import ABSTRACTIONS, DEFAULT_PIPELINE, REFINE_PRESETS, RENDER_DETAILS, RunConfig
@@ -257,9 +256,9 @@ def default_abstraction(data_root=None, checkpoint=None) -> str:
     ``learned`` on synthetic data (an arc6d synthetic dataset) or when a ``checkpoint`` is given, ``texture`` on real
     frames. Never the oracle (a ground-truth diagnostic); without its network a learned run is an error that says
     how to get one (:func:`bench.paths.shipped_network`)."""
-    from bench.datasets.ycbv import SYNTH_MARKER
+    from bench.datasets.ycbv import is_synthetic_root
 
-    if data_root is None or checkpoint is not None or (Path(data_root) / SYNTH_MARKER).is_file():
+    if data_root is None or checkpoint is not None or is_synthetic_root(data_root):
         return DEFAULT_ABSTRACTION
     return DEFAULT_REAL_ABSTRACTION
 
